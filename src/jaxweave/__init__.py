@@ -1,0 +1,39 @@
+"""jaxweave: a differentiable JAX geometry engine for mesoscale models of 3D woven composites."""
+
+from .frame import frenet_frame, rotation_minimising_refs, signed_curvature
+from .projection import DEFAULT_SOLVER, inside, local_coordinates, project, signed_distance
+from .rve import RVE, WeaveParams, YarnGroup, build_rve, check_clearance, default_params
+from .section import EllipseSection, ellipse_signed_distance
+from .spine import Spine, spline_spine, straight_spine, weft_spine
+from .weave import PRESETS, Weave, preset, preset_names
+from .yarn import Yarn
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DEFAULT_SOLVER",
+    "EllipseSection",
+    "PRESETS",
+    "RVE",
+    "Spine",
+    "Weave",
+    "WeaveParams",
+    "Yarn",
+    "YarnGroup",
+    "build_rve",
+    "check_clearance",
+    "default_params",
+    "ellipse_signed_distance",
+    "frenet_frame",
+    "inside",
+    "local_coordinates",
+    "preset",
+    "preset_names",
+    "project",
+    "rotation_minimising_refs",
+    "signed_curvature",
+    "signed_distance",
+    "spline_spine",
+    "straight_spine",
+    "weft_spine",
+]

@@ -1,0 +1,118 @@
+"""Point queries against a yarn (paper 2.2, Eq. 4-5, Fig. 11).
+
+* :func:`project`: the spine parameter ``u`` of the plane normal to the spine through ``P``,
+  the root of ``g(u) = (P - M(u)) . M'(u)`` (the optimality condition of ``J(u)`` in Eq. 4),
+  solved with an optimistix root finder from a closed-form initial guess.
+* :func:`local_coordinates`: ``(xi1, xi3)`` of ``P`` in the section plane ``(M(u), e1, e3)``.
+* :func:`inside`: the test of Eq. 5, ``|PM| <= |EM|`` with ``E`` the radial projection on the
+  ellipse, i.e. ``(xi1 / a)^2 + (xi3 / b)^2 <= 1``.
+* :func:`signed_distance`: the true shortest distance to the section ellipse in that plane
+  (negative inside), not the radial one.
+
+All functions take one point; ``jax.vmap`` them over points (and yarns). Derivatives flow through
+the solve by the implicit function theorem (optimistix's ``ImplicitAdjoint``).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import optimistix as optx
+
+from .section import ellipse_signed_distance
+from .yarn import Yarn
+
+__all__ = ["DEFAULT_SOLVER", "project", "local_coordinates", "inside", "signed_distance", "wrap_transverse"]
+
+DEFAULT_SOLVER = optx.Newton(rtol=1e-11, atol=1e-11)
+
+
+def _residual(z, args):
+    spine, p, centre, half = args
+    u = centre + half * jnp.tanh(z)
+    return jnp.dot(p - spine.evaluate(u), spine.derivative(u))
+
+
+def project(
+    yarn: Yarn,
+    p,
+    solver=DEFAULT_SOLVER,
+    max_steps: int = 12,
+    adjoint=optx.ImplicitAdjoint(),
+    far: float | None = 3.0,
+):
+    """Parameter ``u`` of the projection of ``p`` on the spine (Eq. 4).
+
+    Args:
+        yarn: the yarn whose spine is used.
+        p: the point, shape (3,).
+        solver: an optimistix root finder for ``g(u) = (P - M(u)) . M'(u) = 0``.
+        max_steps, adjoint: as for ``optimistix.root_find``.
+        far: points farther than ``far`` times the largest radius from the spine's bounding box,
+            or from the spine point of the initial guess, skip the solve and keep the guess:
+            they are outside the yarn whatever the exact ``u`` (the guess is the closest of
+            several spine samples, checked against brute force in the tests). Under ``vmap``
+            the solve runs until its slowest lane converges, so this keeps distant points from
+            setting the pace. ``None`` solves every point.
+
+    Returns ``(u, ok)``: ``ok`` is False where the solver did not converge (the caller decides;
+    nothing is raised inside jit). ``u`` is a real number; the spine is periodic, so there are no
+    spine ends to clamp."""
+    spine = yarn.spine
+    u0, lo, hi = spine.initial_parameter(p)
+    target = p
+    if far is not None:
+        pts = spine.points
+        gap = jnp.maximum(jnp.maximum(pts.min(axis=0) - p, p - pts.max(axis=0)), 0.0)
+        gap = gap.at[spine.axis].set(0.0)
+        r_max = jnp.maximum(jnp.max(yarn.section.a), jnp.max(yarn.section.b))
+        m0 = spine.evaluate(u0)
+        is_far = (jnp.sum(gap * gap) > (far * r_max) ** 2) | (jnp.sum((p - m0) ** 2) > (far * r_max) ** 2)
+        # A far point is replaced by a point whose projection is u0 exactly (residual zero).
+        target = jnp.where(is_far, m0, p)
+    # Newton in z with u = centre + half tanh(z): the iterate cannot leave the bracket, so a
+    # step from a guess on a sharp bend cannot jump to a distant stationary point.
+    centre, half = u0, 2.0 * jnp.maximum(u0 - lo, hi - u0)
+    z0 = jnp.zeros_like(u0)
+    sol = optx.root_find(
+        _residual, solver, z0, args=(spine, target, centre, half), max_steps=max_steps, adjoint=adjoint,
+        throw=False,
+    )
+    return centre + half * jnp.tanh(sol.value), sol.result == optx.RESULTS.successful
+
+
+def local_coordinates(yarn: Yarn, p, u):
+    """``(xi1, xi3, a, b)``: coordinates of ``p`` in the section plane at ``u`` and the radii."""
+    e1, _, e3 = yarn.spine.frame(u)
+    d = p - yarn.spine.evaluate(u)
+    a, b = yarn.section.radii(u)
+    return jnp.dot(d, e1), jnp.dot(d, e3), a, b
+
+
+def _rho2(yarn, p, solver, max_steps):
+    u, ok = project(yarn, p, solver, max_steps)
+    x1, x3, a, b = local_coordinates(yarn, p, u)
+    return (x1 / a) ** 2 + (x3 / b) ** 2, u, ok, (x1, x3, a, b)
+
+
+def inside(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 12):
+    """Eq. 5: True where ``p`` lies inside (or on) the yarn. Returns ``(inside, u, ok)``."""
+    rho2, u, ok, _ = _rho2(yarn, p, solver, max_steps)
+    return rho2 <= 1.0, u, ok
+
+
+def radial_measure(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 12):
+    """``|PM| / |EM|`` of Eq. 5 (1 on the surface, < 1 inside): smooth, cheap."""
+    rho2, _, _, _ = _rho2(yarn, p, solver, max_steps)
+    return jnp.sqrt(rho2)
+
+
+def signed_distance(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 12):
+    """Shortest distance from ``p`` to the section ellipse in its normal plane, negative inside."""
+    _, _, _, (x1, x3, a, b) = _rho2(yarn, p, solver, max_steps)
+    return ellipse_signed_distance(x1, x3, a, b)
+
+
+def wrap_transverse(p, reference, axis: int, period):
+    """Minimum image of ``p`` across the periodic direction ``axis`` relative to ``reference``."""
+    d = p[axis] - reference
+    return p.at[axis].add(-period * jnp.round(d / period))

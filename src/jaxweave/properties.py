@@ -1,0 +1,184 @@
+"""Differentiable properties of an RVE: yarn and fibre volume fractions, crimp, minimum gap.
+
+All are ``jax.grad``-able with respect to :class:`jaxweave.rve.WeaveParams` (and anything else
+the RVE's arrays are built from)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import projection as _proj
+from .rve import RVE
+
+__all__ = [
+    "yarn_volumes",
+    "yarn_volume_fraction",
+    "fibre_volume_fraction",
+    "crimp",
+    "candidate_pairs",
+    "min_gap",
+    "summary",
+]
+
+
+def _per_yarn(rve: RVE, fn):
+    """``fn(group)`` -> (n_g,) per group, reassembled in global yarn order."""
+    outs = [fn(g) for g in rve.groups]
+    order = np.argsort(np.concatenate([np.asarray(g.index) for g in rve.groups]))
+    return jnp.concatenate(outs)[order]
+
+
+@jax.jit
+def yarn_volumes(rve: RVE):
+    """Volume of every yarn in the cell (one period of it), shape (n_yarns,)."""
+    return _per_yarn(rve, lambda g: jax.vmap(lambda y: y.volume())(g.yarns))
+
+
+def yarn_volume_fraction(rve: RVE):
+    """Sum of the yarn volumes over the box volume."""
+    return jnp.sum(yarn_volumes(rve)) / rve.box_volume()
+
+
+def fibre_volume_fraction(rve: RVE):
+    """Sum of (packing fraction x yarn volume) over the box volume."""
+    packing = _per_yarn(rve, lambda g: g.packing)
+    return jnp.sum(packing * yarn_volumes(rve)) / rve.box_volume()
+
+
+@jax.jit
+def crimp(rve: RVE):
+    """Crimp of every yarn: (spine length - straight length) / straight length, per period."""
+
+    def group_crimp(g):
+        def one(y):
+            straight = jnp.abs(y.spine.period[y.spine.axis])
+            return y.spine.length() / straight - 1.0
+
+        return jax.vmap(one)(g.yarns)
+
+    return _per_yarn(rve, group_crimp)
+
+
+def _bounds(rve: RVE, margin: float):
+    """Axis-aligned bounds of every yarn over one period (NumPy), shape (n_yarns, 2, 3)."""
+    out = []
+    for g in rve.groups:
+        pts = np.asarray(g.yarns.spine.points)  # (n, K+1, 3)
+        r = np.maximum(np.asarray(g.yarns.section.a).max(axis=1), np.asarray(g.yarns.section.b).max(axis=1))
+        lo = pts.min(axis=1) - r[:, None] - margin
+        hi = pts.max(axis=1) + r[:, None] + margin
+        out.append(np.stack([lo, hi], axis=1))
+    order = np.argsort(np.concatenate([np.asarray(g.index) for g in rve.groups]))
+    return np.concatenate(out)[order]
+
+
+def candidate_pairs(rve: RVE, margin: float = 0.0) -> np.ndarray:
+    """Pairs ``(i, j)``, ``i < j``, of yarns whose bounds (grown by ``margin``) overlap in the
+    periodic cell, as an int array of shape (n_pairs, 2). A Python-side allocation from concrete
+    geometry: pass the result into jitted code as a constant."""
+    b = _bounds(jax.lax.stop_gradient(rve), margin)
+    lengths = np.asarray(jax.lax.stop_gradient(rve.lengths))
+    n = b.shape[0]
+    pairs = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            hit = False
+            for s1 in (-1, 0, 1):
+                for s2 in (-1, 0, 1):
+                    shift = np.array([s1 * lengths[0], s2 * lengths[1], 0.0])
+                    lo, hi = b[j, 0] + shift, b[j, 1] + shift
+                    if np.all(b[i, 0] <= hi) and np.all(lo <= b[i, 1]):
+                        hit = True
+            if hit:
+                pairs.append((i, j))
+    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+def _surface_samples(yarn, n_u: int, n_v: int):
+    u = (jnp.arange(n_u) + 0.5) / n_u
+    v = jnp.arange(n_v) / n_v
+    uu, vv = jnp.meshgrid(u, v, indexing="ij")
+    return jax.vmap(yarn.surface)(uu.ravel(), vv.ravel())
+
+
+@jax.jit(static_argnums=(4, 5, 6, 7))
+def _pair_min_distance(ys, yd, ref, period, axis: int, n_u: int, n_v: int, n_refine: int):
+    """For each pair (batched source yarn, batched target yarn), the minimum signed distance of
+    the source's surface samples to the target (nearest periodic image).
+
+    Every sample gets the cheap radial measure of Eq. 5; the true distance is computed for the
+    ``n_refine`` samples with the smallest measure, where the minimum lies."""
+
+    def one_pair(y_src, y_dst, r):
+        pts = _surface_samples(y_src, n_u, n_v)
+        pts = jax.vmap(lambda p: _proj.wrap_transverse(p, r, axis, period))(pts)
+        rho = jax.vmap(lambda p: _proj.radial_measure(y_dst, p))(pts)
+        _, near = jax.lax.top_k(-rho, n_refine)
+        return jnp.min(jax.vmap(lambda p: _proj.signed_distance(y_dst, p))(pts[near]))
+
+    return jax.vmap(one_pair)(ys, yd, ref)
+
+
+def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int = 32, n_refine: int = 64):
+    """Smallest gap between yarn surfaces: the minimum, over sampled surface points of each yarn
+    of every candidate pair, of the signed distance to the other yarn (negative = overlap).
+
+    The distance is measured in the other yarn's section plane (Eq. 5's plane), a sampled
+    estimate of the true 3D gap. Returns ``(gap, per_pair (n_pairs,))``."""
+    if pairs is None:
+        pairs = candidate_pairs(rve)
+    if len(pairs) == 0:
+        return jnp.inf, jnp.zeros(0)
+    locate = {}
+    for gi, g in enumerate(rve.groups):
+        for li, k in enumerate(g.index):
+            locate[k] = (gi, li)
+    results = []
+    index_of = []
+    # One vectorised evaluation per ordered (group, group) combination: no loop over pairs.
+    for direction in (0, 1):
+        src, dst = pairs[:, direction], pairs[:, 1 - direction]
+        combos = {}
+        for p, (i, j) in enumerate(zip(src, dst)):
+            combos.setdefault((locate[i][0], locate[j][0]), []).append((p, locate[i][1], locate[j][1]))
+        for (gs, gd), items in combos.items():
+            p_idx = np.array([t[0] for t in items])
+            si = np.array([t[1] for t in items])
+            di = np.array([t[2] for t in items])
+            g_src, g_dst = rve.groups[gs], rve.groups[gd]
+            ys = jax.tree.map(lambda x: x[si], g_src.yarns)
+            yd = jax.tree.map(lambda x: x[di], g_dst.yarns)
+            ref = g_dst.transverse_reference()[di]
+            axis = g_dst.transverse_axis
+            period = rve.lengths[axis]
+            results.append(_pair_min_distance(ys, yd, ref, period, axis, n_u, n_v, n_refine))
+            index_of.append(p_idx)
+    vals = jnp.concatenate(results)
+    idx = np.concatenate(index_of)
+    per_pair = jnp.full(len(pairs), jnp.inf).at[idx].min(vals)
+    return jnp.min(per_pair), per_pair
+
+
+def summary(rve: RVE, weave=None) -> dict:
+    """Plain-Python summary: yarns, families, box, volume fractions, crimp and minimum gap."""
+    vf = float(yarn_volume_fraction(rve))
+    ff = float(fibre_volume_fraction(rve))
+    gap, _ = min_gap(rve)
+    cr = np.asarray(crimp(rve))
+    lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
+    out = {
+        "name": getattr(weave, "name", "custom"),
+        "n_yarns": rve.n_yarns,
+        "families": rve.families(),
+        "box": [[float(lo[i]), float(hi[i])] for i in range(3)],
+        "yarn_volume_fraction": vf,
+        "fibre_volume_fraction": ff,
+        "min_gap": float(gap),
+        "max_penetration": max(0.0, -float(gap)),
+        "crimp_max": float(cr.max()),
+        "crimp_mean": float(cr.mean()),
+        "contacts": {},
+    }
+    return out

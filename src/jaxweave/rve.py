@@ -1,0 +1,281 @@
+"""The RVE: a periodic box and its yarns, grouped by shape for vectorised queries (paper 2.3).
+
+Yarns of one family share array shapes (warp spines have one segment, weft spines
+``n_columns * samples_per_transition``), so each family is one :class:`YarnGroup` whose arrays
+carry a leading yarn axis; queries ``vmap`` over that axis and over points. The box is periodic in
+x1 and x2; it spans the yarns in x3.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from . import projection as _proj
+from ._numerics import require_x64
+from .section import EllipseSection, ellipse_signed_distance
+from .spine import straight_spine, weft_spine
+from .weave import FAMILIES, Weave, transition_kinds
+from .yarn import Yarn
+
+__all__ = ["WeaveParams", "YarnGroup", "RVE", "build_rve", "default_params", "check_clearance"]
+
+
+class WeaveParams(eqx.Module):
+    """The continuous, differentiable parameters of a weave (the coding stays fixed).
+
+    Radii are half the widths/heights of :class:`jaxweave.weave.Weave`."""
+
+    warp_spacing: Float[Array, ""]
+    weft_spacing: Float[Array, ""]
+    layer_spacing: Float[Array, ""]
+    warp_a: Float[Array, ""]
+    warp_b: Float[Array, ""]
+    weft_a: Float[Array, " n_weft"]
+    weft_b: Float[Array, " n_weft"]
+    packing: Float[Array, " n_yarns"]
+    modulus: Float[Array, ""]
+
+
+def default_params(weave: Weave) -> WeaveParams:
+    """The nominal parameters of ``weave`` as float64 JAX arrays."""
+    require_x64("default_params")
+    fam = ["warp"] * weave.n_warp + list(weave.weft_family)
+    f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    return WeaveParams(
+        warp_spacing=f(weave.warp_spacing),
+        weft_spacing=f(weave.weft_spacing),
+        layer_spacing=f(weave.layer_spacing),
+        warp_a=f(weave.warp_width / 2),
+        warp_b=f(weave.warp_height / 2),
+        weft_a=f(weave.weft_width / 2),
+        weft_b=f(weave.weft_height / 2),
+        packing=f([weave.packing.get(x, 0.7) for x in fam]),
+        modulus=f(weave.modulus),
+    )
+
+
+class YarnGroup(eqx.Module):
+    """Yarns of one shape: ``yarns`` has a leading axis of length ``n``.
+
+    Attributes:
+        yarns: a batched :class:`Yarn`.
+        packing: fibre packing fraction per yarn, shape (n,).
+        index: global 0-based yarn indices, static.
+        family: family codes (1 warp, 2 weft, 3 binder), static.
+        transverse_axis: the box axis along which the yarns repeat (x2 for warp, x1 for weft).
+    """
+
+    yarns: Yarn
+    packing: Float[Array, " n"]
+    index: tuple = eqx.field(static=True)
+    family: tuple = eqx.field(static=True)
+    transverse_axis: int = eqx.field(static=True)
+
+    @property
+    def n(self) -> int:
+        return len(self.index)
+
+    def yarn(self, i: int) -> Yarn:
+        return jax.tree.map(lambda x: x[i], self.yarns)
+
+    def transverse_reference(self):
+        """Transverse coordinate of each yarn's spine (its position in the repeat), shape (n,)."""
+        return self.yarns.spine.points[:, 0, self.transverse_axis]
+
+
+class RVE(eqx.Module):
+    """Periodic box ``[lo, hi]`` (periodic in x1 and x2) and its yarn groups."""
+
+    lo: Float[Array, " 3"]
+    hi: Float[Array, " 3"]
+    groups: tuple
+
+    @property
+    def lengths(self):
+        return self.hi - self.lo
+
+    @property
+    def n_yarns(self) -> int:
+        return sum(g.n for g in self.groups)
+
+    def families(self) -> dict[str, int]:
+        names = {v: k for k, v in FAMILIES.items()}
+        out = {"warp": 0, "weft": 0, "binder": 0}
+        for g in self.groups:
+            for f in g.family:
+                out[names[f]] += 1
+        return out
+
+    def yarn(self, k: int) -> Yarn:
+        """The yarn with global index ``k`` (for inspection; queries use the groups)."""
+        for g in self.groups:
+            if k in g.index:
+                return g.yarn(g.index.index(k))
+        raise IndexError(f"yarn index {k} out of range for {self.n_yarns} yarns")
+
+    def box_volume(self):
+        return jnp.prod(self.lengths)
+
+    # -- queries over all yarns -------------------------------------------------------------
+    def _group_query(self, g: YarnGroup, points, fn):
+        period = self.lengths[g.transverse_axis]
+
+        def one_yarn(yarn, ref):
+            def one_point(p):
+                q = _proj.wrap_transverse(p, ref, g.transverse_axis, period)
+                return fn(yarn, q)
+
+            return jax.vmap(one_point)(points)
+
+        return jax.vmap(one_yarn)(g.yarns, g.transverse_reference())
+
+    def query(self, points, fn):
+        """``fn(yarn, point)`` for every yarn (nearest periodic image) and point.
+
+        Returns an array of shape (n_yarns, n_points, ...) in global yarn order."""
+        outs = [self._group_query(g, points, fn) for g in self.groups]
+        order = np.argsort(np.concatenate([np.asarray(g.index) for g in self.groups]))
+        return jnp.concatenate(outs, axis=0)[order]
+
+    def signed_distances(self, points, solver=_proj.DEFAULT_SOLVER):
+        """Signed distance of every point to every yarn, shape (n_yarns, n_points)."""
+        return self.query(points, lambda y, p: _proj.signed_distance(y, p, solver))
+
+    def inside(self, points, solver=_proj.DEFAULT_SOLVER):
+        """Eq. 5 for every yarn and point, shape (n_yarns, n_points) of bool."""
+        return self.query(points, lambda y, p: _proj.inside(y, p, solver)[0])
+
+    def region(self, points, solver=_proj.DEFAULT_SOLVER):
+        """Region of each point: 0 resin, k for yarn k (1-based; the deepest if several)."""
+        rho = self.query(points, lambda y, p: _proj.radial_measure(y, p, solver))
+        k = jnp.argmin(rho, axis=0)
+        return jnp.where(jnp.min(rho, axis=0) <= 1.0, k + 1, 0)
+
+
+def _check_float(name, value):
+    if isinstance(value, jax.core.Tracer):
+        return
+    v = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError(f"params.{name}: must be finite and > 0, got {v.tolist()}")
+
+
+def build_rve(weave: Weave, params: WeaveParams | None = None, n_arc: int = 48, n_line: int = 4) -> RVE:
+    """The RVE of ``weave`` for the given (differentiable) parameters.
+
+    Warp yarn (layer l, column j) has global index ``l * n_columns + j``; weft yarns follow in
+    coding order. With concrete parameters the weft paths are checked to clear every warp yarn
+    (a ``ValueError`` names the offending yarns); under ``jax.grad``/``jit`` that check is skipped.
+    The construction is jitted once per coding and sample counts.
+    """
+    require_x64("build_rve")
+    p = default_params(weave) if params is None else params
+    for name in ("warp_spacing", "weft_spacing", "layer_spacing", "warp_a", "warp_b", "weft_a", "weft_b"):
+        _check_float(name, getattr(p, name))
+    key = (
+        tuple(map(tuple, weave.coding.tolist())),
+        weave.n_layers,
+        tuple(weave.weft_stack.tolist()),
+        weave.n_stacks,
+        tuple(FAMILIES[f] for f in weave.weft_family),
+    )
+    rve = _build(key, p, n_arc, n_line)
+    if not isinstance(p.warp_spacing, jax.core.Tracer):
+        check_clearance(rve, weave)
+    return rve
+
+
+@jax.jit(static_argnums=(0, 2, 3))
+def _build(key, p: WeaveParams, n_arc: int, n_line: int) -> RVE:
+    coding_t, nl, stack_t, n_stacks, fam_t = key
+    coding = np.asarray(coding_t)
+    nw, nc = coding.shape
+    l1 = n_stacks * p.weft_spacing
+    l2 = nc * p.warp_spacing
+    col_x2 = jnp.arange(nc) * p.warp_spacing
+    layer_z = jnp.arange(nl) * p.layer_spacing
+
+    # Warp: straight along x1, width axis -x2 so that e3 = e1 x e2 = +x3.
+    jj, ll = np.meshgrid(np.arange(nc), np.arange(nl))
+    starts = jnp.stack([jnp.zeros(nc * nl), col_x2[jj.ravel()], layer_z[ll.ravel()]], axis=-1)
+    period1 = jnp.stack([l1, 0.0, 0.0])
+    warp_spines = jax.vmap(lambda s: straight_spine(s, period1, jnp.array([0.0, -1.0, 0.0]), axis=0))(starts)
+    ones_w = jnp.ones((nc * nl, 1))
+    warp_sections = EllipseSection(jnp.zeros((nc * nl, 1)), p.warp_a * ones_w, p.warp_b * ones_w)
+    warp = YarnGroup(
+        Yarn(warp_spines, warp_sections),
+        p.packing[: nc * nl],
+        index=tuple(range(nc * nl)),
+        family=(FAMILIES["warp"],) * (nc * nl),
+        transverse_axis=1,
+    )
+
+    # Weft: planar paths of 2.1 in the planes x1 = stack * weft_spacing.
+    kinds = transition_kinds(coding)
+    sides = np.where(coding % 2 == 1, 1.0, -1.0)
+    centre_z = layer_z[coding // 2]  # (nw, nc)
+    x1 = jnp.asarray(stack_t, dtype=float) * p.weft_spacing
+
+    def one_weft(x1_i, cz, s, k, b_i):
+        return weft_spine(x1_i, col_x2, cz, s, k, p.warp_a, p.warp_b, b_i, l2, n_arc, n_line, p.modulus)
+
+    weft_spines = jax.vmap(one_weft)(x1, centre_z, jnp.asarray(sides), jnp.asarray(kinds), p.weft_b)
+    ones_f = jnp.ones((nw, 1))
+    weft_sections = EllipseSection(jnp.zeros((nw, 1)), p.weft_a[:, None] * ones_f, p.weft_b[:, None] * ones_f)
+    weft = YarnGroup(
+        Yarn(weft_spines, weft_sections),
+        p.packing[nc * nl :],
+        index=tuple(range(nc * nl, nc * nl + nw)),
+        family=fam_t,
+        transverse_axis=0,
+    )
+
+    # Box height: the extreme passage points and warp layers.
+    z_pass = centre_z + jnp.asarray(sides) * (p.warp_b + p.weft_b[:, None])
+    z_lo = jnp.minimum(-p.warp_b, jnp.min(z_pass - p.weft_b[:, None]))
+    z_hi = jnp.maximum(layer_z[-1] + p.warp_b, jnp.max(z_pass + p.weft_b[:, None]))
+    return RVE(jnp.stack([0.0, 0.0, z_lo]), jnp.stack([l1, l2, z_hi]), (warp, weft))
+
+
+@jax.jit(static_argnums=1)
+def weft_warp_clearance(rve: RVE, n_samples: int = 2048):
+    """For every weft yarn, the smallest ``distance(spine, warp ellipse) - b_weft`` over dense
+    samples of its spine against every warp section in its plane (and their x2 images).
+
+    Independent of Eq. 4: the warp is straight, so its section in the weft's plane is exactly its
+    ellipse. Returns ``(clearance (n_weft,), warp index of the minimum (n_weft,))``."""
+    warp, weft = rve.groups
+    l2 = rve.lengths[1]
+    wc = warp.yarns.spine.points[:, 0, 1:]  # (n_warp, 2): x2, x3 of each warp centre
+    wa = warp.yarns.section.a[:, 0]
+    wb = warp.yarns.section.b[:, 0]
+    u = jnp.arange(n_samples) / n_samples
+
+    def one(yarn):
+        pts = jax.vmap(yarn.spine.evaluate)(u)[:, 1:]  # (S, 2)
+        d = pts[None, :, :] - wc[:, None, :]
+        d = d.at[..., 0].add(-l2 * jnp.round(d[..., 0] / l2))
+        dist = ellipse_signed_distance(d[..., 0], d[..., 1], wa[:, None], wb[:, None])
+        b = yarn.section.b[0]
+        per_warp = jnp.min(dist, axis=1) - b
+        return jnp.min(per_warp), jnp.argmin(per_warp)
+
+    return jax.vmap(one)(weft.yarns)
+
+
+def check_clearance(rve: RVE, weave: Weave, rtol: float = 1e-7) -> None:
+    """Raise ``ValueError`` if a weft path goes through a warp yarn (beyond ``rtol`` of its height)."""
+    clear, worst = weft_warp_clearance(rve)
+    clear, worst = np.asarray(clear), np.asarray(worst)
+    for i in range(weave.n_weft):
+        tol = rtol * weave.weft_height[i]
+        if clear[i] < -tol:
+            layer, col = divmod(int(worst[i]), weave.n_columns)
+            raise ValueError(
+                f"coding[{i}]: the {weave.weft_family[i]} path goes through warp yarn "
+                f"(layer {layer}, column {col}) by {-clear[i]:.3g}; change its coding or the spacings"
+            )

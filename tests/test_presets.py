@@ -1,0 +1,130 @@
+"""Every preset: C1 periodic spines, weft clearance by dense sampling, projections."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxweave as jw
+from jaxweave.section import ellipse_signed_distance
+
+NAMES = jw.preset_names()
+
+
+def _all_spines(rve):
+    for g in rve.groups:
+        for i in range(g.n):
+            yield g.index[i], g.yarn(i).spine
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_spines_are_c1_and_periodic(rves, name):
+    _, rve = rves[name]
+    eps = 1e-9
+    for k, sp in _all_spines(rve):
+        knots = sp.knots
+        ev = jax.vmap(sp.evaluate)
+        de = jax.vmap(sp.derivative)
+        d_mid = de(knots)
+        jump_m = ev(knots + eps) - ev(knots - eps) - 2 * eps * d_mid
+        scale = float(jnp.max(jnp.abs(d_mid)))
+        assert float(jnp.max(jnp.abs(jump_m))) < 1e-12 * scale + 1e-14, (name, k)
+        jump_d = de(knots + eps) - de(knots - eps)
+        assert float(jnp.max(jnp.abs(jump_d))) < 1e-6 * scale, (name, k)
+        # Periodicity: M(u + 1) = M(u) + period, M'(u + 1) = M'(u).
+        for u in (0.0, 0.123, 0.77):
+            np.testing.assert_allclose(sp.evaluate(u + 1.0), sp.evaluate(u) + sp.period, atol=1e-12)
+            np.testing.assert_allclose(sp.derivative(u + 1.0), sp.derivative(u), atol=1e-9)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_weft_spines_horizontal_at_box_planes(rves, name):
+    _, rve = rves[name]
+    weft = rve.groups[1]
+    for i in range(weft.n):
+        t = weft.yarn(i).spine.tangent(0.0)
+        assert abs(float(t[2])) < 1e-12 and float(t[1]) > 0.999999
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_weft_spine_clears_every_warp_by_dense_sampling(rves, name):
+    """Independent of Eq. 4: the warp is straight along x1, so in the weft's plane its section
+    is exactly its ellipse; every weft spine point must be >= b_weft from it."""
+    w, rve = rves[name]
+    warp, weft = rve.groups
+    l2 = float(rve.lengths[1])
+    u = jnp.linspace(0, 1, 40001)
+    centres = warp.yarns.spine.points[:, 0, 1:]
+    dist_fn = jax.jit(ellipse_signed_distance)
+    for i in range(weft.n):
+        y = weft.yarn(i)
+        pts = jax.vmap(y.spine.evaluate)(u)[:, 1:]
+        b = float(y.section.b[0])
+        d = pts[None, :, :] - centres[:, None, :]
+        dx = d[..., 0] - l2 * jnp.round(d[..., 0] / l2)
+        dist = dist_fn(dx, d[..., 1], w.warp_width / 2, w.warp_height / 2)
+        assert float(dist.min()) >= b * (1 - 1e-7), (name, i, float(dist.min()), b)
+
+
+@pytest.mark.parametrize("name", ["plain", "orthogonal", "angle-interlock", "layer-to-layer-32"])
+def test_projection_optimality_and_brute_force(rves, name):
+    _, rve = rves[name]
+    rng = np.random.default_rng(7)
+    for g in rve.groups:
+        for i in range(0, g.n, max(1, g.n // 3)):
+            y = g.yarn(i)
+            u_true = rng.uniform(0, 1, 300)
+            v = rng.uniform(0, 1, 300)
+            scale = rng.uniform(0.0, 0.99, 300)
+            base = jax.vmap(y.spine.evaluate)(jnp.asarray(u_true))
+            surf = jax.vmap(y.surface)(jnp.asarray(u_true), jnp.asarray(v))
+            pts = base + scale[:, None] * (surf - base)  # points inside the yarn
+            u, ok = jax.vmap(lambda p: jw.project(y, p))(pts)
+            assert bool(ok.all())
+            res = jax.vmap(lambda uu, p: jnp.dot(p - y.spine.evaluate(uu), y.spine.tangent(uu)))(u, pts)
+            assert float(jnp.max(jnp.abs(res))) < 1e-9
+            # Brute force: the nearest of dense spine samples is the same foot point.
+            dense_u = np.linspace(0, 1, 20001)
+            dense = np.asarray(jax.vmap(y.spine.evaluate)(jnp.asarray(dense_u)))
+            for p, uu in zip(np.asarray(pts)[:50], np.asarray(u)[:50]):
+                j = np.argmin(((dense - p) ** 2).sum(1))
+                du = (uu - dense_u[j] + 0.5) % 1.0 - 0.5
+                assert abs(du) < 2e-4, (name, g.index[i], uu, dense_u[j])
+            ins = jax.vmap(lambda p: jw.inside(y, p)[0])(pts)
+            assert bool(ins.all())
+
+
+@pytest.mark.parametrize("name", ["plain", "layer-to-layer-32"])
+def test_rve_inside_against_brute_force(rves, name):
+    """RVE.inside (projection, periodic images, far-point shortcut) against a brute-force test:
+    the point is inside yarn k iff some dense section sample contains it."""
+    _, rve = rves[name]
+    key = jax.random.PRNGKey(11)
+    n = 3000
+    pts = jax.random.uniform(key, (n, 3)) * rve.lengths + rve.lo
+    ins = np.asarray(jax.jit(lambda r, p: r.inside(p))(rve, pts))
+    d = np.asarray(jax.jit(lambda r, p: r.signed_distances(p))(rve, pts))
+    assert ((d <= 0) == ins).all()
+    # Brute force for a sample of yarns: nearest dense spine point, local ellipse test in its
+    # frame, minimised over the 3 periodic images.
+    for k in range(0, rve.n_yarns, 5):
+        y = rve.yarn(k)
+        g = next(g for g in rve.groups if k in g.index)
+        ax = g.transverse_axis
+        du = jnp.linspace(0, 1, 8001, endpoint=False)
+        m = np.asarray(jax.vmap(y.spine.evaluate)(du))
+        e1, _, e3 = (np.asarray(x) for x in jax.vmap(y.spine.frame)(du))
+        a, b = (float(x[0]) for x in (y.section.a, y.section.b))
+        brute = np.zeros(n, dtype=bool)
+        for shift in (-1, 0, 1):
+            for per in (-1, 0, 1):
+                q = np.asarray(pts).copy()
+                q[:, ax] += shift * float(rve.lengths[ax])
+                mm = m + per * np.asarray(y.spine.period)
+                dd = ((q[:, None, :] - mm[None]) ** 2).sum(-1)
+                j = dd.argmin(1)
+                rel = q - mm[j]
+                rho = (np.einsum("ij,ij->i", rel, e1[j]) / a) ** 2 + (np.einsum("ij,ij->i", rel, e3[j]) / b) ** 2
+                brute |= (rho <= 1.0 - 1e-3)
+        # brute force with a small margin must be contained in the exact answer
+        assert not (brute & ~ins[k]).any(), (name, k)
