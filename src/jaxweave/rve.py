@@ -184,7 +184,7 @@ def build_rve(weave: Weave, params: WeaveParams | None = None, n_arc: int = 48, 
         tuple(FAMILIES[f] for f in weave.weft_family),
     )
     rve = _build(key, p, n_arc, n_line)
-    if not isinstance(p.warp_spacing, jax.core.Tracer):
+    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(p)):
         check_clearance(rve, weave)
     return rve
 

@@ -74,20 +74,27 @@ def ellipse_signed_distance(x, y, a, b, n_iter: int = 40):
     lo = jnp.maximum(-b2 + b * y, -a2 + a * x)
     lo = jnp.maximum(lo, -b2 + 1e-300)
 
-    def body(_, t):
+    def newton(t):
         ta, tb = t + a2, t + b2
         fa, fb = a * x / ta, b * y / tb
         f = fa * fa + fb * fb - 1.0
         df = -2.0 * (fa * fa / ta + fb * fb / tb)
-        tn = t - f / jnp.where(df < 0, df, -1.0)
+        return f, t - f / jnp.where(df < 0, df, -1.0)
+
+    def body(_, t):
+        f, tn = newton(t)
         return jnp.where(f > 0, tn, t)
 
-    t = jax.lax.fori_loop(0, n_iter, body, lo)
+    # Iterate without gradients, then one differentiable Newton step at the root: its derivative
+    # is the implicit-function derivative of t.
+    t = jax.lax.stop_gradient(jax.lax.fori_loop(0, n_iter, body, lo))
+    t = newton(t)[1]
     fx = a2 * x / (t + a2)
     fy = b2 * y / (t + b2)
     d = safe_norm(jnp.stack([x - fx, y - fy], axis=-1))
     # Medial-axis case: y = 0 and |x| < (a^2 - b^2)/a, nearest point off the axis.
     on_axis = (y <= 1e-300) & (x < (a2 - b2) / a)
-    d_axis = b * jnp.sqrt(jnp.clip(1.0 - x * x / jnp.where(a2 > b2, a2 - b2, 1.0), 0.0, None))
-    d = jnp.where(on_axis, d_axis, d)
+    arg = 1.0 - x * x / jnp.where(a2 > b2, a2 - b2, 1.0)
+    arg = jnp.where(on_axis & (arg > 0), arg, 1.0)  # double where: finite gradients off the axis
+    d = jnp.where(on_axis, b * jnp.sqrt(arg), d)
     return jnp.where(inside, -d, d)

@@ -115,9 +115,15 @@ class Weave:
         raw = self.coding
         rows = [raw] if isinstance(raw, str) else raw
         try:
-            coding = np.array([[parse_code(c) for c in row] for row in rows], dtype=np.int64)
+            parsed = [[parse_code(c) for c in row] for row in rows]
         except TypeError as err:
             raise ValueError(f"coding: expected a matrix (rows of codes), got {raw!r}") from err
+        for i, row in enumerate(parsed):
+            if len(row) != len(parsed[0]):
+                raise ValueError(
+                    f"coding[{i}]: row of length {len(row)}, expected {len(parsed[0])} (one code per warp column)"
+                )
+        coding = np.array(parsed, dtype=np.int64)
         if coding.ndim != 2 or coding.shape[0] < 1 or coding.shape[1] < 1:
             raise ValueError(f"coding: expected shape (n_weft >= 1, n_columns >= 1), got {coding.shape}")
         n_weft, n_col = coding.shape
