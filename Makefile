@@ -15,6 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
+	mkdir -p $(dir $(OUT))
 	$(VENV)/bin/jaxweave show $(PRESET) --out $(OUT)
 
 test: $(STAMP)

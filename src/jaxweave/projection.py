@@ -36,7 +36,7 @@ def project(
     yarn: Yarn,
     p,
     solver=DEFAULT_SOLVER,
-    max_steps: int = 12,
+    max_steps: int = 8,
     adjoint=optx.ImplicitAdjoint(),
     far: float | None = 3.0,
 ):
@@ -59,6 +59,9 @@ def project(
     spine ends to clamp."""
     spine = yarn.spine
     u0, lo, hi = spine.initial_parameter(p)
+    if spine.n_segments == 1:
+        # A straight spine (one linear segment): the guess is the exact foot point, in closed form.
+        return u0, jnp.ones((), dtype=bool)
     target = p
     if far is not None:
         pts = spine.points
@@ -94,19 +97,19 @@ def _rho2(yarn, p, solver, max_steps):
     return (x1 / a) ** 2 + (x3 / b) ** 2, u, ok, (x1, x3, a, b)
 
 
-def inside(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 12):
+def inside(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
     """Eq. 5: True where ``p`` lies inside (or on) the yarn. Returns ``(inside, u, ok)``."""
     rho2, u, ok, _ = _rho2(yarn, p, solver, max_steps)
     return rho2 <= 1.0, u, ok
 
 
-def radial_measure(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 12):
+def radial_measure(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
     """``|PM| / |EM|`` of Eq. 5 (1 on the surface, < 1 inside): smooth, cheap."""
     rho2, _, _, _ = _rho2(yarn, p, solver, max_steps)
     return jnp.sqrt(rho2)
 
 
-def signed_distance(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 12):
+def signed_distance(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
     """Shortest distance from ``p`` to the section ellipse in its normal plane, negative inside."""
     _, _, _, (x1, x3, a, b) = _rho2(yarn, p, solver, max_steps)
     return ellipse_signed_distance(x1, x3, a, b)

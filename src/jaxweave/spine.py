@@ -143,14 +143,19 @@ class Spine(eqx.Module):
             k = jnp.argmin(jnp.sum((self.points[:-1] - q) ** 2, axis=-1))
             u_lin = n + self.knots[k]
             j = k + jnp.arange(-1, 2)
-        wrap = jnp.floor_divide(j, nk)
-        jm = j - wrap * nk
-        cand_p = self.points[jm] + (n + wrap)[:, None] * self.period
+        def nearest(j):
+            wrap = jnp.floor_divide(j, nk)
+            cand_p = self.points[j - wrap * nk] + (n + wrap)[:, None] * self.period
+            d = jnp.sum((cand_p - p) ** 2, axis=-1)
+            best = jnp.argmin(d)
+            return j[best], d[best]
+
+        # Coarse pass over the window (every 4th knot), then the knots around the best one.
+        kc, _ = nearest(j[::4]) if self.monotone else (k, None)
+        kb, d_best = nearest(kc + jnp.arange(-4, 5)) if self.monotone else nearest(j)
         d_lin = jnp.sum((self.evaluate(u_lin) - p) ** 2)
-        d_c = jnp.sum((cand_p - p) ** 2, axis=-1)
-        best = jnp.argmin(d_c)
-        use_knot = d_c[best] < d_lin
-        kb = jnp.where(use_knot, j[best], k)
+        use_knot = d_best < d_lin
+        kb = jnp.where(use_knot, kb, k)
         u0 = jnp.where(use_knot, n + knots_ext(kb), u_lin)
         return u0, n + knots_ext(kb - 2), n + knots_ext(kb + 3)
 

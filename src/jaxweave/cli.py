@@ -1,0 +1,123 @@
+"""The ``jaxweave`` command line: ``presets`` and ``show`` (more subcommands as stages land).
+
+Exit codes: 0 success, 1 failure, 2 bad input (a one-line message naming the field)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+
+def _enable_x64():
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def _write_atomic(path: str, text: str) -> None:
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def cmd_presets(args) -> int:
+    from .weave import PRESETS
+
+    items = []
+    for name, make in PRESETS.items():
+        w = make()
+        items.append({"name": name, "description": w.description, "n_yarns": w.n_yarns, "families": w.families()})
+    if args.json:
+        print(json.dumps(items, indent=2))
+    else:
+        width = max(len(i["name"]) for i in items)
+        for i in items:
+            print(f"{i['name']:<{width}}  {i['n_yarns']:>3} yarns  {i['description']}")
+    return 0
+
+
+def cmd_show(args) -> int:
+    _enable_x64()
+    from .properties import summary
+    from .rve import build_rve
+    from .weave import preset
+
+    if args.out is not None and not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
+        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    t0 = time.perf_counter()
+    weave = preset(args.preset)
+    rve = build_rve(weave)
+    info = summary(rve, weave)
+    info["coding"] = weave.coding_strings()
+    info["timings_s"] = {"geometry": round(time.perf_counter() - t0, 3)}
+    files = {}
+    if args.out is not None:
+        os.makedirs(args.out, exist_ok=True)
+        files["summary"] = os.path.join(args.out, "geometry.json")
+        if not args.no_png:
+            from .plot import render_rve
+
+            files["picture"] = render_rve(rve, os.path.join(args.out, "rve.png"), title=weave.name)
+        info["files"] = files
+        _write_atomic(files["summary"], json.dumps(info, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    box = info["box"]
+    fam = info["families"]
+    print(f"{weave.name}: {weave.description}")
+    print(f"  yarns            {info['n_yarns']} (warp {fam['warp']}, weft {fam['weft']}, binder {fam['binder']})")
+    print("  box              " + " x ".join(f"[{a:.4g}, {b:.4g}]" for a, b in box))
+    print(f"  yarn vol. frac.  {info['yarn_volume_fraction']:.4f}")
+    print(f"  fibre vol. frac. {info['fibre_volume_fraction']:.4f}")
+    print(f"  min gap          {info['min_gap']:.3e}  (max penetration {info['max_penetration']:.3e})")
+    print(f"  crimp            max {info['crimp_max']:.4f}, mean {info['crimp_mean']:.4f}")
+    print("  coding           " + "\n                   ".join(" ".join(row) for row in info["coding"]))
+    for what, path in files.items():
+        print(f"  {what:<16} {os.path.abspath(path)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="jaxweave", description="Differentiable geometry of 3D woven composites.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("presets", help="list the preset weaves")
+    p.add_argument("--json", action="store_true", help="machine-readable list")
+    p.set_defaults(func=cmd_presets)
+    p = sub.add_parser("show", help="build a preset's RVE and print its summary")
+    p.add_argument("preset", help="preset name (see `jaxweave presets`)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--out", metavar="DIR", help="write DIR/geometry.json and DIR/rve.png")
+    p.add_argument("--no-png", action="store_true", help="with --out, skip the picture")
+    p.set_defaults(func=cmd_show)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: 2 on bad usage, 0 on --help
+        return int(exc.code or 0)
+    try:
+        return args.func(args)
+    except ValueError as exc:
+        print(f"jaxweave: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - the CLI reports, never shows a traceback
+        print(f"jaxweave: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,62 @@
+"""The CLI, in-process: exit codes, JSON contract, files, pictures."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxweave.cli import main
+
+
+def test_presets_json(capsys):
+    assert main(["presets", "--json"]) == 0
+    items = json.loads(capsys.readouterr().out)
+    names = {i["name"] for i in items}
+    assert {"plain", "twill", "satin", "orthogonal", "layer-to-layer", "angle-interlock", "layer-to-layer-32"} <= names
+    assert all(i["description"] for i in items)
+
+
+def test_presets_text(capsys):
+    assert main(["presets"]) == 0
+    assert "layer-to-layer-32" in capsys.readouterr().out
+
+
+def test_show_json_contract(capsys):
+    assert main(["show", "plain", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    for key in ("n_yarns", "families", "box", "yarn_volume_fraction", "fibre_volume_fraction", "min_gap",
+                "max_penetration", "contacts"):
+        assert key in info
+    assert info["n_yarns"] == 4 and info["families"] == {"warp": 2, "weft": 2, "binder": 0}
+    assert np.allclose(info["box"][0], [0, 2]) and np.allclose(info["box"][1], [0, 2])
+    assert 0 < info["fibre_volume_fraction"] < info["yarn_volume_fraction"] < 1
+    assert abs(info["min_gap"]) < 1e-8  # weft tangent to warp: contact, no penetration
+
+
+def test_show_writes_files_and_picture(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["show", "orthogonal", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert str(out / "rve.png") in text and str(out / "geometry.json") in text
+    info = json.loads((out / "geometry.json").read_text())
+    assert info["families"]["binder"] == 2
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(out / "rve.png")
+    assert img.shape[0] > 400 and img.shape[1] > 1000
+    assert img[..., :3].std() > 0.05  # not blank
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["show", "no-such-weave"], "unknown name 'no-such-weave'"),
+        (["show", "plain", "--out", "/no/such/folder/x"], "--out"),
+        (["frobnicate"], ""),
+    ],
+)
+def test_bad_input_exit_2(argv, needle, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err
+    assert "Traceback" not in err
