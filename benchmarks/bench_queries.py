@@ -61,7 +61,7 @@ def main(argv=None):
           f"{os.cpu_count()} cores, jax {jax.__version__} on {jax.default_backend()}")
     fast = jax.jit(lambda r, p: r.inside(p))
     slow = jax.jit(lambda r, p: r.query(p, naive_inside))
-    print(f"{'points':>9} {'compile s':>10} {'run s':>8} {'queries/s':>11} {'baseline q/s':>13} {'speed-up':>9} {'agree':>6}")
+    print(f"{'points':>9} {'compile s':>10} {'run s':>8} {'queries/s':>11} {'baseline q/s':>13} {'speed-up':>9} {'differ':>6}")
     for n in args.sizes:
         pts = jax.random.uniform(jax.random.PRNGKey(n), (n, 3)) * rve.lengths + rve.lo
         ins, comp, run = timed(fast, rve, pts)
@@ -69,7 +69,7 @@ def main(argv=None):
         if n <= args.baseline_max:
             ref, _, run_b = timed(slow, rve, pts)
             rate_b = n * ny / run_b
-            agree = f"{float(jnp.mean(ins == ref)):.4f}"
+            agree = f"{int(jnp.sum(ins != ref))}"
             print(f"{n:>9} {comp:>10.2f} {run:>8.3f} {rate:>11.3g} {rate_b:>13.3g} {rate / rate_b:>9.2f} {agree:>6}")
         else:
             print(f"{n:>9} {comp:>10.2f} {run:>8.3f} {rate:>11.3g} {'-':>13} {'-':>9} {'-':>6}")

@@ -128,3 +128,14 @@ def test_rve_inside_against_brute_force(rves, name):
                 brute |= (rho <= 1.0 - 1e-3)
         # brute force with a small margin must be contained in the exact answer
         assert not (brute & ~ins[k]).any(), (name, k)
+
+
+def test_near_query_overflow_falls_back_to_the_full_query(rves):
+    _, rve = rves["layer-to-layer"]
+    pts = jax.random.uniform(jax.random.PRNGKey(5), (2000, 3)) * rve.lengths + rve.lo
+    fn = lambda y, p: jw.inside(y, p)[0]  # noqa: E731
+    full = rve.query(pts, fn)
+    tiny = rve.near_query(pts, fn, False, capacity=0.001)  # overflows: full query
+    roomy = rve.near_query(pts, fn, False, capacity=1.0)
+    assert bool((full == tiny).all()) and bool((full == roomy).all())
+    assert int(full.sum()) > 0

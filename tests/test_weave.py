@@ -103,7 +103,7 @@ def test_core_does_not_import_the_mesh_stage():
 
 
 def test_box_is_the_smallest_repeat(rves):
-    for name, (w, rve) in rves.items():
+    for _name, (w, rve) in rves.items():
         lengths = np.asarray(rve.lengths)
         assert math.isclose(lengths[0], w.n_stacks * w.weft_spacing)
         assert math.isclose(lengths[1], w.n_columns * w.warp_spacing)

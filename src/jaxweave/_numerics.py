@@ -12,7 +12,7 @@ from jaxtyping import Array, Float
 _TINY = 1e-300
 
 
-def safe_norm(x: Float[Array, "... d"], axis: int = -1) -> Float[Array, "..."]:
+def safe_norm(x: Float[Array, "... d"], axis: int = -1) -> Float[Array, ...]:
     """Euclidean norm with a zero (not NaN) gradient at the zero vector."""
     sq = jnp.sum(x * x, axis=axis)
     nonzero = sq > 0
@@ -33,7 +33,7 @@ def safe_div(num, den):
     return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
 
 
-def cross2(a: Float[Array, "... 2"], b: Float[Array, "... 2"]) -> Float[Array, "..."]:
+def cross2(a: Float[Array, "... 2"], b: Float[Array, "... 2"]) -> Float[Array, ...]:
     """z-component of the cross product of two 2D vectors."""
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 

@@ -98,7 +98,7 @@ def render_rve(rve: RVE, path: str, title: str = "", dpi: int = 110) -> str:
     ax.set_title(f"section x1 = {x1:.3g} (warp ellipses, weft paths)")
 
     ax = fig.add_subplot(1, 3, 3)
-    for _, f, sp, rings in samples:
+    for _, f, sp, _rings in samples:
         ax.plot(sp[:, 0], sp[:, 1], color=FAMILY_COLOURS[f], lw=1.0)
     ax.add_patch(plt.Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, ls="--", ec="k", lw=0.8))
     ax.set_aspect("equal")

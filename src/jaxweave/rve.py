@@ -138,8 +138,66 @@ class RVE(eqx.Module):
 
         Returns an array of shape (n_yarns, n_points, ...) in global yarn order."""
         outs = [self._group_query(g, points, fn) for g in self.groups]
+        return self._reorder(outs)
+
+    def _reorder(self, outs):
         order = np.argsort(np.concatenate([np.asarray(g.index) for g in self.groups]))
         return jnp.concatenate(outs, axis=0)[order]
+
+    def near_query(self, points, fn, fill, capacity: float = 0.25):
+        """Like :meth:`query`, but ``fn`` runs only on the points inside each yarn's bounding box
+        (in its periodic cell); the others get ``fill``. Exact for any ``fn`` whose value
+        outside a yarn is ``fill`` (the inside test, the radial measure clipped from below).
+
+        The near points of each yarn are gathered into a buffer of ``capacity * n_points``
+        slots (the allocate/update split of a neighbour list); if any yarn has more, the whole
+        query falls back to :meth:`query` (a ``lax.cond``, so only one branch runs)."""
+        n = points.shape[0]
+        cap = max(1, min(n, int(np.ceil(capacity * n))))
+        masks = [self._near_mask(g, points) for g in self.groups]
+        overflow = jnp.any(jnp.stack([jnp.max(jnp.sum(m, axis=1)) for m in masks]) > cap)
+        padded = jnp.concatenate([points, points[:1]], axis=0)
+
+        def compact(_):
+            outs = []
+            for g, m in zip(self.groups, masks):
+                idx = jax.vmap(lambda mm: jnp.nonzero(mm, size=cap, fill_value=n)[0])(m)  # (n_g, cap)
+                period = self.lengths[g.transverse_axis]
+
+                def one_yarn(yarn, ref, ii, g=g, period=period):
+                    def one_point(p):
+                        return fn(yarn, _proj.wrap_transverse(p, ref, g.transverse_axis, period))
+
+                    vals = jax.vmap(one_point)(padded[ii])
+                    base = jnp.full((n + 1,) + vals.shape[1:], fill, dtype=vals.dtype)
+                    return base.at[ii].set(vals)[:n]
+
+                outs.append(jax.vmap(one_yarn)(g.yarns, g.transverse_reference(), idx))
+            return self._reorder(outs)
+
+        def full(_):
+            return self.query(points, fn)
+
+        return jax.lax.cond(overflow, full, compact, None)
+
+    def _near_mask(self, g: YarnGroup, points):
+        """(n_g, n_points) bool: the point lies in the yarn's bounding box (knots +- the largest
+        radius, plus a small margin), after the transverse minimum image."""
+        ax = g.transverse_axis
+        period = self.lengths[ax]
+        pts = g.yarns.spine.points  # (n_g, K+1, 3)
+        r = jnp.maximum(jnp.max(g.yarns.section.a, axis=1), jnp.max(g.yarns.section.b, axis=1)) * (1 + 1e-6)
+        lo = jnp.min(pts, axis=1) - r[:, None]
+        hi = jnp.max(pts, axis=1) + r[:, None]
+        run = 1 - ax  # the running axis: unbounded (periodic spine)
+        refs = g.transverse_reference()
+
+        def one(lo_i, hi_i, ref):
+            q = points.at[:, ax].add(-period * jnp.round((points[:, ax] - ref) / period))
+            inside = (q >= lo_i) & (q <= hi_i)
+            return jnp.all(inside.at[:, run].set(True), axis=1)
+
+        return jax.vmap(one)(lo, hi, refs)
 
     def signed_distances(self, points, solver=_proj.DEFAULT_SOLVER):
         """Signed distance of every point to every yarn, shape (n_yarns, n_points)."""
@@ -147,11 +205,11 @@ class RVE(eqx.Module):
 
     def inside(self, points, solver=_proj.DEFAULT_SOLVER):
         """Eq. 5 for every yarn and point, shape (n_yarns, n_points) of bool."""
-        return self.query(points, lambda y, p: _proj.inside(y, p, solver)[0])
+        return self.near_query(points, lambda y, p: _proj.inside(y, p, solver)[0], False)
 
     def region(self, points, solver=_proj.DEFAULT_SOLVER):
         """Region of each point: 0 resin, k for yarn k (1-based; the deepest if several)."""
-        rho = self.query(points, lambda y, p: _proj.radial_measure(y, p, solver))
+        rho = self.near_query(points, lambda y, p: _proj.radial_measure(y, p, solver), jnp.inf)
         k = jnp.argmin(rho, axis=0)
         return jnp.where(jnp.min(rho, axis=0) <= 1.0, k + 1, 0)
 

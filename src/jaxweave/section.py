@@ -50,7 +50,8 @@ def constant_section(a, b) -> EllipseSection:
             vv = float(v)
             if not np.isfinite(vv) or vv <= 0:
                 raise ValueError(f"section.{name}: radius must be a finite number > 0, got {vv}")
-    return EllipseSection(jnp.zeros(1), jnp.reshape(jnp.asarray(a, float), (1,)), jnp.reshape(jnp.asarray(b, float), (1,)))
+    one = lambda x: jnp.reshape(jnp.asarray(x, float), (1,))  # noqa: E731
+    return EllipseSection(jnp.zeros(1), one(a), one(b))
 
 
 def ellipse_signed_distance(x, y, a, b, n_iter: int = 40):

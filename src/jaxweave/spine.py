@@ -308,7 +308,6 @@ def _transition(kind_id, o_a, o_b, side_a, side_b, a, b, offset, modulus, n_arc,
     wraps = kind_id != 3
     omega = jnp.where(wraps, omega, centre + jnp.stack([10 * (a + offset), 0.0]))
     theta_t = _tangent_angle(centre, side, omega, a, b, offset)
-    theta_0 = side * jnp.pi / 2
     tan_pt = centre + _offset_point(theta_t, a, b, offset)
 
     # Arc samples uniform in the turning angle psi of the tangent (tan psi = a/b tan theta), so
@@ -331,7 +330,11 @@ def _transition(kind_id, o_a, o_b, side_a, side_b, a, b, offset, modulus, n_arc,
     line_len = safe_norm(line)
     w_line = jnp.arange(n_line) / n_line
     p_wrap = jnp.concatenate(
-        [centre + jax.vmap(by_psi)(ps1[:-1]), tan_pt + w_line[:, None] * line, 2 * omega - centre - jax.vmap(by_psi)(ps3[:-1])]
+        [
+            centre + jax.vmap(by_psi)(ps1[:-1]),
+            tan_pt + w_line[:, None] * line,
+            2 * omega - centre - jax.vmap(by_psi)(ps3[:-1]),
+        ]
     )
     dsign = jnp.sign(psi_t - psi_0)
     d_arc = lambda ps: jax.jvp(by_psi, (ps,), (jnp.ones_like(ps),))[1]  # noqa: E731

@@ -172,7 +172,8 @@ class Weave:
         tol = 1e-12
         if self.warp_width >= self.warp_spacing:
             raise ValueError(
-                f"warp_width: warp yarns wider than their spacing ({self.warp_width} >= warp_spacing {self.warp_spacing})"
+                f"warp_width: warp yarns wider than their spacing "
+                f"({self.warp_width} >= warp_spacing {self.warp_spacing})"
             )
         for i, w in enumerate(self.weft_width):
             if w >= self.weft_spacing:
