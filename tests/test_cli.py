@@ -35,11 +35,11 @@ def test_show_json_contract(capsys):
 
 def test_show_writes_files_and_picture(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["show", "orthogonal", "--out", str(out)]) == 0
+    assert main(["show", "plain", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert str(out / "rve.png") in text and str(out / "geometry.json") in text
     info = json.loads((out / "geometry.json").read_text())
-    assert info["families"]["binder"] == 2
+    assert info["families"]["weft"] == 2 and info["contacts"]["weaving"] == 4
     import matplotlib.image as mpimg
 
     img = mpimg.imread(out / "rve.png")

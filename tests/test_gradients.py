@@ -5,6 +5,7 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import jaxweave as jw
@@ -105,3 +106,19 @@ def test_spline_spine_gradient_wrt_control_points():
         return jw.Yarn(sp, jw.section.constant_section(0.3, 0.1)).volume()
 
     assert_close_rel(jax.grad(vol)(0.2), central_difference(vol, 0.2, 1e-6), 1e-6, what="d vol / d control point")
+
+
+def test_min_gap_gradient_lateral_warp_pair():
+    """The gap between neighbouring warp yarns is warp_spacing - warp_width: d/d spacing = 1."""
+    w = jw.preset("plain")
+    p0 = jw.default_params(w)
+    pairs = np.array([[0, 1]])
+
+    def gap(s):
+        rve = jw.build_rve(w, _with(p0, "warp_spacing", s))
+        return props.min_gap(rve, pairs=pairs)[0]
+
+    s0 = float(p0.warp_spacing)
+    assert_close_rel(gap(s0), s0 - w.warp_width, 1e-9, what="lateral gap")
+    assert_close_rel(jax.grad(gap)(s0), central_difference(gap, s0, 1e-6), 1e-6, what="d gap / d spacing")
+    assert_close_rel(jax.grad(gap)(s0), 1.0, 1e-6, what="d gap / d spacing")

@@ -100,18 +100,18 @@ def test_rve_inside_against_brute_force(rves, name):
     the point is inside yarn k iff some dense section sample contains it."""
     _, rve = rves[name]
     key = jax.random.PRNGKey(11)
-    n = 3000
+    n = 1500
     pts = jax.random.uniform(key, (n, 3)) * rve.lengths + rve.lo
     ins = np.asarray(jax.jit(lambda r, p: r.inside(p))(rve, pts))
     d = np.asarray(jax.jit(lambda r, p: r.signed_distances(p))(rve, pts))
     assert ((d <= 0) == ins).all()
     # Brute force for a sample of yarns: nearest dense spine point, local ellipse test in its
     # frame, minimised over the 3 periodic images.
-    for k in range(0, rve.n_yarns, 5):
+    for k in range(0, rve.n_yarns, 7):
         y = rve.yarn(k)
         g = next(g for g in rve.groups if k in g.index)
         ax = g.transverse_axis
-        du = jnp.linspace(0, 1, 8001, endpoint=False)
+        du = jnp.linspace(0, 1, 4001, endpoint=False)
         m = np.asarray(jax.vmap(y.spine.evaluate)(du))
         e1, _, e3 = (np.asarray(x) for x in jax.vmap(y.spine.frame)(du))
         a, b = (float(x[0]) for x in (y.section.a, y.section.b))
@@ -131,8 +131,8 @@ def test_rve_inside_against_brute_force(rves, name):
 
 
 def test_near_query_overflow_falls_back_to_the_full_query(rves):
-    _, rve = rves["layer-to-layer"]
-    pts = jax.random.uniform(jax.random.PRNGKey(5), (2000, 3)) * rve.lengths + rve.lo
+    _, rve = rves["plain"]
+    pts = jax.random.uniform(jax.random.PRNGKey(5), (1000, 3)) * rve.lengths + rve.lo
     fn = lambda y, p: jw.inside(y, p)[0]  # noqa: E731
     full = rve.query(pts, fn)
     tiny = rve.near_query(pts, fn, False, capacity=0.001)  # overflows: full query

@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import subprocess
 import sys
 
 import jax.numpy as jnp
@@ -97,9 +98,13 @@ def test_unknown_preset():
         jw.preset("nope")
 
 
-def test_core_does_not_import_the_mesh_stage():
-    for mod in ("pytetwild", "meshio", "matplotlib", "pyvista"):
-        assert mod not in sys.modules or mod == "matplotlib" and "jaxweave.plot" in sys.modules
+def test_core_does_not_import_the_mesh_stage_or_plotting():
+    code = (
+        "import sys, jaxweave, jaxweave.properties, jaxweave.cli; "
+        "bad = [m for m in ('pytetwild', 'meshio', 'matplotlib', 'pyvista') if m in sys.modules]; "
+        "assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_box_is_the_smallest_repeat(rves):

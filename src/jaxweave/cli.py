@@ -82,6 +82,7 @@ def cmd_show(args) -> int:
     print(f"  fibre vol. frac. {info['fibre_volume_fraction']:.4f}")
     print(f"  min gap          {info['min_gap']:.3e}  (max penetration {info['max_penetration']:.3e})")
     print(f"  crimp            max {info['crimp_max']:.4f}, mean {info['crimp_mean']:.4f}")
+    print("  contacts         " + ", ".join(f"{k} {v}" for k, v in info["contacts"].items()))
     print("  coding           " + "\n                   ".join(" ".join(row) for row in info["coding"]))
     for what, path in files.items():
         print(f"  {what:<16} {os.path.abspath(path)}")

@@ -17,7 +17,6 @@ __all__ = [
     "yarn_volume_fraction",
     "fibre_volume_fraction",
     "crimp",
-    "candidate_pairs",
     "min_gap",
     "summary",
 ]
@@ -61,41 +60,6 @@ def crimp(rve: RVE):
     return _per_yarn(rve, group_crimp)
 
 
-def _bounds(rve: RVE, margin: float):
-    """Axis-aligned bounds of every yarn over one period (NumPy), shape (n_yarns, 2, 3)."""
-    out = []
-    for g in rve.groups:
-        pts = np.asarray(g.yarns.spine.points)  # (n, K+1, 3)
-        r = np.maximum(np.asarray(g.yarns.section.a).max(axis=1), np.asarray(g.yarns.section.b).max(axis=1))
-        lo = pts.min(axis=1) - r[:, None] - margin
-        hi = pts.max(axis=1) + r[:, None] + margin
-        out.append(np.stack([lo, hi], axis=1))
-    order = np.argsort(np.concatenate([np.asarray(g.index) for g in rve.groups]))
-    return np.concatenate(out)[order]
-
-
-def candidate_pairs(rve: RVE, margin: float = 0.0) -> np.ndarray:
-    """Pairs ``(i, j)``, ``i < j``, of yarns whose bounds (grown by ``margin``) overlap in the
-    periodic cell, as an int array of shape (n_pairs, 2). A Python-side allocation from concrete
-    geometry: pass the result into jitted code as a constant."""
-    b = _bounds(jax.lax.stop_gradient(rve), margin)
-    lengths = np.asarray(jax.lax.stop_gradient(rve.lengths))
-    n = b.shape[0]
-    pairs = []
-    for i in range(n):
-        for j in range(i + 1, n):
-            hit = False
-            for s1 in (-1, 0, 1):
-                for s2 in (-1, 0, 1):
-                    shift = np.array([s1 * lengths[0], s2 * lengths[1], 0.0])
-                    lo, hi = b[j, 0] + shift, b[j, 1] + shift
-                    if np.all(b[i, 0] <= hi) and np.all(lo <= b[i, 1]):
-                        hit = True
-            if hit:
-                pairs.append((i, j))
-    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-
-
 def _surface_samples(yarn, n_u: int, n_v: int):
     u = (jnp.arange(n_u) + 0.5) / n_u
     v = jnp.arange(n_v) / n_v
@@ -128,7 +92,9 @@ def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int =
     The distance is measured in the other yarn's section plane (Eq. 5's plane), a sampled
     estimate of the true 3D gap. Returns ``(gap, per_pair (n_pairs,))``."""
     if pairs is None:
-        pairs = candidate_pairs(rve)
+        from .contact import candidate_pairs
+
+        pairs = candidate_pairs(rve, margin=0.25 * float(jnp.min(rve.lengths[:2])))
     if len(pairs) == 0:
         return jnp.inf, jnp.zeros(0)
     locate = {}
@@ -162,13 +128,17 @@ def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int =
 
 
 def summary(rve: RVE, weave=None) -> dict:
-    """Plain-Python summary: yarns, families, box, volume fractions, crimp and minimum gap."""
+    """Plain-Python summary: yarns, families, box, volume fractions, crimp, minimum gap and the
+    contact report (:func:`jaxweave.contact.detect_contacts`)."""
+    from .contact import detect_contacts
+
     vf = float(yarn_volume_fraction(rve))
     ff = float(fibre_volume_fraction(rve))
     gap, _ = min_gap(rve)
+    contacts = detect_contacts(rve, weave)
     cr = np.asarray(crimp(rve))
     lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
-    out = {
+    return {
         "name": getattr(weave, "name", "custom"),
         "n_yarns": rve.n_yarns,
         "families": rve.families(),
@@ -176,9 +146,9 @@ def summary(rve: RVE, weave=None) -> dict:
         "yarn_volume_fraction": vf,
         "fibre_volume_fraction": ff,
         "min_gap": float(gap),
-        "max_penetration": max(0.0, -float(gap)),
+        "max_penetration": max(0.0, -float(gap), float(contacts.max_penetration.max(initial=0.0))),
         "crimp_max": float(cr.max()),
         "crimp_mean": float(cr.mean()),
-        "contacts": {},
+        "contacts": contacts.counts,
+        "contact_pairs": contacts.to_dict()["pairs"],
     }
-    return out

@@ -1,0 +1,214 @@
+"""Contact detection between yarns (paper 2.2, the four contact types of the introduction).
+
+Two steps, as a neighbour list: :func:`candidate_pairs` allocates, in Python from concrete
+geometry, the yarn pairs whose spine-chunk bounding boxes (grown by the radii and a margin)
+overlap in the periodic cell; :func:`pair_distances` then evaluates, jitted and vectorised, the
+signed distance (Eq. 4-5 queries) of every sampled surface point of one yarn of a pair to the
+other. :func:`detect_contacts` combines them into a :class:`ContactReport`.
+
+Contact types (Wendling et al., as in the paper's introduction):
+
+* ``weaving``: a weft or binder against a warp section its coding names at that column;
+* ``intermediate``: a weft or binder against a warp it is not coded against (e.g. a stuffer
+  resting on layer l that also touches layer l + 1, or a binder brushing a neighbour column);
+* ``lateral``: two yarns of one network side by side;
+* ``longitudinal``: two yarns of one network on top of each other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import projection as _proj
+from .rve import RVE
+
+__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "detect_contacts", "CONTACT_TYPES"]
+
+CONTACT_TYPES = ("weaving", "intermediate", "lateral", "longitudinal")
+
+
+def _chunk_boxes(rve: RVE, chunk: int, margin: float):
+    """Per yarn, boxes of consecutive spine chunks: list of (n_chunks, 2, 3) arrays, global order."""
+    boxes = {}
+    for g in rve.groups:
+        pts = np.asarray(jax.lax.stop_gradient(g.yarns.spine.points))
+        r = np.maximum(np.asarray(g.yarns.section.a).max(axis=1), np.asarray(g.yarns.section.b).max(axis=1))
+        for i, k in enumerate(g.index):
+            p = pts[i]
+            starts = np.arange(0, len(p) - 1, chunk)
+            lo = np.stack([p[s : s + chunk + 1].min(axis=0) for s in starts]) - r[i] - margin
+            hi = np.stack([p[s : s + chunk + 1].max(axis=0) for s in starts]) + r[i] + margin
+            boxes[k] = np.stack([lo, hi], axis=1)
+    return [boxes[k] for k in range(rve.n_yarns)]
+
+
+def candidate_pairs(rve: RVE, margin: float = 0.0, chunk: int = 8) -> np.ndarray:
+    """Pairs ``(i, j)``, ``i < j``, whose spine-chunk boxes overlap in the periodic cell
+    (boxes of ``chunk`` spine segments grown by the section's largest radius and ``margin``).
+
+    Python-side allocation from concrete geometry (NumPy); returns an int array (n_pairs, 2)."""
+    boxes = _chunk_boxes(rve, chunk, margin)
+    lengths = np.asarray(jax.lax.stop_gradient(rve.lengths))
+    shifts = np.array([[s1 * lengths[0], s2 * lengths[1], 0.0] for s1 in (-1, 0, 1) for s2 in (-1, 0, 1)])
+    n = len(boxes)
+    out = []
+    for i in range(n):
+        bi = boxes[i]
+        for j in range(i + 1, n):
+            bj = boxes[j][None, :, :, :] + shifts[:, None, None, :]  # (9, cj, 2, 3)
+            lo_ok = bi[None, :, None, 0, :] <= bj[:, None, :, 1, :]
+            hi_ok = bj[:, None, :, 0, :] <= bi[None, :, None, 1, :]
+            if np.any(np.all(lo_ok & hi_ok, axis=-1)):
+                out.append((i, j))
+    return np.asarray(out, dtype=np.int64).reshape(-1, 2)
+
+
+def _surface_grid(n_u: int, n_v: int):
+    u = (jnp.arange(n_u) + 0.5) / n_u
+    v = jnp.arange(n_v) / n_v
+    uu, vv = jnp.meshgrid(u, v, indexing="ij")
+    return uu.ravel(), vv.ravel()
+
+
+@jax.jit(static_argnums=(4, 5, 6))
+def _batched_pair_distances(ys, yd, ref, period, axis: int, n_u: int, n_v: int):
+    uu, vv = _surface_grid(n_u, n_v)
+
+    def one_pair(y_src, y_dst, r):
+        def sample(u, v):
+            p = y_src.surface(u, v)
+            su = jax.jvp(lambda x: y_src.surface(x, v), (u,), (jnp.ones_like(u),))[1]
+            sv = jax.jvp(lambda x: y_src.surface(u, x), (v,), (jnp.ones_like(v),))[1]
+            area = jnp.linalg.norm(jnp.cross(su, sv)) / (n_u * n_v)
+            q = _proj.wrap_transverse(p, r, axis, period)
+            return _proj.signed_distance(y_dst, q), area
+
+        return jax.vmap(sample)(uu, vv)
+
+    return jax.vmap(one_pair)(ys, yd, ref)
+
+
+def pair_distances(rve: RVE, pairs: np.ndarray, n_u: int = 96, n_v: int = 32):
+    """Signed distance of the surface samples of the first yarn of each (ordered) pair to the
+    second, and the surface area each sample stands for.
+
+    Returns ``(distance (n_pairs, n_u * n_v), area (n_pairs, n_u * n_v))``, vectorised per
+    combination of yarn groups (no loop over pairs or points)."""
+    locate = {k: (gi, li) for gi, g in enumerate(rve.groups) for li, k in enumerate(g.index)}
+    n_s = n_u * n_v
+    dist = jnp.zeros((len(pairs), n_s))
+    area = jnp.zeros((len(pairs), n_s))
+    combos: dict = {}
+    for p, (i, j) in enumerate(pairs):
+        combos.setdefault((locate[int(i)][0], locate[int(j)][0]), []).append((p, locate[int(i)][1], locate[int(j)][1]))
+    for (gs, gd), items in combos.items():
+        rows = np.array([t[0] for t in items])
+        si = np.array([t[1] for t in items])
+        di = np.array([t[2] for t in items])
+        g_src, g_dst = rve.groups[gs], rve.groups[gd]
+        ys = jax.tree.map(lambda x, si=si: x[si], g_src.yarns)
+        yd = jax.tree.map(lambda x, di=di: x[di], g_dst.yarns)
+        ref = g_dst.transverse_reference()[di]
+        axis = g_dst.transverse_axis
+        d, a = _batched_pair_distances(ys, yd, ref, rve.lengths[axis], axis, n_u, n_v)
+        dist = dist.at[rows].set(d)
+        area = area.at[rows].set(a)
+    return dist, area
+
+
+@dataclass
+class ContactReport:
+    """Contacts between yarn pairs (0-based global yarn indices).
+
+    Attributes:
+        pairs: (n, 2) yarn pairs in contact (some sample within ``tolerance``).
+        types: contact type of each pair (one of :data:`CONTACT_TYPES`).
+        area: estimated contact area per pair (mean of the two sides' sampled areas).
+        max_penetration: deepest sampled penetration per pair (0 when only touching).
+        min_distance: smallest sampled signed distance per pair.
+        tolerance: the distance below which a sample counts as in contact.
+    """
+
+    pairs: np.ndarray
+    types: list
+    area: np.ndarray
+    max_penetration: np.ndarray
+    min_distance: np.ndarray
+    tolerance: float
+    n_candidates: int = 0
+    counts: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {
+            "counts": dict(self.counts),
+            "n_candidate_pairs": int(self.n_candidates),
+            "tolerance": self.tolerance,
+            "max_penetration": float(self.max_penetration.max()) if len(self.pairs) else 0.0,
+            "pairs": [
+                {
+                    "yarns": [int(i) + 1, int(j) + 1],
+                    "type": t,
+                    "area": float(a),
+                    "max_penetration": float(p),
+                    "min_distance": float(d),
+                }
+                for (i, j), t, a, p, d in zip(
+                    self.pairs, self.types, self.area, self.max_penetration, self.min_distance
+                )
+            ],
+        }
+
+
+def classify(rve: RVE, i: int, j: int, weave=None) -> str:
+    """Contact type of yarns ``i`` and ``j`` (0-based) from their families, positions and coding."""
+    fam = {k: f for g in rve.groups for k, f in zip(g.index, g.family)}
+    yi, yj = rve.yarn(i), rve.yarn(j)
+    if (fam[i] == 1) != (fam[j] == 1):  # warp against weft/binder
+        if weave is None:
+            return "weaving"
+        w_idx, f_idx = (i, j) if fam[i] == 1 else (j, i)
+        layer, col = divmod(w_idx, weave.n_columns)
+        row = f_idx - weave.n_warp
+        return "weaving" if int(weave.coding[row, col]) // 2 == layer else "intermediate"
+    # Same network: side by side or stacked, by the offset of the two centre lines.
+    pi = np.asarray(yi.spine.points[:-1]).mean(axis=0)
+    pj = np.asarray(yj.spine.points[:-1]).mean(axis=0)
+    lengths = np.asarray(rve.lengths)
+    ax = 1 if fam[i] == 1 else 0  # the transverse horizontal axis of the network
+    d_h = abs((pj[ax] - pi[ax] + lengths[ax] / 2) % lengths[ax] - lengths[ax] / 2)
+    d_v = abs(pj[2] - pi[2])
+    return "lateral" if d_h >= d_v else "longitudinal"
+
+
+def detect_contacts(rve: RVE, weave=None, tolerance: float | None = None, n_u: int = 96, n_v: int = 32):
+    """Find the yarn pairs in contact or overlapping and classify them.
+
+    ``tolerance`` is the signed distance below which a surface sample counts as touching (the
+    offset of 2.2, "tied to the smallest mesh size"); samples below zero penetrate. The default,
+    5% of the smallest section radius, lets the sampling grid catch point contacts between
+    crossing yarns, whose gap grows only quadratically away from the contact point."""
+    radii = np.concatenate(
+        [np.minimum(np.asarray(g.yarns.section.a).min(1), np.asarray(g.yarns.section.b).min(1)) for g in rve.groups]
+    )
+    tol = 0.05 * float(radii.min()) if tolerance is None else float(tolerance)
+    cand = candidate_pairs(rve, margin=2 * tol)
+    if len(cand) == 0:
+        return ContactReport(np.zeros((0, 2), int), [], np.zeros(0), np.zeros(0), np.zeros(0), tol, 0, {})
+    both = np.concatenate([cand, cand[:, ::-1]])
+    d, a = pair_distances(rve, both, n_u, n_v)
+    d, a = np.asarray(d), np.asarray(a)
+    n = len(cand)
+    touch = d <= tol
+    area = (np.where(touch, a, 0.0).sum(axis=1)[:n] + np.where(touch, a, 0.0).sum(axis=1)[n:]) / 2
+    min_d = np.minimum(d.min(axis=1)[:n], d.min(axis=1)[n:])
+    keep = np.flatnonzero(min_d <= tol)
+    pairs = cand[keep]
+    types = [classify(rve, int(i), int(j), weave) for i, j in pairs]
+    counts = {t: types.count(t) for t in CONTACT_TYPES}
+    return ContactReport(
+        pairs, types, area[keep], np.maximum(0.0, -min_d[keep]), min_d[keep], tol, n, counts
+    )

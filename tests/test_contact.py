@@ -1,0 +1,53 @@
+"""Contact detection: candidate pairs, classification, areas, penetration."""
+
+import equinox as eqx
+import numpy as np
+
+import jaxweave as jw
+from jaxweave.contact import candidate_pairs, detect_contacts
+
+
+def test_candidate_pairs_contain_every_touching_pair(rves):
+    _, rve = rves["layer-to-layer"]
+    cand = {tuple(p) for p in candidate_pairs(rve, margin=0.01)}
+    allp = {(i, j) for i in range(rve.n_yarns) for j in range(i + 1, rve.n_yarns)}
+    assert len(cand) < len(allp)  # the boxes prune
+    rep = detect_contacts(rve)
+    assert {tuple(p) for p in rep.pairs} <= cand
+
+
+def test_plain_weave_contacts(rves):
+    w, rve = rves["plain"]
+    rep = detect_contacts(rve, w)
+    # every weft crosses both warps: 4 weaving contacts, touching (no penetration)
+    assert rep.counts["weaving"] == 4 and sum(rep.counts.values()) == 4
+    assert float(rep.max_penetration.max()) < 1e-9
+    assert np.all(rep.area > 0)
+
+
+def test_layer_to_layer_32_contacts(rves):
+    w, rve = rves["layer-to-layer-32"]
+    rep = detect_contacts(rve, w)
+    # 12 stuffers rest on 4 warp columns of their layer (weaving) and touch the 4 of the layer
+    # above (the layer spacing is exactly warp + stuffer height: intermediate); 4 binders pass
+    # over or under 4 coded sections each (weaving).
+    assert rep.counts == {"weaving": 12 * 4 + 4 * 4, "intermediate": 12 * 4, "lateral": 0, "longitudinal": 0}
+    assert float(rep.max_penetration.max()) < 1e-9
+
+
+def test_overlap_is_reported_as_penetration():
+    # Two warp layers touching (layer spacing = warp height); move the upper layer down by 0.02:
+    # each column's two yarns overlap by 0.02, a longitudinal contact of that depth.
+    w = jw.Weave(coding=[["1+", "1+"]], n_layers=2, layer_spacing=0.2, warp_width=0.6, weft_width=0.6)
+    rve = jw.build_rve(w)
+    pts = rve.groups[0].yarns.spine.points
+    moved = pts.at[2:, :, 2].add(-0.02)
+    rve = eqx.tree_at(lambda r: r.groups[0].yarns.spine.points, rve, moved)
+    rep = detect_contacts(rve, w)
+    for pair in ((0, 2), (1, 3)):
+        k = [n for n, p in enumerate(rep.pairs) if tuple(p) == pair][0]
+        assert rep.types[k] == "longitudinal"
+        assert abs(float(rep.max_penetration[k]) - 0.02) < 1e-9
+        assert rep.area[k] > 0
+    k = [n for n, p in enumerate(rep.pairs) if tuple(p) == (0, 1)]
+    assert not k  # side by side with a 0.4 gap: no contact
