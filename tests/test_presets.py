@@ -66,7 +66,7 @@ def test_weft_spine_clears_every_warp_by_dense_sampling(rves, name):
         assert float(dist.min()) >= b * (1 - 1e-7), (name, i, float(dist.min()), b)
 
 
-@pytest.mark.parametrize("name", ["plain", "orthogonal", "angle-interlock", "layer-to-layer-32"])
+@pytest.mark.parametrize("name", NAMES)
 def test_projection_optimality_and_brute_force(rves, name):
     _, rve = rves[name]
     rng = np.random.default_rng(7)

@@ -27,12 +27,6 @@ def safe_normalise(x: Float[Array, "... d"], axis: int = -1) -> Float[Array, "..
     return x / jnp.where(n > 0, n, 1.0)
 
 
-def safe_div(num, den):
-    """``num / den`` where ``den != 0``, else 0, with finite gradients on both branches."""
-    ok = den != 0
-    return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
-
-
 def cross2(a: Float[Array, "... 2"], b: Float[Array, "... 2"]) -> Float[Array, ...]:
     """z-component of the cross product of two 2D vectors."""
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]

@@ -88,11 +88,15 @@ class YarnGroup(eqx.Module):
 
 
 class RVE(eqx.Module):
-    """Periodic box ``[lo, hi]`` (periodic in x1 and x2) and its yarn groups."""
+    """Periodic box ``[lo, hi]`` (periodic in x1 and x2) and its yarn groups.
+
+    ``trimmed`` (static) says the x3 faces are trim planes that cut yarns (2.3, Fig. 23), so
+    volumes count only the yarn parts between them; otherwise the box spans the yarns."""
 
     lo: Float[Array, " 3"]
     hi: Float[Array, " 3"]
     groups: tuple
+    trimmed: bool = eqx.field(static=True, default=False)
 
     @property
     def lengths(self):
@@ -222,8 +226,13 @@ def _check_float(name, value):
         raise ValueError(f"params.{name}: must be finite and > 0, got {v.tolist()}")
 
 
-def build_rve(weave: Weave, params: WeaveParams | None = None, n_arc: int = 48, n_line: int = 4) -> RVE:
+def build_rve(
+    weave: Weave, params: WeaveParams | None = None, n_arc: int = 48, n_line: int = 4, trim_x3=None
+) -> RVE:
     """The RVE of ``weave`` for the given (differentiable) parameters.
+
+    ``trim_x3 = (z_lo, z_hi)`` trims the box by two planes normal to x3 (2.3); by default the
+    box spans the yarns.
 
     Warp yarn (layer l, column j) has global index ``l * n_columns + j``; weft yarns follow in
     coding order. With concrete parameters the weft paths are checked to clear every warp yarn
@@ -244,6 +253,11 @@ def build_rve(weave: Weave, params: WeaveParams | None = None, n_arc: int = 48, 
     rve = _build(key, p, n_arc, n_line)
     if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(p)):
         check_clearance(rve, weave)
+    if trim_x3 is not None:
+        z_lo, z_hi = (jnp.asarray(z, dtype=float) for z in trim_x3)
+        if not any(isinstance(z, jax.core.Tracer) for z in (z_lo, z_hi)) and not float(z_lo) < float(z_hi):
+            raise ValueError(f"trim_x3: expected z_lo < z_hi, got {tuple(map(float, trim_x3))}")
+        rve = RVE(rve.lo.at[2].set(z_lo), rve.hi.at[2].set(z_hi), rve.groups, trimmed=True)
     return rve
 
 
