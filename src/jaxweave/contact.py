@@ -36,7 +36,9 @@ def _chunk_boxes(rve: RVE, chunk: int, margin: float):
     boxes = {}
     for g in rve.groups:
         pts = np.asarray(jax.lax.stop_gradient(g.yarns.spine.points))
-        r = np.maximum(np.asarray(g.yarns.section.a).max(axis=1), np.asarray(g.yarns.section.b).max(axis=1))
+        sec = g.yarns.section
+        r = np.maximum(np.asarray(sec.a).max(axis=1), np.asarray(sec.b).max(axis=1))
+        r = r * np.asarray(sec.scale).max(axis=(1, 2))
         for i, k in enumerate(g.index):
             p = pts[i]
             starts = np.arange(0, len(p) - 1, chunk)

@@ -18,7 +18,6 @@ from __future__ import annotations
 import jax.numpy as jnp
 import optimistix as optx
 
-from .section import ellipse_signed_distance
 from .yarn import Yarn
 
 __all__ = ["DEFAULT_SOLVER", "project", "local_coordinates", "inside", "signed_distance", "wrap_transverse"]
@@ -67,7 +66,7 @@ def project(
         pts = spine.points
         gap = jnp.maximum(jnp.maximum(pts.min(axis=0) - p, p - pts.max(axis=0)), 0.0)
         gap = gap.at[spine.axis].set(0.0)
-        r_max = jnp.maximum(jnp.max(yarn.section.a), jnp.max(yarn.section.b))
+        r_max = jnp.maximum(jnp.max(yarn.section.a), jnp.max(yarn.section.b)) * jnp.max(yarn.section.scale)
         m0 = spine.evaluate(u0)
         is_far = (jnp.sum(gap * gap) > (far * r_max) ** 2) | (jnp.sum((p - m0) ** 2) > (far * r_max) ** 2)
         # A far point is replaced by a point whose projection is u0 exactly (residual zero).
@@ -91,28 +90,28 @@ def local_coordinates(yarn: Yarn, p, u):
     return jnp.dot(d, e1), jnp.dot(d, e3), a, b
 
 
-def _rho2(yarn, p, solver, max_steps):
+def _measure(yarn, p, solver, max_steps):
     u, ok = project(yarn, p, solver, max_steps)
-    x1, x3, a, b = local_coordinates(yarn, p, u)
-    return (x1 / a) ** 2 + (x3 / b) ** 2, u, ok, (x1, x3, a, b)
+    x1, x3, _, _ = local_coordinates(yarn, p, u)
+    return u, ok, x1, x3
 
 
 def inside(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
     """Eq. 5: True where ``p`` lies inside (or on) the yarn. Returns ``(inside, u, ok)``."""
-    rho2, u, ok, _ = _rho2(yarn, p, solver, max_steps)
-    return rho2 <= 1.0, u, ok
+    u, ok, x1, x3 = _measure(yarn, p, solver, max_steps)
+    return yarn.section.measure(u, x1, x3) <= 1.0, u, ok
 
 
 def radial_measure(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
     """``|PM| / |EM|`` of Eq. 5 (1 on the surface, < 1 inside): smooth, cheap."""
-    rho2, _, _, _ = _rho2(yarn, p, solver, max_steps)
-    return jnp.sqrt(rho2)
+    u, _, x1, x3 = _measure(yarn, p, solver, max_steps)
+    return yarn.section.measure(u, x1, x3)
 
 
 def signed_distance(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
-    """Shortest distance from ``p`` to the section ellipse in its normal plane, negative inside."""
-    _, _, _, (x1, x3, a, b) = _rho2(yarn, p, solver, max_steps)
-    return ellipse_signed_distance(x1, x3, a, b)
+    """Shortest distance from ``p`` to the section contour in its normal plane, negative inside."""
+    u, _, x1, x3 = _measure(yarn, p, solver, max_steps)
+    return yarn.section.signed_distance(u, x1, x3)
 
 
 def wrap_transverse(p, reference, axis: int, period):

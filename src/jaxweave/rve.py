@@ -190,7 +190,8 @@ class RVE(eqx.Module):
         ax = g.transverse_axis
         period = self.lengths[ax]
         pts = g.yarns.spine.points  # (n_g, K+1, 3)
-        r = jnp.maximum(jnp.max(g.yarns.section.a, axis=1), jnp.max(g.yarns.section.b, axis=1)) * (1 + 1e-6)
+        sec = g.yarns.section
+        r = jnp.maximum(jnp.max(sec.a, axis=1), jnp.max(sec.b, axis=1)) * jnp.max(sec.scale, axis=(1, 2)) * (1 + 1e-6)
         lo = jnp.min(pts, axis=1) - r[:, None]
         hi = jnp.max(pts, axis=1) + r[:, None]
         run = 1 - ax  # the running axis: unbounded (periodic spine)
@@ -277,7 +278,9 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int) -> RVE:
     period1 = jnp.stack([l1, 0.0, 0.0])
     warp_spines = jax.vmap(lambda s: straight_spine(s, period1, jnp.array([0.0, -1.0, 0.0]), axis=0))(starts)
     ones_w = jnp.ones((nc * nl, 1))
-    warp_sections = EllipseSection(jnp.zeros((nc * nl, 1)), p.warp_a * ones_w, p.warp_b * ones_w)
+    warp_sections = EllipseSection(
+        jnp.zeros((nc * nl, 1)), p.warp_a * ones_w, p.warp_b * ones_w, jnp.zeros_like(ones_w), ones_w[:, :, None]
+    )
     warp = YarnGroup(
         Yarn(warp_spines, warp_sections),
         p.packing[: nc * nl],
@@ -297,7 +300,13 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int) -> RVE:
 
     weft_spines = jax.vmap(one_weft)(x1, centre_z, jnp.asarray(sides), jnp.asarray(kinds), p.weft_b)
     ones_f = jnp.ones((nw, 1))
-    weft_sections = EllipseSection(jnp.zeros((nw, 1)), p.weft_a[:, None] * ones_f, p.weft_b[:, None] * ones_f)
+    weft_sections = EllipseSection(
+        jnp.zeros((nw, 1)),
+        p.weft_a[:, None] * ones_f,
+        p.weft_b[:, None] * ones_f,
+        jnp.zeros_like(ones_f),
+        ones_f[:, :, None],
+    )
     weft = YarnGroup(
         Yarn(weft_spines, weft_sections),
         p.packing[nc * nl :],

@@ -15,16 +15,25 @@ __all__ = ["EllipseSection", "ellipse_signed_distance"]
 
 
 class EllipseSection(eqx.Module):
-    """Ellipse radii ``a(u)`` (along e1, the width) and ``b(u)`` (along e3, the height).
+    """Ellipse radii ``a(u)`` (along e1, the width) and ``b(u)`` (along e3, the height), optionally
+    deformed by a radial scale field ``r(u, theta)`` (the paper's "deformed sections", 2.2/2.6).
+
+    The section contour at ``u`` is ``r(u, theta) (a(u) cos theta, b(u) sin theta)``: a
+    star-shaped curve, an ellipse where ``r = 1`` (the default). ``theta`` is the angle of Eq. 5.
 
     Attributes:
         stations: sorted spine parameters in [0, 1), shape (n,); one station = constant section.
         a, b: radii at the stations, shape (n,), periodic linear interpolation between them.
+        scale_stations: sorted spine parameters of the scale field, shape (m,).
+        scale: ``r`` at ``scale_stations`` x ``n_theta`` uniform angles in [0, 2 pi), shape
+            (m, n_theta); bilinear and periodic in both. Shape (1, 1) of ones: a plain ellipse.
     """
 
     stations: Float[Array, " n"]
     a: Float[Array, " n"]
     b: Float[Array, " n"]
+    scale_stations: Float[Array, " m"] = eqx.field(default_factory=lambda: jnp.zeros(1))
+    scale: Float[Array, "m t"] = eqx.field(default_factory=lambda: jnp.ones((1, 1)))
 
     def __check_init__(self):
         # A leading batch axis is allowed (a YarnGroup stacks sections).
@@ -33,14 +42,66 @@ class EllipseSection(eqx.Module):
                 "section: stations, a and b must have one shape (n,), got shapes "
                 f"{self.stations.shape}, {self.a.shape}, {self.b.shape}"
             )
+        if self.scale.shape[:-1] != self.scale_stations.shape:
+            raise ValueError(
+                f"section.scale: expected shape (m, n_theta) with m = {self.scale_stations.shape[-1]} "
+                f"scale stations, got {self.scale.shape}"
+            )
+
+    @property
+    def deformed(self) -> bool:
+        """Whether a scale field is present (static: from the array shapes)."""
+        return self.scale.shape[-1] > 1 or self.scale.shape[-2] > 1
 
     def radii(self, u) -> tuple[Array, Array]:
         """``(a(u), b(u))`` at the spine parameter ``u``."""
         return periodic_linear(u, self.stations, self.a), periodic_linear(u, self.stations, self.b)
 
+    def scale_at(self, u, theta):
+        """``r(u, theta)``: bilinear, periodic in ``u`` (period 1) and ``theta`` (period 2 pi)."""
+        if not self.deformed:
+            return jnp.ones_like(jnp.asarray(theta, dtype=float))
+        col = jax.vmap(lambda values: periodic_linear(u, self.scale_stations, values), in_axes=1)(self.scale)
+        n_t = self.scale.shape[-1]
+        grid = jnp.arange(n_t) / n_t
+        return periodic_linear(theta / (2 * jnp.pi), grid, col)
+
     def area(self, u):
+        """Section area: ``a b / 2`` times the integral of ``r^2`` over theta (exact for ``r``
+        linear between the grid angles)."""
         a, b = self.radii(u)
-        return jnp.pi * a * b
+        if not self.deformed:
+            return jnp.pi * a * b
+        col = jax.vmap(lambda values: periodic_linear(u, self.scale_stations, values), in_axes=1)(self.scale)
+        nxt = jnp.roll(col, -1)
+        d_theta = 2 * jnp.pi / col.shape[0]
+        return 0.5 * a * b * jnp.sum(d_theta * (col * col + col * nxt + nxt * nxt) / 3)
+
+    def measure(self, u, x1, x3):
+        """Eq. 5 as a ratio: ``|PM| / |EM|`` with ``E`` the radial projection on the contour;
+        ``<= 1`` inside."""
+        a, b = self.radii(u)
+        rho = jnp.sqrt((x1 / a) ** 2 + (x3 / b) ** 2)
+        if not self.deformed:
+            return rho
+        return rho / self.scale_at(u, jnp.arctan2(x3 / b, x1 / a))
+
+    def signed_distance(self, u, x1, x3, refine: int = 8):
+        """Shortest distance from ``(x1, x3)`` to the section contour in its plane, negative
+        inside: closed form for the ellipse, the nearest of ``refine * n_theta`` polyline
+        segments of the deformed contour otherwise."""
+        a, b = self.radii(u)
+        if not self.deformed:
+            return ellipse_signed_distance(x1, x3, a, b)
+        n = refine * self.scale.shape[-1]
+        th = 2 * jnp.pi * jnp.arange(n) / n
+        r = self.scale_at(u, th)
+        c = jnp.stack([r * a * jnp.cos(th), r * b * jnp.sin(th)], axis=-1)
+        d = jnp.roll(c, -1, axis=0) - c
+        q = jnp.stack([x1, x3])
+        t = jnp.clip(jnp.sum((q - c) * d, axis=-1) / jnp.sum(d * d, axis=-1), 0.0, 1.0)
+        dist = jnp.min(safe_norm(q - (c + t[:, None] * d)))
+        return jnp.where(self.measure(u, x1, x3) <= 1.0, -dist, dist)
 
 
 def constant_section(a, b) -> EllipseSection:

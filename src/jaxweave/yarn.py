@@ -28,7 +28,8 @@ class Yarn(eqx.Module):
         e1, _, e3 = self.spine.frame(u)
         a, b = self.section.radii(u)
         th = 2 * jnp.pi * v
-        return self.spine.evaluate(u) + a * jnp.cos(th) * e1 + b * jnp.sin(th) * e3
+        r = self.section.scale_at(u, th)
+        return self.spine.evaluate(u) + r * (a * jnp.cos(th) * e1 + b * jnp.sin(th) * e3)
 
     def volume(self, n_gauss: int = 4, z_range=None):
         """Volume of one period, optionally only its part between the planes ``x3 = z_range[0]``
@@ -44,6 +45,8 @@ class Yarn(eqx.Module):
             return integrate_over_period(
                 self.spine, lambda u: self.section.area(u) * speed(u), n_gauss, self.section.stations
             )
+        if self.section.deformed:
+            raise ValueError("volume: trimmed volumes of deformed sections (scale fields) are not supported yet")
         z_lo, z_hi = z_range
 
         def integrand(u):
