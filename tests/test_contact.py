@@ -51,3 +51,14 @@ def test_overlap_is_reported_as_penetration():
         assert rep.area[k] > 0
     k = [n for n, p in enumerate(rep.pairs) if tuple(p) == (0, 1)]
     assert not k  # side by side with a 0.4 gap: no contact
+
+
+def test_side_by_side_warp_yarns_are_a_lateral_contact():
+    # Warp 0.998 wide at spacing 1.0: a 0.002 gap, inside the default contact tolerance
+    # (5% of the smallest radius, 0.005 here).
+    w = jw.Weave(coding=[["0+", "0+"]], warp_width=0.998, weft_width=0.7)
+    rep = detect_contacts(jw.build_rve(w), w)
+    k = [n for n, p in enumerate(rep.pairs) if tuple(p) == (0, 1)]
+    assert k and rep.types[k[0]] == "lateral"
+    assert abs(float(rep.min_distance[k[0]]) - 0.002) < 1e-9
+    assert float(rep.max_penetration[k[0]]) == 0.0

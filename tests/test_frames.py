@@ -62,3 +62,16 @@ def test_rotation_minimising_frame_on_a_3d_spline():
     # periodic frame
     for a, b in zip(sp.frame(0.0), sp.frame(1.0)):
         np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_spline_spine_builds_under_jit():
+    ctrl = jnp.array([[0.0, 0.0, 0.0], [1.0, 0.3, 0.2], [2.0, -0.1, 0.4], [3.0, 0.2, -0.1]])
+    period = jnp.array([4.0, 0.0, 0.0])
+
+    @jax.jit
+    def point(c):
+        return jw.spline_spine(c, period, axis=0).evaluate(0.3)
+
+    eager = jw.spline_spine(ctrl, period)
+    assert eager.monotone
+    np.testing.assert_allclose(point(ctrl), eager.evaluate(0.3), atol=1e-14)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import projection as _proj
-from .rve import RVE
+from .rve import RVE, pair_batches
 
 __all__ = ["ContactReport", "candidate_pairs", "pair_distances", "detect_contacts", "CONTACT_TYPES"]
 
@@ -100,23 +100,11 @@ def pair_distances(rve: RVE, pairs: np.ndarray, n_u: int = 96, n_v: int = 32):
 
     Returns ``(distance (n_pairs, n_u * n_v), area (n_pairs, n_u * n_v))``, vectorised per
     combination of yarn groups (no loop over pairs or points)."""
-    locate = {k: (gi, li) for gi, g in enumerate(rve.groups) for li, k in enumerate(g.index)}
     n_s = n_u * n_v
     dist = jnp.zeros((len(pairs), n_s))
     area = jnp.zeros((len(pairs), n_s))
-    combos: dict = {}
-    for p, (i, j) in enumerate(pairs):
-        combos.setdefault((locate[int(i)][0], locate[int(j)][0]), []).append((p, locate[int(i)][1], locate[int(j)][1]))
-    for (gs, gd), items in combos.items():
-        rows = np.array([t[0] for t in items])
-        si = np.array([t[1] for t in items])
-        di = np.array([t[2] for t in items])
-        g_src, g_dst = rve.groups[gs], rve.groups[gd]
-        ys = jax.tree.map(lambda x, si=si: x[si], g_src.yarns)
-        yd = jax.tree.map(lambda x, di=di: x[di], g_dst.yarns)
-        ref = g_dst.transverse_reference()[di]
-        axis = g_dst.transverse_axis
-        d, a = _batched_pair_distances(ys, yd, ref, rve.lengths[axis], axis, n_u, n_v)
+    for rows, ys, yd, ref, axis, period in pair_batches(rve, pairs):
+        d, a = _batched_pair_distances(ys, yd, ref, period, axis, n_u, n_v)
         dist = dist.at[rows].set(d)
         area = area.at[rows].set(a)
     return dist, area

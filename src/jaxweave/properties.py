@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import projection as _proj
-from .rve import RVE
+from .rve import RVE, pair_batches
 
 __all__ = [
     "yarn_volumes",
@@ -99,33 +99,12 @@ def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int =
         pairs = candidate_pairs(rve, margin=0.25 * float(jnp.min(rve.lengths[:2])))
     if len(pairs) == 0:
         return jnp.inf, jnp.zeros(0)
-    locate = {}
-    for gi, g in enumerate(rve.groups):
-        for li, k in enumerate(g.index):
-            locate[k] = (gi, li)
-    results = []
-    index_of = []
-    # One vectorised evaluation per ordered (group, group) combination: no loop over pairs.
-    for direction in (0, 1):
-        src, dst = pairs[:, direction], pairs[:, 1 - direction]
-        combos = {}
-        for p, (i, j) in enumerate(zip(src, dst)):
-            combos.setdefault((locate[i][0], locate[j][0]), []).append((p, locate[i][1], locate[j][1]))
-        for (gs, gd), items in combos.items():
-            p_idx = np.array([t[0] for t in items])
-            si = np.array([t[1] for t in items])
-            di = np.array([t[2] for t in items])
-            g_src, g_dst = rve.groups[gs], rve.groups[gd]
-            ys = jax.tree.map(lambda x: x[si], g_src.yarns)
-            yd = jax.tree.map(lambda x: x[di], g_dst.yarns)
-            ref = g_dst.transverse_reference()[di]
-            axis = g_dst.transverse_axis
-            period = rve.lengths[axis]
-            results.append(_pair_min_distance(ys, yd, ref, period, axis, n_u, n_v, n_refine))
-            index_of.append(p_idx)
-    vals = jnp.concatenate(results)
-    idx = np.concatenate(index_of)
-    per_pair = jnp.full(len(pairs), jnp.inf).at[idx].min(vals)
+    pairs = np.asarray(pairs)
+    both = np.concatenate([pairs, pairs[:, ::-1]])  # each side's samples against the other
+    per_row = jnp.full(len(both), jnp.inf)
+    for rows, ys, yd, ref, axis, period in pair_batches(rve, both):
+        per_row = per_row.at[rows].set(_pair_min_distance(ys, yd, ref, period, axis, n_u, n_v, n_refine))
+    per_pair = jnp.minimum(per_row[: len(pairs)], per_row[len(pairs) :])
     return jnp.min(per_pair), per_pair
 
 

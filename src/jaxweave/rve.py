@@ -219,6 +219,27 @@ class RVE(eqx.Module):
         return jnp.where(jnp.min(rho, axis=0) <= 1.0, k + 1, 0)
 
 
+def pair_batches(rve: RVE, pairs):
+    """Group ordered yarn pairs ``(source, target)`` (global indices, shape (n, 2)) by their
+    (source group, target group) combination, for one vectorised evaluation per combination.
+
+    Yields ``(rows, sources, targets, target_refs, axis, period)``: the pair rows, the batched
+    source and target yarns, the targets' transverse references, their periodic axis and its
+    period."""
+    locate = {k: (gi, li) for gi, g in enumerate(rve.groups) for li, k in enumerate(g.index)}
+    combos: dict = {}
+    for row, (i, j) in enumerate(np.asarray(pairs)):
+        (gs, ls), (gd, ld) = locate[int(i)], locate[int(j)]
+        combos.setdefault((gs, gd), []).append((row, ls, ld))
+    for (gs, gd), items in combos.items():
+        rows, si, di = (np.array(col) for col in zip(*items))
+        g_dst = rve.groups[gd]
+        sources = jax.tree.map(lambda x, si=si: x[si], rve.groups[gs].yarns)
+        targets = jax.tree.map(lambda x, di=di: x[di], g_dst.yarns)
+        axis = g_dst.transverse_axis
+        yield rows, sources, targets, g_dst.transverse_reference()[di], axis, rve.lengths[axis]
+
+
 def _check_float(name, value):
     if isinstance(value, jax.core.Tracer):
         return

@@ -132,17 +132,15 @@ class Spine(eqx.Module):
             r = p[self.axis] - n * length
             u0 = n + (r - x[0]) / (x[1] - x[0])
             return u0, u0 - 1.0, u0 + 1.0
-        if self.monotone:
-            r = p[self.axis] - n * length
-            k = jnp.clip(jnp.searchsorted(x, r, side="right") - 1, 0, nk - 1)
-            w = (r - x[k]) / (x[k + 1] - x[k])
-            u_lin = n + self.knots[k] + w * (self.knots[k + 1] - self.knots[k])
-            j = k + jnp.arange(-window, window + 1)
-        else:
+        if not self.monotone:
             q = p - n * self.period
-            k = jnp.argmin(jnp.sum((self.points[:-1] - q) ** 2, axis=-1))
-            u_lin = n + self.knots[k]
-            j = k + jnp.arange(-1, 2)
+            kb = jnp.argmin(jnp.sum((self.points[:-1] - q) ** 2, axis=-1))
+            return n + self.knots[kb], n + knots_ext(kb - 2), n + knots_ext(kb + 3)
+        r = p[self.axis] - n * length
+        k = jnp.clip(jnp.searchsorted(x, r, side="right") - 1, 0, nk - 1)
+        w = (r - x[k]) / (x[k + 1] - x[k])
+        u_lin = n + self.knots[k] + w * (self.knots[k + 1] - self.knots[k])
+
         def nearest(j):
             wrap = jnp.floor_divide(j, nk)
             cand_p = self.points[j - wrap * nk] + (n + wrap)[:, None] * self.period
@@ -151,10 +149,9 @@ class Spine(eqx.Module):
             return j[best], d[best]
 
         # Coarse pass over the window (every 4th knot), then the knots around the best one.
-        kc, _ = nearest(j[::4]) if self.monotone else (k, None)
-        kb, d_best = nearest(kc + jnp.arange(-4, 5)) if self.monotone else nearest(j)
-        d_lin = jnp.sum((self.evaluate(u_lin) - p) ** 2)
-        use_knot = d_best < d_lin
+        kc, _ = nearest(k + jnp.arange(-window, window + 1, 4))
+        kb, d_best = nearest(kc + jnp.arange(-4, 5))
+        use_knot = d_best < jnp.sum((self.evaluate(u_lin) - p) ** 2)
         kb = jnp.where(use_knot, kb, k)
         u0 = jnp.where(use_knot, n + knots_ext(kb), u_lin)
         return u0, n + knots_ext(kb - 2), n + knots_ext(kb + 3)
@@ -199,7 +196,9 @@ def straight_spine(start, period, width_axis, axis: int = 0) -> Spine:
     return Spine(jnp.array([0.0, 1.0]), points, derivs, period, ref, axis=axis, monotone=True)
 
 
-def spline_spine(control_points, period, width_axis=None, axis: int | None = None) -> Spine:
+def spline_spine(
+    control_points, period, width_axis=None, axis: int | None = None, monotone: bool | None = None
+) -> Spine:
     """Interpolating periodic C2 cubic spline through control points (paper 2.6).
 
     Args:
@@ -208,7 +207,11 @@ def spline_spine(control_points, period, width_axis=None, axis: int | None = Non
         period: period vector, shape (3,).
         width_axis: for a planar spine, the plane normal (constant ``e1``); ``None`` computes a
             rotation-minimising frame (:func:`jaxweave.frame.rotation_minimising_refs`).
-        axis: running direction; defaults to the largest component of ``period``.
+        axis: running direction; defaults to the largest component of ``period`` (needs a
+            concrete period; pass it under ``jit``).
+        monotone: whether the running coordinate increases along the control points (enables
+            the closed-form projection guess); by default read from concrete control points, and
+            False under ``jit`` where they are traced.
     """
     from .frame import rotation_minimising_refs  # frame builds on spine
 
@@ -235,8 +238,12 @@ def spline_spine(control_points, period, width_axis=None, axis: int | None = Non
     mat = mat.at[idx, (idx + 1) % k_pts].add(1 / hn)
     d = jnp.linalg.solve(mat, rhs)
     derivs = jnp.concatenate([d, d[:1]], axis=0)
-    xs = np.asarray(jax.lax.stop_gradient(closed[:, axis]))
-    monotone = bool(np.all(np.diff(xs) > 0))
+    if monotone is None:
+        try:
+            xs = np.asarray(jax.lax.stop_gradient(closed[:, axis]))
+            monotone = bool(np.all(np.diff(xs) > 0))
+        except jax.errors.TracerArrayConversionError:
+            monotone = False
     ref = jnp.zeros_like(closed)
     spine = Spine(knots, closed, derivs, period, ref, axis=axis, monotone=monotone)
     if width_axis is not None:
