@@ -60,3 +60,25 @@ def test_bad_input_exit_2(argv, needle, capsys):
     err = capsys.readouterr().err
     assert needle in err
     assert "Traceback" not in err
+
+
+def test_geometry_bad_preset_exit_2(tmp_path, capsys):
+    assert main(["geometry", "no-such-weave", "--out", str(tmp_path / "g")]) == 2
+    assert "no-such-weave" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists()
+
+
+@pytest.mark.slow
+def test_geometry_writes_contact_free_surfaces(tmp_path, capsys):
+    import json
+
+    import meshio
+
+    out = tmp_path / "plain"
+    assert main(["geometry", "plain", "--path", "spline", "--out", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["nominal"]["max_penetration"] > 0
+    assert info["contact_free"]["max_penetration"] <= 1e-6 * 0.075
+    mesh = meshio.read(out / "yarns.vtu")
+    assert sorted(set(mesh.cell_data["region"][0].tolist())) == [1, 2, 3, 4]
+    assert json.loads((out / "geometry.json").read_text())["n_yarns"] == 4

@@ -1,6 +1,7 @@
 """jaxweave: a differentiable JAX geometry engine for mesoscale models of 3D woven composites."""
 
 from .frame import frenet_frame, rotation_minimising_refs, signed_curvature
+from .inflate import InflateResult, contact_area, inflate_until_contact, smooth_contact_free, surface_penetration
 from .projection import DEFAULT_SOLVER, inside, local_coordinates, project, signed_distance
 from .rve import RVE, WeaveParams, YarnGroup, build_rve, check_clearance, default_params
 from .section import EllipseSection, ellipse_signed_distance
@@ -13,6 +14,7 @@ __version__ = "0.1.0"
 __all__ = [
     "DEFAULT_SOLVER",
     "EllipseSection",
+    "InflateResult",
     "PRESETS",
     "RVE",
     "Spine",
@@ -22,9 +24,11 @@ __all__ = [
     "YarnGroup",
     "build_rve",
     "check_clearance",
+    "contact_area",
     "default_params",
     "ellipse_signed_distance",
     "frenet_frame",
+    "inflate_until_contact",
     "inside",
     "local_coordinates",
     "preset",
@@ -33,7 +37,9 @@ __all__ = [
     "rotation_minimising_refs",
     "signed_curvature",
     "signed_distance",
+    "smooth_contact_free",
     "spline_spine",
     "straight_spine",
+    "surface_penetration",
     "weft_spine",
 ]

@@ -1,4 +1,4 @@
-"""The ``jaxweave`` command line: ``presets`` and ``show`` (more subcommands as stages land).
+"""The ``jaxweave`` command line: ``presets``, ``show`` and ``geometry`` (more as stages land).
 
 Exit codes: 0 success, 1 failure, 2 bad input (a one-line message naming the field)."""
 
@@ -89,6 +89,71 @@ def cmd_show(args) -> int:
     return 0
 
 
+def cmd_geometry(args) -> int:
+    _enable_x64()
+    import numpy as np
+
+    from .contact import detect_contacts
+    from .export import write_yarns_vtu
+    from .inflate import inflate_until_contact, surface_penetration
+    from .properties import fibre_volume_fraction, yarn_volume_fraction
+    from .rve import build_rve
+    from .weave import preset
+
+    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
+        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    t0 = time.perf_counter()
+    weave = preset(args.preset)
+    rve = build_rve(weave, path=args.path)
+    t1 = time.perf_counter()
+    res = inflate_until_contact(rve, offset=args.offset, master=args.master)
+    t2 = time.perf_counter()
+    depth, dmin = surface_penetration(res.rve, res.pairs, n_samples=args.samples)
+    nominal = detect_contacts(rve, weave)
+    r_min = min(min(float(np.min(g.yarns.section.a)), float(np.min(g.yarns.section.b))) for g in rve.groups)
+    info = {
+        "preset": weave.name,
+        "path": args.path,
+        "n_yarns": rve.n_yarns,
+        "box": [[float(a), float(b)] for a, b in zip(rve.lo, rve.hi)],
+        "nominal": {
+            "yarn_volume_fraction": float(yarn_volume_fraction(rve)),
+            "fibre_volume_fraction": float(fibre_volume_fraction(rve)),
+            "max_penetration": nominal.to_dict()["max_penetration"],
+            "contacts": nominal.counts,
+        },
+        "contact_free": {
+            "yarn_volume_fraction": float(yarn_volume_fraction(res.rve)),
+            "fibre_volume_fraction": float(fibre_volume_fraction(res.rve)),
+            "max_penetration": float(depth.max()) if len(depth) else 0.0,
+            "max_penetration_over_min_radius": float(depth.max() / r_min) if len(depth) else 0.0,
+            "min_distance": float(dmin.min()) if len(dmin) else None,
+            "check_samples_per_yarn": args.samples,
+        },
+        "inflate": res.to_dict(),
+        "contacts": nominal.to_dict()["pairs"],
+        "timings_s": {"build": round(t1 - t0, 3), "inflate": round(t2 - t1, 3)},
+    }
+    os.makedirs(args.out, exist_ok=True)
+    files = {"surfaces": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
+    files["summary"] = os.path.join(args.out, "geometry.json")
+    info["files"] = files
+    _write_atomic(files["summary"], json.dumps(info, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    cf = info["contact_free"]
+    print(f"{weave.name} ({args.path} paths): {rve.n_yarns} yarns, shrink threshold {res.threshold:.2f}")
+    print(f"  nominal      yarn VF {info['nominal']['yarn_volume_fraction']:.4f}, "
+          f"max penetration {info['nominal']['max_penetration']:.3e}")
+    print(f"  contact-free yarn VF {cf['yarn_volume_fraction']:.4f}, max penetration {cf['max_penetration']:.3e}, "
+          f"min distance {cf['min_distance']:.3e}")
+    print(f"  deformed nodes {int(res.contact_nodes.sum())}, offset {res.offset:.3g}")
+    for what, path in files.items():
+        print(f"  {what:<12} {os.path.abspath(path)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxweave", description="Differentiable geometry of 3D woven composites.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -101,6 +166,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="write DIR/geometry.json and DIR/rve.png")
     p.add_argument("--no-png", action="store_true", help="with --out, skip the picture")
     p.set_defaults(func=cmd_show)
+    p = sub.add_parser("geometry", help="make a preset's yarns contact-free (2.6) and write their surfaces")
+    p.add_argument("preset", help="preset name (see `jaxweave presets`)")
+    p.add_argument("--out", metavar="DIR", required=True, help="write DIR/yarns.vtu and DIR/geometry.json")
+    p.add_argument("--path", choices=("offset", "spline"), default="offset",
+                   help="weft paths: the 2.1 offset construction (default) or splines through the crossings")
+    p.add_argument("--offset", type=float, default=None, help="detection offset (default 2%% of the smallest radius)")
+    p.add_argument("--master", choices=("warp", "weft", "binder"), default=None,
+                   help="family kept at nominal size (default: balanced contacts)")
+    p.add_argument("--samples", type=int, default=4000, help="random surface samples per yarn for the check")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=cmd_geometry)
     return parser
 
 

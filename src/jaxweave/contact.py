@@ -76,16 +76,16 @@ def _surface_grid(n_u: int, n_v: int):
     return uu.ravel(), vv.ravel()
 
 
-@jax.jit(static_argnums=(4, 5, 6))
-def _batched_pair_distances(ys, yd, ref, period, axis: int, n_u: int, n_v: int):
-    uu, vv = _surface_grid(n_u, n_v)
+@jax.jit(static_argnums=4)
+def _batched_pair_distances(ys, yd, ref, period, axis: int, uu, vv):
+    n_s = uu.shape[0]
 
     def one_pair(y_src, y_dst, r):
         def sample(u, v):
             p = y_src.surface(u, v)
             su = jax.jvp(lambda x: y_src.surface(x, v), (u,), (jnp.ones_like(u),))[1]
             sv = jax.jvp(lambda x: y_src.surface(u, x), (v,), (jnp.ones_like(v),))[1]
-            area = jnp.linalg.norm(jnp.cross(su, sv)) / (n_u * n_v)
+            area = jnp.linalg.norm(jnp.cross(su, sv)) / n_s
             q = _proj.wrap_transverse(p, r, axis, period)
             return _proj.signed_distance(y_dst, q), area
 
@@ -94,17 +94,20 @@ def _batched_pair_distances(ys, yd, ref, period, axis: int, n_u: int, n_v: int):
     return jax.vmap(one_pair)(ys, yd, ref)
 
 
-def pair_distances(rve: RVE, pairs: np.ndarray, n_u: int = 96, n_v: int = 32):
+def pair_distances(rve: RVE, pairs: np.ndarray, n_u: int = 96, n_v: int = 32, samples=None):
     """Signed distance of the surface samples of the first yarn of each (ordered) pair to the
     second, and the surface area each sample stands for.
 
-    Returns ``(distance (n_pairs, n_u * n_v), area (n_pairs, n_u * n_v))``, vectorised per
+    The samples are a regular ``n_u x n_v`` grid in (u, v), or ``samples = (u, v)``, two arrays of
+    parameters in [0, 1) (the area weights then assume they are uniformly spread).
+
+    Returns ``(distance (n_pairs, n_samples), area (n_pairs, n_samples))``, vectorised per
     combination of yarn groups (no loop over pairs or points)."""
-    n_s = n_u * n_v
-    dist = jnp.zeros((len(pairs), n_s))
-    area = jnp.zeros((len(pairs), n_s))
+    uu, vv = _surface_grid(n_u, n_v) if samples is None else (jnp.asarray(x, dtype=float) for x in samples)
+    dist = jnp.zeros((len(pairs), uu.shape[0]))
+    area = jnp.zeros((len(pairs), uu.shape[0]))
     for rows, ys, yd, ref, axis, period in pair_batches(rve, pairs):
-        d, a = _batched_pair_distances(ys, yd, ref, period, axis, n_u, n_v)
+        d, a = _batched_pair_distances(ys, yd, ref, period, axis, uu, vv)
         dist = dist.at[rows].set(d)
         area = area.at[rows].set(a)
     return dist, area

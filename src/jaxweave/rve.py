@@ -17,7 +17,7 @@ from jaxtyping import Array, Float
 from . import projection as _proj
 from ._numerics import require_x64
 from .section import EllipseSection, ellipse_signed_distance
-from .spine import straight_spine, weft_spine
+from .spine import spline_spine, straight_spine, weft_spine
 from .weave import FAMILIES, Weave, transition_kinds
 from .yarn import Yarn
 
@@ -249,12 +249,23 @@ def _check_float(name, value):
 
 
 def build_rve(
-    weave: Weave, params: WeaveParams | None = None, n_arc: int = 48, n_line: int = 4, trim_x3=None
+    weave: Weave,
+    params: WeaveParams | None = None,
+    n_arc: int = 48,
+    n_line: int = 4,
+    trim_x3=None,
+    path: str = "offset",
 ) -> RVE:
     """The RVE of ``weave`` for the given (differentiable) parameters.
 
     ``trim_x3 = (z_lo, z_hi)`` trims the box by two planes normal to x3 (2.3); by default the
     box spans the yarns.
+
+    ``path`` picks the weft construction: ``"offset"`` (default) is the paper's 2.1 path, offset
+    curves of the warp sections joined by Hermite segments, which never enters a warp yarn;
+    ``"spline"`` is the 2.6 input, a periodic C2 spline through the passage points above or below
+    each warp section (the way TexGen places master nodes), which can interpenetrate and is meant
+    to be made contact-free by :func:`jaxweave.inflate.inflate_until_contact`.
 
     Warp yarn (layer l, column j) has global index ``l * n_columns + j``; weft yarns follow in
     coding order. With concrete parameters the weft paths are checked to clear every warp yarn
@@ -262,6 +273,8 @@ def build_rve(
     The construction is jitted once per coding and sample counts.
     """
     require_x64("build_rve")
+    if path not in ("offset", "spline"):
+        raise ValueError(f"path: expected 'offset' or 'spline', got {path!r}")
     p = default_params(weave) if params is None else params
     for name in ("warp_spacing", "weft_spacing", "layer_spacing", "warp_a", "warp_b", "weft_a", "weft_b"):
         _check_float(name, getattr(p, name))
@@ -272,8 +285,8 @@ def build_rve(
         weave.n_stacks,
         tuple(FAMILIES[f] for f in weave.weft_family),
     )
-    rve = _build(key, p, n_arc, n_line)
-    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(p)):
+    rve = _build(key, p, n_arc, n_line, path)
+    if path == "offset" and not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(p)):
         check_clearance(rve, weave)
     if trim_x3 is not None:
         z_lo, z_hi = (jnp.asarray(z, dtype=float) for z in trim_x3)
@@ -283,8 +296,8 @@ def build_rve(
     return rve
 
 
-@jax.jit(static_argnums=(0, 2, 3))
-def _build(key, p: WeaveParams, n_arc: int, n_line: int) -> RVE:
+@jax.jit(static_argnums=(0, 2, 3, 4))
+def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -> RVE:
     coding_t, nl, stack_t, n_stacks, fam_t = key
     coding = np.asarray(coding_t)
     nw, nc = coding.shape
@@ -317,6 +330,13 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int) -> RVE:
     x1 = jnp.asarray(stack_t, dtype=float) * p.weft_spacing
 
     def one_weft(x1_i, cz, s, k, b_i):
+        if path == "spline":
+            # Passage points over/under each section and the midpoints between them.
+            z = cz + s * (p.warp_b + b_i)
+            zz = jnp.stack([z, (z + jnp.roll(z, -1)) / 2], axis=1).ravel()
+            yy = jnp.stack([col_x2, col_x2 + p.warp_spacing / 2], axis=1).ravel()
+            ctrl = jnp.stack([jnp.full(2 * nc, x1_i), yy, zz], axis=-1)
+            return spline_spine(ctrl, jnp.stack([0.0, l2, 0.0]), jnp.array([1.0, 0.0, 0.0]), axis=1, monotone=True)
         return weft_spine(x1_i, col_x2, cz, s, k, p.warp_a, p.warp_b, b_i, l2, n_arc, n_line, p.modulus)
 
     weft_spines = jax.vmap(one_weft)(x1, centre_z, jnp.asarray(sides), jnp.asarray(kinds), p.weft_b)

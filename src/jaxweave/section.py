@@ -81,7 +81,7 @@ class EllipseSection(eqx.Module):
         """Eq. 5 as a ratio: ``|PM| / |EM|`` with ``E`` the radial projection on the contour;
         ``<= 1`` inside."""
         a, b = self.radii(u)
-        rho = jnp.sqrt((x1 / a) ** 2 + (x3 / b) ** 2)
+        rho = safe_norm(jnp.stack([x1 / a, x3 / b], axis=-1))  # finite gradient on the spine
         if not self.deformed:
             return rho
         return rho / self.scale_at(u, jnp.arctan2(x3 / b, x1 / a))

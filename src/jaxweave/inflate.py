@@ -1,0 +1,637 @@
+"""Contact-free yarn surfaces: shrink, then inflate until contact (paper 2.2 and 2.6).
+
+Each yarn's surface is carried by a quadrangular grid of nodes ``(u_i, theta_k)``; a node moves on
+its radial ray ``P(s) = M(u_i) + s (a cos theta_k e1 + b sin theta_k e3)``, and its final ``s`` is
+the value of the section's radial scale field ``r(u_i, theta_k)`` (a deformed section,
+:class:`jaxweave.section.EllipseSection`).
+
+The algorithm, vectorised over all (node, neighbour yarn) pairs of the candidate pairs:
+
+1. **Threshold.** All radii are scaled by common factors ``s`` on the grid ``min_shrink, ...,
+   1`` (steps of ``increment``, 10% by default). A node of yarn i at factor s meets yarn j at the
+   same factor when ``rho_j(P(s)) <= s``, with ``rho_j`` the radial measure of Eq. 5 on j's
+   section *enlarged by the offset* (2.2). The threshold is the largest grid factor below which no
+   node meets any yarn; if even ``min_shrink`` leaves an intersection, the weave is too dense and
+   a ``ValueError`` names the worst pair.
+2. **Growth.** From the threshold every node grows by ``increment`` and stops at the first
+   increment where it meets a neighbour (the paper's "stopping the increase for the nodes in
+   contact").
+3. **Mid-surface.** Within that last increment the meeting point is solved exactly (a bracketed
+   root of ``rho_j(P(s)) - s``): the point where both yarns, grown at the same rate, touch. That
+   is the mid-surface of the paper's Fig. 34 in the radial measure: a point of the interface is
+   equally deep, relative to its radial projection, in both yarns, so two equal cylinders meet on
+   their mid-plane (Fig. 32). With a *master* family (Fig. 33 b), the others stop on the master's
+   full-size surface instead (``rho_master(P(s)) <= 1``) and the master keeps its nominal shape.
+
+Because each yarn stops at the interface defined by the nominal (enlarged) neighbours, the result
+does not depend on the order of the nodes, and touching yarns leave a gap of about the offset
+between them (Fig. 12), which is what keeps flat elements out of the volume mesh (Fig. 4).
+
+The same solve is differentiable (implicit function theorem at the root), and
+:func:`smooth_contact_free` replaces the stop rule by a smooth penalised least-squares problem
+per node, solved with optimistix, for gradient-based studies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from . import projection as _proj
+from .contact import candidate_pairs
+from .rve import RVE, pair_batches
+from .section import EllipseSection
+from .weave import FAMILIES
+
+__all__ = [
+    "NodeGrid",
+    "InflateResult",
+    "inflate_until_contact",
+    "smooth_contact_free",
+    "node_grid",
+    "contact_area",
+    "surface_penetration",
+]
+
+_FAMILY_NAMES = {v: k for k, v in FAMILIES.items()}
+
+
+@dataclass(frozen=True)
+class NodeGrid:
+    """Node counts of the scale fields: ``n_u[g]`` stations along the spine for group ``g`` and
+    ``n_theta`` angles around every section."""
+
+    n_u: tuple
+    n_theta: int
+
+
+def node_grid(rve: RVE, n_theta: int = 24, cell: float | None = None) -> NodeGrid:
+    """Square-ish cells: ``n_theta`` angles, and stations along each group's longest spine
+    spaced by ``cell`` (default, per group: its smallest section's perimeter over ``n_theta``)."""
+    if n_theta < 8:
+        raise ValueError(f"n_theta: need at least 8 angles around a section, got {n_theta}")
+    if cell is not None and not cell > 0:
+        raise ValueError(f"cell: must be > 0, got {cell}")
+    n_u = []
+    for g, lengths in zip(rve.groups, _group_lengths(rve)):
+        if cell is None:
+            a = float(np.asarray(g.yarns.section.a).min())
+            b = float(np.asarray(g.yarns.section.b).min())
+            step = np.pi * (3 * (a + b) - np.sqrt((3 * a + b) * (a + 3 * b))) / n_theta  # Ramanujan
+        else:
+            step = cell
+        n_u.append(int(max(8, np.ceil(float(np.max(np.asarray(lengths))) / step))))
+    return NodeGrid(tuple(n_u), int(n_theta))
+
+
+@jax.jit
+def _group_lengths(rve: RVE):
+    return [jax.vmap(lambda y: y.spine.length())(g.yarns) for g in rve.groups]
+
+
+def _grid_angles(n_theta):
+    return 2 * jnp.pi * jnp.arange(n_theta) / n_theta
+
+
+def _rays(yarn, n_u, n_theta, refine: int = 1):
+    """Spine points and nominal radial vectors on the node grid refined ``refine`` times in
+    each direction: (n_u * refine, n_theta * refine, 3) each."""
+    u = jnp.arange(n_u * refine) / (n_u * refine)
+    th = 2 * jnp.pi * jnp.arange(n_theta * refine) / (n_theta * refine)
+
+    def one(ui):
+        e1, _, e3 = yarn.spine.frame(ui)
+        a, b = yarn.section.radii(ui)
+        d = a * jnp.cos(th)[:, None] * e1 + b * jnp.sin(th)[:, None] * e3
+        return jnp.broadcast_to(yarn.spine.evaluate(ui), d.shape), d
+
+    return jax.vmap(one)(u)
+
+
+def _upsample(scale, refine: int):
+    """Bilinear, periodic values of node fields (n, n_u, n_t) on the refined grid."""
+    w = jnp.arange(refine) / refine
+    nxt_u = jnp.roll(scale, -1, axis=1)
+    su = scale[:, :, None, :] * (1 - w)[None, None, :, None] + nxt_u[:, :, None, :] * w[None, None, :, None]
+    su = su.reshape(scale.shape[0], -1, scale.shape[2])  # (n, n_u R, n_t)
+    nxt_t = jnp.roll(su, -1, axis=2)
+    st = su[:, :, :, None] * (1 - w) + nxt_t[:, :, :, None] * w
+    return st.reshape(scale.shape[0], su.shape[1], -1)
+
+
+def _corner_min(lam, refine: int):
+    """Each node's smallest factor over the refined samples it carries weight for: lam
+    (n, n_u R, n_t R) -> (n, n_u, n_t)."""
+    n, nu_r, nt_r = lam.shape
+    x = lam.reshape(n, nu_r // refine, refine, nt_r // refine, refine)
+    out = x.min(axis=(2, 4))  # the lower-left corner weighs every sample of its cell
+    if refine > 1:
+        out = jnp.minimum(out, jnp.roll(x[:, :, 1:, :, :].min(axis=(2, 4)), 1, axis=1))
+        out = jnp.minimum(out, jnp.roll(x[:, :, :, :, 1:].min(axis=(2, 4)), 1, axis=2))
+        out = jnp.minimum(out, jnp.roll(x[:, :, 1:, :, 1:].min(axis=(2, 4)), (1, 1), axis=(1, 2)))
+    return out
+
+
+def _enlarged(yarns, offset):
+    """The nominal (undeformed) sections of ``yarns`` grown by ``offset`` in both radii."""
+    sec = yarns.section
+    n = sec.a.shape[0]
+    nominal = EllipseSection(sec.stations, sec.a + offset, sec.b + offset, jnp.zeros((n, 1)), jnp.ones((n, 1, 1)))
+    return eqx.tree_at(lambda y: y.section, yarns, nominal)
+
+
+def _meet_function(dst, ref, axis, period, master_dst):
+    """``f(M, d, s) = rho_dst(P(s)) - g(s)``, ``g = s`` (balanced) or 1 (dst is the master)."""
+
+    def f(m, d, s):
+        p = _proj.wrap_transverse(m + s * d, ref, axis, period)
+        rho = _proj.radial_measure(dst, p)
+        return rho - jnp.where(master_dst, 1.0, s)
+
+    return f
+
+
+def _root_in_bracket(f, lo, hi, f_lo, f_hi, n_iter: int = 8):
+    """Root of ``f`` in ``[lo, hi]`` with ``f(lo) > 0 >= f(hi)``: Illinois iterations without
+    gradients, then one differentiable Newton step (the implicit-function derivative)."""
+
+    def body(_, state):
+        lo, hi, f_lo, f_hi, side = state
+        denom = f_hi - f_lo  # < 0 on a valid bracket; padded lanes may have anything
+        ok = denom < 0
+        s = jnp.where(ok, (lo * f_hi - hi * f_lo) / jnp.where(ok, denom, -1.0), (lo + hi) / 2)
+        s = jnp.clip(s, lo, hi)
+        fs = f(s)
+        left = fs > 0  # the root is right of s
+        f_hi = jnp.where(left & (side == 1), f_hi / 2, f_hi)
+        f_lo = jnp.where(~left & (side == -1), f_lo / 2, f_lo)
+        return (
+            jnp.where(left, s, lo),
+            jnp.where(left, hi, s),
+            jnp.where(left, fs, f_lo),
+            jnp.where(left, f_hi, fs),
+            jnp.where(left, 1, -1),
+        )
+
+    state = jax.lax.stop_gradient((lo, hi, f_lo, f_hi, jnp.zeros((), int)))
+    lo, hi, f_lo, f_hi, _ = jax.lax.fori_loop(0, n_iter, body, state)
+    s = jax.lax.stop_gradient(jnp.where(f_hi < -f_lo, hi, lo))
+    val, slope = jax.jvp(f, (s,), (jnp.ones_like(s),))
+    slope = jnp.where(slope < 0, slope, -1.0)
+    return jnp.clip(s - val / slope, lo - 1e-3, hi + 1e-3)
+
+
+def _chunk_boxes(yarn, offset, chunk: int = 8):
+    """Boxes of ``chunk`` consecutive spine segments, each grown by the section's extent along
+    each world axis at its knots (``sqrt((a e1_c)^2 + (b e3_c)^2)``) plus ``offset`` and a
+    safety margin: (n_chunks, 2, 3)."""
+    spine = yarn.spine
+    pts = spine.points
+    n_seg = pts.shape[0] - 1
+
+    def extent(u):
+        e1, _, e3 = spine.frame(u)
+        a, b = yarn.section.radii(u)
+        return jnp.sqrt((a * e1) ** 2 + (b * e3) ** 2)
+
+    ext = jax.vmap(extent)(spine.knots)  # (K + 1, 3)
+    n_chunks = -(-n_seg // chunk)
+    idx = jnp.minimum(jnp.arange(n_chunks)[:, None] * chunk + jnp.arange(chunk + 1)[None, :], n_seg)
+    p = pts[idx]  # (n_chunks, chunk + 1, 3)
+    grow = jnp.max(ext[idx], axis=1) * 1.05 + offset
+    return jnp.stack([p.min(axis=1) - grow, p.max(axis=1) + grow], axis=1)
+
+
+def _near_rays(m, d, dst, ref, axis, period):
+    """(N,) bool: the ray segment ``[M, M + d]`` may reach ``dst`` (its bounding box meets one
+    of ``dst``'s grown spine-chunk boxes, in the nearest periodic images)."""
+    boxes = _chunk_boxes(dst, 0.0)
+    run = dst.spine.axis
+    run_period = dst.spine.period[run]
+    shift = jax.vmap(lambda q: _proj.wrap_transverse(q, ref, axis, period))(m) - m  # same for both ends
+    lo = jnp.minimum(m, m + d) + shift
+    hi = jnp.maximum(m, m + d) + shift
+    start = dst.spine.points[0, run]
+    base = start + run_period * jnp.floor((lo[:, run] - start) / run_period)
+    lo = lo.at[:, run].add(-(base - start))
+    hi = hi.at[:, run].add(-(base - start))
+
+    def meets(offset_run):
+        lo_s = lo.at[:, run].add(offset_run)[:, None, :]
+        hi_s = hi.at[:, run].add(offset_run)[:, None, :]
+        return jnp.any(jnp.all((lo_s <= boxes[None, :, 1, :]) & (boxes[None, :, 0, :] <= hi_s), axis=-1), axis=1)
+
+    return meets(0.0) | meets(-run_period) | meets(run_period)
+
+
+def _compact(mask, cap: int):
+    """Indices of the first ``cap`` true entries of ``mask``, padded with ``len(mask)``."""
+    return jnp.nonzero(mask, size=cap, fill_value=mask.shape[0])[0]
+
+
+def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, caps):
+    """Hard stop rule for one ordered pair (source nodes against ``dst``, already enlarged).
+
+    Returns per source node: the scale at which it meets ``dst`` (1 if never), the first level
+    index at which it meets (``len(levels)`` if never), ``f`` at the lowest level (for the
+    too-dense error); and the counts of near rays and of rays inside ``dst`` at full size, which
+    overflowed the buffers ``caps`` if larger than them."""
+    cap_near, cap_hit = caps
+    f = _meet_function(dst, ref, axis, period, mode == 1)
+    m, d = _rays(src, n_u, n_theta, refine)
+    m = m.reshape(-1, 3)
+    d = d.reshape(-1, 3)
+    n = m.shape[0]
+    n_lev = levels.shape[0]
+
+    # Stage 1: the rays that can reach dst at all, at every level; stage 2: the rays that meet
+    # dst at some level, solved within their first such increment.
+    near = _near_rays(m, d, dst, ref, axis, period) & (mode != 2)
+    i1 = _compact(near, cap_near)
+    # The padding ray lies far above everything (the projection's far shortcut: well posed).
+    far = jnp.max(jnp.abs(m)) + 1e3 * (1.0 + jnp.max(jnp.abs(d)))
+    m_pad = jnp.concatenate([m, jnp.zeros((1, 3)).at[0, 2].set(far)])
+    d_pad = jnp.concatenate([d, jnp.zeros((1, 3))])
+    fs = jax.vmap(lambda mi, di: jax.vmap(lambda s: f(mi, di, s))(levels))(m_pad[i1], d_pad[i1])
+    meets = fs <= 0
+    hit1 = (i1 < n) & jnp.any(meets, axis=1)
+    j2 = _compact(hit1, cap_hit)
+    i2 = jnp.concatenate([i1, jnp.array([n])])[j2]
+    fs2 = jnp.concatenate([fs, jnp.ones((1, n_lev))])[j2]
+    k_c = jnp.argmax(jnp.concatenate([meets, jnp.ones((1, n_lev), bool)])[j2], axis=1)
+
+    def resolve(mi, di, fi, k):
+        km = jnp.maximum(k - 1, 0)
+        lo = jnp.where(k > 0, levels[km], 0.0)
+        # k == 0 (meets even at the smallest level) is refused by the caller; any bracket will do.
+        f_lo = jnp.where(k > 0, fi[km], 1.0)
+        root = _root_in_bracket(lambda s: f(mi, di, s), lo, levels[k], jnp.maximum(f_lo, 1e-300), fi[k])
+        return jnp.minimum(root, 1.0)
+
+    scale_c = jax.vmap(resolve)(m_pad[i2], d_pad[i2], fs2, k_c)
+    flow_c = fs2[:, 0]
+    scale = jnp.ones(n + 1).at[i2].set(scale_c)[:n]
+    first = jnp.full(n + 1, n_lev).at[i2].set(k_c)[:n]
+    f_low = jnp.full(n + 1, jnp.inf).at[i2].set(flow_c)[:n]
+    return scale, first, f_low, (jnp.sum(near), jnp.sum(hit1))
+
+
+@dataclass
+class InflateResult:
+    """The contact-free RVE and how it was reached.
+
+    Attributes:
+        rve: the RVE with deformed sections (scale fields on the node grid), same yarn order.
+        threshold: the largest common shrink factor (on the increment grid) with no intersection.
+        grid: the node grid.
+        pairs: the candidate yarn pairs (i, j), 0-based.
+        contact_nodes: per yarn, the number of nodes stopped by a neighbour.
+        min_scale: per yarn, the smallest scale value (1 = untouched).
+        offset: the offset distance used for detection.
+    """
+
+    rve: RVE
+    threshold: float
+    grid: NodeGrid
+    pairs: np.ndarray
+    contact_nodes: np.ndarray
+    min_scale: np.ndarray
+    offset: float
+
+    def to_dict(self) -> dict:
+        return {
+            "threshold": self.threshold,
+            "offset": self.offset,
+            "n_theta": self.grid.n_theta,
+            "n_u": list(self.grid.n_u),
+            "n_candidate_pairs": int(len(self.pairs)),
+            "contact_nodes": [int(x) for x in self.contact_nodes],
+            "min_scale": [float(x) for x in self.min_scale],
+        }
+
+
+def _pair_modes(rve: RVE, ordered, master):
+    """0 balanced, 1 the target is the master (source yields), 2 the source is the master."""
+    if master is None:
+        return np.zeros(len(ordered), dtype=np.int64)
+    code = FAMILIES[master]
+    fam = {k: f for g in rve.groups for k, f in zip(g.index, g.family)}
+    src_m = np.array([fam[int(i)] == code for i, _ in ordered])
+    dst_m = np.array([fam[int(j)] == code for _, j in ordered])
+    return np.where(src_m & ~dst_m, 2, np.where(dst_m & ~src_m, 1, 0)).astype(np.int64)
+
+
+def _default_offset(rve: RVE) -> float:
+    r = min(
+        min(float(np.asarray(g.yarns.section.a).min()), float(np.asarray(g.yarns.section.b).min())) for g in rve.groups
+    )
+    return 0.02 * r
+
+
+def _levels(increment: float, min_shrink: float):
+    if not 0 < increment <= 0.5:
+        raise ValueError(f"increment: must be in (0, 0.5], got {increment}")
+    if not 0 < min_shrink < 1:
+        raise ValueError(f"min_shrink: must be in (0, 1), got {min_shrink}")
+    n = int(np.floor((1 - min_shrink) / increment + 1e-9))
+    return jnp.asarray(1.0 - increment * np.arange(n, -1, -1))  # ascending, ends at 1
+
+
+def _ordered_pairs(rve: RVE, offset: float, pairs=None):
+    cand = candidate_pairs(rve, margin=2 * offset) if pairs is None else np.asarray(pairs).reshape(-1, 2)
+    return cand, np.concatenate([cand, cand[:, ::-1]]) if len(cand) else cand
+
+
+@jax.jit(static_argnums=2)
+def _batch_scales(src, dst, key, ref, period, modes, levels):
+    n_u, n_theta, axis, refine, caps = key
+    return jax.vmap(lambda s, d, r, m: _pair_scales(s, d, r, axis, period, m, n_u, n_theta, refine, levels, caps))(
+        src, dst, ref, modes
+    )
+
+
+@jax.jit(static_argnums=2)
+def _batch_near_counts(src, dst, key, ref, period):
+    n_u, n_theta, axis, refine = key
+
+    def one(s, d, r):
+        m, v = _rays(s, n_u, n_theta, refine)
+        return jnp.sum(_near_rays(m.reshape(-1, 3), v.reshape(-1, 3), d, r, axis, period))
+
+    return jax.vmap(one)(src, dst, ref)
+
+
+def _bucket(n: int) -> int:
+    """Buffer size for ``n`` entries: the next power of two (few distinct compiled shapes)."""
+    return 1 << max(3, int(np.ceil(np.log2(max(n, 1)))))
+
+
+@jax.jit(static_argnums=(1, 2, 3))
+def _node_scales(fine_limit, n_u, n_theta, refine):
+    """Node scales (n, n_u n_t) from the limits on the refined grid (n, n_u n_t R^2): the limits
+    at the nodes, lowered so that the bilinear field stays within every refined limit."""
+    n = fine_limit.shape[0]
+    fine = fine_limit.reshape(n, n_u * refine, n_theta * refine)
+    scale = fine[:, ::refine, ::refine]
+    lam = jnp.minimum(1.0, fine / _upsample(scale, refine))
+    return (scale * _corner_min(lam, refine)).reshape(n, -1)
+
+
+def _assemble(rve: RVE, grid: NodeGrid, ordered, per_pair_scale, refine: int):
+    """Per group, the limits on the (refined) grid: the minimum over the pairs (1 where none)."""
+    locate = {k: (gi, li) for gi, g in enumerate(rve.groups) for li, k in enumerate(g.index)}
+    scales = [jnp.ones((g.n, grid.n_u[gi] * grid.n_theta * refine**2)) for gi, g in enumerate(rve.groups)]
+    for rows, vals in per_pair_scale:  # one batch: sources from a single group
+        gi = locate[int(ordered[rows[0], 0])][0]
+        li = np.array([locate[int(ordered[r, 0])][1] for r in rows])
+        scales[gi] = scales[gi].at[li].min(vals)  # scatter-min: repeated sources combine
+    return scales
+
+
+def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, refine: int = 1):
+    """Yields, per batch of ordered pairs, ``(rows, scale, first_level, f_at_lowest_level)``.
+
+    The neighbour-list pattern: buffer sizes are allocated in Python from counts (near rays per
+    pair, then a guess for the rays inside the neighbour), the jitted update reports its counts,
+    and a batch whose counts overflow its buffers is rerun with buffers that fit."""
+    gindex = {k: gi for gi, g in enumerate(rve.groups) for k in g.index}
+    for rows, src, dst, ref, axis, period in pair_batches(rve, ordered):
+        gi = gindex[int(ordered[rows[0], 0])]
+        n_nodes = grid.n_u[gi] * grid.n_theta * refine**2
+        big = _enlarged(dst, offset)
+        shape = (grid.n_u[gi], grid.n_theta, axis, refine)
+        n_near = int(jnp.max(_batch_near_counts(src, big, shape, ref, period)))
+        caps = (min(n_nodes, _bucket(n_near)), min(n_nodes, _bucket(max(1, n_near // 4))))
+        args = (src, big, shape + (caps,), ref, period, jnp.asarray(modes[rows]), levels)
+        s, k, f_low, (c_near, c_hit) = _batch_scales(*args)
+        need = (int(jnp.max(c_near)), int(jnp.max(c_hit)))
+        if need[0] > caps[0] or need[1] > caps[1]:
+            caps = (min(n_nodes, _bucket(need[0])), min(n_nodes, _bucket(need[1])))
+            s, k, f_low, _ = _batch_scales(src, big, shape + (caps,), *args[3:])
+        yield rows, s, k, f_low
+
+
+def _deformed_rve(rve: RVE, grid: NodeGrid, scales) -> RVE:
+    groups = []
+    for gi, g in enumerate(rve.groups):
+        n_u = grid.n_u[gi]
+        sec = g.yarns.section
+        stations = jnp.broadcast_to(jnp.arange(n_u) / n_u, (g.n, n_u))
+        new = EllipseSection(sec.stations, sec.a, sec.b, stations, scales[gi].reshape(g.n, n_u, grid.n_theta))
+        groups.append(eqx.tree_at(lambda gg: gg.yarns.section, g, new))
+    return RVE(rve.lo, rve.hi, tuple(groups), trimmed=rve.trimmed)
+
+
+def _yarn_name(rve: RVE, k: int) -> str:
+    fam = {i: f for g in rve.groups for i, f in zip(g.index, g.family)}
+    return f"yarn {k + 1} ({_FAMILY_NAMES[fam[k]]})"
+
+
+def inflate_until_contact(
+    rve: RVE,
+    *,
+    offset: float | None = None,
+    increment: float = 0.1,
+    min_shrink: float = 0.1,
+    n_theta: int = 24,
+    cell: float | None = None,
+    master: str | None = None,
+    pairs=None,
+    refine: int = 3,
+) -> InflateResult:
+    """Shrink, then inflate until contact (2.6): the contact-free RVE with its scale fields.
+
+    Args:
+        rve: the nominal RVE (undeformed sections), e.g. from :func:`jaxweave.build_rve`.
+        offset: detection offset (2.2): neighbours are enlarged by this distance, which leaves a
+            resin gap of about that size at every contact. Default 2% of the smallest radius.
+        increment: growth step of the common scale factor (the paper's 10%).
+        min_shrink: smallest shrink factor tried; a weave still intersecting there is refused.
+        n_theta, cell: the node grid (see :func:`node_grid`).
+        master: a family name ("warp", "weft", "binder") kept at its nominal size while the others
+            stop on it (Fig. 33 b); ``None`` balances every contact (Fig. 33 c).
+        pairs: candidate pairs to use (default: :func:`jaxweave.contact.candidate_pairs`).
+        refine: the conforming pass checks the bilinear field at ``refine x refine`` samples per
+            grid cell against the stop rule (1 turns it off).
+    """
+    if rve.groups[0].yarns.section.deformed:
+        raise ValueError("inflate_until_contact: expects the nominal RVE (undeformed sections)")
+    if master is not None and master not in FAMILIES:
+        raise ValueError(f"master: expected one of {sorted(FAMILIES)} or None, got {master!r}")
+    offset = _default_offset(rve) if offset is None else float(offset)
+    if not offset >= 0:
+        raise ValueError(f"offset: must be >= 0, got {offset}")
+    levels = _levels(increment, min_shrink)
+    grid = node_grid(rve, n_theta, cell)
+    cand, ordered = _ordered_pairs(rve, offset, pairs)
+    n_yarns = rve.n_yarns
+    if len(cand) == 0:
+        ones = [jnp.ones((g.n, grid.n_u[gi] * grid.n_theta)) for gi, g in enumerate(rve.groups)]
+        return InflateResult(
+            _deformed_rve(rve, grid, ones), 1.0, grid, cand, np.zeros(n_yarns, int), np.ones(n_yarns), offset
+        )
+    modes = _pair_modes(rve, ordered, master)
+
+    # One pass of the stop rule on the node grid refined ``refine`` times: its values at the
+    # nodes are the node scales; the others drive the conforming step.
+    batches = list(_evaluate_pairs(rve, ordered, modes, grid, offset, levels, refine))
+    first = np.full(len(ordered), len(levels), dtype=np.int64)
+    worst = np.full(len(ordered), np.inf)
+    for rows, _, k, f_low in batches:
+        first[rows] = np.asarray(jnp.min(k, axis=1))
+        worst[rows] = np.asarray(jnp.min(f_low, axis=1))
+    if first.min() == 0:
+        row = int(np.argmin(worst))
+        i, j = (int(x) for x in ordered[row])
+        raise ValueError(
+            f"weave too dense: {_yarn_name(rve, i)} and {_yarn_name(rve, j)} still intersect with every "
+            f"radius shrunk to {min_shrink:g} of its size; check their spacings, radii and coding"
+        )
+    threshold = float(levels[first.min() - 1])
+    fine = _assemble(rve, grid, ordered, [(rows, s) for rows, s, _, _ in batches], refine)
+    # Conforming step: wherever the bilinear field between nodes reaches past the limit of a
+    # refined sample (at the edge of a contact, where the limit has a kink), the nodes that carry
+    # that sample shrink by the factor that brings it back.
+    scales = [_node_scales(fi, grid.n_u[gi], grid.n_theta, refine) for gi, fi in enumerate(fine)]
+    out = _deformed_rve(rve, grid, scales)
+    contact_nodes = np.zeros(n_yarns, dtype=np.int64)
+    min_scale = np.ones(n_yarns)
+    for gi, g in enumerate(rve.groups):
+        s = np.asarray(scales[gi])
+        contact_nodes[list(g.index)] = (s < 1.0).sum(axis=1)
+        min_scale[list(g.index)] = s.min(axis=1)
+    return InflateResult(out, threshold, grid, cand, contact_nodes, min_scale, offset)
+
+
+def surface_penetration(rve: RVE, pairs, n_samples: int = 20000, seed: int = 0):
+    """Deepest penetration of each pair's surfaces into each other, by dense random sampling.
+
+    ``n_samples`` uniform random ``(u, v)`` per yarn (not the node grid, not the detection grid),
+    each tested with the true signed distance to the other yarn of the pair (the polyline
+    distance of the deformed contour). Returns ``(depth (n_pairs,), worst sample distance)``:
+    ``depth = max(0, -min distance)`` over both directions of each pair."""
+    from .contact import pair_distances
+
+    pairs = np.asarray(pairs).reshape(-1, 2)
+    if len(pairs) == 0:
+        return np.zeros(0), np.zeros(0)
+    rng = np.random.default_rng(seed)
+    samples = (rng.random(n_samples), rng.random(n_samples))
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    d, _ = pair_distances(rve, both, samples=samples)
+    d = np.asarray(d).min(axis=1)
+    n = len(pairs)
+    dmin = np.minimum(d[:n], d[n:])
+    return np.maximum(0.0, -dmin), dmin
+
+
+def _smooth_pair(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, mu, width):
+    """Smooth limits of one ordered pair's (refined) rays: per ray, the ``t`` minimising
+    ``E(t) = (t - 1)^2 / 2 + mu (w softplus(-f(t) / w))^2 / 2`` (stay at nominal size, penalise
+    meeting ``dst``), found as the root of ``E'(t)`` by optimistix Newton from the hard limit;
+    differentiable through the solve (implicit adjoint)."""
+    n = n_u * n_theta * refine**2
+    hard = jax.lax.stop_gradient(
+        _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, (n, n))[0]
+    )
+    m, d = _rays(src, n_u, n_theta, refine)
+    f = _meet_function(dst, ref, axis, period, mode == 1)
+    weight = jnp.where(mode == 2, 0.0, mu)
+
+    def stationarity(t, args):
+        mi, di = args
+
+        def energy(t):
+            pen = width * jax.nn.softplus(-f(mi, di, t) / width)
+            return 0.5 * (t - 1.0) ** 2 + 0.5 * weight * pen**2
+
+        return jax.jvp(energy, (t,), (jnp.ones_like(t),))[1]
+
+    solver = optx.Newton(rtol=1e-12, atol=1e-12)
+
+    def one(mi, di, t0):
+        sol = optx.root_find(stationarity, solver, t0, args=(mi, di), max_steps=32, throw=False)
+        return jnp.clip(sol.value, 0.0, 1.0)
+
+    return jax.vmap(one)(m.reshape(-1, 3), d.reshape(-1, 3), hard)
+
+
+def smooth_contact_free(
+    rve: RVE,
+    pairs,
+    grid: NodeGrid,
+    offset: float,
+    *,
+    mu: float = 1e6,
+    width: float = 1e-3,
+    refine: int = 3,
+    master: str | None = None,
+    increment: float = 0.1,
+    min_shrink: float = 0.1,
+) -> RVE:
+    """The smooth variant of :func:`inflate_until_contact`, for gradient-based studies.
+
+    Each (refined) node's scale minimises ``(t - 1)^2 / 2 + mu (w softplus(-f(t) / w))^2 / 2``
+    against each neighbour (the smallest over neighbours is kept), ``f`` being the stop rule's
+    meeting function (``f < 0`` past the mid-surface of the enlarged neighbour): a smooth 1-D
+    problem per node and neighbour, solved with optimistix Newton on its stationarity condition
+    from the hard solution, so that the deformed RVE and everything computed
+    from it (volume fractions, :func:`contact_area`, gaps) are differentiable functions of the
+    nominal RVE's arrays, hence of the weave parameters, through the solve. ``pairs``, ``grid``
+    and ``offset`` are static (take them from a concrete :class:`InflateResult`); the function
+    is jit- and grad-able in ``rve``. The penalty leaves nodes within about ``1 / mu`` of the
+    enlarged neighbour's mid-surface, i.e. still off the true surfaces by about the offset."""
+    pairs = np.asarray(pairs).reshape(-1, 2)
+    ordered = np.concatenate([pairs, pairs[:, ::-1]]) if len(pairs) else pairs
+    modes = _pair_modes(rve, ordered, master)
+    levels = _levels(increment, min_shrink)
+    gindex = {k: gi for gi, g in enumerate(rve.groups) for k in g.index}
+    per_pair = []
+    for rows, src, dst, ref, axis, period in pair_batches(rve, ordered):
+        gi = gindex[int(ordered[rows[0], 0])]
+        big = _enlarged(dst, offset)
+        vals = jax.vmap(
+            lambda s, d, r, m, gi=gi, axis=axis, period=period: _smooth_pair(
+                s, d, r, axis, period, m, grid.n_u[gi], grid.n_theta, refine, levels, mu, width
+            )
+        )(src, big, ref, jnp.asarray(modes[rows]))
+        per_pair.append((rows, vals))
+    fine = _assemble(rve, grid, ordered, per_pair, refine)
+    scales = [_node_scales(fi, grid.n_u[gi], grid.n_theta, refine) for gi, fi in enumerate(fine)]
+    return _deformed_rve(rve, grid, scales)
+
+
+def contact_area(rve: RVE, eps: float = 0.01):
+    """Smooth estimate of the deformed (contact) surface area of every yarn of a deformed RVE:
+    the integral over the surface of ``1 - exp(-((1 - r) / eps)^2)``, ``r`` the scale field, on
+    the scale-field nodes (0 for an undeformed RVE). Differentiable; shape (n_yarns,)."""
+
+    def group(g):
+        sec = g.yarns.section
+        if not sec.deformed:
+            return jnp.zeros(g.n)
+
+        def one(yarn):
+            n_u, n_t = yarn.section.scale.shape
+            u = jnp.arange(n_u) / n_u
+            v = jnp.arange(n_t) / n_t
+
+            def node(ui, vi):
+                su = jax.jvp(lambda x: yarn.surface(x, vi), (ui,), (jnp.ones_like(ui),))[1]
+                sv = jax.jvp(lambda x: yarn.surface(ui, x), (vi,), (jnp.ones_like(vi),))[1]
+                return jnp.linalg.norm(jnp.cross(su, sv)) / (n_u * n_t)
+
+            da = jax.vmap(lambda ui: jax.vmap(lambda vi: node(ui, vi))(v))(u)
+            w = 1.0 - jnp.exp(-(((1.0 - yarn.section.scale) / eps) ** 2))
+            return jnp.sum(da * w)
+
+        return jax.vmap(one)(g.yarns)
+
+    outs = [group(g) for g in rve.groups]
+    order = np.argsort(np.concatenate([np.asarray(g.index) for g in rve.groups]))
+    return jnp.concatenate(outs)[order]

@@ -1,0 +1,157 @@
+"""Shrink-then-inflate until contact (2.6): analytic cylinders (Fig. 32), contact-free presets
+checked by independent dense sampling, the too-dense error, and the smooth variant's gradients."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxweave as jw
+from jaxweave import inflate as inf
+from jaxweave.properties import yarn_volume_fraction
+from jaxweave.rve import RVE, YarnGroup, default_params
+from jaxweave.section import EllipseSection
+from jaxweave.spine import straight_spine
+from jaxweave.yarn import Yarn
+
+from .helpers import central_difference
+
+
+def _cylinders(distance, radius=1.0, length=4.0, period=10.0):
+    """Two parallel circular cylinders along x1 at x2 = 0 and x2 = distance (Fig. 32)."""
+    starts = jnp.array([[0.0, 0.0, 0.0], [0.0, distance, 0.0]])
+    spines = jax.vmap(lambda s: straight_spine(s, jnp.array([length, 0.0, 0.0]), jnp.array([0.0, -1.0, 0.0])))(starts)
+    r = jnp.full((2, 1), radius)
+    sections = EllipseSection(jnp.zeros((2, 1)), r, r, jnp.zeros((2, 1)), jnp.ones((2, 1, 1)))
+    group = YarnGroup(Yarn(spines, sections), jnp.full(2, 0.7), index=(0, 1), family=(1, 1), transverse_axis=1)
+    return RVE(jnp.array([0.0, -period / 2, -radius]), jnp.array([length, period / 2, radius]), (group,))
+
+
+def _node_points(rve, k):
+    y = rve.yarn(k)
+    n_u, n_t = y.section.scale.shape
+    u = jnp.arange(n_u) / n_u
+    v = jnp.arange(n_t) / n_t
+    pts = jax.vmap(lambda uu: jax.vmap(lambda vv: y.surface(uu, vv))(v))(u)
+    return np.asarray(pts), np.asarray(y.section.scale)
+
+
+@pytest.mark.parametrize("refine", [pytest.param(1, marks=pytest.mark.slow), 3])
+def test_cylinders_meet_on_the_mid_plane(refine):
+    """Nodes solved exactly (refine=1) lie on the plane x2 = d / 2; the conforming step
+    (refine=3) only pulls them back by the bilinear interpolation error between nodes, so that
+    no point of the surface, nodes or between, passes the plane."""
+    d = 1.5
+    res = inf.inflate_until_contact(_cylinders(d), offset=0.0, n_theta=32, refine=refine)
+    assert res.threshold == pytest.approx(0.7)  # overlap until 2 r s < d, i.e. s < 0.75
+    tol = 1e-9 if refine == 1 else 1e-2
+    for k, sign in ((0, 1.0), (1, -1.0)):
+        pts, scale = _node_points(res.rve, k)
+        x2 = pts[..., 1]
+        # Never past the plane x2 = d / 2 (cylinder 0 on its left, cylinder 1 on its right) ...
+        assert np.all(sign * (x2 - d / 2) <= 1e-9)
+        # ... and the nodes inside the contact patch lie on it (planar interface, Fig. 32).
+        cut = scale < 1.0
+        inner = cut & np.roll(cut, 1, axis=1) & np.roll(cut, -1, axis=1)
+        assert inner.sum() >= 4 * scale.shape[0]
+        assert np.max(np.abs(x2[inner] - d / 2)) < tol
+        # Away from the contact the section keeps its nominal radius.
+        assert np.all(scale[:, ~np.any(cut, axis=0)] == 1.0)
+    if refine > 1:
+        # Without an offset, what is left between the refined samples is second order (< 0.2%
+        # of the radius here); the default-style offset of 2% of the radius absorbs it.
+        depth, _ = inf.surface_penetration(res.rve, res.pairs, n_samples=3000)
+        assert depth.max() <= 2e-3
+        res = inf.inflate_until_contact(_cylinders(d), offset=0.02, n_theta=32, refine=refine)
+        depth, dmin = inf.surface_penetration(res.rve, res.pairs, n_samples=3000)
+        assert depth.max() == 0.0 and 0.0 < dmin.min() < 0.02
+
+
+@pytest.mark.slow
+def test_master_family_keeps_its_shape():
+    """With a master family nothing of it moves; here both are warps, so the contact is balanced
+    anyway, and a weft master leaves the warp-warp contact balanced too."""
+    a = inf.inflate_until_contact(_cylinders(1.5), offset=0.0, n_theta=16)
+    b = inf.inflate_until_contact(_cylinders(1.5), offset=0.0, n_theta=16, master="weft")
+    np.testing.assert_array_equal(np.asarray(a.rve.yarn(0).section.scale), np.asarray(b.rve.yarn(0).section.scale))
+
+
+def test_too_dense_names_the_pair():
+    with pytest.raises(ValueError, match=r"too dense: yarn 1 \(warp\) and yarn 2 \(warp\)"):
+        inf.inflate_until_contact(_cylinders(0.05), offset=0.0, n_theta=32)
+
+
+def test_bad_arguments():
+    rve = _cylinders(1.5)
+    for kwargs, field in (
+        ({"increment": 0.0}, "increment"),
+        ({"min_shrink": 1.5}, "min_shrink"),
+        ({"offset": -1.0}, "offset"),
+        ({"master": "stuffer"}, "master"),
+        ({"n_theta": 4}, "n_theta"),
+    ):
+        with pytest.raises(ValueError, match=field):
+            inf.inflate_until_contact(rve, **kwargs)
+
+
+def _min_radius(rve):
+    return min(min(float(np.min(g.yarns.section.a)), float(np.min(g.yarns.section.b))) for g in rve.groups)
+
+
+def _check_contact_free(weave, path, n_samples=3000):
+    rve = jw.build_rve(weave, path=path)
+    res = inf.inflate_until_contact(rve)
+    depth, dmin = inf.surface_penetration(res.rve, res.pairs, n_samples=n_samples, seed=7)
+    r = _min_radius(rve)
+    assert depth.max() <= 1e-6 * r, f"{weave.name}: penetration {depth.max() / r:.3g} of the smallest radius"
+    assert np.all(res.min_scale > 0.3)
+    return rve, res, dmin
+
+
+def test_spline_plain_weave_is_made_contact_free():
+    """The TexGen-style input (splines through the crossings) interpenetrates by ~40% of the
+    weft's half-height; inflated until contact, dense sampling finds no penetration."""
+    w = jw.preset("plain")
+    rve, res, dmin = _check_contact_free(w, "spline")
+    nominal, _ = inf.surface_penetration(rve, res.pairs, n_samples=3000, seed=7)
+    assert nominal.max() > 0.2 * _min_radius(rve)
+    assert res.threshold < 1.0
+    assert dmin.min() > 0  # a resin gap of the order of the offset remains
+    assert float(yarn_volume_fraction(res.rve)) < float(yarn_volume_fraction(rve))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", jw.preset_names())
+def test_every_preset_contact_free(name):
+    _check_contact_free(jw.preset(name), "offset")
+
+
+@pytest.mark.slow
+def test_spline_layer_to_layer_contact_free():
+    _check_contact_free(jw.preset("layer-to-layer"), "spline")
+
+
+@pytest.mark.slow
+def test_smooth_variant_gradients_match_finite_differences():
+    w = jw.preset("plain")
+    res = inf.inflate_until_contact(jw.build_rve(w, path="spline"))
+    p0 = default_params(w)
+
+    def measures(warp_b):
+        rve = jw.build_rve(w, eqx.tree_at(lambda q: q.warp_b, p0, warp_b), path="spline")
+        out = inf.smooth_contact_free(rve, res.pairs, res.grid, res.offset)
+        return jnp.stack([yarn_volume_fraction(out), jnp.sum(inf.contact_area(out))])
+
+    f = jax.jit(measures)
+    x0 = float(p0.warp_b)
+    grad = np.asarray(jax.jit(jax.jacfwd(measures))(jnp.asarray(x0)))
+    for i in range(2):
+        fd = central_difference(lambda x, i=i: f(jnp.asarray(x))[i], x0)
+        assert abs(grad[i] - fd) <= 1e-5 * abs(fd) + 1e-9, (i, grad[i], fd)
+    depth, _ = inf.surface_penetration(
+        inf.smooth_contact_free(jw.build_rve(w, path="spline"), res.pairs, res.grid, res.offset),
+        res.pairs,
+        n_samples=2000,
+    )
+    assert depth.max() <= 1e-6 * _min_radius(jw.build_rve(w))
