@@ -37,7 +37,8 @@ def _node_points(rve, k):
     return np.asarray(pts), np.asarray(y.section.scale)
 
 
-@pytest.mark.parametrize("refine", [pytest.param(1, marks=pytest.mark.slow), 3])
+@pytest.mark.slow
+@pytest.mark.parametrize("refine", [1, 3])
 def test_cylinders_meet_on_the_mid_plane(refine):
     """Nodes solved exactly (refine=1) lie on the plane x2 = d / 2; the conforming step
     (refine=3) only pulls them back by the bilinear interpolation error between nodes, so that
@@ -109,6 +110,7 @@ def _check_contact_free(weave, path, n_samples=3000):
     return rve, res, dmin
 
 
+@pytest.mark.slow
 def test_spline_plain_weave_is_made_contact_free():
     """The TexGen-style input (splines through the crossings) interpenetrates by ~40% of the
     weft's half-height; inflated until contact, dense sampling finds no penetration."""
