@@ -96,6 +96,7 @@ def test_projection_gradient_with_respect_to_the_point(l2l):
         assert_close_rel(g[i], fd, 1e-6, atol=1e-10, what=f"du/dp{i}")
 
 
+@pytest.mark.slow
 def test_spline_spine_gradient_wrt_control_points():
     ctrl = jnp.array([[0.0, 0.0, 0.0], [1.0, 0.3, 0.2], [2.0, -0.1, 0.4], [3.0, 0.2, 0.1]])
     period = jnp.array([4.0, 0.0, 0.0])

@@ -94,7 +94,7 @@ def test_projection_optimality_and_brute_force(rves, name):
             assert bool(ins.all())
 
 
-@pytest.mark.parametrize("name", ["plain", "layer-to-layer-32"])
+@pytest.mark.parametrize("name", ["plain", pytest.param("layer-to-layer-32", marks=pytest.mark.slow)])
 def test_rve_inside_against_brute_force(rves, name):
     """RVE.inside (projection, periodic images, far-point shortcut) against a brute-force test:
     the point is inside yarn k iff some dense section sample contains it."""
@@ -130,6 +130,7 @@ def test_rve_inside_against_brute_force(rves, name):
         assert not (brute & ~ins[k]).any(), (name, k)
 
 
+@pytest.mark.slow
 def test_near_query_overflow_falls_back_to_the_full_query(rves):
     _, rve = rves["plain"]
     pts = jax.random.uniform(jax.random.PRNGKey(5), (1000, 3)) * rve.lengths + rve.lo

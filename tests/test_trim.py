@@ -24,6 +24,7 @@ def test_straight_yarn_cut_through_its_centre_is_half():
     assert abs(float(y.volume(z_range=(0.25, 0.35))) - frac * full) < 1e-12
 
 
+@pytest.mark.slow
 def test_trimmed_box_volume_fraction_against_monte_carlo():
     w = jw.preset("orthogonal")
     rve = jw.build_rve(w, trim_x3=(0.0, 0.75))
