@@ -210,7 +210,8 @@ def _chunk_boxes(yarn, offset, chunk: int = 8):
 def _near_rays(m, d, dst, ref, axis, period):
     """(N,) bool: the ray segment ``[M, M + d]`` may reach ``dst`` (its bounding box meets one
     of ``dst``'s grown spine-chunk boxes, in the nearest periodic images)."""
-    boxes = _chunk_boxes(dst, 0.0)
+    n_seg = dst.spine.points.shape[0] - 1
+    boxes = _chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16)))  # short spines: box per segment
     run = dst.spine.axis
     run_period = dst.spine.period[run]
     shift = jax.vmap(lambda q: _proj.wrap_transverse(q, ref, axis, period))(m) - m  # same for both ends
@@ -405,15 +406,35 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
         n_nodes = grid.n_u[gi] * grid.n_theta * refine**2
         big = _enlarged(dst, offset)
         shape = (grid.n_u[gi], grid.n_theta, axis, refine)
-        n_near = int(jnp.max(_batch_near_counts(src, big, shape, ref, period)))
+        n_near = 0
+        for sel, _ in _pair_chunks(len(rows), max(1, _RAYS_PER_CALL // (8 * n_nodes))):
+            take = lambda tree, sel=sel: jax.tree.map(lambda x: x[sel], tree)  # noqa: E731
+            n_near = max(n_near, int(jnp.max(_batch_near_counts(take(src), take(big), shape, ref[sel], period))))
         caps = (min(n_nodes, _bucket(n_near)), min(n_nodes, _bucket(max(1, n_near // 4))))
-        args = (src, big, shape + (caps,), ref, period, jnp.asarray(modes[rows]), levels)
-        s, k, f_low, (c_near, c_hit) = _batch_scales(*args)
-        need = (int(jnp.max(c_near)), int(jnp.max(c_hit)))
-        if need[0] > caps[0] or need[1] > caps[1]:
-            caps = (min(n_nodes, _bucket(need[0])), min(n_nodes, _bucket(need[1])))
-            s, k, f_low, _ = _batch_scales(src, big, shape + (caps,), *args[3:])
-        yield rows, s, k, f_low
+        # Bounded memory: at most ``_RAYS_PER_CALL`` near rays per call, pairs in equal chunks
+        # (the last one padded by repeating its last pair, so one compiled shape serves all).
+        per_call = max(1, _RAYS_PER_CALL // caps[0])
+        for sel, n_real in _pair_chunks(len(rows), per_call):
+            start = int(sel[0])
+            take = lambda tree, sel=sel: jax.tree.map(lambda x: x[sel], tree)  # noqa: E731
+            args = (take(src), take(big), ref[sel], period, jnp.asarray(modes[rows][sel]), levels)
+            s, k, f_low, (c_near, c_hit) = _batch_scales(args[0], args[1], shape + (caps,), *args[2:])
+            need = (int(jnp.max(c_near)), int(jnp.max(c_hit)))
+            if need[0] > caps[0] or need[1] > caps[1]:
+                bigger = (min(n_nodes, _bucket(need[0])), min(n_nodes, _bucket(need[1])))
+                s, k, f_low, _ = _batch_scales(args[0], args[1], shape + (bigger,), *args[2:])
+            yield rows[start : start + n_real], s[:n_real], k[:n_real], f_low[:n_real]
+
+
+_RAYS_PER_CALL = 1 << 17
+
+
+def _pair_chunks(n_rows: int, per_call: int):
+    """Row selections of equal size ``min(per_call, n_rows)`` covering ``range(n_rows)`` (the last
+    padded by repeating its last row) and how many of each are real."""
+    per_call = min(n_rows, per_call)
+    for start in range(0, n_rows, per_call):
+        yield np.arange(start, start + per_call).clip(max=n_rows - 1), min(per_call, n_rows - start)
 
 
 def _deformed_rve(rve: RVE, grid: NodeGrid, scales) -> RVE:
