@@ -8,7 +8,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 
 
@@ -19,15 +18,22 @@ def _enable_x64():
 
 
 def _write_atomic(path: str, text: str) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    from .export import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+        fh.write(text)
+
+
+def _finish(info: dict, files: dict, summary_path: str, as_json: bool) -> bool:
+    """Record ``files`` in ``info``, write it to ``summary_path`` (if given) and print it as JSON
+    when asked; True when the JSON was printed (the caller is done)."""
+    if summary_path is not None:
+        files["summary"] = summary_path
+        info["files"] = files
+        _write_atomic(summary_path, json.dumps(info, indent=2) + "\n")
+    if as_json:
+        print(json.dumps(info, indent=2))
+    return as_json
 
 
 def cmd_presets(args) -> int:
@@ -61,17 +67,15 @@ def cmd_show(args) -> int:
     info["coding"] = weave.coding_strings()
     info["timings_s"] = {"geometry": round(time.perf_counter() - t0, 3)}
     files = {}
+    summary_path = None
     if args.out is not None:
         os.makedirs(args.out, exist_ok=True)
-        files["summary"] = os.path.join(args.out, "geometry.json")
+        summary_path = os.path.join(args.out, "geometry.json")
         if not args.no_png:
             from .plot import render_rve
 
             files["picture"] = render_rve(rve, os.path.join(args.out, "rve.png"), title=weave.name)
-        info["files"] = files
-        _write_atomic(files["summary"], json.dumps(info, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(info, indent=2))
+    if _finish(info, files, summary_path, args.json):
         return 0
     box = info["box"]
     fam = info["families"]
@@ -136,11 +140,7 @@ def cmd_geometry(args) -> int:
     }
     os.makedirs(args.out, exist_ok=True)
     files = {"surfaces": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
-    files["summary"] = os.path.join(args.out, "geometry.json")
-    info["files"] = files
-    _write_atomic(files["summary"], json.dumps(info, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(info, indent=2))
+    if _finish(info, files, os.path.join(args.out, "geometry.json"), args.json):
         return 0
     cf = info["contact_free"]
     print(f"{weave.name} ({args.path} paths): {rve.n_yarns} yarns, shrink threshold {res.threshold:.2f}")

@@ -77,8 +77,10 @@ def yarn_tubes(rve: RVE, n_u: int = 256, n_v: int = 48):
     side = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
     n_ring = (n_u + 1) * n_v
     jj = np.arange(n_v)
-    cap0 = np.stack([np.full(n_v, n_ring), (jj + 1) % n_v, jj], -1)
-    cap1 = np.stack([np.full(n_v, n_ring + 1), n_u * n_v + jj, n_u * n_v + (jj + 1) % n_v], -1)
+    # Caps run each end ring against the side triangles' direction, so every edge is used once
+    # each way (a consistently oriented closed surface).
+    cap0 = np.stack([np.full(n_v, n_ring), jj, (jj + 1) % n_v], -1)
+    cap1 = np.stack([np.full(n_v, n_ring + 1), n_u * n_v + (jj + 1) % n_v, n_u * n_v + jj], -1)
     local = np.concatenate([side, cap0, cap1])
     for k, surf, ends in sorted(order, key=lambda x: x[0]):
         p = np.concatenate([surf.reshape(-1, 3), ends])

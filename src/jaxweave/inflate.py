@@ -94,10 +94,6 @@ def _group_lengths(rve: RVE):
     return [jax.vmap(lambda y: y.spine.length())(g.yarns) for g in rve.groups]
 
 
-def _grid_angles(n_theta):
-    return 2 * jnp.pi * jnp.arange(n_theta) / n_theta
-
-
 def _rays(yarn, n_u, n_theta, refine: int = 1):
     """Spine points and nominal radial vectors on the node grid refined ``refine`` times in
     each direction: (n_u * refine, n_theta * refine, 3) each."""
@@ -343,9 +339,15 @@ def _levels(increment: float, min_shrink: float):
     return jnp.asarray(1.0 - increment * np.arange(n, -1, -1))  # ascending, ends at 1
 
 
+def _both_ways(pairs):
+    """Unordered pairs (n, 2) -> ordered pairs (2n, 2): each (i, j) then each (j, i)."""
+    pairs = np.asarray(pairs).reshape(-1, 2)
+    return np.concatenate([pairs, pairs[:, ::-1]])
+
+
 def _ordered_pairs(rve: RVE, offset: float, pairs=None):
     cand = candidate_pairs(rve, margin=2 * offset) if pairs is None else np.asarray(pairs).reshape(-1, 2)
-    return cand, np.concatenate([cand, cand[:, ::-1]]) if len(cand) else cand
+    return cand, _both_ways(cand)
 
 
 @jax.jit(static_argnums=2)
@@ -543,8 +545,7 @@ def surface_penetration(rve: RVE, pairs, n_samples: int = 20000, seed: int = 0):
         return np.zeros(0), np.zeros(0)
     rng = np.random.default_rng(seed)
     samples = (rng.random(n_samples), rng.random(n_samples))
-    both = np.concatenate([pairs, pairs[:, ::-1]])
-    d, _ = pair_distances(rve, both, samples=samples)
+    d, _ = pair_distances(rve, _both_ways(pairs), samples=samples)
     d = np.asarray(d).min(axis=1)
     n = len(pairs)
     dmin = np.minimum(d[:n], d[n:])
@@ -607,8 +608,7 @@ def smooth_contact_free(
     and ``offset`` are static (take them from a concrete :class:`InflateResult`); the function
     is jit- and grad-able in ``rve``. The penalty leaves nodes within about ``1 / mu`` of the
     enlarged neighbour's mid-surface, i.e. still off the true surfaces by about the offset."""
-    pairs = np.asarray(pairs).reshape(-1, 2)
-    ordered = np.concatenate([pairs, pairs[:, ::-1]]) if len(pairs) else pairs
+    ordered = _both_ways(pairs)
     modes = _pair_modes(rve, ordered, master)
     levels = _levels(increment, min_shrink)
     gindex = {k: gi for gi, g in enumerate(rve.groups) for k in g.index}
@@ -653,6 +653,4 @@ def contact_area(rve: RVE, eps: float = 0.01):
 
         return jax.vmap(one)(g.yarns)
 
-    outs = [group(g) for g in rve.groups]
-    order = np.argsort(np.concatenate([np.asarray(g.index) for g in rve.groups]))
-    return jnp.concatenate(outs)[order]
+    return rve._reorder([group(g) for g in rve.groups])
