@@ -1,4 +1,4 @@
-"""The ``jaxweave`` command line: ``presets``, ``show`` and ``geometry`` (more as stages land).
+"""The ``jaxweave`` command line: ``presets``, ``show``, ``geometry`` and ``mesh``.
 
 Exit codes: 0 success, 1 failure, 2 bad input (a one-line message naming the field)."""
 
@@ -154,6 +154,50 @@ def cmd_geometry(args) -> int:
     return 0
 
 
+def _progress(quiet: bool):
+    """A progress line per stage on stderr, with the seconds since the start."""
+    start = time.perf_counter()
+
+    def report(stage: str) -> None:
+        if not quiet:
+            print(f"[{time.perf_counter() - start:7.1f} s] {stage} ...", file=sys.stderr, flush=True)
+
+    return report
+
+
+def cmd_mesh(args) -> int:
+    _enable_x64()
+    from .io import write_mesh_dir
+    from .mesh.pipeline import mesh_weave
+    from .weave import preset
+
+    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
+        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    for name in ("size", "envelope", "time_limit"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            raise ValueError(f"--{name.replace('_', '-')}: must be > 0, got {value}")
+    weave = preset(args.preset)
+    progress = _progress(args.quiet or args.json)
+    options = {"size": args.size, "envelope": args.envelope, "time_limit": args.time_limit, "threads": args.threads}
+    out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, n_bins=args.bins,
+                     periodic=not args.no_periodic, progress=progress, **options)
+    progress("writing files")
+    files = write_mesh_dir(args.out, out.mesh, out.quality, out.report, out.rve.n_yarns, out.periodic)
+    info = dict(out.report, files=files)
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    r, q, vf = out.report, out.report["quality"], out.report["volume_fraction"]
+    print(f"{weave.name}: {r['n_yarns']} yarns, {r['n_points']} nodes, {r['n_tets']} tetrahedra")
+    print(f"  yarn VF   geometric {vf['yarn']:.4f}, meshed {vf['yarn_meshed']:.4f}")
+    print(f"  quality   min {q['min']:.3f}, 1st percentile {q['p01']:.3f}, median {q['median']:.3f} (Eq. 6)")
+    print(f"  periodic  {r['periodic_equations']} node equations")
+    for what, path in files.items():
+        print(f"  {what:<9} {os.path.abspath(path)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxweave", description="Differentiable geometry of 3D woven composites.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -177,6 +221,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=4000, help="random surface samples per yarn for the check")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=cmd_geometry)
+    p = sub.add_parser("mesh", help="mesh a preset's contact-free RVE: yarns and resin in one tetrahedral mesh")
+    p.add_argument("preset", help="preset name (see `jaxweave presets`)")
+    p.add_argument("--out", metavar="DIR", required=True, help="write DIR/rve.vtu, rve.msh, rve.inp, report.json")
+    p.add_argument("--path", choices=("offset", "spline"), default="offset", help="weft paths (as for geometry)")
+    p.add_argument("--offset", type=float, default=None, help="detection offset (default 2%% of the smallest radius)")
+    p.add_argument("--master", choices=("warp", "weft", "binder"), default=None, help="family kept at nominal size")
+    p.add_argument("--size", type=float, default=None, help="target tet edge length (default: smallest radius)")
+    p.add_argument("--envelope", type=float, default=None,
+                   help="how far interfaces may stray from the surfaces (default 4%% of the smallest radius)")
+    p.add_argument("--bins", type=int, default=8, help="material bins by fibre angle (2.5)")
+    p.add_argument("--threads", type=int, default=1, help="mesher threads (1 is deterministic; 0 all cores)")
+    p.add_argument("--time-limit", type=float, default=1800.0, help="seconds before the mesher is stopped")
+    p.add_argument("--no-periodic", action="store_true", help="skip the periodic *EQUATION constraints")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.set_defaults(func=cmd_mesh)
     return parser
 
 

@@ -38,14 +38,14 @@ class atomic_path:
 
 
 @jax.jit(static_argnums=(1, 2))
-def _tube_points(rve: RVE, n_u: int, n_v: int):
-    u = jnp.arange(n_u + 1) / n_u
+def _tube_points(rve: RVE, n_u: int, n_v: int, u_range=(0.0, 1.0)):
+    u = u_range[0] + (u_range[1] - u_range[0]) * jnp.arange(n_u + 1) / n_u
     v = jnp.arange(n_v) / n_v
 
     def group(g):
         def one(y):
             surf = jax.vmap(lambda uu: jax.vmap(lambda vv: y.surface(uu, vv))(v))(u)  # (n_u+1, n_v, 3)
-            ends = jnp.stack([y.spine.evaluate(jnp.zeros(())), y.spine.evaluate(jnp.ones(()))])
+            ends = jnp.stack([y.spine.evaluate(u[0]), y.spine.evaluate(u[-1])])
             return surf, ends
 
         return jax.vmap(one)(g.yarns)
@@ -53,9 +53,10 @@ def _tube_points(rve: RVE, n_u: int, n_v: int):
     return [group(g) for g in rve.groups]
 
 
-def yarn_tubes(rve: RVE, n_u: int = 256, n_v: int = 48):
+def yarn_tubes(rve: RVE, n_u: int = 256, n_v: int = 48, u_range=(0.0, 1.0)):
     """Closed triangulated tubes of one period of every yarn (untrimmed), sampled on an
     ``n_u x n_v`` grid in (u, theta) and capped at both ends by fans to the spine point.
+    ``u_range`` (default one period) may reach past [0, 1]: the spines and sections are periodic.
 
     Returns ``(points (P, 3), triangles (T, 3), region (T,))`` with ``region`` the 1-based yarn
     number, triangles oriented outwards."""
@@ -64,7 +65,7 @@ def yarn_tubes(rve: RVE, n_u: int = 256, n_v: int = 48):
     pts_all, tri_all, reg_all = [], [], []
     offset = 0
     order = []
-    for g, (surf, ends) in zip(rve.groups, _tube_points(rve, n_u, n_v)):
+    for g, (surf, ends) in zip(rve.groups, _tube_points(rve, n_u, n_v, tuple(map(float, u_range)))):
         surf, ends = np.asarray(surf), np.asarray(ends)
         for li, k in enumerate(g.index):
             order.append((k, surf[li], ends[li]))

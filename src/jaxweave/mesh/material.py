@@ -1,0 +1,109 @@
+"""Fibre orientation and material bins per tetrahedron (paper 2.5).
+
+The fibres of a yarn follow its spine: a yarn tet's centroid is projected on the spine (Eq. 4),
+and the tangent there is the fibre direction. With the section's e1 axis it makes a full local
+frame (fibre axis, in-section axis, their cross product). Materials are assigned by angle as in
+the paper (Fig. 30): for each yarn, the largest angle between its spine tangent and the yarn's
+running axis is Delta theta; the tet whose fibre makes the angle theta with that axis gets
+material i when (i - 1) Delta theta / m <= |theta| < i Delta theta / m (theta and -theta share a
+material)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+__all__ = ["fibre_frames", "angle_ranges"]
+
+
+def _bucket(n: int) -> int:
+    return 1 << max(4, int(np.ceil(np.log2(max(n, 1)))))
+
+
+@functools.cache
+def _frames_fn():
+    import jax
+    import jax.numpy as jnp
+
+    from ..projection import project, wrap_transverse
+
+    @functools.partial(jax.jit, static_argnums=(2,))
+    def frames(yarns, refs, axis, period, points):
+        run = jnp.zeros(3).at[1 - axis].set(1.0)
+
+        def one_yarn(yarn, ref, pts):
+            def one(p):
+                q = wrap_transverse(p, ref, axis, period)
+                u, _ = project(yarn, q)
+                e1, t, _ = yarn.spine.frame(u)
+                sign = jnp.where(jnp.dot(t, run) < 0, -1.0, 1.0)
+                t, e1 = sign * t, sign * e1  # fibres point along +running axis; frame stays right-handed
+                return jnp.stack([t, e1, jnp.cross(t, e1)])
+
+            return jax.vmap(one)(pts)
+
+        return jax.vmap(one_yarn)(yarns, refs, points)
+
+    return frames
+
+
+@functools.cache
+def _tangent_fn():
+    import jax
+    import jax.numpy as jnp
+
+    @functools.partial(jax.jit, static_argnums=(1, 2))
+    def max_angle(yarns, axis, n):
+        u = (jnp.arange(n) + 0.5) / n
+        run = jnp.zeros(3).at[1 - axis].set(1.0)
+
+        def one(yarn):
+            t = jax.vmap(lambda uu: yarn.spine.frame(uu)[1])(u)
+            return jnp.max(jnp.arccos(jnp.clip(jnp.abs(t @ run), 0.0, 1.0)))
+
+        return jax.vmap(one)(yarns)
+
+    return max_angle
+
+
+def angle_ranges(rve, n_samples: int = 1024) -> np.ndarray:
+    """Delta theta per yarn (radians, global yarn order): the largest angle between the spine
+    tangent and the running axis, by dense sampling of the spine."""
+    out = np.zeros(rve.n_yarns)
+    for g in rve.groups:
+        out[list(g.index)] = np.asarray(_tangent_fn()(g.yarns, g.transverse_axis, n_samples))
+    return out
+
+
+def fibre_frames(rve, centroids: np.ndarray, region: np.ndarray, n_bins: int = 8):
+    """Per tet: ``family`` (0 resin, 1 warp, 2 weft, 3 binder), ``frame`` (M, 3, 3) with rows the
+    fibre direction and two transverse unit axes (zero in the resin), and ``material`` (the
+    orientation bin 1..n_bins in yarns, 0 in the resin)."""
+    if int(n_bins) < 1:
+        raise ValueError(f"n_bins: need at least one material bin, got {n_bins}")
+    m = len(centroids)
+    family = np.zeros(m, dtype=np.int32)
+    frame = np.zeros((m, 3, 3))
+    material = np.zeros(m, dtype=np.int32)
+    dtheta = angle_ranges(rve)
+    for g in rve.groups:
+        members = [np.where(region == k + 1)[0] for k in g.index]
+        cap = _bucket(max(len(x) for x in members))
+        idx = np.stack([np.concatenate([x, np.full(cap - len(x), x[0] if len(x) else 0)]) for x in members])
+        period = float(rve.hi[g.transverse_axis] - rve.lo[g.transverse_axis])
+        fr = np.asarray(
+            _frames_fn()(g.yarns, g.transverse_reference(), g.transverse_axis, period, centroids[idx])
+        )
+        run = 1 - g.transverse_axis
+        for li, (k, x) in enumerate(zip(g.index, members)):
+            if len(x) == 0:
+                continue
+            frame[x] = fr[li, : len(x)]
+            family[x] = g.family[li]
+            theta = np.arccos(np.clip(np.abs(frame[x, 0, run]), 0.0, 1.0))
+            if dtheta[k] > 1e-12:
+                material[x] = np.clip(np.floor(theta / dtheta[k] * n_bins).astype(np.int32) + 1, 1, n_bins)
+            else:
+                material[x] = 1
+    return family, frame, material

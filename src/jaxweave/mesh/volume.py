@@ -1,0 +1,465 @@
+"""One conforming tetrahedral mesh of the whole RVE box, yarns and resin (paper 2.4.2), NumPy side.
+
+The robust route: the closed yarn tubes of the contact-free geometry (with their periodic images,
+reaching past the box) and the six box faces go to fTetWild (pytetwild) as one triangle soup.
+fTetWild inserts every input triangle into its background mesh within an envelope of
+``epsilon`` times the box diagonal, so every yarn/resin and yarn/yarn interface and the box faces
+are sets of tet faces. Then, here:
+
+- the tets whose centroid lies outside the box are dropped;
+- every tet is put in positive orientation;
+- the boundary vertices, which fTetWild leaves within its envelope of the box planes, are
+  snapped exactly onto them (checked not to invert anything);
+- each tet is labelled by the core's region test at its centroid (0 resin, k yarn k);
+- the mesh is checked: positive volumes, each interior face in exactly two tets, boundary
+  faces on the box planes, volumes summing to the box volume.
+
+pytetwild is imported only in a child process (``_tetwild_worker``), so a run past its time
+limit can be killed and a crash in C++ becomes a :class:`MeshError`.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "ALPHA",
+    "MeshError",
+    "TetMesh",
+    "boundary_faces",
+    "check_mesh",
+    "quality_summary",
+    "tet_quality",
+    "tet_volumes",
+    "tetrahedralize_box",
+]
+
+#: Eq. 6: q = ALPHA * r_in / h_max is 1 for the regular tetrahedron.
+ALPHA = 2.0 * np.sqrt(6.0)
+
+# The faces of tet (0, 1, 2, 3), each oriented outwards for a positive tet.
+_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
+_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+
+
+class MeshError(RuntimeError):
+    """The volume mesher failed, ran past its time limit, or produced an invalid mesh."""
+
+
+@dataclass(frozen=True)
+class TetMesh:
+    """A labelled tetrahedral mesh of the box ``[lo, hi]``.
+
+    Attributes:
+        points: (N, 3) float64 node coordinates.
+        tets: (M, 4) int64, positively oriented.
+        region: (M,) int32: 0 resin, k for yarn k (1-based).
+        lo, hi: (3,) the box.
+        family: (M,) int32: 0 resin, 1 warp, 2 weft, 3 binder.
+        frame: (M, 3, 3) per tet the fibre direction (row 0) and the section's two transverse
+            axes (rows 1, 2); zero in the resin.
+        material: (M,) int32 orientation bin (2.5), 1..m in yarns, 0 in the resin.
+    """
+
+    points: np.ndarray
+    tets: np.ndarray
+    region: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    family: np.ndarray | None = None
+    frame: np.ndarray | None = None
+    material: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.points.ndim != 2 or self.points.shape[1] != 3:
+            raise ValueError(f"points: expected shape (N, 3), got {self.points.shape}")
+        if self.tets.ndim != 2 or self.tets.shape[1] != 4:
+            raise ValueError(f"tets: expected shape (M, 4), got {self.tets.shape}")
+        if self.region.shape != (len(self.tets),):
+            raise ValueError(f"region: expected shape ({len(self.tets)},), got {self.region.shape}")
+
+    @property
+    def n_points(self) -> int:
+        return len(self.points)
+
+    @property
+    def n_tets(self) -> int:
+        return len(self.tets)
+
+    @property
+    def fibre_direction(self) -> np.ndarray:
+        if self.frame is None:
+            raise ValueError("fibre_direction: this mesh has no fibre frames (see jaxweave.mesh.material)")
+        return self.frame[:, 0]
+
+    def volumes(self) -> np.ndarray:
+        return tet_volumes(self.points, self.tets)
+
+    def quality(self) -> np.ndarray:
+        return tet_quality(self.points, self.tets)
+
+    def centroids(self) -> np.ndarray:
+        return self.points[self.tets].mean(axis=1)
+
+    def region_volumes(self, n_regions: int | None = None) -> np.ndarray:
+        """Volume per region (index 0 resin, k yarn k)."""
+        n = int(self.region.max()) + 1 if n_regions is None else n_regions
+        return np.bincount(self.region, weights=self.volumes(), minlength=n)
+
+
+def tet_volumes(points, tets) -> np.ndarray:
+    """Signed volumes, positive for a tet whose vertex 3 lies on the side of (0, 1, 2)'s normal."""
+    p = points[tets]
+    return np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6.0
+
+
+def tet_quality(points, tets) -> np.ndarray:
+    """Eq. 6: ``q = ALPHA * r_in / h_max`` (1 for a regular tet, 0 for a flat one)."""
+    p = points[tets]
+    f = p[:, _FACES]  # (M, 4, 3, 3)
+    areas = 0.5 * np.linalg.norm(np.cross(f[:, :, 1] - f[:, :, 0], f[:, :, 2] - f[:, :, 0]), axis=-1).sum(axis=1)
+    r_in = 3.0 * np.abs(tet_volumes(points, tets)) / areas
+    h_max = np.linalg.norm(p[:, _EDGES[:, 0]] - p[:, _EDGES[:, 1]], axis=-1).max(axis=1)
+    return ALPHA * r_in / h_max
+
+
+def quality_summary(q: np.ndarray, bins: int = 10) -> dict:
+    """Minimum, 1st percentile, median and a histogram over [0, 1] of the Eq. 6 quality."""
+    counts, edges = np.histogram(q, bins=bins, range=(0.0, 1.0))
+    return {
+        "min": float(q.min()),
+        "p01": float(np.percentile(q, 1)),
+        "median": float(np.median(q)),
+        "histogram": {"edges": [round(float(e), 6) for e in edges], "counts": [int(c) for c in counts]},
+    }
+
+
+def _faces(tets):
+    """All tet faces (4 per tet, outward), their sorted keys and the count of each key."""
+    f = tets[:, _FACES].reshape(-1, 3)
+    key = np.sort(f, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return f, counts[inverse.ravel()]
+
+
+def boundary_faces(tets) -> np.ndarray:
+    """The faces that belong to one tet only, oriented outwards, shape (F, 3)."""
+    f, count = _faces(tets)
+    return f[count == 1]
+
+
+def _plane_of_faces(points, faces, lo, hi):
+    """For each face the box plane (axis, side) closest to all three vertices, and that distance."""
+    p = points[faces]  # (F, 3, 3)
+    d = np.stack([np.abs(p - lo).max(axis=1), np.abs(p - hi).max(axis=1)], axis=-1)  # (F, 3 axes, 2 sides)
+    flat = d.reshape(len(faces), 6)
+    best = flat.argmin(axis=1)
+    return best // 2, best % 2, flat[np.arange(len(faces)), best]
+
+
+def check_mesh(mesh: TetMesh, rtol: float = 1e-9) -> dict:
+    """Validity of a box mesh: raises :class:`MeshError` naming the first failed check.
+
+    Checks: every tet positive; every face in one or two tets (two inside, one on the box);
+    every boundary face exactly on a box plane; tet volumes summing to the box volume to
+    ``rtol``. Returns the figures."""
+    vol = mesh.volumes()
+    if not np.all(vol > 0):
+        raise MeshError(f"mesh: {int(np.sum(vol <= 0))} tets are inverted or flat")
+    f, count = _faces(mesh.tets)
+    if np.any(count > 2):
+        raise MeshError(f"mesh: {int(np.sum(count > 2) // 3)} faces are shared by more than two tets")
+    bnd = f[count == 1]
+    _, _, dist = _plane_of_faces(mesh.points, bnd, mesh.lo, mesh.hi)
+    if np.any(dist > 0):
+        raise MeshError(f"mesh: {int(np.sum(dist > 0))} boundary faces are off the box planes (max {dist.max():.3g})")
+    box = float(np.prod(mesh.hi - mesh.lo))
+    err = abs(float(vol.sum()) - box) / box
+    if err > rtol:
+        raise MeshError(f"mesh: tet volumes sum to {vol.sum():.12g}, box volume {box:.12g} (relative {err:.2e})")
+    return {"n_boundary_faces": int(len(bnd)), "volume_error": err}
+
+
+# -- the input soup -----------------------------------------------------------------------------
+def _box_triangles(lo, hi):
+    corners = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
+    quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]]
+    tri = [[q[0], q[1], q[2]] for q in quads] + [[q[0], q[2], q[3]] for q in quads]
+    return corners, np.array(tri)
+
+
+def _yarn_soup(rve, lo, hi, margin: float, n_u: int, n_v: int):
+    """Tube triangles of every yarn over a u range reaching ``margin`` past the box in its running
+    direction, with the transverse periodic images that reach into the box, cropped to the box
+    grown by ``margin``. Returns (points, triangles, yarn index per triangle, 0-based)."""
+    from ..export import yarn_tubes
+
+    u_lo, u_hi, reach = 0.0, 1.0, []
+    for g in rve.groups:
+        run = 1 - g.transverse_axis
+        pts = np.asarray(g.yarns.spine.points)
+        length = float(hi[run] - lo[run])
+        x0 = pts[:, 0, run]
+        u_lo = min(u_lo, float(np.min((lo[run] - margin - x0) / length)) - 0.02)
+        u_hi = max(u_hi, float(np.max((hi[run] + margin - x0) / length)) + 0.02)
+        sec = g.yarns.section
+        r = np.maximum(np.asarray(sec.a).max(axis=1), np.asarray(sec.b).max(axis=1)) * np.asarray(sec.scale).max(
+            axis=(1, 2)
+        )
+        t = g.transverse_axis
+        for li, k in enumerate(g.index):
+            reach.append((k, t, pts[li, :, t].min() - r[li], pts[li, :, t].max() + r[li]))
+    n = max(8, int(np.ceil(n_u * (u_hi - u_lo))))
+    points, tri, reg = yarn_tubes(rve, n, n_v, (u_lo, u_hi))
+    reg = reg - 1
+    period = hi - lo
+    out_p, out_t, out_r, offset = [], [], [], 0
+    for k, t, r_lo, r_hi in sorted(reach):
+        mask = reg == k
+        tk = tri[mask]
+        used = np.unique(tk)
+        pk = points[used]
+        tk = np.searchsorted(used, tk)
+        shifts = [0.0]
+        if r_lo < lo[t] + margin:
+            shifts.append(period[t])
+        if r_hi > hi[t] - margin:
+            shifts.append(-period[t])
+        for s in shifts:
+            p = pk.copy()
+            p[:, t] += s
+            tb_lo, tb_hi = p[tk].min(axis=1), p[tk].max(axis=1)
+            keep = np.all((tb_hi >= lo - margin) & (tb_lo <= hi + margin), axis=1)
+            if not keep.any():
+                continue
+            out_p.append(p)
+            out_t.append(tk[keep] + offset)
+            out_r.append(np.full(int(keep.sum()), k))
+            offset += len(p)
+    return np.concatenate(out_p), np.concatenate(out_t), np.concatenate(out_r)
+
+
+def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, stop_energy, simplify, bg=None):
+    with tempfile.TemporaryDirectory(prefix="jaxweave-tetwild-") as tmp:
+        src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
+        extra = {} if bg is None else {"bg_points": bg[0], "bg_tets": bg[1], "bg_values": bg[2]}
+        np.savez(
+            src,
+            points=np.ascontiguousarray(points, dtype=np.float64),
+            triangles=np.ascontiguousarray(triangles, dtype=np.int32),
+            edge_length=edge_length,
+            epsilon=epsilon,
+            threads=threads,
+            stop_energy=stop_energy,
+            simplify=simplify,
+            **extra,
+        )
+        cmd = [sys.executable, "-m", "jaxweave.mesh._tetwild_worker", src, dst]
+        try:
+            run = subprocess.run(cmd, capture_output=True, text=True, timeout=time_limit)
+        except subprocess.TimeoutExpired as exc:
+            raise MeshError(
+                f"tetwild: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)"
+            ) from exc
+        if run.returncode != 0 or not os.path.exists(dst):
+            tail = (run.stderr or run.stdout).strip().splitlines()[-3:]
+            raise MeshError(f"tetwild: failed with exit status {run.returncode}: {' | '.join(tail)}")
+        out = np.load(dst)
+        return out["points"], out["tets"].astype(np.int64)
+
+
+def _snap_to_box(points, tets, lo, hi, tol):
+    """Move the boundary vertices exactly onto the box planes their faces lie on."""
+    bnd = boundary_faces(tets)
+    axis, side, dist = _plane_of_faces(points, bnd, lo, hi)
+    if np.any(dist > tol):
+        raise MeshError(
+            f"tetwild: {int(np.sum(dist > tol))} boundary faces lie farther than {tol:.3g} from the box planes "
+            f"(max {dist.max():.3g})"
+        )
+    snapped = points.copy()
+    planes = np.where(side == 1, hi[axis], lo[axis])
+    for c in range(3):
+        snapped[bnd[:, c], axis] = planes
+    moved = float(np.abs(snapped - points).max()) if len(bnd) else 0.0
+    return snapped, moved
+
+
+def _drop_flat_on_box(points, tets, lo, hi):
+    """Drop the tets that snapping flattened into a box plane (all four vertices on it): slivers
+    along the boundary whose removal leaves their inner faces, on the plane, as boundary."""
+    vol = tet_volumes(points, tets)
+    p = points[tets]
+    flat_on = np.zeros(len(tets), dtype=bool)
+    for a in range(3):
+        flat_on |= np.all(p[:, :, a] == lo[a], axis=1) | np.all(p[:, :, a] == hi[a], axis=1)
+    drop = flat_on & (vol <= 0)
+    return tets[~drop], int(drop.sum())
+
+
+def _untangle(points, tets, rounds: int = 8):
+    """Repair the few tets that snapping inverted: each interior vertex of a non-positive tet
+    moves towards the centroid of its neighbours (halving the step until all its tets are
+    positive and no worse than before). Boundary vertices stay on their planes."""
+    on_box = np.zeros(len(points), dtype=bool)
+    on_box[boundary_faces(tets).ravel()] = True
+    repaired = set()
+    for _ in range(rounds):
+        vol = tet_volumes(points, tets)
+        bad = np.where(vol <= 0)[0]
+        if len(bad) == 0:
+            return points, len(repaired)
+        movable = [v for v in np.unique(tets[bad]) if not on_box[v]]
+        if not movable:
+            break
+        for v in movable:
+            ring = np.where((tets == v).any(axis=1))[0]
+            nbrs = np.setdiff1d(np.unique(tets[ring]), [v])
+            before = tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))
+            start, target = points[v].copy(), points[nbrs].mean(axis=0)
+            for step in (1.0, 0.5, 0.25, 0.125, 0.0625):
+                points[v] = start + step * (target - start)
+                after = tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))
+                if after.min() > max(before.min(), 0.0):
+                    repaired.add(int(v))
+                    break
+            else:
+                points[v] = start
+    n_bad = int(np.sum(tet_volumes(points, tets) <= 0))
+    raise MeshError(f"snap: moving the boundary vertices onto the box planes inverted {n_bad} tets that could not be repaired")
+
+
+def _min_radius(rve) -> float:
+    return min(min(float(np.asarray(g.yarns.section.a).min()), float(np.asarray(g.yarns.section.b).min())) for g in rve.groups)
+
+
+def tetrahedralize_box(
+    rve,
+    size: float | None = None,
+    envelope: float | None = None,
+    x3_margin: float | None = None,
+    n_u: int = 128,
+    n_v: int = 64,
+    time_limit: float = 600.0,
+    threads: int = 1,
+    stop_energy: float = 10.0,
+    simplify: bool = False,
+    sizing=None,
+) -> TetMesh:
+    """The labelled tetrahedral mesh of the RVE box (robust route, pytetwild).
+
+    Args:
+        rve: the (contact-free) RVE.
+        size: target tet edge length (default: the smallest section radius).
+        envelope: fTetWild's envelope (a length): the mesh interfaces stay within this distance
+            of the input surfaces (default 4% of the smallest section radius). The yarn volume
+            the mesh loses to the envelope, and the tet count, grow as it shrinks.
+        x3_margin: resin layer above and below the yarns when the box is not trimmed in x3
+            (default 10% of the smallest section radius); a trimmed box is used as it is.
+        n_u, n_v: tube samples per period along the spine and around the section.
+        time_limit: seconds before the mesher is stopped with a :class:`MeshError`.
+        threads: fTetWild threads (default 1: fTetWild is deterministic only on one thread;
+            0 takes all cores).
+        stop_energy: fTetWild stops optimising when the AMIPS energy of every tet is below it.
+        simplify: let fTetWild simplify the input surfaces first (faster, but it cuts corners
+            of the convex yarn sections inside its envelope: about 1% of the yarn volume).
+        sizing: optional background sizing field ``(points, tets, edge lengths)``.
+
+    Returns a :class:`TetMesh` (region labels, no fibre frames yet) with ``info`` holding the
+    counts, the largest snap distance and the seconds spent per step.
+    """
+    lo = np.asarray(rve.lo, dtype=float).copy()
+    hi = np.asarray(rve.hi, dtype=float).copy()
+    r_min = _min_radius(rve)
+    size = r_min if size is None else float(size)
+    if not np.isfinite(size) or size <= 0:
+        raise ValueError(f"size: must be a positive finite edge length, got {size}")
+    envelope = 0.04 * r_min if envelope is None else float(envelope)
+    if not np.isfinite(envelope) or not 0 < envelope < r_min:
+        raise ValueError(f"envelope: must be in (0, smallest section radius {r_min:.4g}), got {envelope}")
+    if not rve.trimmed:
+        m3 = 0.1 * r_min if x3_margin is None else float(x3_margin)
+        if not m3 > 0:
+            raise ValueError(f"x3_margin: must be > 0 (a resin layer over the yarns), got {x3_margin}")
+        lo[2] -= m3
+        hi[2] += m3
+    timings = {}
+    t0 = time.perf_counter()
+    yp, yt, _ = _yarn_soup(rve, lo, hi, 2.0 * size, n_u, n_v)
+    bp, bt = _box_triangles(lo, hi)
+    soup_p = np.concatenate([yp, bp])
+    soup_t = np.concatenate([yt, bt + len(yp)])
+    timings["surfaces"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    threads = threads or (os.cpu_count() or 1)
+    diag = float(np.linalg.norm(soup_p.max(axis=0) - soup_p.min(axis=0)))
+    epsilon = envelope / diag
+    points, tets = _run_tetwild(
+        soup_p, soup_t, size, epsilon, time_limit, threads, stop_energy, simplify, sizing
+    )
+    timings["tetwild"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    cen = points[tets].mean(axis=1)
+    tets = tets[np.all((cen > lo) & (cen < hi), axis=1)]
+    if len(tets) == 0:
+        raise MeshError("tetwild: no tetrahedra inside the box")
+    used, tets = np.unique(tets, return_inverse=True)
+    tets = tets.reshape(-1, 4)
+    points = points[used]
+    neg = tet_volumes(points, tets) < 0
+    tets[neg] = tets[neg][:, [0, 1, 3, 2]]
+    points, moved = _snap_to_box(points, tets, lo, hi, tol=4.0 * envelope)
+    tets, n_flat = _drop_flat_on_box(points, tets, lo, hi)
+    points, n_repaired = _untangle(points, tets)
+    used, tets = np.unique(tets, return_inverse=True)
+    tets, points = tets.reshape(-1, 4), points[used]
+    timings["cleanup"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    region = label_points(rve, points[tets].mean(axis=1))
+    timings["labels"] = time.perf_counter() - t0
+    info = {
+        "size": size,
+        "envelope": envelope,
+        "epsilon": epsilon,
+        "x3_margin": None if rve.trimmed else float(rve.lo[2] - lo[2]),
+        "input_triangles": int(len(soup_t)),
+        "max_snap": moved,
+        "dropped_flat_tets": n_flat,
+        "repaired_vertices": n_repaired,
+        "timings_s": timings,
+    }
+    return TetMesh(points, tets, region.astype(np.int32), lo, hi, info=info)
+
+
+_CHUNK = 1 << 14
+
+
+@functools.cache
+def _region_fn():
+    import jax
+
+    return jax.jit(lambda rve, points: rve.region(points))
+
+
+def label_points(rve, points) -> np.ndarray:
+    """Region of each point (0 resin, k yarn k) by the core's test, in fixed-size chunks so that
+    it compiles once per RVE structure."""
+    fn = _region_fn()
+    out = []
+    for s in range(0, len(points), _CHUNK):
+        chunk = points[s : s + _CHUNK]
+        pad = np.concatenate([chunk, np.repeat(chunk[:1], _CHUNK - len(chunk), axis=0)])
+        out.append(np.asarray(fn(rve, pad))[: len(chunk)])
+    return np.concatenate(out)

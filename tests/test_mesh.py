@@ -1,0 +1,136 @@
+"""The volume mesh end to end through pytetwild: validity, labels, fibre frames, periodic
+constraints, files, failures. The default profile meshes one coarse plain weave; every preset at
+its defaults is in the slow profile."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import jaxweave as jw
+from jaxweave.cli import main
+from jaxweave.mesh import MeshError, boundary_faces, check_mesh
+from jaxweave.mesh.pipeline import mesh_weave
+
+COARSE = {"size": 0.3, "envelope": 0.006, "n_u": 64, "n_v": 32, "threads": 2}
+
+
+@pytest.fixture(scope="module")
+def coarse_plain():
+    return mesh_weave(jw.preset("plain"), **COARSE)
+
+
+def _assert_valid(out, vf_rtol):
+    m, r = out.mesh, out.report
+    check_mesh(m)  # positive tets, faces in <= 2 tets, boundary on the box planes, volumes sum
+    vol = m.volumes()
+    box = float(np.prod(m.hi - m.lo))
+    assert abs(m.region_volumes(out.rve.n_yarns + 1).sum() - box) <= 1e-9 * box
+    f = boundary_faces(m.tets)
+    p = m.points[f]
+    on_plane = np.zeros(len(f), dtype=bool)
+    for a in range(3):
+        for side in (m.lo[a], m.hi[a]):
+            on_plane |= np.all(p[:, :, a] == side, axis=1)
+    assert on_plane.all()
+    assert vol.min() > 0
+    vf = r["volume_fraction"]
+    assert abs(vf["yarn_meshed"] / vf["yarn"] - 1) <= vf_rtol, vf
+    yarn = m.region > 0
+    np.testing.assert_allclose(np.linalg.norm(m.fibre_direction[yarn], axis=1), 1.0, atol=1e-12)
+    assert np.all(m.fibre_direction[~yarn] == 0)
+    warp = m.family == 1
+    np.testing.assert_allclose(m.fibre_direction[warp], np.broadcast_to([1.0, 0.0, 0.0], (warp.sum(), 3)), atol=1e-6)
+    assert set(np.unique(m.region)) == set(range(out.rve.n_yarns + 1)), "every yarn and the resin get tets"
+    return r
+
+
+def test_coarse_plain_mesh_is_valid(coarse_plain):
+    r = _assert_valid(coarse_plain, vf_rtol=0.03)
+    assert r["quality"]["min"] > 0.05
+    assert r["n_tets"] == coarse_plain.mesh.n_tets and r["periodic_equations"] > 0
+
+
+def test_coarse_plain_periodic_equations(coarse_plain):
+    m, pc = coarse_plain.mesh, coarse_plain.periodic
+    a = np.array([[0.01, 0.02, -0.03], [0.0, -0.01, 0.02], [0.03, 0.0, 0.01]])
+    u = m.points @ a.T
+    ref = np.stack([a @ (np.eye(3)[k] * (m.hi - m.lo)[k]) for k in range(3)])
+    assert np.abs(pc.residual(u, ref)).max() < 1e-10
+    # The faces do not match node for node: some equations interpolate.
+    assert (pc.master >= 0).sum(axis=1).max() > 1
+
+
+def test_time_limit_gives_a_clear_error_and_no_files(tmp_path):
+    out = tmp_path / "mesh"
+    code = main(["mesh", "plain", "--out", str(out), "--time-limit", "0.5", "--quiet", "--size", "0.3"])
+    assert code == 1
+    assert not out.exists() or os.listdir(out) == []
+
+
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["--size", "-1"], "--size"),
+        (["--envelope", "0"], "--envelope"),
+        (["--time-limit", "-3"], "--time-limit"),
+    ],
+)
+def test_mesh_cli_bad_input(tmp_path, capsys, argv, field):
+    assert main(["mesh", "plain", "--out", str(tmp_path / "m"), *argv]) == 2
+    assert field in capsys.readouterr().err
+
+
+def test_mesh_cli_unknown_preset_and_missing_parent(tmp_path, capsys):
+    assert main(["mesh", "no-such-weave", "--out", str(tmp_path / "m")]) == 2
+    assert main(["mesh", "plain", "--out", str(tmp_path / "missing" / "m")]) == 2
+    err = capsys.readouterr().err
+    assert "no-such-weave" in err and "--out" in err
+
+
+@pytest.mark.slow
+def test_mesh_cli_writes_the_output_contract(tmp_path):
+    from jaxweave.io import read_inp
+
+    out = tmp_path / "mesh"
+    argv = ["mesh", "plain", "--out", str(out), "--quiet", "--json", "--size", "0.3", "--envelope", "0.006"]
+    assert main(argv) == 0
+    assert sorted(os.listdir(out)) == ["report.json", "rve.inp", "rve.msh", "rve.vtu"]
+    report = json.loads((out / "report.json").read_text())
+    for key in ("box", "n_points", "n_tets", "volume_fraction", "quality", "contacts", "max_penetration", "timings_s"):
+        assert key in report
+    import meshio
+
+    vtu = meshio.read(out / "rve.vtu")
+    inp = read_inp(str(out / "rve.inp"))
+    assert len(inp["elements"]) == report["n_tets"] == len(vtu.cells_dict["tetra"])
+    region = vtu.cell_data["region"][0]
+    for k in range(1, 5):
+        assert sorted(inp["elsets"][f"YARN_{k}"]) == (np.where(region == k)[0] + 1).tolist()
+    yarn = np.where(region > 0)[0]
+    dist = np.array([inp["distribution"][e + 1][:3] for e in yarn])
+    np.testing.assert_allclose(dist, vtu.cell_data["fibre_direction"][0][yarn], atol=1e-15)
+    assert len(inp["equations"]) == 3 * report["periodic_equations"]
+
+
+@pytest.mark.slow
+def test_same_inputs_same_mesh():
+    options = dict(COARSE, threads=1)
+    a = mesh_weave(jw.preset("plain"), **options).mesh
+    b = mesh_weave(jw.preset("plain"), **options).mesh
+    np.testing.assert_array_equal(a.tets, b.tets)
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(a.region, b.region)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", jw.preset_names())
+def test_every_preset_meshes_validly_at_its_defaults(name):
+    out = mesh_weave(jw.preset(name), threads=2)
+    r = _assert_valid(out, vf_rtol=0.01)
+    assert r["quality"]["min"] >= 0.2, r["quality"]
+
+
+def test_mesh_error_is_a_runtime_error():
+    assert issubclass(MeshError, RuntimeError)

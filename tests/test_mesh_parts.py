@@ -1,0 +1,221 @@
+"""The mesh stage's NumPy parts on meshes built here (no mesher needed): quality, validity checks,
+periodic constraints on non-matching faces, the Abaqus writer and reader, fibre frames."""
+
+import json
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxweave as jw
+from jaxweave.io import read_inp, write_inp, write_mesh_dir
+from jaxweave.mesh import MeshError, TetMesh, check_mesh, tet_quality, tet_volumes
+from jaxweave.mesh.material import angle_ranges, fibre_frames
+from jaxweave.mesh.periodic import periodic_constraints
+
+# Kuhn subdivision of the unit cube into 6 positive tets (shared diagonal 0-7): conforming.
+_KUHN = np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]])
+
+
+def box_mesh(n=(4, 3, 2), lo=(0.0, 0.0, 0.0), hi=(2.0, 1.5, 1.0), jitter=0.0, seed=0):
+    """A conforming tet mesh of a box; ``jitter`` moves the nodes inside the hi-x1 and hi-x2
+    faces within those faces, so that opposite faces do not match."""
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    axes = [np.linspace(lo[a], hi[a], n[a] + 1) for a in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    idx = np.arange(len(grid)).reshape(n[0] + 1, n[1] + 1, n[2] + 1)
+    tets = []
+    for i in range(n[0]):
+        for j in range(n[1]):
+            for k in range(n[2]):
+                c = [idx[i + a, j + b, k + d] for d in (0, 1) for b in (0, 1) for a in (0, 1)]
+                tets += [[c[t] for t in tet] for tet in _KUHN]
+    tets = np.array(tets)
+    vol = tet_volumes(grid, tets)
+    tets[vol < 0] = tets[vol < 0][:, [0, 1, 3, 2]]
+    pts = grid.copy()
+    if jitter:
+        rng = np.random.default_rng(seed)
+        h = (hi - lo) / np.asarray(n)
+        for a in (0, 1):
+            others = [b for b in range(3) if b != a]
+            on = np.isclose(pts[:, a], hi[a])
+            inner = on & np.all([(pts[:, b] > lo[b] + 1e-9) & (pts[:, b] < hi[b] - 1e-9) for b in others], axis=0)
+            for b in others:
+                pts[inner, b] += jitter * h[b] * rng.uniform(-1, 1, inner.sum())
+    region = np.zeros(len(tets), dtype=np.int32)
+    return TetMesh(pts, tets, region, lo, hi)
+
+
+def test_quality_of_regular_and_flat_tets():
+    reg = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
+    assert tet_quality(reg, np.array([[0, 1, 2, 3]]))[0] == pytest.approx(1.0, abs=1e-12)
+    flat = reg.copy()
+    flat[3] = (flat[0] + flat[1] + flat[2]) / 3
+    assert tet_quality(flat, np.array([[0, 1, 2, 3]]))[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_check_mesh_accepts_a_box_mesh_and_rejects_broken_ones():
+    m = box_mesh(jitter=0.3)
+    info = check_mesh(m)
+    assert info["volume_error"] < 1e-12
+    inverted = TetMesh(m.points, m.tets.copy(), m.region, m.lo, m.hi)
+    inverted.tets[0] = inverted.tets[0][[0, 1, 3, 2]]
+    with pytest.raises(MeshError, match="inverted"):
+        check_mesh(inverted)
+    holed = TetMesh(m.points, m.tets[1:], m.region[1:], m.lo, m.hi)
+    with pytest.raises(MeshError, match="off the box planes|volumes sum"):
+        check_mesh(holed)
+    off = m.points.copy()
+    off[np.argmax(off[:, 0]), 0] += 1e-3
+    with pytest.raises(MeshError, match="off the box planes"):
+        check_mesh(TetMesh(off, m.tets, m.region, m.lo, m.hi))
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.35])
+def test_periodic_equations_hold_for_affine_fields(jitter):
+    m = box_mesh(jitter=jitter, seed=3)
+    pc = periodic_constraints(m)
+    on_hi = np.isclose(m.points[:, 0], m.hi[0]) | np.isclose(m.points[:, 1], m.hi[1])
+    assert set(pc.slave.tolist()) == set(np.where(on_hi)[0].tolist())
+    assert not set(pc.slave.tolist()) & set(pc.master[pc.master >= 0].tolist()), "a slave is used as a master"
+    np.testing.assert_allclose(pc.weight.sum(axis=1), 1.0, atol=1e-12)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        a, c = rng.normal(size=(3, 3)), rng.normal(size=3)
+        u = m.points @ a.T + c
+        ref = np.stack([a @ (np.eye(3)[k] * (m.hi - m.lo)[k]) for k in range(3)])
+        assert np.abs(pc.residual(u, ref)).max() < 1e-10
+    if jitter:  # non-matching faces: interpolation, not node-to-node
+        assert (pc.master >= 0).sum(axis=1).max() > 1
+        u = np.sin(m.points[:, 1:2] * 3.0) * np.ones((1, 3))  # not affine: equations are violated
+        assert np.abs(pc.residual(u, np.zeros((3, 3)))).max() > 1e-3
+
+
+def _with_frames(m: TetMesh, n_yarns=2):
+    rng = np.random.default_rng(0)
+    region = rng.integers(0, n_yarns + 1, m.n_tets).astype(np.int32)
+    frame = np.zeros((m.n_tets, 3, 3))
+    t = rng.normal(size=(m.n_tets, 3))
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    e = np.cross(t, [0.3, 0.4, 0.5])
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    frame[:, 0], frame[:, 1], frame[:, 2] = t, e, np.cross(t, e)
+    frame[region == 0] = 0
+    family = np.where(region == 0, 0, region).astype(np.int32)
+    material = np.where(region == 0, 0, 1 + rng.integers(0, 3, m.n_tets)).astype(np.int32)
+    return TetMesh(m.points, m.tets, region, m.lo, m.hi, family, frame, material)
+
+
+def test_abaqus_file_round_trip(tmp_path):
+    m = _with_frames(box_mesh(jitter=0.3))
+    pc = periodic_constraints(m)
+    path = tmp_path / "rve.inp"
+    write_inp(str(path), m, 2, pc)
+    inp = read_inp(str(path))
+    assert len(inp["nodes"]) == m.n_points + 2  # + the two reference nodes
+    assert len(inp["elements"]) == m.n_tets
+    np.testing.assert_array_equal(np.array([inp["elements"][i + 1] for i in range(m.n_tets)]) - 1, m.tets)
+    for k in (1, 2):
+        assert sorted(inp["elsets"][f"YARN_{k}"]) == (np.where(m.region == k)[0] + 1).tolist()
+    assert sorted(inp["elsets"]["RESIN"]) == (np.where(m.region == 0)[0] + 1).tolist()
+    yarn = np.where(m.region > 0)[0]
+    dist = np.array([inp["distribution"][e + 1] for e in yarn])
+    np.testing.assert_allclose(dist[:, :3], m.frame[yarn, 0], atol=1e-15)
+    np.testing.assert_allclose(dist[:, 3:], m.frame[yarn, 1], atol=1e-15)
+    # Every equation, read back, holds for an affine field with the reference nodes at U_a.
+    assert len(inp["equations"]) == 3 * len(pc.slave)
+    a = np.array([[0.1, -0.2, 0.3], [0.05, 0.2, -0.1], [0.0, 0.15, 0.25]])
+    u = {i + 1: a @ p for i, p in enumerate(m.points)}
+    rp = {m.n_points + 1: a @ np.array([m.hi[0] - m.lo[0], 0, 0]), m.n_points + 2: a @ np.array([0, m.hi[1] - m.lo[1], 0])}
+    u.update(rp)
+    worst = max(abs(sum(w * u[n][dof - 1] for n, dof, w in eq)) for eq in inp["equations"])
+    assert worst < 1e-10
+
+
+def test_mesh_dir_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    import jaxweave.io as jio
+
+    m = _with_frames(box_mesh())
+    out = tmp_path / "mesh"
+    files = write_mesh_dir(str(out), m, m.quality(), {"n_tets": m.n_tets}, 2)
+    assert sorted(os.listdir(out)) == ["report.json", "rve.inp", "rve.msh", "rve.vtu"]
+    assert json.loads((out / "report.json").read_text())["n_tets"] == m.n_tets
+    import meshio
+
+    back = meshio.read(files["vtu"])
+    np.testing.assert_array_equal(back.cells_dict["tetra"], m.tets)
+    np.testing.assert_allclose(back.cell_data["fibre_direction"][0], m.frame[:, 0])
+    np.testing.assert_array_equal(back.cell_data["region"][0], m.region)
+    msh = meshio.read(files["msh"])
+    np.testing.assert_array_equal(msh.cell_data["gmsh:physical"][0], m.region + 1)
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(jio, "write_inp", broken)
+    out2 = tmp_path / "mesh2"
+    with pytest.raises(OSError):
+        write_mesh_dir(str(out2), m, m.quality(), {}, 2)
+    assert os.listdir(out2) == []
+
+
+def test_fibre_frames_follow_the_spines(rves):
+    _, rve = rves["layer-to-layer"]
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
+    pts = lo + (hi - lo) * rng.uniform(size=(4000, 3))
+    region = np.asarray(rve.region(jnp.asarray(pts)))
+    family, frame, material = fibre_frames(rve, pts, region, n_bins=5)
+    yarn = region > 0
+    assert yarn.sum() > 500 and (~yarn).sum() > 500
+    np.testing.assert_allclose(np.linalg.norm(frame[yarn], axis=2), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("mij,mkj->mik", frame[yarn], frame[yarn]), np.broadcast_to(np.eye(3), (yarn.sum(), 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(frame[yarn]), 1.0, atol=1e-12)
+    assert np.all(frame[~yarn] == 0) and np.all(material[~yarn] == 0) and np.all(family[~yarn] == 0)
+    warp = family == 1
+    assert warp.sum() > 100
+    np.testing.assert_allclose(frame[warp, 0], np.broadcast_to([1.0, 0, 0], (warp.sum(), 3)), atol=1e-6)
+    assert set(np.unique(material[yarn])) <= set(range(1, 6))
+    # Independent check of the tangent: the spine derivative at a brute-force nearest spine sample.
+    dtheta = angle_ranges(rve)
+    weft = np.where(family == 2)[0][:50]
+    for i in weft:
+        y = rve.yarn(int(region[i]) - 1)
+        u = np.linspace(0, 1, 20001)
+        import jax
+
+        m = np.asarray(jax.vmap(y.spine.evaluate)(jnp.asarray(u)))
+        q = pts[i].copy()
+        q[0] -= (hi[0] - lo[0]) * np.round((q[0] - m[0, 0]) / (hi[0] - lo[0]))
+        j = np.argmin(np.linalg.norm(m - q, axis=1))
+        d = np.asarray(y.spine.derivative(jnp.asarray(u[j])))
+        d = d / np.linalg.norm(d) * np.sign(d[1])
+        assert np.linalg.norm(frame[i, 0] - d) < 2e-3
+        theta = np.arccos(min(1.0, abs(frame[i, 0, 1])))
+        k = int(region[i]) - 1
+        expected = min(5, int(theta / dtheta[k] * 5) + 1) if dtheta[k] > 0 else 1
+        assert material[i] == expected
+
+
+def test_mesh_stage_not_imported_by_the_core():
+    import subprocess
+    import sys
+
+    code = "import jaxweave, sys; print(any(m in sys.modules for m in ('pytetwild', 'meshio', 'jaxweave.mesh')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_bad_mesh_options(rves):
+    from jaxweave.mesh import tetrahedralize_box
+
+    _, rve = rves["plain"]
+    with pytest.raises(ValueError, match="size"):
+        tetrahedralize_box(rve, size=-1.0)
+    with pytest.raises(ValueError, match="envelope"):
+        tetrahedralize_box(rve, envelope=10.0)
+    with pytest.raises(ValueError, match="x3_margin"):
+        tetrahedralize_box(rve, x3_margin=0.0)
+    assert jw.preset_names()  # the presets are importable alongside
