@@ -5,6 +5,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out/demo
 PRESET ?= layer-to-layer-32
+# The demo mesh: a coarser envelope than the default keeps `make demo` to a few minutes.
+MESH_OPTS ?= --envelope 0.08
 
 .PHONY: demo test test-all bench lint clean
 
@@ -17,6 +19,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	mkdir -p $(dir $(OUT))
 	$(VENV)/bin/jaxweave show $(PRESET) --out $(OUT)
+	$(VENV)/bin/jaxweave mesh $(PRESET) --out $(OUT) --threads 0 $(MESH_OPTS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"

@@ -13,7 +13,8 @@ from jaxweave.cli import main
 from jaxweave.mesh import MeshError, boundary_faces, check_mesh
 from jaxweave.mesh.pipeline import mesh_weave
 
-COARSE = {"size": 0.3, "envelope": 0.006, "n_u": 64, "n_v": 32, "threads": 2}
+# Coarse enough for the default profile (about 30 s of meshing on 2 cores).
+COARSE = {"size": 0.4, "envelope": 0.012, "n_u": 48, "n_v": 24, "threads": 2}
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +65,7 @@ def test_coarse_plain_periodic_equations(coarse_plain):
 
 def test_time_limit_gives_a_clear_error_and_no_files(tmp_path):
     out = tmp_path / "mesh"
-    code = main(["mesh", "plain", "--out", str(out), "--time-limit", "0.5", "--quiet", "--size", "0.3"])
+    code = main(["mesh", "plain", "--out", str(out), "--time-limit", "0.5", "--quiet", "--size", "4"])
     assert code == 1
     assert not out.exists() or os.listdir(out) == []
 
@@ -94,7 +95,8 @@ def test_mesh_cli_writes_the_output_contract(tmp_path):
     from jaxweave.io import read_inp
 
     out = tmp_path / "mesh"
-    argv = ["mesh", "plain", "--out", str(out), "--quiet", "--json", "--size", "0.3", "--envelope", "0.006"]
+    # plain: smallest radius 0.075, so these are COARSE's lengths
+    argv = ["mesh", "plain", "--out", str(out), "--quiet", "--json", "--size", "5.333", "--envelope", "0.16"]
     assert main(argv) == 0
     assert sorted(os.listdir(out)) == ["report.json", "rve.inp", "rve.msh", "rve.vtu"]
     report = json.loads((out / "report.json").read_text())

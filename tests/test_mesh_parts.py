@@ -128,7 +128,10 @@ def test_abaqus_file_round_trip(tmp_path):
     assert len(inp["equations"]) == 3 * len(pc.slave)
     a = np.array([[0.1, -0.2, 0.3], [0.05, 0.2, -0.1], [0.0, 0.15, 0.25]])
     u = {i + 1: a @ p for i, p in enumerate(m.points)}
-    rp = {m.n_points + 1: a @ np.array([m.hi[0] - m.lo[0], 0, 0]), m.n_points + 2: a @ np.array([0, m.hi[1] - m.lo[1], 0])}
+    rp = {
+        m.n_points + 1: a @ np.array([m.hi[0] - m.lo[0], 0, 0]),
+        m.n_points + 2: a @ np.array([0, m.hi[1] - m.lo[1], 0]),
+    }
     u.update(rp)
     worst = max(abs(sum(w * u[n][dof - 1] for n, dof, w in eq)) for eq in inp["equations"])
     assert worst < 1e-10
@@ -171,7 +174,9 @@ def test_fibre_frames_follow_the_spines(rves):
     yarn = region > 0
     assert yarn.sum() > 500 and (~yarn).sum() > 500
     np.testing.assert_allclose(np.linalg.norm(frame[yarn], axis=2), 1.0, atol=1e-12)
-    np.testing.assert_allclose(np.einsum("mij,mkj->mik", frame[yarn], frame[yarn]), np.broadcast_to(np.eye(3), (yarn.sum(), 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("mij,mkj->mik", frame[yarn], frame[yarn]), np.broadcast_to(np.eye(3), (yarn.sum(), 3, 3)), atol=1e-12
+    )
     np.testing.assert_allclose(np.linalg.det(frame[yarn]), 1.0, atol=1e-12)
     assert np.all(frame[~yarn] == 0) and np.all(material[~yarn] == 0) and np.all(family[~yarn] == 0)
     warp = family == 1

@@ -169,6 +169,7 @@ def cmd_mesh(args) -> int:
     _enable_x64()
     from .io import write_mesh_dir
     from .mesh.pipeline import mesh_weave
+    from .rve import default_params
     from .weave import preset
 
     if not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
@@ -179,7 +180,14 @@ def cmd_mesh(args) -> int:
             raise ValueError(f"--{name.replace('_', '-')}: must be > 0, got {value}")
     weave = preset(args.preset)
     progress = _progress(args.quiet or args.json)
-    options = {"size": args.size, "envelope": args.envelope, "time_limit": args.time_limit, "threads": args.threads}
+    params = default_params(weave)
+    r_min = min(float(params.warp_a), float(params.warp_b), float(params.weft_a.min()), float(params.weft_b.min()))
+    options = {
+        "size": None if args.size is None else args.size * r_min,
+        "envelope": None if args.envelope is None else args.envelope * r_min,
+        "time_limit": args.time_limit,
+        "threads": args.threads,
+    }
     out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, n_bins=args.bins,
                      periodic=not args.no_periodic, progress=progress, **options)
     progress("writing files")
@@ -227,9 +235,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--path", choices=("offset", "spline"), default="offset", help="weft paths (as for geometry)")
     p.add_argument("--offset", type=float, default=None, help="detection offset (default 2%% of the smallest radius)")
     p.add_argument("--master", choices=("warp", "weft", "binder"), default=None, help="family kept at nominal size")
-    p.add_argument("--size", type=float, default=None, help="target tet edge length (default: smallest radius)")
+    p.add_argument("--size", type=float, default=None,
+                   help="target tet edge length away from the surfaces, in smallest section radii (default 2)")
     p.add_argument("--envelope", type=float, default=None,
-                   help="how far interfaces may stray from the surfaces (default 4%% of the smallest radius)")
+                   help="how far interfaces may stray from the surfaces, in smallest section radii (default 0.04)")
     p.add_argument("--bins", type=int, default=8, help="material bins by fibre angle (2.5)")
     p.add_argument("--threads", type=int, default=1, help="mesher threads (1 is deterministic; 0 all cores)")
     p.add_argument("--time-limit", type=float, default=1800.0, help="seconds before the mesher is stopped")

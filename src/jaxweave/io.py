@@ -38,8 +38,9 @@ def _cell_data(mesh: TetMesh, quality: np.ndarray) -> dict:
 def write_vtu(path: str, mesh: TetMesh, quality: np.ndarray) -> None:
     import meshio
 
-    meshio.write(path, meshio.Mesh(mesh.points, [("tetra", mesh.tets)], cell_data=_cell_data(mesh, quality)),
-                 file_format="vtu")
+    meshio.write(
+        path, meshio.Mesh(mesh.points, [("tetra", mesh.tets)], cell_data=_cell_data(mesh, quality)), file_format="vtu"
+    )
 
 
 def write_msh(path: str, mesh: TetMesh, quality: np.ndarray, n_yarns: int) -> None:
@@ -101,11 +102,12 @@ def write_inp(path: str, mesh: TetMesh, n_yarns: int, periodic: PeriodicConstrai
         ", 1., 0., 0., 0., 1., 0.",
     ]
     fr = mesh.frame
+    lines += [f"{e + 1}, " + ", ".join(f"{v:.17g}" for v in np.concatenate([fr[e, 0], fr[e, 1]])) for e in yarn]
     lines += [
-        f"{e + 1}, " + ", ".join(f"{v:.17g}" for v in np.concatenate([fr[e, 0], fr[e, 1]])) for e in yarn
+        "*ORIENTATION, NAME=FIBRE_ORIENTATION, DEFINITION=COORDINATES, SYSTEM=RECTANGULAR",
+        "FIBRE_FRAME",
+        "1, 0.",
     ]
-    lines += ["*ORIENTATION, NAME=FIBRE_ORIENTATION, DEFINITION=COORDINATES, SYSTEM=RECTANGULAR", "FIBRE_FRAME",
-              "1, 0."]
     if len(sets["RESIN"]):
         lines.append("*SOLID SECTION, ELSET=RESIN, MATERIAL=RESIN")
         lines.append(",")
@@ -172,8 +174,14 @@ def read_inp(path: str) -> dict:
     return out
 
 
-def write_mesh_dir(out_dir: str, mesh: TetMesh, quality: np.ndarray, report: dict, n_yarns: int,
-                   periodic: PeriodicConstraints | None = None) -> dict:
+def write_mesh_dir(
+    out_dir: str,
+    mesh: TetMesh,
+    quality: np.ndarray,
+    report: dict,
+    n_yarns: int,
+    periodic: PeriodicConstraints | None = None,
+) -> dict:
     """Write ``rve.vtu``, ``rve.msh``, ``rve.inp`` and ``report.json`` into ``out_dir``: all of
     them into a staging folder first, moved into place once every one is complete."""
     parent = os.path.dirname(os.path.abspath(out_dir))

@@ -1,7 +1,16 @@
 """The discrete mesh stage (NumPy): volume meshes of the RVE, fibre frames, periodic constraints."""
 
-from .volume import ALPHA, MeshError, TetMesh, boundary_faces, check_mesh, quality_summary, tet_quality, tet_volumes
-from .volume import tetrahedralize_box
+from .volume import (
+    ALPHA,
+    MeshError,
+    TetMesh,
+    boundary_faces,
+    check_mesh,
+    quality_summary,
+    tet_quality,
+    tet_volumes,
+    tetrahedralize_box,
+)
 
 __all__ = [
     "ALPHA",

@@ -79,8 +79,16 @@ def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volu
     return MeshResult(mesh, quality, constraints, report)
 
 
-def mesh_weave(weave, params=None, path: str = "offset", offset=None, master=None, check_samples: int = 2000,
-               progress=_noop, **mesh_options) -> MeshResult:
+def mesh_weave(
+    weave,
+    params=None,
+    path: str = "offset",
+    offset=None,
+    master=None,
+    check_samples: int = 2000,
+    progress=_noop,
+    **mesh_options,
+) -> MeshResult:
     """Build the RVE of ``weave``, make it contact-free (2.6), mesh it; the report also holds the
     contact counts, the contact-free penetration check and the geometry stage timings."""
     from ..contact import detect_contacts

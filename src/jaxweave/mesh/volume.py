@@ -306,40 +306,58 @@ def _drop_flat_on_box(points, tets, lo, hi):
     return tets[~drop], int(drop.sum())
 
 
-def _untangle(points, tets, rounds: int = 8):
-    """Repair the few tets that snapping inverted: each interior vertex of a non-positive tet
-    moves towards the centroid of its neighbours (halving the step until all its tets are
-    positive and no worse than before). Boundary vertices stay on their planes."""
-    on_box = np.zeros(len(points), dtype=bool)
-    on_box[boundary_faces(tets).ravel()] = True
-    repaired = set()
+def _improve(points, tets, lo, hi, max_move: float, threshold: float = 0.2, rounds: int = 10):
+    """Repair what snapping did to the boundary layer: tets that are inverted or below
+    ``threshold`` in Eq. 6 quality get their vertices moved towards the centroid of their
+    neighbours, each move at most ``max_move`` (so interfaces stay within the mesher's envelope),
+    accepted only when the worst tet around the vertex gets better. A vertex on one box plane
+    moves within it; one on a box edge or corner stays. Returns (points, moved vertex count);
+    raises :class:`MeshError` when an inverted tet is left."""
+    flat = tets.ravel()
+    order = np.argsort(flat, kind="stable")
+    starts = np.searchsorted(flat[order], np.arange(len(points) + 1))
+    ring_of = lambda v: order[starts[v] : starts[v + 1]] // 4  # noqa: E731
+    on_plane = np.stack([(points == lo) | (points == hi)], axis=0)[0]  # (N, 3) exact after snapping
+    n_planes = on_plane.sum(axis=1)
+    moved = set()
     for _ in range(rounds):
-        vol = tet_volumes(points, tets)
-        bad = np.where(vol <= 0)[0]
-        if len(bad) == 0:
-            return points, len(repaired)
-        movable = [v for v in np.unique(tets[bad]) if not on_box[v]]
-        if not movable:
-            break
-        for v in movable:
-            ring = np.where((tets == v).any(axis=1))[0]
-            nbrs = np.setdiff1d(np.unique(tets[ring]), [v])
-            before = tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))
-            start, target = points[v].copy(), points[nbrs].mean(axis=0)
-            for step in (1.0, 0.5, 0.25, 0.125, 0.0625):
-                points[v] = start + step * (target - start)
-                after = tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))
-                if after.min() > max(before.min(), 0.0):
-                    repaired.add(int(v))
+        q = tet_quality(points, tets) * np.sign(tet_volumes(points, tets))
+        bad = np.where(q < threshold)[0]
+        candidates = [v for v in np.unique(tets[bad]) if n_planes[v] <= 1]
+        changed = False
+        for v in candidates:
+            ring = ring_of(v)
+            before = (tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))).min()
+            step = points[tets[ring]].reshape(-1, 3).mean(axis=0) - points[v]
+            step[on_plane[v]] = 0.0
+            norm = np.linalg.norm(step)
+            if norm == 0:
+                continue
+            step *= min(1.0, max_move / norm)
+            start = points[v].copy()
+            for scale in (1.0, 0.5, 0.25, 0.125):
+                points[v] = start + scale * step
+                after = (tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))).min()
+                if after > before:
+                    moved.add(int(v))
+                    changed = True
                     break
             else:
                 points[v] = start
+        if not changed:
+            break
     n_bad = int(np.sum(tet_volumes(points, tets) <= 0))
-    raise MeshError(f"snap: moving the boundary vertices onto the box planes inverted {n_bad} tets that could not be repaired")
+    if n_bad:
+        raise MeshError(
+            f"snap: moving the boundary vertices onto the box planes inverted {n_bad} tets that could not be repaired"
+        )
+    return points, len(moved)
 
 
 def _min_radius(rve) -> float:
-    return min(min(float(np.asarray(g.yarns.section.a).min()), float(np.asarray(g.yarns.section.b).min())) for g in rve.groups)
+    return min(
+        min(float(np.asarray(g.yarns.section.a).min()), float(np.asarray(g.yarns.section.b).min())) for g in rve.groups
+    )
 
 
 def tetrahedralize_box(
@@ -347,8 +365,8 @@ def tetrahedralize_box(
     size: float | None = None,
     envelope: float | None = None,
     x3_margin: float | None = None,
-    n_u: int = 128,
-    n_v: int = 64,
+    n_u: int = 96,
+    n_v: int = 48,
     time_limit: float = 600.0,
     threads: int = 1,
     stop_energy: float = 10.0,
@@ -359,7 +377,8 @@ def tetrahedralize_box(
 
     Args:
         rve: the (contact-free) RVE.
-        size: target tet edge length (default: the smallest section radius).
+        size: target tet edge length away from the surfaces (default: twice the smallest
+            section radius; near the surfaces the envelope sets the size).
         envelope: fTetWild's envelope (a length): the mesh interfaces stay within this distance
             of the input surfaces (default 4% of the smallest section radius). The yarn volume
             the mesh loses to the envelope, and the tet count, grow as it shrinks.
@@ -380,7 +399,7 @@ def tetrahedralize_box(
     lo = np.asarray(rve.lo, dtype=float).copy()
     hi = np.asarray(rve.hi, dtype=float).copy()
     r_min = _min_radius(rve)
-    size = r_min if size is None else float(size)
+    size = 2.0 * r_min if size is None else float(size)
     if not np.isfinite(size) or size <= 0:
         raise ValueError(f"size: must be a positive finite edge length, got {size}")
     envelope = 0.04 * r_min if envelope is None else float(envelope)
@@ -404,9 +423,7 @@ def tetrahedralize_box(
     threads = threads or (os.cpu_count() or 1)
     diag = float(np.linalg.norm(soup_p.max(axis=0) - soup_p.min(axis=0)))
     epsilon = envelope / diag
-    points, tets = _run_tetwild(
-        soup_p, soup_t, size, epsilon, time_limit, threads, stop_energy, simplify, sizing
-    )
+    points, tets = _run_tetwild(soup_p, soup_t, size, epsilon, time_limit, threads, stop_energy, simplify, sizing)
     timings["tetwild"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -419,9 +436,11 @@ def tetrahedralize_box(
     points = points[used]
     neg = tet_volumes(points, tets) < 0
     tets[neg] = tets[neg][:, [0, 1, 3, 2]]
-    points, moved = _snap_to_box(points, tets, lo, hi, tol=4.0 * envelope)
+    # Near the lines where yarns cross the box faces, fTetWild's box faces stray farther than
+    # the envelope: allow up to 10 envelopes, and let _improve mend the boundary layer.
+    points, moved = _snap_to_box(points, tets, lo, hi, tol=10.0 * envelope)
     tets, n_flat = _drop_flat_on_box(points, tets, lo, hi)
-    points, n_repaired = _untangle(points, tets)
+    points, n_repaired = _improve(points, tets, lo, hi, max_move=envelope)
     used, tets = np.unique(tets, return_inverse=True)
     tets, points = tets.reshape(-1, 4), points[used]
     timings["cleanup"] = time.perf_counter() - t0

@@ -1,0 +1,57 @@
+"""Wall time per stage and peak memory of the volume mesh (robust route, pytetwild).
+
+    .venv/bin/python benchmarks/bench_mesh.py [PRESET] [--envelope E ...] [--threads N]
+
+For each envelope (as a fraction of the smallest section radius; it sets the tet count) the
+whole `mesh_weave` pipeline runs once: geometry, contact-free inflate, contacts, tetrahedra
+(fTetWild in a child process), fibre frames, checks and periodic equations. Peak memory is the
+largest resident set of this process and of the mesher child (getrusage). The geometry stages
+are compiled on the first pass; their times on later passes are the post-compile ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jaxweave as jw
+from jaxweave.mesh.pipeline import mesh_weave
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("preset", nargs="?", default="layer-to-layer-32")
+    ap.add_argument("--envelope", type=float, nargs="+", default=[0.08, 0.04], help="fractions of the smallest radius")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    weave = jw.preset(args.preset)
+    rve = jw.build_rve(weave)
+    r_min = min(min(float(g.yarns.section.a.min()), float(g.yarns.section.b.min())) for g in rve.groups)
+    print(f"{args.preset}: {rve.n_yarns} yarns, smallest radius {r_min:.4g}, mesher threads {args.threads}")
+    for frac in args.envelope:
+        t0 = time.perf_counter()
+        out = mesh_weave(weave, envelope=frac * r_min, threads=args.threads)
+        wall = time.perf_counter() - t0
+        r = out.report
+        own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        stages = ", ".join(f"{k} {v:.1f}" for k, v in r["timings_s"].items())
+        print(f"envelope {frac:.3f} r: {r['n_tets']} tets, {r['n_points']} nodes, total {wall:.1f} s")
+        print(f"  stages (s): {stages}")
+        print(f"  peak RSS: this process {own:.0f} MiB, mesher child {child:.0f} MiB (largest so far)")
+        q, vf = r["quality"], r["volume_fraction"]
+        print(
+            f"  quality min {q['min']:.3f} p01 {q['p01']:.3f} median {q['median']:.3f}; "
+            f"yarn VF geometric {vf['yarn']:.4f} meshed {vf['yarn_meshed']:.4f} "
+            f"({vf['yarn_meshed'] / vf['yarn'] - 1:+.2%})",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
