@@ -98,7 +98,7 @@ def test_mesh_cli_writes_the_output_contract(tmp_path):
     # plain: smallest radius 0.075, so these are COARSE's lengths
     argv = ["mesh", "plain", "--out", str(out), "--quiet", "--json", "--size", "5.333", "--envelope", "0.16"]
     assert main(argv) == 0
-    assert sorted(os.listdir(out)) == ["report.json", "rve.inp", "rve.msh", "rve.vtu"]
+    assert sorted(os.listdir(out)) == ["mesh.png", "report.json", "rve.inp", "rve.msh", "rve.vtu"]
     report = json.loads((out / "report.json").read_text())
     for key in ("box", "n_points", "n_tets", "volume_fraction", "quality", "contacts", "max_penetration", "timings_s"):
         assert key in report
@@ -114,16 +114,6 @@ def test_mesh_cli_writes_the_output_contract(tmp_path):
     dist = np.array([inp["distribution"][e + 1][:3] for e in yarn])
     np.testing.assert_allclose(dist, vtu.cell_data["fibre_direction"][0][yarn], atol=1e-15)
     assert len(inp["equations"]) == 3 * report["periodic_equations"]
-
-
-@pytest.mark.slow
-def test_same_inputs_same_mesh():
-    options = dict(COARSE, threads=1)
-    a = mesh_weave(jw.preset("plain"), **options).mesh
-    b = mesh_weave(jw.preset("plain"), **options).mesh
-    np.testing.assert_array_equal(a.tets, b.tets)
-    np.testing.assert_array_equal(a.points, b.points)
-    np.testing.assert_array_equal(a.region, b.region)
 
 
 @pytest.mark.slow

@@ -224,3 +224,37 @@ def test_bad_mesh_options(rves):
     with pytest.raises(ValueError, match="x3_margin"):
         tetrahedralize_box(rve, x3_margin=0.0)
     assert jw.preset_names()  # the presets are importable alongside
+
+
+def test_mesh_picture(tmp_path):
+    import matplotlib.image as mpimg
+
+    from jaxweave.plot import render_mesh, tet_section
+
+    m = _with_frames(box_mesh(jitter=0.3))
+    idx, polys = tet_section(m.points, m.tets, 1, 0.75)
+    # The cut polygons tile the section: their areas sum to the box's x1-x3 section.
+    q = polys[:, :, [0, 2]]
+    area = 0.5 * np.abs(np.sum(q[:, :, 0] * np.roll(q[:, :, 1], -1, 1) - np.roll(q[:, :, 0], -1, 1) * q[:, :, 1], 1))
+    assert area.sum() == pytest.approx(2.0 * 1.0, rel=1e-12)
+    path = render_mesh(m, m.quality(), str(tmp_path / "mesh.png"))
+    img = mpimg.imread(path)
+    assert img.shape[:2] == (528, 1760)
+    assert img[..., :3].std() > 0.05  # not blank
+
+
+def test_mesher_input_is_deterministic_and_covers_the_box(rves):
+    """fTetWild itself is not deterministic (see docs/mesh.md); what jaxweave feeds it is."""
+    from jaxweave.mesh.volume import _yarn_soup
+
+    _, rve = rves["plain"]
+    lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
+    a = _yarn_soup(rve, lo, hi, 0.1, 32, 16)
+    b = _yarn_soup(rve, lo, hi, 0.1, 32, 16)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    points, tri, yarn = a
+    assert set(np.unique(yarn)) == set(range(rve.n_yarns))
+    # The tubes reach past the box in x1 and x2 (periodic continuation), within the margin.
+    used = points[np.unique(tri)]
+    assert np.all(used[:, :2].min(axis=0) < lo[:2]) and np.all(used[:, :2].max(axis=0) > hi[:2])

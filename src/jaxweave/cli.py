@@ -192,6 +192,10 @@ def cmd_mesh(args) -> int:
                      periodic=not args.no_periodic, progress=progress, **options)
     progress("writing files")
     files = write_mesh_dir(args.out, out.mesh, out.quality, out.report, out.rve.n_yarns, out.periodic)
+    if not args.no_png:
+        from .plot import render_mesh
+
+        files["png"] = render_mesh(out.mesh, out.quality, os.path.join(args.out, "mesh.png"), title=weave.name)
     info = dict(out.report, files=files)
     if args.json:
         print(json.dumps(info, indent=2))
@@ -243,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1, help="mesher threads (1 is deterministic; 0 all cores)")
     p.add_argument("--time-limit", type=float, default=1800.0, help="seconds before the mesher is stopped")
     p.add_argument("--no-periodic", action="store_true", help="skip the periodic *EQUATION constraints")
+    p.add_argument("--no-png", action="store_true", help="skip DIR/mesh.png (sections and quality histogram)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=cmd_mesh)

@@ -125,3 +125,67 @@ def _atomic_savefig(fig, path: str, dpi: int) -> None:
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def tet_section(points: np.ndarray, tets: np.ndarray, axis: int, value: float):
+    """The polygons (triangles or quads) where the plane ``x[axis] = value`` cuts the tets, as
+    ``(tet index (P,), vertices (P, 4, 3))`` (a triangle repeats its last vertex)."""
+    d = points[tets][:, :, axis] - value  # (M, 4)
+    cut = np.where((d.min(axis=1) < 0) & (d.max(axis=1) > 0))[0]
+    pairs = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+    p = points[tets[cut]]  # (C, 4, 3)
+    da, db = d[cut][:, pairs[:, 0]], d[cut][:, pairs[:, 1]]
+    crosses = (da < 0) != (db < 0)
+    t = np.where(crosses, da / np.where(crosses, da - db, 1.0), 0.0)
+    x = p[:, pairs[:, 0]] + t[..., None] * (p[:, pairs[:, 1]] - p[:, pairs[:, 0]])  # (C, 6, 3)
+    polys = np.zeros((len(cut), 4, 3))
+    for i in range(len(cut)):  # 3 or 4 points per tet, ordered by angle around their centre
+        q = x[i][crosses[i]]
+        c = q.mean(axis=0)
+        other = [a for a in range(3) if a != axis]
+        q = q[np.argsort(np.arctan2(q[:, other[1]] - c[other[1]], q[:, other[0]] - c[other[0]]))]
+        polys[i, : len(q)] = q
+        polys[i, len(q) :] = q[-1]
+    return cut, polys
+
+
+def render_mesh(mesh, quality: np.ndarray, path: str, title: str = "", dpi: int = 110) -> str:
+    """Two cross-sections of a labelled tet mesh (x1-x3 at mid x2, x2-x3 at mid x1), tets
+    coloured by family with their edges, and the Eq. 6 quality histogram."""
+    plt = _matplotlib()
+    from matplotlib.collections import PolyCollection
+
+    colours = {0: "#f2e6c9", **FAMILY_COLOURS}
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), gridspec_kw={"width_ratios": [1.3, 1.3, 1]})
+    mid = (mesh.lo + mesh.hi) / 2
+    for ax, (axis, name, other) in zip(axes[:2], [(1, "x2", (0, 2)), (0, "x1", (1, 2))]):
+        idx, polys = tet_section(mesh.points, mesh.tets, axis, float(mid[axis]))
+        fam = mesh.family[idx] if mesh.family is not None else np.minimum(mesh.region[idx], 1)
+        pc = PolyCollection(polys[:, :, list(other)], facecolors=[colours[int(f)] for f in fam],
+                            edgecolors="k", linewidths=0.15)
+        ax.add_collection(pc)
+        ax.set_xlim(mesh.lo[other[0]], mesh.hi[other[0]])
+        ax.set_ylim(mesh.lo[other[1]], mesh.hi[other[1]])
+        ax.set_aspect("equal")
+        ax.set_title(f"section {name} = {mid[axis]:.3g} ({len(idx)} tets cut)")
+        ax.set_xlabel(["x1", "x2", "x3"][other[0]])
+        ax.set_ylabel("x3")
+    ax = axes[2]
+    ax.hist(quality, bins=50, range=(0, 1), color="#555555")
+    ax.axvline(0.2, color="r", lw=1, label="q = 0.2")
+    ax.set_yscale("log")
+    ax.set_xlabel("q = alpha r_in / h_max (Eq. 6)")
+    ax.set_title(f"{len(quality)} tets, min q {quality.min():.3f}")
+    ax.legend()
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=colours[0], label="resin")] + [
+        Patch(color=FAMILY_COLOURS[f], label=FAMILY_NAMES[f]) for f in sorted(FAMILY_COLOURS)
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=4)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    _atomic_savefig(fig, path, dpi)
+    plt.close(fig)
+    return path
