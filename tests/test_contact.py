@@ -62,3 +62,12 @@ def test_side_by_side_warp_yarns_are_a_lateral_contact():
     assert k and rep.types[k[0]] == "lateral"
     assert abs(float(rep.min_distance[k[0]]) - 0.002) < 1e-9
     assert float(rep.max_penetration[k[0]]) == 0.0
+
+
+def test_candidate_pairs_buffer_overflow_reallocates(rves):
+    """The jitted update reports its count; a buffer too small is regrown and the result is the same."""
+    _, rve = rves["layer-to-layer"]
+    full = candidate_pairs(rve, margin=0.01)
+    small = candidate_pairs(rve, margin=0.01, capacity=1)
+    np.testing.assert_array_equal(full, small)
+    assert len(full) > 1 and np.all(full[:, 0] < full[:, 1])

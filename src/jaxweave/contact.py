@@ -48,25 +48,51 @@ def _chunk_boxes(rve: RVE, chunk: int, margin: float):
     return [boxes[k] for k in range(rve.n_yarns)]
 
 
-def candidate_pairs(rve: RVE, margin: float = 0.0, chunk: int = 8) -> np.ndarray:
+def candidate_pairs(rve: RVE, margin: float = 0.0, chunk: int = 8, capacity: int | None = None) -> np.ndarray:
     """Pairs ``(i, j)``, ``i < j``, whose spine-chunk boxes overlap in the periodic cell
     (boxes of ``chunk`` spine segments grown by the section's largest radius and ``margin``).
 
-    Python-side allocation from concrete geometry (NumPy); returns an int array (n_pairs, 2)."""
-    boxes = _chunk_boxes(rve, chunk, margin)
+    A neighbour list's allocate/update split: the boxes and a buffer of ``capacity`` pairs
+    (default 8 per yarn) are allocated here; :func:`_pairs_update`, jitted, fills the buffer and
+    reports the true count; on overflow the buffer grows to fit and the update runs again.
+    Returns an int array (n_pairs, 2) in row-major order of (i, j)."""
+    per_yarn = _chunk_boxes(rve, chunk, margin)
+    n = len(per_yarn)
+    if n < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    c = max(len(b) for b in per_yarn)
+    boxes = np.empty((n, c, 2, 3))
+    boxes[:, :, 0], boxes[:, :, 1] = np.inf, -np.inf  # padding boxes overlap nothing
+    for k, b in enumerate(per_yarn):
+        boxes[k, : len(b)] = b
     lengths = np.asarray(jax.lax.stop_gradient(rve.lengths))
     shifts = np.array([[s1 * lengths[0], s2 * lengths[1], 0.0] for s1 in (-1, 0, 1) for s2 in (-1, 0, 1)])
-    n = len(boxes)
-    out = []
-    for i in range(n):
-        bi = boxes[i]
-        for j in range(i + 1, n):
-            bj = boxes[j][None, :, :, :] + shifts[:, None, None, :]  # (9, cj, 2, 3)
-            lo_ok = bi[None, :, None, 0, :] <= bj[:, None, :, 1, :]
-            hi_ok = bj[:, None, :, 0, :] <= bi[None, :, None, 1, :]
-            if np.any(np.all(lo_ok & hi_ok, axis=-1)):
-                out.append((i, j))
-    return np.asarray(out, dtype=np.int64).reshape(-1, 2)
+    cap = 8 * n if capacity is None else max(1, int(capacity))
+    while True:
+        idx, count = _pairs_update(jnp.asarray(boxes), jnp.asarray(shifts), cap)
+        count = int(count)
+        if count <= cap:
+            flat = np.asarray(idx)[:count]
+            return np.stack([flat // n, flat % n], axis=1).astype(np.int64)
+        cap = count  # overflow: reallocate to fit, update again
+
+
+@jax.jit(static_argnums=2)
+def _pairs_update(boxes, shifts, capacity: int):
+    """Flat indices ``i * n + j`` (``i < j``) of the overlapping box sets, in a buffer of
+    ``capacity`` (padded with -1), and their true count (> capacity means overflow)."""
+    n = boxes.shape[0]
+
+    def row(bi):  # bi (c, 2, 3) against every yarn's boxes under every periodic shift
+        bj = boxes[None, :, :, :, :] + shifts[:, None, None, None, :]  # (9, n, c, 2, 3)
+        lo_ok = bi[None, None, :, None, 0, :] <= bj[:, :, None, :, 1, :]
+        hi_ok = bj[:, :, None, :, 0, :] <= bi[None, None, :, None, 1, :]
+        return jnp.any(jnp.all(lo_ok & hi_ok, axis=-1), axis=(0, 2, 3))  # (n,)
+
+    overlap = jax.lax.map(row, boxes)  # (n, n)
+    mask = overlap & (jnp.arange(n)[None, :] > jnp.arange(n)[:, None])
+    flat = mask.ravel()
+    return jnp.nonzero(flat, size=capacity, fill_value=-1)[0], jnp.sum(flat)
 
 
 def _surface_grid(n_u: int, n_v: int):
