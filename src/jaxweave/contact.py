@@ -1,8 +1,9 @@
 """Contact detection between yarns (paper 2.2, the four contact types of the introduction).
 
-Two steps, as a neighbour list: :func:`candidate_pairs` allocates, in Python from concrete
-geometry, the yarn pairs whose spine-chunk bounding boxes (grown by the radii and a margin)
-overlap in the periodic cell; :func:`pair_distances` then evaluates, jitted and vectorised, the
+Two steps, as a neighbour list: :func:`candidate_pairs` finds the yarn pairs whose spine-chunk
+bounding boxes (grown by the radii and a margin) overlap in the periodic cell (a buffer
+allocated in Python, filled by a jitted update that reports overflow); :func:`pair_distances`
+then evaluates, jitted and vectorised, the
 signed distance (Eq. 4-5 queries) of every sampled surface point of one yarn of a pair to the
 other. :func:`detect_contacts` combines them into a :class:`ContactReport`.
 
