@@ -11,7 +11,10 @@ import pytest
 import jaxweave as jw
 from jaxweave.cli import main
 from jaxweave.mesh import MeshError, boundary_faces, check_mesh
-from jaxweave.mesh.pipeline import mesh_weave
+from jaxweave.inflate import inflate_until_contact
+from jaxweave.mesh import tetrahedralize_box
+from jaxweave.mesh.pipeline import mesh_rve, mesh_weave
+from jaxweave.rve import build_rve
 
 # Coarse enough for the default profile (about 30 s of meshing on 2 cores).
 COARSE = {"size": 0.4, "envelope": 0.012, "n_u": 48, "n_v": 24, "threads": 2}
@@ -19,7 +22,12 @@ COARSE = {"size": 0.4, "envelope": 0.012, "n_u": 48, "n_v": 24, "threads": 2}
 
 @pytest.fixture(scope="module")
 def coarse_plain():
-    return mesh_weave(jw.preset("plain"), **COARSE)
+    """The plain weave made contact-free and meshed coarsely (mesh_rve: the geometry checks and
+    the report's contact part run in the slow CLI test)."""
+    res = inflate_until_contact(build_rve(jw.preset("plain")))
+    out = mesh_rve(res.rve, **COARSE)
+    out.rve = res.rve
+    return out
 
 
 def _assert_valid(out, vf_rtol):
@@ -63,7 +71,13 @@ def test_coarse_plain_periodic_equations(coarse_plain):
     assert (pc.master >= 0).sum(axis=1).max() > 1
 
 
-def test_time_limit_gives_a_clear_error_and_no_files(tmp_path):
+def test_time_limit_gives_a_clear_error(coarse_plain):
+    with pytest.raises(MeshError, match="time limit of 0.5 s"):
+        tetrahedralize_box(coarse_plain.rve, time_limit=0.5, **{k: v for k, v in COARSE.items()})
+
+
+@pytest.mark.slow
+def test_time_limit_in_the_cli_leaves_no_files(tmp_path):
     out = tmp_path / "mesh"
     code = main(["mesh", "plain", "--out", str(out), "--time-limit", "0.5", "--quiet", "--size", "4"])
     assert code == 1
