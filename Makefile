@@ -5,8 +5,9 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out/demo
 PRESET ?= layer-to-layer-32
-# The demo mesh: a coarser envelope than the default keeps `make demo` to a few minutes.
-MESH_OPTS ?= --envelope 0.08
+# The demo mesh, coarser than the defaults (sizes in smallest section radii: 0.05 for this
+# preset), keeps `make demo` to a few minutes; see docs/mesh.md.
+MESH_OPTS ?= --size 4 --envelope 0.1
 
 .PHONY: demo test test-all bench lint clean
 

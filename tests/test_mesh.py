@@ -10,9 +10,8 @@ import pytest
 
 import jaxweave as jw
 from jaxweave.cli import main
-from jaxweave.mesh import MeshError, boundary_faces, check_mesh
 from jaxweave.inflate import inflate_until_contact
-from jaxweave.mesh import tetrahedralize_box
+from jaxweave.mesh import MeshError, boundary_faces, check_mesh, tetrahedralize_box
 from jaxweave.mesh.pipeline import mesh_rve, mesh_weave
 from jaxweave.rve import build_rve
 

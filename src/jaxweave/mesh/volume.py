@@ -265,7 +265,8 @@ def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, s
         )
         cmd = [sys.executable, "-m", "jaxweave.mesh._tetwild_worker", src, dst]
         try:
-            run = subprocess.run(cmd, capture_output=True, text=True, timeout=time_limit)
+            # cwd: fTetWild drops debug files (__tracked_surface.stl, ...) where it runs.
+            run = subprocess.run(cmd, capture_output=True, text=True, timeout=time_limit, cwd=tmp)
         except subprocess.TimeoutExpired as exc:
             raise MeshError(
                 f"tetwild: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)"
@@ -317,7 +318,7 @@ def _improve(points, tets, lo, hi, max_move: float, threshold: float = 0.2, roun
     order = np.argsort(flat, kind="stable")
     starts = np.searchsorted(flat[order], np.arange(len(points) + 1))
     ring_of = lambda v: order[starts[v] : starts[v + 1]] // 4  # noqa: E731
-    on_plane = np.stack([(points == lo) | (points == hi)], axis=0)[0]  # (N, 3) exact after snapping
+    on_plane = (points == lo) | (points == hi)  # (N, 3): exact after snapping
     n_planes = on_plane.sum(axis=1)
     moved = set()
     for _ in range(rounds):
