@@ -106,10 +106,15 @@ def render_rve(rve: RVE, path: str, title: str = "", dpi: int = 110) -> str:
     ax.set_ylabel("x2")
     ax.set_title("top view (centre lines; box dashed)")
     handles = [plt.Line2D([], [], color=FAMILY_COLOURS[k], label=FAMILY_NAMES[k]) for k in (1, 2, 3)]
-    fig.legend(handles=handles, loc="lower center", ncol=3)
+    return _finish_figure(plt, fig, handles, title, path, dpi, bottom=0.06)
+
+
+def _finish_figure(plt, fig, handles, title: str, path: str, dpi: int, bottom: float) -> str:
+    """Legend below, title above, saved atomically, closed."""
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles))
     if title:
         fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     _atomic_savefig(fig, path, dpi)
     plt.close(fig)
     return path
@@ -182,10 +187,4 @@ def render_mesh(mesh, quality: np.ndarray, path: str, title: str = "", dpi: int 
     handles = [Patch(color=colours[0], label="resin")] + [
         Patch(color=FAMILY_COLOURS[f], label=FAMILY_NAMES[f]) for f in sorted(FAMILY_COLOURS)
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=4)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
-    _atomic_savefig(fig, path, dpi)
-    plt.close(fig)
-    return path
+    return _finish_figure(plt, fig, handles, title, path, dpi, bottom=0.07)
