@@ -384,7 +384,9 @@ def tetrahedralize_box(
             of the input surfaces (default 4% of the smallest section radius). The yarn volume
             the mesh loses to the envelope, and the tet count, grow as it shrinks.
         x3_margin: resin layer above and below the yarns when the box is not trimmed in x3
-            (default 10% of the smallest section radius); a trimmed box is used as it is.
+            (default half the mesh size: a thinner layer over yarns that run along the box
+            faces, as the binders and outer wefts of interlocks do, forces tets as thin as the
+            layer over all of it); a trimmed box is used as it is.
         n_u, n_v: tube samples per period along the spine and around the section.
         time_limit: seconds before the mesher is stopped with a :class:`MeshError`.
         threads: fTetWild threads (default 1: fTetWild is deterministic only on one thread;
@@ -407,7 +409,7 @@ def tetrahedralize_box(
     if not np.isfinite(envelope) or not 0 < envelope < r_min:
         raise ValueError(f"envelope: must be in (0, smallest section radius {r_min:.4g}), got {envelope}")
     if not rve.trimmed:
-        m3 = 0.1 * r_min if x3_margin is None else float(x3_margin)
+        m3 = 0.5 * size if x3_margin is None else float(x3_margin)
         if not m3 > 0:
             raise ValueError(f"x3_margin: must be > 0 (a resin layer over the yarns), got {x3_margin}")
         lo[2] -= m3
