@@ -5,8 +5,9 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out/demo
 PRESET ?= layer-to-layer-32
-# The demo mesh, coarser than the defaults (sizes in smallest section radii: 0.05 for this
-# preset), keeps `make demo` to a few minutes; see docs/mesh.md.
+# The demo's tetrahedral mesh. Meshing layer-to-layer-32 itself does not yet finish in
+# reasonable time on 2 cores (issue 5, docs/mesh.md): `make demo MESH_PRESET=layer-to-layer-32`.
+MESH_PRESET ?= plain
 MESH_OPTS ?= --size 4 --envelope 0.1
 
 .PHONY: demo test test-all bench lint clean
@@ -20,7 +21,8 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	mkdir -p $(dir $(OUT))
 	$(VENV)/bin/jaxweave show $(PRESET) --out $(OUT)
-	$(VENV)/bin/jaxweave mesh $(PRESET) --out $(OUT) --threads 0 $(MESH_OPTS)
+	$(VENV)/bin/jaxweave geometry $(PRESET) --out $(OUT)/contact-free
+	$(VENV)/bin/jaxweave mesh $(MESH_PRESET) --out $(OUT)/mesh-$(MESH_PRESET) --threads 0 $(MESH_OPTS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
