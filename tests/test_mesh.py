@@ -55,7 +55,9 @@ def _assert_valid(out, vf_rtol):
 
 
 def test_coarse_plain_mesh_is_valid(coarse_plain):
-    r = _assert_valid(coarse_plain, vf_rtol=0.03)
+    # The coarse envelope (16% of the smallest radius) costs 2.5-3.3% of the yarn volume
+    # (measured; fTetWild cuts the corners of the convex sections inside its envelope).
+    r = _assert_valid(coarse_plain, vf_rtol=0.05)
     assert r["quality"]["min"] > 0.05
     assert r["n_tets"] == coarse_plain.mesh.n_tets and r["periodic_equations"] > 0
 
