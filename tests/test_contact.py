@@ -2,6 +2,7 @@
 
 import equinox as eqx
 import numpy as np
+import pytest
 
 import jaxweave as jw
 from jaxweave.contact import candidate_pairs, detect_contacts
@@ -25,6 +26,7 @@ def test_plain_weave_contacts(rves):
     assert np.all(rep.area > 0)
 
 
+@pytest.mark.slow  # 15 s: kept out of make test for CI's budget (make test-all runs it)
 def test_layer_to_layer_32_contacts(rves):
     w, rve = rves["layer-to-layer-32"]
     rep = detect_contacts(rve, w)

@@ -24,9 +24,7 @@ def coarse_plain():
     """The plain weave made contact-free and meshed coarsely (mesh_rve: the geometry checks and
     the report's contact part run in the slow CLI test)."""
     res = inflate_until_contact(build_rve(jw.preset("plain")))
-    out = mesh_rve(res.rve, **COARSE)
-    out.rve = res.rve
-    return out
+    return mesh_rve(res.rve, **COARSE)
 
 
 def _assert_valid(out, vf_rtol):

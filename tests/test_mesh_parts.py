@@ -164,6 +164,7 @@ def test_mesh_dir_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
     assert os.listdir(out2) == []
 
 
+@pytest.mark.slow  # 17 s; the default profile's coarse mesh checks unit, zero-in-resin and warp axes
 def test_fibre_frames_follow_the_spines(rves):
     _, rve = rves["layer-to-layer"]
     rng = np.random.default_rng(0)

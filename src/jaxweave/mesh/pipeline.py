@@ -15,10 +15,11 @@ __all__ = ["MeshResult", "mesh_rve", "mesh_weave"]
 
 
 class MeshResult:
-    """The mesh, its per-tet quality, the periodic constraints (or None) and the report."""
+    """The mesh, its per-tet quality, the periodic constraints (or None), the report and the
+    (contact-free) RVE it was made from."""
 
-    def __init__(self, mesh: TetMesh, quality: np.ndarray, periodic: PeriodicConstraints | None, report: dict):
-        self.mesh, self.quality, self.periodic, self.report = mesh, quality, periodic, report
+    def __init__(self, mesh: TetMesh, quality: np.ndarray, periodic: PeriodicConstraints | None, report: dict, rve):
+        self.mesh, self.quality, self.periodic, self.report, self.rve = mesh, quality, periodic, report, rve
 
 
 def _noop(stage: str) -> None:
@@ -76,7 +77,7 @@ def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volu
         "mesher": {k: v for k, v in mesh.info.items() if k != "timings_s"},
         "timings_s": {k: round(float(v), 3) for k, v in timings.items()},
     }
-    return MeshResult(mesh, quality, constraints, report)
+    return MeshResult(mesh, quality, constraints, report, rve)
 
 
 def mesh_weave(
@@ -122,5 +123,4 @@ def mesh_weave(
         "contacts": round(t3 - t2, 3),
         **out.report["timings_s"],
     }
-    out.rve = res.rve
     return out
