@@ -95,7 +95,6 @@ def cmd_show(args) -> int:
 
 def cmd_geometry(args) -> int:
     _enable_x64()
-    import numpy as np
 
     from .contact import detect_contacts
     from .export import write_yarns_vtu
@@ -114,7 +113,7 @@ def cmd_geometry(args) -> int:
     t2 = time.perf_counter()
     depth, dmin = surface_penetration(res.rve, res.pairs, n_samples=args.samples)
     nominal = detect_contacts(rve, weave)
-    r_min = min(min(float(np.min(g.yarns.section.a)), float(np.min(g.yarns.section.b))) for g in rve.groups)
+    r_min = rve.min_radius()
     info = {
         "preset": weave.name,
         "path": args.path,

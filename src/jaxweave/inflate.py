@@ -324,10 +324,7 @@ def _pair_modes(rve: RVE, ordered, master):
 
 
 def _default_offset(rve: RVE) -> float:
-    r = min(
-        min(float(np.asarray(g.yarns.section.a).min()), float(np.asarray(g.yarns.section.b).min())) for g in rve.groups
-    )
-    return 0.02 * r
+    return 0.02 * rve.min_radius()
 
 
 def _levels(increment: float, min_shrink: float):

@@ -143,15 +143,15 @@ def tet_section(points: np.ndarray, tets: np.ndarray, axis: int, value: float):
     crosses = (da < 0) != (db < 0)
     t = np.where(crosses, da / np.where(crosses, da - db, 1.0), 0.0)
     x = p[:, pairs[:, 0]] + t[..., None] * (p[:, pairs[:, 1]] - p[:, pairs[:, 0]])  # (C, 6, 3)
-    polys = np.zeros((len(cut), 4, 3))
-    for i in range(len(cut)):  # 3 or 4 points per tet, ordered by angle around their centre
-        q = x[i][crosses[i]]
-        c = q.mean(axis=0)
-        other = [a for a in range(3) if a != axis]
-        q = q[np.argsort(np.arctan2(q[:, other[1]] - c[other[1]], q[:, other[0]] - c[other[0]]))]
-        polys[i, : len(q)] = q
-        polys[i, len(q) :] = q[-1]
-    return cut, polys
+    # 3 or 4 crossing edges per tet: order their points by angle around their centre; the
+    # non-crossing slots sort last and a triangle's fourth slot repeats its third point.
+    n = crosses.sum(axis=1)
+    c = np.sum(np.where(crosses[..., None], x, 0.0), axis=1) / n[:, None]
+    other = [a for a in range(3) if a != axis]
+    ang = np.arctan2(x[..., other[1]] - c[:, None, other[1]], x[..., other[0]] - c[:, None, other[0]])
+    order = np.argsort(np.where(crosses, ang, np.inf), axis=1)[:, :4]
+    order[:, 3] = np.where(n == 3, order[:, 2], order[:, 3])
+    return cut, np.take_along_axis(x, order[..., None], axis=1)
 
 
 def render_mesh(mesh, quality: np.ndarray, path: str, title: str = "", dpi: int = 110) -> str:

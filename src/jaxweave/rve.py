@@ -121,6 +121,10 @@ class RVE(eqx.Module):
                 return g.yarn(g.index.index(k))
         raise IndexError(f"yarn index {k} out of range for {self.n_yarns} yarns")
 
+    def min_radius(self) -> float:
+        """The smallest section radius (a or b) of any yarn, as a Python float (concrete RVEs)."""
+        return min(min(float(jnp.min(g.yarns.section.a)), float(jnp.min(g.yarns.section.b))) for g in self.groups)
+
     def box_volume(self):
         return jnp.prod(self.lengths)
 

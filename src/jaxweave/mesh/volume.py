@@ -355,12 +355,6 @@ def _improve(points, tets, lo, hi, max_move: float, threshold: float = 0.2, roun
     return points, len(moved)
 
 
-def _min_radius(rve) -> float:
-    return min(
-        min(float(np.asarray(g.yarns.section.a).min()), float(np.asarray(g.yarns.section.b).min())) for g in rve.groups
-    )
-
-
 def tetrahedralize_box(
     rve,
     size: float | None = None,
@@ -401,7 +395,7 @@ def tetrahedralize_box(
     """
     lo = np.asarray(rve.lo, dtype=float).copy()
     hi = np.asarray(rve.hi, dtype=float).copy()
-    r_min = _min_radius(rve)
+    r_min = rve.min_radius()
     size = 2.0 * r_min if size is None else float(size)
     if not np.isfinite(size) or size <= 0:
         raise ValueError(f"size: must be a positive finite edge length, got {size}")
