@@ -1,4 +1,4 @@
-"""The ``jaxweave`` command line: ``presets``, ``show``, ``geometry`` and ``mesh``.
+"""The ``jaxweave`` command line: ``presets``, ``show``, ``geometry``, ``mesh`` and ``batch``.
 
 Exit codes: 0 success, 1 failure, 2 bad input (a one-line message naming the field)."""
 
@@ -209,6 +209,13 @@ def cmd_mesh(args) -> int:
     return 0
 
 
+def cmd_batch(args) -> int:
+    _enable_x64()
+    from .batch import run_cli
+
+    return run_cli(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxweave", description="Differentiable geometry of 3D woven composites.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -250,6 +257,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=cmd_mesh)
+    from .batch import add_arguments
+
+    p = sub.add_parser("batch", help="sample a preset's parameters (Latin hypercube), evaluate, optionally mesh")
+    add_arguments(p)
+    p.set_defaults(func=cmd_batch)
     return parser
 
 

@@ -1,0 +1,304 @@
+"""Batched RVE generation for optimisation data (the batch study, ``jaxweave batch``).
+
+Sample ``N`` parameter sets of one weave (Latin hypercube over documented ranges, relative to the
+preset's nominal values), evaluate the geometry of every sample with ``jax.vmap`` in chunks, and
+write a table; optionally mesh every sample, on local processes or on a Dask cluster.
+
+Ranges (multipliers of the nominal value, uniform): ``warp_spacing``, ``weft_spacing`` 0.9-1.2;
+``layer_spacing`` 0.9-1.2; ``warp_a``, ``weft_a`` (all wefts together) 0.8-1.0; ``warp_b``,
+``weft_b`` 0.8-1.1. Samples whose yarns would be wider than their spacing are recorded as failed
+with that reason, not evaluated.
+
+Columns per sample: the multipliers, ``ok``, ``error``, ``yarn_volume_fraction``,
+``fibre_volume_fraction``, ``crimp_mean``, ``crimp_max``, ``min_gap``, ``max_penetration``,
+``n_contacts`` (candidate pairs closer than ``contact_tol``). Written as ``samples.npz`` (and
+``samples.csv``) in the output folder, chunk by chunk (``chunks/NNNN.npz``, each written
+atomically): a rerun skips the chunks that exist.
+
+Meshing (``--mesh``): each sample's RVE made contact-free and meshed in its own process
+(``concurrent.futures`` on this machine by default, ``dask.distributed`` when a scheduler
+address is given), into ``meshes/NNNNN/`` (the output contract of ``jaxweave mesh``); a sample
+that fails gets ``meshes/NNNNN.error.json`` and does not stop the batch; finished samples are
+skipped on a rerun.
+
+Run ``jaxweave batch PRESET --n 1000 --out DIR`` or ``python studies/batch_dataset.py``. Needs
+the ``studies`` extra (scipy for the Latin hypercube, dask for a cluster).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import traceback
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import properties as props
+from .export import atomic_path
+from .rve import WeaveParams, build_rve, default_params
+from .weave import Weave, preset
+
+#: name -> (low, high) multiplier of the nominal value.
+RANGES = {
+    "warp_spacing": (0.9, 1.2),
+    "weft_spacing": (0.9, 1.2),
+    "layer_spacing": (0.9, 1.2),
+    "warp_a": (0.8, 1.0),
+    "weft_a": (0.8, 1.0),
+    "warp_b": (0.8, 1.1),
+    "weft_b": (0.8, 1.1),
+}
+COLUMNS = ("yarn_volume_fraction", "fibre_volume_fraction", "crimp_mean", "crimp_max", "min_gap",
+           "max_penetration", "n_contacts")
+
+
+def latin_hypercube(n: int, seed: int = 0) -> np.ndarray:
+    """(n, len(RANGES)) multipliers, a Latin hypercube (scipy.stats.qmc) scaled to RANGES."""
+    from scipy.stats import qmc
+
+    unit = qmc.LatinHypercube(d=len(RANGES), seed=seed).random(n)
+    lo = np.array([r[0] for r in RANGES.values()])
+    hi = np.array([r[1] for r in RANGES.values()])
+    return lo + unit * (hi - lo)
+
+
+def sample_params(p0: WeaveParams, m):
+    """The parameters of one sample (``m``: multipliers in RANGES order); traceable."""
+    return eqx.tree_at(
+        lambda q: tuple(getattr(q, k) for k in RANGES), p0, tuple(getattr(p0, k) * m[i] for i, k in enumerate(RANGES))
+    )
+
+
+def check_sample(weave: Weave, m) -> str:
+    """The reason a sample is not a valid weave ('' when it is): what Weave itself refuses."""
+    d = dict(zip(RANGES, m))
+    if weave.warp_width * d["warp_a"] >= weave.warp_spacing * d["warp_spacing"]:
+        return "warp_a: warp yarns wider than their spacing"
+    if np.max(weave.weft_width) * d["weft_a"] >= weave.weft_spacing * d["weft_spacing"]:
+        return "weft_a: weft yarns wider than their spacing"
+    return ""
+
+
+class Evaluator:
+    """The geometry of many samples of one weave: one jitted, vmapped function per chunk size.
+
+    Candidate pairs for the gap are those of the loosest-fitting state (every multiplier at the
+    end of its range that brings yarns closest), grown by a margin, so that they hold for every
+    sample."""
+
+    def __init__(self, weave: Weave, contact_tol: float = 1e-3, n_u: int = 48, n_v: int = 16):
+        from jaxweave.contact import candidate_pairs
+
+        self.weave = weave
+        self.p0 = default_params(weave)
+        close = np.array([RANGES[k][0] if "spacing" in k else RANGES[k][1] for k in RANGES])
+        dense = build_rve(weave, sample_params(self.p0, jnp.asarray(close)))
+        self.pairs = candidate_pairs(dense, margin=0.25 * dense.min_radius())
+        self.contact_tol = contact_tol * float(dense.min_radius())
+        self.n_u, self.n_v = n_u, n_v
+        self._one = jax.jit(self._evaluate)
+        self._many = jax.jit(jax.vmap(self._evaluate))
+
+    def _evaluate(self, m):
+        rve = build_rve(self.weave, sample_params(self.p0, m))
+        cr = props.crimp(rve)
+        gap, per_pair = props.min_gap(rve, self.pairs, n_u=self.n_u, n_v=self.n_v, n_refine=16)
+        return jnp.stack([
+            props.yarn_volume_fraction(rve),
+            props.fibre_volume_fraction(rve),
+            jnp.mean(cr),
+            jnp.max(cr),
+            gap,
+            jnp.maximum(0.0, -gap),
+            jnp.sum(per_pair < self.contact_tol).astype(float),
+        ])
+
+    def one(self, m) -> np.ndarray:
+        """One sample through the jitted single-sample function."""
+        return np.asarray(self._one(jnp.asarray(m, dtype=float)))
+
+    def many(self, ms) -> np.ndarray:
+        """A chunk of samples through one vmapped call."""
+        return np.asarray(self._many(jnp.asarray(ms, dtype=float)))
+
+
+def evaluate_batch(weave: Weave, multipliers: np.ndarray, out_dir: str, chunk: int = 100,
+                   progress=print) -> dict:
+    """Evaluate every sample (resumable by chunk) and write ``samples.npz`` and ``samples.csv``."""
+    os.makedirs(os.path.join(out_dir, "chunks"), exist_ok=True)
+    n = len(multipliers)
+    errors = [check_sample(weave, m) for m in multipliers]
+    ok = np.array([not e for e in errors])
+    values = np.full((n, len(COLUMNS)), np.nan)
+    evaluator = None
+    done = skipped = 0
+    t0 = time.perf_counter()
+    for start in range(0, n, chunk):
+        path = os.path.join(out_dir, "chunks", f"{start // chunk:04d}.npz")
+        idx = np.arange(start, min(n, start + chunk))
+        if os.path.exists(path):
+            with np.load(path) as z:
+                if np.array_equal(z["index"], idx) and np.allclose(z["multipliers"], multipliers[idx]):
+                    values[idx] = z["values"]
+                    skipped += len(idx)
+                    continue
+        if evaluator is None:
+            evaluator = Evaluator(weave)
+        sel = idx[ok[idx]]
+        if len(sel):
+            batch = multipliers[sel]
+            pad = np.concatenate([batch, np.repeat(batch[:1], chunk - len(batch), axis=0)])  # one shape
+            values[sel] = evaluator.many(pad)[: len(sel)]
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, index=idx, multipliers=multipliers[idx], values=values[idx])
+        done += len(idx)
+        progress(f"samples {min(n, start + chunk)}/{n}")
+    bad_eval = ok & ~np.all(np.isfinite(values), axis=1)
+    for i in np.flatnonzero(bad_eval):
+        errors[i] = "geometry: non-finite result"
+    ok &= ~bad_eval
+    table = {"index": np.arange(n), "ok": ok, "error": np.array(errors), **dict(zip(RANGES, multipliers.T)),
+             **dict(zip(COLUMNS, values.T))}
+    with atomic_path(os.path.join(out_dir, "samples.npz")) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **table)
+    _write_csv(os.path.join(out_dir, "samples.csv"), table)
+    return {"n": n, "evaluated": done, "skipped": skipped, "ok": int(ok.sum()), "wall_s": time.perf_counter() - t0,
+            "table": table}
+
+
+def _write_csv(path: str, table: dict) -> None:
+    keys = list(table)
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+        fh.write(",".join(keys) + "\n")
+        for i in range(len(table["index"])):
+            fh.write(",".join(_fmt(table[k][i]) for k in keys) + "\n")
+
+
+def _fmt(x) -> str:
+    if isinstance(x, str | np.str_):
+        return '"' + str(x).replace('"', "'") + '"'
+    if isinstance(x, bool | np.bool_):
+        return str(int(x))
+    return f"{float(x):.10g}"
+
+
+# ------------------------------------------------------------------------------------------
+# Meshing many samples
+# ------------------------------------------------------------------------------------------
+def mesh_sample(name: str, m, out_dir: str, mesh_options: dict, fail: bool = False) -> dict:
+    """Mesh one sample into ``out_dir`` (a fresh process or Dask worker calls this)."""
+    jax.config.update("jax_enable_x64", True)
+    from .io import write_mesh_dir
+    from .mesh import mesh_weave
+
+    if fail:
+        raise RuntimeError("injected failure (--fail-sample)")
+    weave = preset(name)
+    out = mesh_weave(weave, sample_params(default_params(weave), jnp.asarray(m, dtype=float)), **mesh_options)
+    write_mesh_dir(out_dir, out.mesh, out.quality, out.report, out.rve.n_yarns, out.periodic)
+    return {"n_tets": int(len(out.mesh.tets)), "q_min": float(out.quality.min())}
+
+
+def _mesh_job(args):
+    name, i, m, root, options, fail = args
+    target = os.path.join(root, f"{i:05d}")
+    try:
+        info = mesh_sample(name, m, target, options, fail)
+        return i, True, info
+    except Exception as err:  # recorded, never fatal for the batch
+        record = {"sample": i, "error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()}
+        with atomic_path(os.path.join(root, f"{i:05d}.error.json")) as tmp, open(tmp, "w") as fh:
+            json.dump(record, fh, indent=2)
+        return i, False, record
+
+
+def mesh_batch(name: str, multipliers, indices, out_dir: str, mesh_options: dict, workers: int = 2,
+               scheduler: str | None = None, fail_sample: int | None = None, progress=print) -> dict:
+    """Mesh the samples ``indices`` (skipping finished ones); returns counts and per-sample results."""
+    root = os.path.join(out_dir, "meshes")
+    os.makedirs(root, exist_ok=True)
+    todo = []
+    for i in indices:
+        if os.path.exists(os.path.join(root, f"{i:05d}", "report.json")):
+            continue
+        err = os.path.join(root, f"{i:05d}.error.json")
+        if os.path.exists(err):
+            os.remove(err)  # a failed sample is retried
+        todo.append((name, int(i), np.asarray(multipliers[i]).tolist(), root, mesh_options, i == fail_sample))
+    results = []
+    t0 = time.perf_counter()
+    if scheduler is not None:
+        from dask.distributed import Client, as_completed
+
+        client = Client(scheduler) if isinstance(scheduler, str) else scheduler
+        futures = client.map(_mesh_job, todo, pure=False)
+        for fut in as_completed(futures):
+            results.append(fut.result())
+            progress(f"meshed {len(results)}/{len(todo)}")
+        if isinstance(scheduler, str):
+            client.close()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            for fut in as_completed([pool.submit(_mesh_job, job) for job in todo]):
+                results.append(fut.result())
+                progress(f"meshed {len(results)}/{len(todo)}")
+    return {
+        "requested": len(indices),
+        "skipped": len(indices) - len(todo),
+        "meshed": sum(1 for r in results if r[1]),
+        "failed": sorted(r[0] for r in results if not r[1]),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    """The batch options (shared by ``jaxweave batch`` and ``studies/batch_dataset.py``)."""
+    ap.add_argument("preset", nargs="?", default="layer-to-layer", help="preset name (default layer-to-layer)")
+    ap.add_argument("--n", type=int, default=200, help="number of samples (default 200)")
+    ap.add_argument("--seed", type=int, default=0, help="Latin hypercube seed")
+    ap.add_argument("--chunk", type=int, default=100, help="samples per vmapped call")
+    ap.add_argument("--out", default="out/batch", help="output folder (default out/batch)")
+    ap.add_argument("--mesh", type=int, default=0, help="also mesh the first MESH valid samples")
+    ap.add_argument("--workers", type=int, default=2, help="local meshing processes")
+    ap.add_argument("--scheduler", help="mesh on this dask.distributed scheduler (tcp://host:port)")
+    ap.add_argument("--size", type=float, default=4.0, help="mesh size in smallest radii (default 4)")
+    ap.add_argument("--envelope", type=float, default=0.1, help="fTetWild envelope in smallest radii (default 0.1)")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def run_cli(args) -> int:
+    """Run a parsed batch command line; raises ``ValueError`` on bad input."""
+    progress = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+    weave = preset(args.preset)
+    if args.n < 1:
+        raise ValueError(f"--n: need at least one sample, got {args.n}")
+    if args.chunk < 1:
+        raise ValueError(f"--chunk: need at least one sample per call, got {args.chunk}")
+    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
+        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    ms = latin_hypercube(args.n, args.seed)
+    res = evaluate_batch(weave, ms, args.out, args.chunk, progress)
+    print(f"{args.preset}: {res['n']} samples, {res['ok']} valid, {res['evaluated']} evaluated "
+          f"({res['skipped']} from an earlier run) in {res['wall_s']:.1f} s; table {args.out}/samples.npz")
+    if args.mesh:
+        options = weave_mesh_options(weave, args.size, args.envelope)
+        valid = np.flatnonzero(res["table"]["ok"])[: args.mesh]
+        out = mesh_batch(args.preset, ms, valid, args.out, options, args.workers, args.scheduler, progress=progress)
+        print(f"meshes: {out['meshed']} meshed, {out['skipped']} already there, failed {out['failed']}, "
+              f"{out['wall_s']:.1f} s; in {args.out}/meshes")
+        return 1 if out["failed"] else 0
+    return 0
+
+
+def weave_mesh_options(weave: Weave, size: float, envelope: float) -> dict:
+    r = build_rve(weave).min_radius()
+    return {"size": size * r, "envelope": envelope * r, "threads": 1}

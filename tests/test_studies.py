@@ -1,0 +1,180 @@
+"""The studies (issue 7) on small cases: tomography fit, volume-fraction targeting."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from studies import fit_tomography as ft
+from studies import target_volume_fraction as tv
+
+import jaxweave as jw
+
+from .helpers import central_difference
+
+
+# ------------------------------------------------------------------------------------------
+# Tomography fit
+# ------------------------------------------------------------------------------------------
+def test_polygon_ellipse_recovers_an_ellipse():
+    th = np.linspace(0, 2 * np.pi, 2001)[:-1]
+    ct, cz, a, b = ft.polygon_ellipse(0.3 + 0.4 * np.cos(th), -0.1 + 0.1 * np.sin(th))
+    np.testing.assert_allclose([ct, cz, a, b], [0.3, -0.1, 0.4, 0.1], rtol=1e-5, atol=1e-8)
+
+
+def test_fit_recovers_the_truth_from_noisy_slices(tmp_path):
+    """Plain weave, radii varying by 8% along every yarn, slices blurred, grey-level noise and
+    contour points jittered by one voxel: a(u), b(u) within 2% RMS, spines within half a voxel."""
+    out = ft.run("plain", voxels_per_b=8.0, n_slices=12, jitter=1.0, n_ctrl=10, n_stations=10,
+                 out_dir=str(tmp_path))
+    assert out["a_rms_rel_max"] <= 0.02, out["per_yarn"]
+    assert out["b_rms_rel_max"] <= 0.02, out["per_yarn"]
+    assert out["spine_rms_voxels_max"] <= 0.5, out["per_yarn"]
+    # The fit reaches the noise floor: residuals about the jitter (1 voxel), not the initial guess.
+    assert 0.5 <= out["rms_residual_voxels"] <= 1.5
+    assert out["fit_s"] < 60
+    from matplotlib.image import imread
+
+    img = imread(out["residual_map"])
+    assert img.shape[0] > 100 and img[..., :3].std() > 0.05
+
+
+def test_sections_file_round_trip_and_errors(tmp_path):
+    rng = np.random.default_rng(0)
+    data = {
+        "points": rng.random((120, 3)),
+        "yarn": np.repeat([0, 1], 60),
+        "slice": np.tile(np.arange(60), 2),
+        "axis": np.array([0, 1]),
+        "period": np.array([2.0, 3.0]),
+    }
+    for name in ("s.npz", "s.csv"):
+        ft.save_sections(str(tmp_path / name), data)
+        back = ft.load_sections(str(tmp_path / name), period=(2.0, 3.0))
+        for k in data:
+            np.testing.assert_allclose(back[k], data[k], rtol=1e-8)
+    with pytest.raises(ValueError, match="period"):
+        ft.load_sections(str(tmp_path / "s.csv"))
+    bad = dict(data, axis=np.array([0, 2]))
+    with pytest.raises(ValueError, match="axis"):
+        ft._validate(bad)
+    few = dict(data, yarn=np.r_[np.zeros(110, int), np.ones(10, int)])
+    with pytest.raises(ValueError, match="yarn 1: only 10"):
+        ft._validate(few)
+    nan = dict(data, points=np.where(np.arange(360).reshape(120, 3) == 7, np.nan, data["points"]))
+    with pytest.raises(ValueError, match="points"):
+        ft._validate(nan)
+
+
+# ------------------------------------------------------------------------------------------
+# Volume-fraction targeting
+# ------------------------------------------------------------------------------------------
+def test_root_finders_on_a_known_function():
+    f = lambda s: 0.9 / s**2  # noqa: E731
+    fg = lambda s: (f(s), -1.8 / s**3)  # noqa: E731
+    s, v, n = tv.newton(fg, 0.55, 0.6, 1.5, 1e-10)
+    assert abs(v - 0.55) <= 1e-10 and abs(s - np.sqrt(0.9 / 0.55)) < 1e-8
+    sb, vb, nb = tv.bisection(f, 0.55, 0.6, 1.5, 1e-10)
+    assert abs(vb - 0.55) <= 1e-10 and nb > n
+
+
+@pytest.mark.slow
+def test_targets_hit_with_fewer_evaluations_than_bisection():
+    """The cross-ply stack: each target to 1e-4 (asked 1e-5) with the geometry contact-free;
+    Newton through the smooth contact solve needs fewer evaluations than bisection."""
+    problem = tv.make_problem(tv.cross_ply(0.8), 0.8, 1.5)
+    out = tv.solve_targets(problem, [0.50, 0.55, 0.60], tol=1e-5)
+    for row in out["targets"]:
+        assert abs(row["newton"]["error"]) <= 1e-4
+        assert abs(row["bisection"]["error"]) <= 1e-4
+        assert row["newton"]["evals"] < row["bisection"]["evals"]
+        assert row["solution"]["max_penetration_over_min_radius"] <= 1e-6
+
+
+@pytest.mark.slow
+def test_volume_fraction_gradient_matches_finite_differences():
+    problem = tv.make_problem(tv.cross_ply(0.8), 0.8, 1.5)
+    value, value_and_grad = tv.objective(problem)
+    for s0 in (0.95, 1.1):
+        _, g = value_and_grad(jnp.asarray(s0))
+        fd = central_difference(lambda s: value(jnp.asarray(s)), s0, h=1e-5)
+        assert abs(float(g) - fd) <= 1e-5 * abs(fd), (s0, float(g), fd)
+
+
+def test_bad_bracket_is_refused():
+    with pytest.raises(ValueError, match="s_min, s_max"):
+        tv.make_problem(tv.cross_ply(0.8), 1.2, 1.5)
+
+
+@pytest.mark.slow
+def test_unreachable_target_is_refused(capsys):
+    assert tv.main(["--targets", "0.99", "--s-min", "0.95", "--s-max", "1.0", "--no-baseline"]) == 2
+    assert "not reachable" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------
+# Batch dataset
+# ------------------------------------------------------------------------------------------
+def test_batch_is_resumable_and_records_bad_samples(tmp_path):
+    from jaxweave import batch as bd
+
+    w = jw.preset("plain")
+    ms = bd.latin_hypercube(8, seed=1)
+    lo = np.array([r[0] for r in bd.RANGES.values()])
+    hi = np.array([r[1] for r in bd.RANGES.values()])
+    assert np.all((ms >= lo) & (ms <= hi))
+    # Latin hypercube: every variable has one sample in each of the 8 strata.
+    strata = np.floor((ms - lo) / (hi - lo) * 8).astype(int)
+    assert all(sorted(col) == list(range(8)) for col in strata.T)
+    ms[3, list(bd.RANGES).index("warp_a")] = 1.5  # wider than the spacing: refused, recorded
+    res = bd.evaluate_batch(w, ms, str(tmp_path), chunk=4, progress=lambda s: None)
+    t = res["table"]
+    assert res["evaluated"] == 8 and res["ok"] == 7
+    assert not t["ok"][3] and "warp_a" in t["error"][3]
+    good = t["ok"]
+    for col in bd.COLUMNS:
+        assert np.all(np.isfinite(t[col][good])), col
+    # Against the single-sample path and the library's own functions, sample 0.
+    ev = bd.Evaluator(w)
+    np.testing.assert_allclose(ev.one(ms[0]), [t[c][0] for c in bd.COLUMNS], rtol=1e-10, atol=1e-14)
+    rve = jw.build_rve(w, bd.sample_params(jw.default_params(w), jnp.asarray(ms[0])))
+    from jaxweave.properties import yarn_volume_fraction
+
+    assert abs(float(yarn_volume_fraction(rve)) - t["yarn_volume_fraction"][0]) < 1e-12
+    # A rerun does no repeated work.
+    again = bd.evaluate_batch(w, ms, str(tmp_path), chunk=4, progress=lambda s: None)
+    assert again["skipped"] == 8 and again["evaluated"] == 0
+    np.testing.assert_array_equal(again["table"]["fibre_volume_fraction"], t["fibre_volume_fraction"])
+    assert (tmp_path / "samples.csv").read_text().count("\n") == 9
+
+
+@pytest.mark.slow
+def test_mesh_batch_on_a_local_dask_cluster(tmp_path):
+    """Three samples meshed on a LocalCluster, one failure injected: recorded, the others valid;
+    a rerun does no repeated work."""
+    from dask.distributed import Client, LocalCluster
+
+    from jaxweave import batch as bd
+    from jaxweave.io import read_inp
+
+    w = jw.preset("plain")
+    ms = bd.latin_hypercube(3, seed=2)
+    opts = bd.weave_mesh_options(w, 4.0, 0.1)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster, Client(cluster) as client:
+        out = bd.mesh_batch("plain", ms, [0, 1, 2], str(tmp_path), opts, scheduler=client, fail_sample=1,
+                            progress=lambda s: None)
+        assert out["meshed"] == 2 and out["failed"] == [1]
+        assert (tmp_path / "meshes" / "00001.error.json").exists()
+        for i in (0, 2):
+            inp = read_inp(str(tmp_path / "meshes" / f"{i:05d}" / "rve.inp"))
+            assert len(inp["elements"]) > 1000
+        again = bd.mesh_batch("plain", ms, [0, 2], str(tmp_path), opts, scheduler=client, progress=lambda s: None)
+        assert again["skipped"] == 2 and again["meshed"] == 0
+
+
+def test_batch_cli_bad_input(capsys, tmp_path):
+    from jaxweave.cli import main
+
+    assert main(["batch", "plain", "--n", "0", "--out", str(tmp_path / "b")]) == 2
+    assert main(["batch", "nope", "--out", str(tmp_path / "b")]) == 2
+    assert main(["batch", "plain", "--out", str(tmp_path / "no" / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and "--n" in err[0] and "unknown name" in err[1] and "--out" in err[2]
