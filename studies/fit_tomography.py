@@ -440,9 +440,11 @@ def residual_map(models, data, residuals, path: str, voxel: float) -> str:
     for ax, k in zip(axes.ravel(), labels):
         sel = data["yarn"] == k
         axis = int(data["axis"][k])
-        p = data["points"][sel]
-        centre = np.array([np.median(p[:, 1 - axis]), np.median(p[:, 2])])
-        ang = np.degrees(np.arctan2(p[:, 2] - centre[1], p[:, 1 - axis] - centre[0]))
+        p, sl = data["points"][sel], data["slice"][sel]
+        ang = np.zeros(len(p))
+        for j in np.unique(sl):  # the angle around each slice's own contour centre
+            q = p[sl == j]
+            ang[sl == j] = np.degrees(np.arctan2(q[:, 2] - q[:, 2].mean(), q[:, 1 - axis] - q[:, 1 - axis].mean()))
         sc = ax.scatter(p[:, axis], ang, c=residuals[sel] / voxel, s=2, cmap="coolwarm", vmin=-lim, vmax=lim)
         ax.set_title(f"yarn {k} (along x{axis + 1})", fontsize=9)
         ax.set_xlabel(f"x{axis + 1}", fontsize=8)

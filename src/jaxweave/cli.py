@@ -54,15 +54,22 @@ def cmd_presets(args) -> int:
 
 def cmd_show(args) -> int:
     _enable_x64()
+    from .config import dump_config, resolve
     from .properties import summary
     from .rve import build_rve
-    from .weave import preset
 
+    spec = args.config if args.config is not None else args.preset
+    if spec is None:
+        raise ValueError("show: give a preset name, a config file, or --config FILE")
+    config = resolve(spec)
+    if args.dump:
+        print(dump_config(config), end="")
+        return 0
     if args.out is not None and not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
         raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
     t0 = time.perf_counter()
-    weave = preset(args.preset)
-    rve = build_rve(weave)
+    weave = config.weave
+    rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3)
     info = summary(rve, weave)
     info["coding"] = weave.coding_strings()
     info["timings_s"] = {"geometry": round(time.perf_counter() - t0, 3)}
@@ -96,18 +103,20 @@ def cmd_show(args) -> int:
 def cmd_geometry(args) -> int:
     _enable_x64()
 
+    from .config import resolve
     from .contact import detect_contacts
     from .export import write_yarns_vtu
     from .inflate import inflate_until_contact, surface_penetration
     from .properties import fibre_volume_fraction, yarn_volume_fraction
     from .rve import build_rve
-    from .weave import preset
 
     if not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
         raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    config = resolve(args.preset)
+    _cli_overrides(args, config)
     t0 = time.perf_counter()
-    weave = preset(args.preset)
-    rve = build_rve(weave, path=args.path)
+    weave = config.weave
+    rve = build_rve(weave, path=args.path, trim_x3=config.trim_x3)
     t1 = time.perf_counter()
     res = inflate_until_contact(rve, offset=args.offset, master=args.master)
     t2 = time.perf_counter()
@@ -153,6 +162,21 @@ def cmd_geometry(args) -> int:
     return 0
 
 
+def _cli_overrides(args, config) -> None:
+    """Fill the options left unset on the command line from the config (or its defaults)."""
+    if getattr(args, "path", None) is None:
+        args.path = config.path
+    if getattr(args, "offset", None) is None:
+        args.offset = config.offset
+    if getattr(args, "master", None) is None:
+        args.master = config.master
+    if hasattr(args, "size"):
+        for key in ("size", "envelope", "bins", "threads", "time_limit"):
+            if getattr(args, key) is None:
+                setattr(args, key, config.mesh[key])
+        args.periodic = config.mesh["periodic"] and not args.no_periodic
+
+
 def _progress(quiet: bool):
     """A progress line per stage on stderr, with the seconds since the start."""
     start = time.perf_counter()
@@ -166,10 +190,10 @@ def _progress(quiet: bool):
 
 def cmd_mesh(args) -> int:
     _enable_x64()
+    from .config import resolve
     from .io import write_mesh_dir
     from .mesh.pipeline import mesh_weave
     from .rve import default_params
-    from .weave import preset
 
     if not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
         raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
@@ -177,18 +201,20 @@ def cmd_mesh(args) -> int:
         value = getattr(args, name)
         if value is not None and not value > 0:
             raise ValueError(f"--{name.replace('_', '-')}: must be > 0, got {value}")
-    weave = preset(args.preset)
+    config = resolve(args.preset)
+    _cli_overrides(args, config)
+    weave = config.weave
     progress = _progress(args.quiet or args.json)
     params = default_params(weave)
     r_min = min(float(params.warp_a), float(params.warp_b), float(params.weft_a.min()), float(params.weft_b.min()))
     options = {
-        "size": None if args.size is None else args.size * r_min,
-        "envelope": None if args.envelope is None else args.envelope * r_min,
+        "size": args.size * r_min,
+        "envelope": args.envelope * r_min,
         "time_limit": args.time_limit,
         "threads": args.threads,
     }
-    out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, n_bins=args.bins,
-                     periodic=not args.no_periodic, progress=progress, **options)
+    out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, trim_x3=config.trim_x3,
+                     n_bins=args.bins, periodic=args.periodic, progress=progress, **options)
     progress("writing files")
     files = write_mesh_dir(args.out, out.mesh, out.quality, out.report, out.rve.n_yarns, out.periodic)
     if not args.no_png:
@@ -222,16 +248,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("presets", help="list the preset weaves")
     p.add_argument("--json", action="store_true", help="machine-readable list")
     p.set_defaults(func=cmd_presets)
+    spec_help = "preset name (see `jaxweave presets`) or a TOML config file (docs/config.md)"
     p = sub.add_parser("show", help="build a preset's RVE and print its summary")
-    p.add_argument("preset", help="preset name (see `jaxweave presets`)")
+    p.add_argument("preset", nargs="?", help=spec_help)
+    p.add_argument("--config", metavar="FILE", help="a TOML config file (instead of PRESET)")
+    p.add_argument("--dump", action="store_true", help="print the fully resolved config as TOML and stop")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", metavar="DIR", help="write DIR/geometry.json and DIR/rve.png")
     p.add_argument("--no-png", action="store_true", help="with --out, skip the picture")
     p.set_defaults(func=cmd_show)
     p = sub.add_parser("geometry", help="make a preset's yarns contact-free (2.6) and write their surfaces")
-    p.add_argument("preset", help="preset name (see `jaxweave presets`)")
+    p.add_argument("preset", help=spec_help)
     p.add_argument("--out", metavar="DIR", required=True, help="write DIR/yarns.vtu and DIR/geometry.json")
-    p.add_argument("--path", choices=("offset", "spline"), default="offset",
+    p.add_argument("--path", choices=("offset", "spline"), default=None,
                    help="weft paths: the 2.1 offset construction (default) or splines through the crossings")
     p.add_argument("--offset", type=float, default=None, help="detection offset (default 2%% of the smallest radius)")
     p.add_argument("--master", choices=("warp", "weft", "binder"), default=None,
@@ -240,18 +269,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=cmd_geometry)
     p = sub.add_parser("mesh", help="mesh a preset's contact-free RVE: yarns and resin in one tetrahedral mesh")
-    p.add_argument("preset", help="preset name (see `jaxweave presets`)")
+    p.add_argument("preset", help=spec_help)
     p.add_argument("--out", metavar="DIR", required=True, help="write DIR/rve.vtu, rve.msh, rve.inp, report.json")
-    p.add_argument("--path", choices=("offset", "spline"), default="offset", help="weft paths (as for geometry)")
+    p.add_argument("--path", choices=("offset", "spline"), default=None, help="weft paths (as for geometry)")
     p.add_argument("--offset", type=float, default=None, help="detection offset (default 2%% of the smallest radius)")
     p.add_argument("--master", choices=("warp", "weft", "binder"), default=None, help="family kept at nominal size")
     p.add_argument("--size", type=float, default=None,
                    help="target tet edge length away from the surfaces, in smallest section radii (default 2)")
     p.add_argument("--envelope", type=float, default=None,
                    help="how far interfaces may stray from the surfaces, in smallest section radii (default 0.04)")
-    p.add_argument("--bins", type=int, default=8, help="material bins by fibre angle (2.5)")
-    p.add_argument("--threads", type=int, default=1, help="mesher threads (1 is deterministic; 0 all cores)")
-    p.add_argument("--time-limit", type=float, default=1800.0, help="seconds before the mesher is stopped")
+    p.add_argument("--bins", type=int, default=None, help="material bins by fibre angle (2.5; default 8)")
+    p.add_argument("--threads", type=int, default=None, help="mesher threads (default 1; 0 all cores)")
+    p.add_argument("--time-limit", type=float, default=None,
+                   help="seconds before the mesher is stopped (default 1800)")
     p.add_argument("--no-periodic", action="store_true", help="skip the periodic *EQUATION constraints")
     p.add_argument("--no-png", action="store_true", help="skip DIR/mesh.png (sections and quality histogram)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

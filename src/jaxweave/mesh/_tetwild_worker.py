@@ -27,6 +27,7 @@ def main(argv: list[str]) -> int:
         num_threads=int(data["threads"]),
         stop_energy=float(data["stop_energy"]),
         simplify=bool(data["simplify"]),
+        num_opt_iter=int(data["opt_iter"]) if "opt_iter" in data else 80,
         disable_filtering=True,
         quiet=True,
         **kwargs,

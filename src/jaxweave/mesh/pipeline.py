@@ -86,6 +86,7 @@ def mesh_weave(
     path: str = "offset",
     offset=None,
     master=None,
+    trim_x3=None,
     check_samples: int = 2000,
     progress=_noop,
     **mesh_options,
@@ -98,7 +99,7 @@ def mesh_weave(
 
     t0 = time.perf_counter()
     progress("geometry")
-    rve = build_rve(weave, params, path=path)
+    rve = build_rve(weave, params, path=path, trim_x3=trim_x3)
     t1 = time.perf_counter()
     progress("contact-free geometry")
     res = inflate_until_contact(rve, offset=offset, master=master)

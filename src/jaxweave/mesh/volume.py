@@ -248,7 +248,8 @@ def _yarn_soup(rve, lo, hi, margin: float, n_u: int, n_v: int):
     return np.concatenate(out_p), np.concatenate(out_t), np.concatenate(out_r)
 
 
-def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, stop_energy, simplify, bg=None):
+def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, stop_energy, simplify, bg=None,
+                 opt_iter: int = 80):
     with tempfile.TemporaryDirectory(prefix="jaxweave-tetwild-") as tmp:
         src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
         extra = {} if bg is None else {"bg_points": bg[0], "bg_tets": bg[1], "bg_values": bg[2]}
@@ -261,6 +262,7 @@ def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, s
             threads=threads,
             stop_energy=stop_energy,
             simplify=simplify,
+            opt_iter=opt_iter,
             **extra,
         )
         cmd = [sys.executable, "-m", "jaxweave.mesh._tetwild_worker", src, dst]
@@ -367,6 +369,7 @@ def tetrahedralize_box(
     stop_energy: float = 10.0,
     simplify: bool = False,
     sizing=None,
+    opt_iter: int = 80,
 ) -> TetMesh:
     """The labelled tetrahedral mesh of the RVE box (robust route, pytetwild).
 
@@ -389,6 +392,9 @@ def tetrahedralize_box(
         simplify: let fTetWild simplify the input surfaces first (faster, but it cuts corners
             of the convex yarn sections inside its envelope: about 1% of the yarn volume).
         sizing: optional background sizing field ``(points, tets, edge lengths)``.
+        opt_iter: fTetWild's optimisation passes at most (its default 80); fewer passes bound
+            the run time where the energy target is not reached (close contacts), and the
+            boundary mending here takes the worst tets from there.
 
     Returns a :class:`TetMesh` (region labels, no fibre frames yet) with ``info`` holding the
     counts, the largest snap distance and the seconds spent per step.
@@ -399,6 +405,8 @@ def tetrahedralize_box(
     size = 2.0 * r_min if size is None else float(size)
     if not np.isfinite(size) or size <= 0:
         raise ValueError(f"size: must be a positive finite edge length, got {size}")
+    if int(opt_iter) != opt_iter or opt_iter < 0:
+        raise ValueError(f"opt_iter: must be an integer >= 0, got {opt_iter}")
     envelope = 0.04 * r_min if envelope is None else float(envelope)
     if not np.isfinite(envelope) or not 0 < envelope < r_min:
         raise ValueError(f"envelope: must be in (0, smallest section radius {r_min:.4g}), got {envelope}")
@@ -420,7 +428,9 @@ def tetrahedralize_box(
     threads = threads or (os.cpu_count() or 1)
     diag = float(np.linalg.norm(soup_p.max(axis=0) - soup_p.min(axis=0)))
     epsilon = envelope / diag
-    points, tets = _run_tetwild(soup_p, soup_t, size, epsilon, time_limit, threads, stop_energy, simplify, sizing)
+    points, tets = _run_tetwild(
+        soup_p, soup_t, size, epsilon, time_limit, threads, stop_energy, simplify, sizing, int(opt_iter)
+    )
     timings["tetwild"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -1,0 +1,127 @@
+"""TOML configuration files: resolution, the dump round trip, and errors that name the key."""
+
+import pytest
+
+import jaxweave as jw
+from jaxweave.cli import main
+from jaxweave.config import dump_config, load_config, parse_config
+
+GOOD = """
+[weave]
+preset = "layer-to-layer"
+name = "l2l-wide"
+warp_spacing = 1.1
+
+[weave.warp]
+width = 0.9
+packing = 0.75
+
+[weave.binder]
+height = 0.08
+
+[rve]
+path = "spline"
+
+[contact]
+master = "warp"
+
+[mesh]
+size = 3.0
+bins = 4
+"""
+
+
+def test_preset_with_overrides(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text(GOOD)
+    cfg = load_config(str(f))
+    w, base = cfg.weave, jw.preset("layer-to-layer")
+    assert w.name == "l2l-wide" and w.warp_spacing == 1.1 and w.warp_width == 0.9
+    assert w.packing["warp"] == 0.75 and w.packing["weft"] == base.packing["weft"]
+    fam = list(w.weft_family)
+    for i, f_ in enumerate(fam):
+        expect = 0.08 if f_ == "binder" else base.weft_height[i]
+        assert w.weft_height[i] == expect
+    assert (w.coding == base.coding).all() and cfg.path == "spline" and cfg.master == "warp"
+    assert cfg.mesh["size"] == 3.0 and cfg.mesh["bins"] == 4 and cfg.mesh["envelope"] == 0.04
+
+
+def test_dump_reads_back_to_the_same_config(tmp_path, capsys):
+    f = tmp_path / "c.toml"
+    f.write_text(GOOD)
+    assert main(["show", "--config", str(f), "--dump"]) == 0
+    dumped = capsys.readouterr().out
+    g = tmp_path / "resolved.toml"
+    g.write_text(dumped)
+    a, b = load_config(str(f)), load_config(str(g))
+    assert a.to_dict() == b.to_dict()
+    assert dump_config(b) == dumped
+
+
+def test_full_coding_matrix():
+    cfg = parse_config({"weave": {"coding": [["0+", "0-"], ["0-", "0+"]], "warp": {"width": 0.7, "height": 0.15},
+                                  "weft": {"width": [0.7, 0.6], "height": 0.15}}})
+    assert cfg.weave.n_weft == 2 and list(cfg.weave.weft_width) == [0.7, 0.6]
+
+
+def test_show_takes_a_config_file(tmp_path, capsys):
+    f = tmp_path / "plain.toml"
+    f.write_text('[weave]\npreset = "plain"\nname = "my-plain"\n')
+    assert main(["show", str(f), "--json"]) == 0
+    assert '"name": "my-plain"' in capsys.readouterr().out
+
+
+BAD = [
+    ("", "weave: missing table"),
+    ("[weave]\n", "weave: give a preset"),
+    ('[weave]\npreset = "nope"\n', "weave.preset: unknown preset"),
+    ("[weave]\npreset = 3\n", "weave.preset: expected a string"),
+    ('[weave]\npreset = "plain"\ncolour = 1\n', "weave.colour: unknown key"),
+    ('[wave]\n[weave]\npreset = "plain"\n', "wave: unknown key"),
+    ('[weave]\npreset = "plain"\nwarp_spacing = "wide"\n', "weave.warp_spacing: expected a number"),
+    ('[weave]\npreset = "plain"\nwarp_spacing = -1.0\n', "weave.warp_spacing: must be > 0"),
+    ('[weave]\npreset = "plain"\nwarp_spacing = nan\n', "weave.warp_spacing: must be finite"),
+    ('[weave]\npreset = "plain"\nwarp_spacing = true\n', "weave.warp_spacing: expected a number"),
+    ('[weave]\npreset = "plain"\n[weave.warp]\nwidth = 0.0\n', "weave.warp.width: must be > 0"),
+    ('[weave]\npreset = "plain"\n[weave.warp]\nwidth = 1.5\n', "weave.warp.width: warp yarns wider"),
+    ('[weave]\npreset = "plain"\n[weave.warp]\nthickness = 1\n', "weave.warp.thickness: unknown key"),
+    ('[weave]\npreset = "layer-to-layer"\n[weave.binder]\nheight = -0.1\n', "weave.binder.height: must be > 0"),
+    ('[weave]\npreset = "plain"\n[weave.binder]\nwidth = 0.3\n', "weave.binder: no coding row"),
+    ('[weave]\npreset = "plain"\n[weave.weft]\nwidth = [0.5]\n', "weave.weft.width: expected 2 values"),
+    ('[weave]\npreset = "plain"\n[weave.weft]\npacking = 1.5\n', "weave.weft.packing: must lie in"),
+    ('[weave]\ncoding = "0+"\n', "weave.coding: expected a list"),
+    ('[weave]\ncoding = [["0+", "x"]]\n', "weave.coding[0]"),
+    ('[weave]\ncoding = [["0+", 1.5]]\n', "weave.coding[0][1]"),
+    ('[weave]\ncoding = [["0+", "0-"], ["0+"]]\n', "weave.coding[1]"),
+    ('[weave]\ncoding = [["3+"]]\nn_layers = 2\n', "weave.coding[0][0]: layer 3 out of range"),
+    ('[weave]\ncoding = [["0+"]]\nn_layers = 1.5\n', "weave.n_layers: expected an integer"),
+    ('[weave]\ncoding = [["0+"]]\nweft_family = ["warp"]\n', "weave.weft_family[0]: expected one of"),
+    ('[weave]\npreset = "plain"\n[rve]\npath = "straight"\n', "rve.path: expected one of"),
+    ('[weave]\npreset = "plain"\n[rve]\ntrim_x3 = [1.0, 0.0]\n', "rve.trim_x3: expected z_lo < z_hi"),
+    ('[weave]\npreset = "plain"\n[contact]\noffset = -0.1\n', "contact.offset: must be >= 0"),
+    ('[weave]\npreset = "plain"\n[contact]\nmaster = "resin"\n', "contact.master: expected one of"),
+    ('[weave]\npreset = "plain"\n[mesh]\nsize = 0\n', "mesh.size: must be > 0"),
+    ('[weave]\npreset = "plain"\n[mesh]\nenvelope = 2.0\n', "mesh.envelope: must be below 1"),
+    ('[weave]\npreset = "plain"\n[mesh]\nthreads = -2\n', "mesh.threads: must be >= 0"),
+    ('[weave]\npreset = "plain"\n[mesh]\nperiodic = "yes"\n', "mesh.periodic: expected true or false"),
+    ('[weave]\npreset = "plain"\n[mesh]\nbins = 2.5\n', "mesh.bins: expected an integer"),
+    ("[weave\n", "is not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text, message", BAD, ids=[m for _, m in BAD])
+def test_bad_config_exit_code_and_one_line(tmp_path, capsys, text, message):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    assert main(["show", str(f)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_missing_config_file_and_output_folder(tmp_path, capsys):
+    assert main(["show", str(tmp_path / "none.toml")]) == 2
+    f = tmp_path / "c.toml"
+    f.write_text('[weave]\npreset = "plain"\n')
+    assert main(["mesh", str(f), "--out", str(tmp_path / "no" / "dir")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "no such file" in err[0] and "--out" in err[1]
