@@ -1,0 +1,331 @@
+"""Reading TexGen models (``.tg3``, TexGen's XML format) into a jaxweave :class:`RVE`.
+
+What is read, per ``<Yarn>`` of the first ``<Textile>``:
+
+* the ``<MasterNode Position="x, y, z">`` path of one period: the last node is the first plus the
+  yarn's period (TexGen's periodic yarns), so the spine runs along x1 or x2 (the largest
+  component of that period; a yarn running along x3 or obliquely is refused);
+* ``<Interpolation type=...>``: ``CInterpolationCubic`` and ``CInterpolationBezier`` both become
+  jaxweave's periodic C2 cubic spline through the same master nodes (chord-length parameter);
+  the curves agree at the nodes and may differ slightly between them (reported in ``notes``);
+  one distinct node gives a straight yarn;
+* ``<YarnSection type=...>``: ``CYarnSectionConstant`` (one section) or ``CYarnSectionInterpNode``
+  (one section per master node, linear between them: jaxweave's stations at the nodes);
+* ``<Section type=...>``: ``CSectionEllipse`` (``Width``, ``Height``: radii are half of them) and
+  ``CSectionPowerEllipse`` (``Width``, ``Height``, ``Power``, ``XOffset``), the latter as an
+  ellipse deformed by a radial scale field (:class:`jaxweave.EllipseSection`), exact at the
+  field's angles; other section types are refused;
+* ``<Repeat value=...>``: the repeat along the yarn's transverse in-plane axis sets the period;
+* ``<Domain type="CDomainPlanes">`` with its six axis-aligned ``<Plane Normal d>``: the box (x3
+  planes trim the yarns); without a domain the box is the repeats and the yarns' x3 extent.
+
+A master node ``Angle`` other than 0 (a rotated section) is refused. Packing fractions are not
+in a ``.tg3``; every yarn gets ``packing`` (default 0.7). Families: yarns along x1 are warp;
+yarns along x2 are binders when their path climbs more than three section heights (a plain
+weave's weft climbs about two), wefts otherwise.
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .rve import RVE, YarnGroup
+from .section import EllipseSection
+from .spine import spline_spine, straight_spine
+from .weave import FAMILIES
+from .yarn import Yarn
+
+__all__ = ["TexGenModel", "read_texgen", "power_ellipse_scale"]
+
+#: Width-axis reference of the section frame per running axis (as jaxweave's own build).
+_WIDTH_AXIS = {0: (0.0, -1.0, 0.0), 1: (1.0, 0.0, 0.0)}
+_INTERPOLATIONS = ("CInterpolationCubic", "CInterpolationBezier")
+
+
+@dataclass
+class TexGenModel:
+    """The imported model: the RVE, one record per yarn and notes on approximations."""
+
+    rve: RVE
+    yarns: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+    name: str = "texgen"
+
+
+def _vec(text, where: str) -> np.ndarray:
+    try:
+        v = np.array([float(x) for x in str(text).replace(",", " ").split()])
+    except ValueError:
+        raise ValueError(f"{where}: expected three numbers 'x, y, z', got {text!r}") from None
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{where}: expected three finite numbers 'x, y, z', got {text!r}")
+    return v
+
+
+def _num(el, name: str, where: str, default=None) -> float:
+    raw = el.get(name)
+    if raw is None:
+        if default is None:
+            raise ValueError(f"{where}: missing attribute {name}")
+        return default
+    try:
+        v = float(raw)
+    except ValueError:
+        raise ValueError(f"{where}.{name}: expected a number, got {raw!r}") from None
+    if not np.isfinite(v):
+        raise ValueError(f"{where}.{name}: expected a finite number, got {raw!r}")
+    return v
+
+
+def power_ellipse_scale(a: float, b: float, power: float, x_offset: float, n_theta: int, n_fine: int = 4096):
+    """Radial scale ``r(theta)`` on ``n_theta`` uniform angles such that ``r (a cos, b sin)``
+    traces TexGen's power ellipse of half-width ``a``, half-height ``b`` (``x_offset`` shifts the
+    widest point as TexGen does); 1 everywhere for ``power = 1, x_offset = 0``."""
+    t = np.arange(n_fine) / n_fine * 2 * np.pi
+    c, s = np.cos(t), np.sin(t)
+    right = (c >= 0)
+    x = np.where(right, (a - x_offset) * c, (a + x_offset) * c) + x_offset
+    y = b * np.sign(s) * np.abs(s) ** power
+    theta = np.mod(np.arctan2(y / b, x / a), 2 * np.pi)
+    rho = np.hypot(x / a, y / b)
+    order = np.argsort(theta)
+    grid = np.arange(n_theta) / n_theta * 2 * np.pi
+    return np.interp(grid, theta[order], rho[order], period=2 * np.pi)
+
+
+def _section(el, where: str, n_theta: int):
+    """``(a, b, scale (n_theta,) or None)`` of one ``<Section>``."""
+    kind = el.get("type")
+    if kind == "CSectionEllipse":
+        w, h = _num(el, "Width", where), _num(el, "Height", where)
+        scale = None
+    elif kind == "CSectionPowerEllipse":
+        w, h = _num(el, "Width", where), _num(el, "Height", where)
+        p, off = _num(el, "Power", where, 1.0), _num(el, "XOffset", where, 0.0)
+        if not p > 0:
+            raise ValueError(f"{where}.Power: must be > 0, got {p}")
+        if not abs(off) < w / 2:
+            raise ValueError(f"{where}.XOffset: must lie within the half-width {w / 2}, got {off}")
+        scale = None if (p == 1.0 and off == 0.0) else power_ellipse_scale(w / 2, h / 2, p, off, n_theta)
+    else:
+        raise ValueError(
+            f"{where}: section type {kind!r} is not supported (CSectionEllipse, CSectionPowerEllipse)"
+        )
+    if not (w > 0 and h > 0):
+        raise ValueError(f"{where}: Width and Height must be > 0, got {w}, {h}")
+    return w / 2, h / 2, scale
+
+
+def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
+    where = f"Yarn[{k}]"
+    nodes = el.findall("MasterNode")
+    if len(nodes) < 2:
+        raise ValueError(f"{where}: needs at least 2 master nodes (one period, the last closing it), got {len(nodes)}")
+    for i, n in enumerate(nodes):
+        if float(n.get("Angle", "0") or 0) != 0.0:
+            raise ValueError(f"{where}.MasterNode[{i}].Angle: rotated sections are not supported")
+    pos = np.stack([_vec(n.get("Position"), f"{where}.MasterNode[{i}].Position") for i, n in enumerate(nodes)])
+    period = pos[-1] - pos[0]
+    axis = int(np.argmax(np.abs(period)))
+    if axis == 2 or abs(period[axis]) <= 0 or np.linalg.norm(np.delete(period, axis)) > 1e-9 * abs(period[axis]):
+        raise ValueError(
+            f"{where}: the path from the first to the last master node, {period.tolist()}, is not a period along "
+            "x1 or x2 (jaxweave needs periodic yarns running along a box axis)"
+        )
+    if period[axis] < 0:
+        raise ValueError(f"{where}: master nodes run towards -x{axis + 1}; list them in increasing x{axis + 1}")
+    interp = el.find("Interpolation")
+    kind = interp.get("type") if interp is not None else "CInterpolationBezier"
+    if kind not in _INTERPOLATIONS:
+        raise ValueError(f"{where}.Interpolation: type {kind!r} is not supported ({', '.join(_INTERPOLATIONS)})")
+    if interp is not None and interp.get("Periodic", "1") in ("0", "false"):
+        raise ValueError(f"{where}.Interpolation: non-periodic yarns are not supported")
+    if kind == "CInterpolationBezier":
+        notes.append(f"{where}: Bezier interpolation read as the C2 cubic through the same master nodes")
+    ys = el.find("YarnSection")
+    if ys is None:
+        raise ValueError(f"{where}: missing YarnSection")
+    ys_kind = ys.get("type")
+    if ys_kind == "CYarnSectionConstant":
+        sec = ys.find("Section")
+        if sec is None:
+            raise ValueError(f"{where}.YarnSection: missing Section")
+        sections = [_section(sec, f"{where}.YarnSection.Section", n_theta)]
+    elif ys_kind == "CYarnSectionInterpNode":
+        ns = ys.findall("NodeSection")
+        if len(ns) != len(nodes):
+            raise ValueError(f"{where}.YarnSection: {len(ns)} node sections for {len(nodes)} master nodes")
+        sections = []
+        for i, n in enumerate(ns):
+            if n.find("MidNodeSection") is not None:
+                raise ValueError(f"{where}.YarnSection.NodeSection[{i}]: mid-node sections are not supported")
+            sec = n.find("Section")
+            if sec is None:
+                raise ValueError(f"{where}.YarnSection.NodeSection[{i}]: missing Section")
+            sections.append(_section(sec, f"{where}.YarnSection.NodeSection[{i}].Section", n_theta))
+        sections = sections[:-1]  # the last node closes the period: its section is the first's
+    else:
+        raise ValueError(
+            f"{where}.YarnSection: type {ys_kind!r} is not supported (CYarnSectionConstant, CYarnSectionInterpNode)"
+        )
+    repeats = [_vec(r.get("value"), f"{where}.Repeat[{i}]") for i, r in enumerate(el.findall("Repeat"))]
+    return {"points": pos[:-1], "period": period, "axis": axis, "sections": sections, "repeats": repeats}
+
+
+def _transverse_period(rec: dict):
+    tr = 1 - rec["axis"]
+    for r in rec["repeats"]:
+        if abs(r[tr]) > 0 and np.linalg.norm(np.delete(r, tr)) <= 1e-9 * abs(r[tr]):
+            return abs(r[tr])
+    return None
+
+
+def _domain_box(textile):
+    dom = textile.find("Domain")
+    if dom is None:
+        return None
+    if dom.get("type") not in (None, "CDomainPlanes"):
+        raise ValueError(f"Domain: type {dom.get('type')!r} is not supported (CDomainPlanes)")
+    lo, hi = np.full(3, np.nan), np.full(3, np.nan)
+    for i, p in enumerate(dom.findall("Plane")):
+        n = _vec(p.get("Normal"), f"Domain.Plane[{i}].Normal")
+        d = _num(p, "d", f"Domain.Plane[{i}]")
+        ax = int(np.argmax(np.abs(n)))
+        if np.count_nonzero(np.abs(n) > 1e-12) != 1:
+            raise ValueError(f"Domain.Plane[{i}]: only planes normal to a box axis are supported, got {n.tolist()}")
+        if n[ax] > 0:
+            lo[ax] = d / n[ax]
+        else:
+            hi[ax] = d / n[ax]
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(hi <= lo):
+        raise ValueError("Domain: expected six planes bounding a box (x1, x2, x3 min and max)")
+    return lo, hi
+
+
+def _spine(rec: dict):
+    pts, period, axis = rec["points"], rec["period"], rec["axis"]
+    if len(pts) == 1:
+        return straight_spine(pts[0], period, _WIDTH_AXIS[axis], axis=axis)
+    if len(pts) == 2:
+        raise ValueError("needs one master node (straight) or at least three per period")
+    return spline_spine(pts, period, _WIDTH_AXIS[axis], axis=axis, monotone=_monotone(rec))
+
+
+def _monotone(rec: dict) -> bool:
+    x = np.append(rec["points"][:, rec["axis"]], rec["points"][0, rec["axis"]] + rec["period"][rec["axis"]])
+    return bool(np.all(np.diff(x) > 0))
+
+
+def _deformed(rec: dict) -> bool:
+    return any(s[2] is not None for s in rec["sections"])
+
+
+def _group_key(rec: dict):
+    """Yarns batch together when their arrays have one shape and their static fields agree."""
+    return (rec["axis"], len(rec["points"]), len(rec["sections"]), _deformed(rec), _monotone(rec))
+
+
+def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str | None = None) -> TexGenModel:
+    """Read a ``.tg3`` file (see the module doc for what is supported)."""
+    if not os.path.isfile(path):
+        raise ValueError(f"texgen: no such file {path!r}")
+    if not 0 < packing <= 1:
+        raise ValueError(f"packing: must lie in (0, 1], got {packing}")
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as err:
+        raise ValueError(f"texgen: {path} is not valid XML ({err})") from None
+    textiles = root.findall("Textile") if root.tag != "Textile" else [root]
+    if textile is not None:
+        textiles = [t for t in textiles if t.get("name") == textile]
+    if not textiles:
+        raise ValueError(f"texgen: no <Textile> {'named ' + repr(textile) + ' ' if textile else ''}in {path}")
+    tx = textiles[0]
+    notes: list = []
+    yarn_els = tx.findall("Yarn")
+    if not yarn_els:
+        raise ValueError(f"texgen: the textile in {path} has no yarns")
+    records = []
+    for k, el in enumerate(yarn_els):
+        try:
+            rec = _yarn_record(el, k, n_theta, notes)
+            rec["spine"] = _spine(rec)
+        except ValueError as err:
+            msg = str(err)
+            raise ValueError(msg if msg.startswith("Yarn[") else f"Yarn[{k}]: {msg}") from None
+        records.append(rec)
+    box = _domain_box(tx)
+    lengths = np.zeros(3)
+    for rec in records:
+        lengths[rec["axis"]] = max(lengths[rec["axis"]], rec["period"][rec["axis"]])
+        tp = _transverse_period(rec)
+        if tp is not None:
+            lengths[1 - rec["axis"]] = max(lengths[1 - rec["axis"]], tp)
+    if box is None:
+        if np.any(lengths[:2] <= 0):
+            raise ValueError("texgen: no Domain and no repeats to give the box period in x1 and x2")
+        z = []
+        for rec in records:
+            r = max(max(s[0], s[1]) * (1 if s[2] is None else float(np.max(s[2]))) for s in rec["sections"])
+            z += [rec["points"][:, 2].min() - r, rec["points"][:, 2].max() + r]
+        lo = np.array([0.0, 0.0, min(z)])
+        hi = np.array([lengths[0], lengths[1], max(z)])
+        trimmed = False
+    else:
+        lo, hi = box
+        trimmed = True
+        for ax in (0, 1):
+            if lengths[ax] > 0 and abs((hi[ax] - lo[ax]) - lengths[ax]) > 1e-9 * lengths[ax]:
+                raise ValueError(
+                    f"Domain: its x{ax + 1} length {hi[ax] - lo[ax]:g} is not the yarns' period {lengths[ax]:g} "
+                    "(jaxweave's box is one periodic cell)"
+                )
+    # Families: along x1 warp; along x2 binder if the path climbs more than three section heights.
+    for rec in records:
+        if rec["axis"] == 0:
+            rec["family"] = "warp"
+        else:
+            climb = np.ptp(rec["points"][:, 2]) if len(rec["points"]) > 1 else 0.0
+            height = 2 * min(s[1] for s in rec["sections"])
+            rec["family"] = "binder" if climb > 3.0 * height else "weft"
+    groups = []
+    order = sorted(range(len(records)), key=lambda k: (_group_key(records[k]), k))
+    keys = sorted({_group_key(r) for r in records}, key=str)
+    for key in keys:
+        members = [k for k in order if _group_key(records[k]) == key]
+        yarns = [_yarn(records[k]) for k in members]
+        batched = jax.tree.map(lambda *xs: jnp.stack(xs), *yarns)
+        groups.append(YarnGroup(
+            batched,
+            jnp.full(len(members), float(packing)),
+            index=tuple(members),
+            family=tuple(FAMILIES[records[k]["family"]] for k in members),
+            transverse_axis=1 - key[0],
+        ))
+    rve = RVE(jnp.asarray(lo, float), jnp.asarray(hi, float), tuple(groups), trimmed=trimmed)
+    info = [{"index": k, "family": r["family"], "axis": r["axis"], "n_nodes": int(len(r["points"]) + 1),
+             "n_sections": len(r["sections"])} for k, r in enumerate(records)]
+    return TexGenModel(rve, info, notes, name=tx.get("name", "texgen"))
+
+
+def _yarn(rec: dict) -> Yarn:
+    secs = rec["sections"]
+    n = len(secs)
+    a = jnp.asarray([s[0] for s in secs], float)
+    b = jnp.asarray([s[1] for s in secs], float)
+    if n == 1:
+        stations = jnp.zeros(1)
+    else:
+        # Node sections sit at the master nodes: their spine parameters.
+        stations = jnp.asarray(rec["spine"].knots[:-1], float)
+    if not _deformed(rec):
+        return Yarn(rec["spine"], EllipseSection(stations, a, b))
+    n_theta = next(len(s[2]) for s in secs if s[2] is not None)
+    scale = jnp.asarray(np.stack([np.ones(n_theta) if s[2] is None else s[2] for s in secs]), float)
+    return Yarn(rec["spine"], EllipseSection(stations, a, b, stations, scale))

@@ -1,0 +1,162 @@
+"""Reading TexGen .tg3 models: files written here in TexGen's XML layout, read back exactly."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxweave as jw
+from jaxweave.properties import yarn_volumes
+from jaxweave.texgen import power_ellipse_scale, read_texgen
+
+
+def _xyz(p):
+    return ", ".join(repr(float(x)) for x in p)
+
+
+def _section_xml(sec):
+    if sec[0] == "ellipse":
+        return f'<Section type="CSectionEllipse" Width="{sec[1]!r}" Height="{sec[2]!r}"/>'
+    return (f'<Section type="CSectionPowerEllipse" Width="{sec[1]!r}" Height="{sec[2]!r}" '
+            f'Power="{sec[3]!r}" XOffset="{sec[4]!r}"/>')
+
+
+def write_tg3(path, yarns, box=None, interpolation="CInterpolationCubic"):
+    """A .tg3 in TexGen's layout: ``yarns`` are dicts with ``nodes`` (one period, the closing node
+    included), ``repeats`` and either ``section`` (constant) or ``node_sections`` (one per node)."""
+    out = ['<?xml version="1.0" ?>', '<TexGenModel version="3.13.1">', '<Textile name="test" type="CTextile">']
+    for k, y in enumerate(yarns):
+        out.append(f'<Yarn index="{k}" NumSlaveNodes="20" NumSectionPoints="20">')
+        out.append(f'<Interpolation Periodic="1" ForceInPlaneTangent="0" ForceMasterNodeTangent="0" '
+                   f'type="{interpolation}"/>')
+        if "section" in y:
+            out.append('<YarnSection type="CYarnSectionConstant">' + _section_xml(y["section"]) + "</YarnSection>")
+        else:
+            out.append('<YarnSection type="CYarnSectionInterpNode" Ramped="0" Polar="0" ConstMesh="1">')
+            for i, s in enumerate(y["node_sections"]):
+                out.append(f'<NodeSection nodeindex="{i}">' + _section_xml(s) + "</NodeSection>")
+            out.append("</YarnSection>")
+        for r in y["repeats"]:
+            out.append(f'<Repeat value="{_xyz(r)}"/>')
+        for i, p in enumerate(y["nodes"]):
+            out.append(f'<MasterNode index="{i}" Position="{_xyz(p)}" Tangent="0, 0, 0" Up="0, 0, 0" Angle="0"/>')
+        out.append("</Yarn>")
+    if box is not None:
+        lo, hi = box
+        out.append('<Domain type="CDomainPlanes">')
+        for ax in range(3):
+            n = [0, 0, 0]
+            n[ax] = 1
+            out.append(f'<Plane Normal="{_xyz(n)}" d="{lo[ax]!r}"/>')
+            n[ax] = -1
+            out.append(f'<Plane Normal="{_xyz(n)}" d="{-hi[ax]!r}"/>')
+        out.append("</Domain>")
+    out += ["</Textile>", "</TexGenModel>"]
+    path.write_text("\n".join(out))
+    return str(path)
+
+
+def _plain_model():
+    """A plain weave: two straight-ish warps along x1 and two crimped wefts along x2."""
+    h = 0.1
+    yarns = []
+    for j, y in enumerate((0.0, 1.0)):
+        s = 1 if j == 0 else -1
+        nodes = [(0.0, y, s * h), (0.5, y, 0.0), (1.0, y, -s * h), (1.5, y, 0.0), (2.0, y, s * h)]
+        yarns.append({"nodes": nodes, "repeats": [(2.0, 0, 0), (0, 2.0, 0)], "section": ("ellipse", 0.7, 0.12)})
+    for i, x in enumerate((0.0, 1.0)):
+        s = -1 if i == 0 else 1
+        nodes = [(x, 0.0, s * h), (x, 0.5, 0.0), (x, 1.0, -s * h), (x, 1.5, 0.0), (x, 2.0, s * h)]
+        secs = [("ellipse", 0.7, 0.12), ("ellipse", 0.6, 0.14), ("power", 0.7, 0.12, 0.6, 0.0),
+                ("ellipse", 0.6, 0.14), ("ellipse", 0.7, 0.12)]
+        yarns.append({"nodes": nodes, "repeats": [(2.0, 0, 0), (0, 2.0, 0)], "node_sections": secs})
+    return yarns
+
+
+def test_round_trip_paths_and_sections(tmp_path):
+    yarns = _plain_model()
+    model = read_texgen(write_tg3(tmp_path / "plain.tg3", yarns, box=((0, 0, -0.3), (2, 2, 0.3))))
+    rve = model.rve
+    assert rve.n_yarns == 4 and rve.trimmed
+    np.testing.assert_allclose(np.asarray(rve.lo), [0, 0, -0.3])
+    np.testing.assert_allclose(np.asarray(rve.hi), [2, 2, 0.3])
+    assert [y["family"] for y in model.yarns] == ["warp", "warp", "weft", "weft"]
+    for k, spec in enumerate(yarns):
+        yarn = rve.yarn(k)
+        nodes = np.asarray(spec["nodes"])
+        # The spine passes through every master node, at its knots, to 1e-9.
+        np.testing.assert_allclose(np.asarray(yarn.spine.points), nodes, atol=1e-9)
+        got = np.asarray(jax.vmap(yarn.spine.evaluate)(yarn.spine.knots))
+        np.testing.assert_allclose(got, nodes, atol=1e-9)
+        secs = [spec["section"]] if "section" in spec else spec["node_sections"][:-1]
+        a, b = (np.asarray(x) for x in jax.vmap(yarn.section.radii)(yarn.spine.knots[: len(secs)]))
+        np.testing.assert_allclose(a, [s[1] / 2 for s in secs], atol=1e-12)
+        np.testing.assert_allclose(b, [s[2] / 2 for s in secs], atol=1e-12)
+    # The power-ellipse node: the deformed contour passes through TexGen's points.
+    weft = rve.yarn(2)
+    u = weft.spine.knots[2]
+    t = np.linspace(0, 1, 37)[:-1]
+    x = 0.35 * np.cos(2 * np.pi * t)
+    z = 0.06 * np.sign(np.sin(2 * np.pi * t)) * np.abs(np.sin(2 * np.pi * t)) ** 0.6
+    rho = jax.vmap(lambda p, q: weft.section.measure(u, p, q))(jnp.asarray(x), jnp.asarray(z))
+    np.testing.assert_allclose(np.asarray(rho), 1.0, atol=2e-3)
+
+
+def test_imported_model_volumes(tmp_path):
+    model = read_texgen(write_tg3(tmp_path / "p.tg3", _plain_model()))
+    rve = model.rve
+    assert not rve.trimmed and float(rve.lengths[0]) == 2.0 and float(rve.lengths[1]) == 2.0
+    v = np.asarray(yarn_volumes(rve))
+    assert np.all(v > 0)
+    # Warp 0 is an elliptic tube of constant section: its volume is pi a b times its length.
+    length = float(rve.yarn(0).spine.length())
+    assert abs(v[0] - np.pi * 0.35 * 0.06 * length) < 1e-3 * v[0]
+
+
+@pytest.mark.slow
+def test_imported_model_is_made_contact_free(tmp_path):
+    rve = read_texgen(write_tg3(tmp_path / "p.tg3", _plain_model())).rve
+    res = jw.inflate_until_contact(rve)
+    depth, _ = jw.surface_penetration(res.rve, res.pairs, n_samples=1500)
+    assert depth.max() <= 1e-6 * rve.min_radius()
+
+
+def test_power_ellipse_scale_is_one_for_an_ellipse():
+    np.testing.assert_allclose(power_ellipse_scale(0.4, 0.1, 1.0, 0.0, 48), 1.0, atol=1e-6)
+    r = power_ellipse_scale(0.4, 0.1, 0.5, 0.0, 48)
+    assert r.max() > 1.05  # a power below 1 is fuller than the ellipse
+
+
+BAD = [
+    ('<Section type="CSectionLenticular" Width="1" Height="0.2"/>', "CSectionLenticular"),
+    ('<Section type="CSectionEllipse" Width="-1" Height="0.2"/>', "Width and Height must be > 0"),
+    ('<Section type="CSectionEllipse" Width="1"/>', "missing attribute Height"),
+    ('<Section type="CSectionEllipse" Width="x" Height="0.2"/>', "Width: expected a number"),
+]
+
+
+@pytest.mark.parametrize("section, message", BAD)
+def test_unsupported_or_bad_sections_are_named(tmp_path, section, message):
+    text = write_tg3(tmp_path / "ok.tg3", _plain_model()[:1])
+    src = Path(text).read_text().replace('<Section type="CSectionEllipse" Width="0.7" Height="0.12"/>', section)
+    (tmp_path / "bad.tg3").write_text(src)
+    with pytest.raises(ValueError, match=message):
+        read_texgen(str(tmp_path / "bad.tg3"))
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ValueError, match="no such file"):
+        read_texgen(str(tmp_path / "none.tg3"))
+    (tmp_path / "x.tg3").write_text("<TexGenModel><Textile")
+    with pytest.raises(ValueError, match="not valid XML"):
+        read_texgen(str(tmp_path / "x.tg3"))
+    oblique = _plain_model()[:1]
+    oblique[0]["nodes"] = [(0, 0, 0), (1, 1, 0), (2, 2, 0)]
+    with pytest.raises(ValueError, match=r"Yarn\[0\]: the path .* is not a period"):
+        read_texgen(write_tg3(tmp_path / "o.tg3", oblique))
+    with pytest.raises(ValueError, match="CInterpolationLinear"):
+        read_texgen(write_tg3(tmp_path / "l.tg3", _plain_model(), interpolation="CInterpolationLinear"))
+    with pytest.raises(ValueError, match="Domain: its x1 length"):
+        read_texgen(write_tg3(tmp_path / "d.tg3", _plain_model(), box=((0, 0, -1), (3, 2, 1))))
