@@ -160,3 +160,25 @@ def test_bad_files(tmp_path):
         read_texgen(write_tg3(tmp_path / "l.tg3", _plain_model(), interpolation="CInterpolationLinear"))
     with pytest.raises(ValueError, match="Domain: its x1 length"):
         read_texgen(write_tg3(tmp_path / "d.tg3", _plain_model(), box=((0, 0, -1), (3, 2, 1))))
+
+
+def test_import_texgen_cli_bad_input(tmp_path, capsys):
+    from jaxweave.cli import main
+
+    assert main(["import-texgen", str(tmp_path / "none.tg3"), "--out", str(tmp_path / "o")]) == 2
+    assert main(["import-texgen", str(tmp_path / "none.tg3"), "--out", str(tmp_path / "no" / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "no such file" in err[0] and "--out" in err[1]
+
+
+@pytest.mark.slow
+def test_import_texgen_cli(tmp_path, capsys):
+    import json
+
+    from jaxweave.cli import main
+
+    path = write_tg3(tmp_path / "p.tg3", _plain_model())
+    assert main(["import-texgen", path, "--out", str(tmp_path / "o"), "--json", "--samples", "1000"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["n_yarns"] == 4 and info["contact_free"]["max_penetration"] <= 1e-6
+    assert (tmp_path / "o" / "yarns.vtu").exists() and (tmp_path / "o" / "geometry.json").exists()

@@ -1,4 +1,5 @@
-"""The ``jaxweave`` command line: ``presets``, ``show``, ``geometry``, ``mesh`` and ``batch``.
+"""The ``jaxweave`` command line: ``presets``, ``show``, ``geometry``, ``mesh``, ``import-texgen``
+and ``batch``.
 
 Exit codes: 0 success, 1 failure, 2 bad input (a one-line message naming the field)."""
 
@@ -235,6 +236,63 @@ def cmd_mesh(args) -> int:
     return 0
 
 
+def cmd_import_texgen(args) -> int:
+    _enable_x64()
+    from .contact import detect_contacts
+    from .export import write_yarns_vtu
+    from .inflate import inflate_until_contact, surface_penetration
+    from .properties import yarn_volume_fraction
+    from .texgen import read_texgen
+
+    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
+        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    progress = _progress(args.quiet or args.json)
+    model = read_texgen(args.model, packing=args.packing)
+    rve = model.rve
+    progress("contacts of the TexGen geometry")
+    nominal = detect_contacts(rve)
+    progress("contact-free geometry")
+    res = inflate_until_contact(rve)
+    depth, _ = surface_penetration(res.rve, res.pairs, n_samples=args.samples)
+    info = {
+        "model": os.path.abspath(args.model),
+        "textile": model.name,
+        "n_yarns": rve.n_yarns,
+        "families": rve.families(),
+        "box": [[float(a), float(b)] for a, b in zip(rve.lo, rve.hi)],
+        "notes": model.notes,
+        "texgen": {"yarn_volume_fraction": float(yarn_volume_fraction(rve)),
+                   "max_penetration": nominal.to_dict()["max_penetration"], "contacts": nominal.counts},
+        "contact_free": {"yarn_volume_fraction": float(yarn_volume_fraction(res.rve)),
+                         "max_penetration": float(depth.max()) if len(depth) else 0.0},
+        "inflate": res.to_dict(),
+    }
+    os.makedirs(args.out, exist_ok=True)
+    files = {"surfaces": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
+    if args.mesh:
+        from .io import write_mesh_dir
+        from .mesh.pipeline import mesh_rve
+
+        r_min = rve.min_radius()
+        out = mesh_rve(res.rve, progress=progress, size=args.size * r_min, envelope=args.envelope * r_min,
+                       threads=args.threads, time_limit=args.time_limit)
+        progress("writing files")
+        mesh_dir = os.path.join(args.out, "mesh")
+        files.update(write_mesh_dir(mesh_dir, out.mesh, out.quality, out.report, rve.n_yarns, out.periodic))
+        info["mesh"] = {k: out.report[k] for k in ("n_tets", "quality") if k in out.report}
+    if _finish(info, files, os.path.join(args.out, "geometry.json"), args.json):
+        return 0
+    tg, cf = info["texgen"], info["contact_free"]
+    print(f"{model.name}: {rve.n_yarns} yarns from {args.model}")
+    for note in model.notes:
+        print(f"  note         {note}")
+    print(f"  as read      yarn VF {tg['yarn_volume_fraction']:.4f}, max penetration {tg['max_penetration']:.3e}")
+    print(f"  contact-free yarn VF {cf['yarn_volume_fraction']:.4f}, max penetration {cf['max_penetration']:.3e}")
+    for what, path in files.items():
+        print(f"  {what:<12} {os.path.abspath(path)}")
+    return 0
+
+
 def cmd_batch(args) -> int:
     _enable_x64()
     from .batch import run_cli
@@ -287,6 +345,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=cmd_mesh)
+    p = sub.add_parser("import-texgen", help="read a TexGen .tg3 model, make it contact-free, optionally mesh it")
+    p.add_argument("model", help="the .tg3 file")
+    p.add_argument("--out", metavar="DIR", required=True, help="write DIR/yarns.vtu, DIR/geometry.json [, DIR/mesh/]")
+    p.add_argument("--packing", type=float, default=0.7, help="fibre packing of every yarn (not in a .tg3)")
+    p.add_argument("--samples", type=int, default=4000, help="random surface samples per yarn for the check")
+    p.add_argument("--mesh", action="store_true", help="also mesh it into DIR/mesh/ (the output contract)")
+    p.add_argument("--size", type=float, default=2.0, help="mesh size in smallest section radii")
+    p.add_argument("--envelope", type=float, default=0.04, help="fTetWild envelope in smallest section radii")
+    p.add_argument("--threads", type=int, default=1, help="mesher threads (0 all cores)")
+    p.add_argument("--time-limit", type=float, default=1800.0, help="seconds before the mesher is stopped")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=cmd_import_texgen)
     from .batch import add_arguments
 
     p = sub.add_parser("batch", help="sample a preset's parameters (Latin hypercube), evaluate, optionally mesh")
