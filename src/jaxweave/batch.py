@@ -6,12 +6,14 @@ write a table; optionally mesh every sample, on local processes or on a Dask clu
 
 Ranges (multipliers of the nominal value, uniform): ``warp_spacing``, ``weft_spacing`` 0.9-1.2;
 ``layer_spacing`` 0.9-1.2; ``warp_a``, ``weft_a`` (all wefts together) 0.8-1.0; ``warp_b``,
-``weft_b`` 0.8-1.1. Samples whose yarns would be wider than their spacing are recorded as failed
-with that reason, not evaluated.
+``weft_b`` 0.8-1.1. Samples that :class:`jaxweave.Weave` refuses (yarns wider than their spacing,
+a yarn that no longer fits between two layers, ...) are recorded as failed with its message, not
+evaluated.
 
 Columns per sample: the multipliers, ``ok``, ``error``, ``yarn_volume_fraction``,
 ``fibre_volume_fraction``, ``crimp_mean``, ``crimp_max``, ``min_gap``, ``max_penetration``,
-``n_contacts`` (candidate pairs closer than ``contact_tol``). Written as ``samples.npz`` (and
+``n_contacts`` (candidate pairs closer than ``contact_tol``), ``weft_clearance`` (smallest
+distance of a weft path from the warp yarns, less the weft's half-height). Written as ``samples.npz`` (and
 ``samples.csv``) in the output folder, chunk by chunk (``chunks/NNNN.npz``, each written
 atomically): a rerun skips the chunks that exist.
 
@@ -33,6 +35,7 @@ import os
 import sys
 import time
 import traceback
+from dataclasses import replace
 
 import equinox as eqx
 import jax
@@ -41,7 +44,7 @@ import numpy as np
 
 from . import properties as props
 from .export import atomic_path
-from .rve import WeaveParams, build_rve, default_params
+from .rve import WeaveParams, build_rve, default_params, weft_warp_clearance
 from .weave import Weave, preset
 
 #: name -> (low, high) multiplier of the nominal value.
@@ -55,7 +58,7 @@ RANGES = {
     "weft_b": (0.8, 1.1),
 }
 COLUMNS = ("yarn_volume_fraction", "fibre_volume_fraction", "crimp_mean", "crimp_max", "min_gap",
-           "max_penetration", "n_contacts")
+           "max_penetration", "n_contacts", "weft_clearance")
 
 
 def latin_hypercube(n: int, seed: int = 0) -> np.ndarray:
@@ -75,25 +78,43 @@ def sample_params(p0: WeaveParams, m):
     )
 
 
+def sample_weave(weave: Weave, m) -> Weave:
+    """The :class:`Weave` of one sample (its dimensions scaled by the multipliers ``m``); raises
+    the ``ValueError`` that :class:`Weave` raises for an impossible sample."""
+    d = dict(zip(RANGES, (float(x) for x in m)))
+    return replace(
+        weave,
+        warp_spacing=weave.warp_spacing * d["warp_spacing"],
+        weft_spacing=weave.weft_spacing * d["weft_spacing"],
+        layer_spacing=weave.layer_spacing * d["layer_spacing"],
+        warp_width=weave.warp_width * d["warp_a"],
+        weft_width=np.asarray(weave.weft_width) * d["weft_a"],
+        warp_height=weave.warp_height * d["warp_b"],
+        weft_height=np.asarray(weave.weft_height) * d["weft_b"],
+    )
+
+
 def check_sample(weave: Weave, m) -> str:
-    """The reason a sample is not a valid weave ('' when it is): what Weave itself refuses."""
-    d = dict(zip(RANGES, m))
-    if weave.warp_width * d["warp_a"] >= weave.warp_spacing * d["warp_spacing"]:
-        return "warp_a: warp yarns wider than their spacing"
-    if np.max(weave.weft_width) * d["weft_a"] >= weave.weft_spacing * d["weft_spacing"]:
-        return "weft_a: weft yarns wider than their spacing"
+    """Why a sample is not a valid weave ('' when it is): the message of :class:`Weave`'s checks
+    (yarns wider than their spacing, a yarn that cannot pass between two layers, ...)."""
+    try:
+        sample_weave(weave, m)
+    except ValueError as err:
+        return str(err)
     return ""
 
 
 class Evaluator:
     """The geometry of many samples of one weave: one jitted, vmapped function per chunk size.
 
-    Candidate pairs for the gap are those of the loosest-fitting state (every multiplier at the
-    end of its range that brings yarns closest), grown by a margin, so that they hold for every
-    sample."""
+    Candidate pairs for the gap are those of the densest state (every multiplier at the end of
+    its range that brings yarns closest), grown by a margin, so that they hold for every sample.
+    The weft paths' clearance of the warp yarns (:func:`jaxweave.rve.weft_warp_clearance`, the
+    check ``build_rve`` skips under ``vmap``) is evaluated too: a sample whose path goes through
+    a warp yarn is recorded as failed."""
 
     def __init__(self, weave: Weave, contact_tol: float = 1e-3, n_u: int = 48, n_v: int = 16):
-        from jaxweave.contact import candidate_pairs
+        from .contact import candidate_pairs
 
         self.weave = weave
         self.p0 = default_params(weave)
@@ -107,6 +128,7 @@ class Evaluator:
 
     def _evaluate(self, m):
         rve = build_rve(self.weave, sample_params(self.p0, m))
+        clearance, _ = weft_warp_clearance(rve)
         cr = props.crimp(rve)
         gap, per_pair = props.min_gap(rve, self.pairs, n_u=self.n_u, n_v=self.n_v, n_refine=16)
         return jnp.stack([
@@ -117,6 +139,7 @@ class Evaluator:
             gap,
             jnp.maximum(0.0, -gap),
             jnp.sum(per_pair < self.contact_tol).astype(float),
+            jnp.min(clearance),
         ])
 
     def one(self, m) -> np.ndarray:
@@ -162,7 +185,11 @@ def evaluate_batch(weave: Weave, multipliers: np.ndarray, out_dir: str, chunk: i
     bad_eval = ok & ~np.all(np.isfinite(values), axis=1)
     for i in np.flatnonzero(bad_eval):
         errors[i] = "geometry: non-finite result"
-    ok &= ~bad_eval
+    tol = 1e-7 * float(np.min(weave.weft_height))
+    through = ok & ~bad_eval & (values[:, COLUMNS.index("weft_clearance")] < -tol)
+    for i in np.flatnonzero(through):
+        errors[i] = "coding: a weft path goes through a warp yarn at these dimensions"
+    ok &= ~(bad_eval | through)
     table = {"index": np.arange(n), "ok": ok, "error": np.array(errors), **dict(zip(RANGES, multipliers.T)),
              **dict(zip(COLUMNS, values.T))}
     with atomic_path(os.path.join(out_dir, "samples.npz")) as tmp, open(tmp, "wb") as fh:
@@ -195,7 +222,7 @@ def mesh_sample(name: str, m, out_dir: str, mesh_options: dict, fail: bool = Fal
     """Mesh one sample into ``out_dir`` (a fresh process or Dask worker calls this)."""
     jax.config.update("jax_enable_x64", True)
     from .io import write_mesh_dir
-    from .mesh import mesh_weave
+    from .mesh.pipeline import mesh_weave
 
     if fail:
         raise RuntimeError("injected failure (--fail-sample)")
