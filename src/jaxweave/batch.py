@@ -4,9 +4,9 @@ Sample ``N`` parameter sets of one weave (Latin hypercube over documented ranges
 preset's nominal values), evaluate the geometry of every sample with ``jax.vmap`` in chunks, and
 write a table; optionally mesh every sample, on local processes or on a Dask cluster.
 
-Ranges (multipliers of the nominal value, uniform): ``warp_spacing``, ``weft_spacing`` 0.9-1.2;
-``layer_spacing`` 0.9-1.2; ``warp_a``, ``weft_a`` (all wefts together) 0.8-1.0; ``warp_b``,
-``weft_b`` 0.8-1.1. Samples that :class:`jaxweave.Weave` refuses (yarns wider than their spacing,
+Ranges (multipliers of the nominal value, uniform): ``warp_spacing``, ``weft_spacing`` 0.95-1.2;
+``layer_spacing`` 1.0-1.25; ``warp_a``, ``weft_a`` (all wefts together) 0.8-1.0; ``warp_b``,
+``weft_b`` 0.8-1.0 (the presets' nominal dimensions are their densest valid state). Samples that :class:`jaxweave.Weave` refuses (yarns wider than their spacing,
 a yarn that no longer fits between two layers, ...) are recorded as failed with its message, not
 evaluated.
 
@@ -49,13 +49,13 @@ from .weave import Weave, preset
 
 #: name -> (low, high) multiplier of the nominal value.
 RANGES = {
-    "warp_spacing": (0.9, 1.2),
-    "weft_spacing": (0.9, 1.2),
-    "layer_spacing": (0.9, 1.2),
+    "warp_spacing": (0.95, 1.2),
+    "weft_spacing": (0.95, 1.2),
+    "layer_spacing": (1.0, 1.25),
     "warp_a": (0.8, 1.0),
     "weft_a": (0.8, 1.0),
-    "warp_b": (0.8, 1.1),
-    "weft_b": (0.8, 1.1),
+    "warp_b": (0.8, 1.0),
+    "weft_b": (0.8, 1.0),
 }
 COLUMNS = ("yarn_volume_fraction", "fibre_volume_fraction", "crimp_mean", "crimp_max", "min_gap",
            "max_penetration", "n_contacts", "weft_clearance")
@@ -119,7 +119,8 @@ class Evaluator:
         self.weave = weave
         self.p0 = default_params(weave)
         close = np.array([RANGES[k][0] if "spacing" in k else RANGES[k][1] for k in RANGES])
-        dense = build_rve(weave, sample_params(self.p0, jnp.asarray(close)))
+        # Jitted: build_rve's clearance check (concrete parameters only) is for single weaves.
+        dense = jax.jit(lambda m: build_rve(weave, sample_params(self.p0, m)))(jnp.asarray(close))
         self.pairs = candidate_pairs(dense, margin=0.25 * dense.min_radius())
         self.contact_tol = contact_tol * float(dense.min_radius())
         self.n_u, self.n_v = n_u, n_v
