@@ -362,7 +362,9 @@ def synthetic_sections(models: list[YarnModels], box, voxel: float, n_slices: in
         tr = 1 - m.axis
         half = 1.4 * float(max(m.a.max(), m.b.max()))
         n_t = int(np.ceil(2 * half / voxel))
-        z = lo[2] - 2 * voxel + voxel * (np.arange(int(np.ceil((hi[2] - lo[2]) / voxel)) + 4) + 0.5)
+        # The nominal box plus a margin: sections that grow past it must not touch the image edge.
+        pad = 0.25 * float(m.b.max()) + 3 * voxel
+        z = lo[2] - pad + voxel * (np.arange(int(np.ceil((hi[2] - lo[2] + 2 * pad) / voxel))) + 0.5)
         t_off = -half + voxel * (np.arange(n_t) + 0.5)
         s = (np.arange(n_slices) + 0.5) * m.period / n_slices
         refs = m.ctrl[:, :, 0].mean(axis=1)
@@ -478,7 +480,7 @@ def run(preset: str = "plain", voxels_per_b: float = 10.0, n_slices: int = 16, j
         "n_yarns": int(len(data["axis"])),
         "tomography_s": t1 - t0,
         "fit_s": t2 - t1,
-        "lm_steps_max": max(info["steps"].values()),
+        "gn_steps_max": max(info["steps"].values()),
         "rms_residual_voxels": float(np.sqrt(np.mean(res * res)) / voxel),
         "a_rms_rel_max": worst("a_rms_rel"),
         "b_rms_rel_max": worst("b_rms_rel"),
@@ -522,7 +524,8 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"{out['preset']}: {out['n_yarns']} yarns, {out['n_points']} contour points, voxel {out['voxel']:.4g}; "
-          f"tomography {out['tomography_s']:.1f} s, fit {out['fit_s']:.1f} s ({out['lm_steps_max']} LM steps at most)")
+          f"tomography {out['tomography_s']:.1f} s, fit {out['fit_s']:.1f} s "
+          f"({out['gn_steps_max']} Gauss-Newton steps at most)")
     print(f"worst yarn: a {100 * out['a_rms_rel_max']:.2f}% RMS, b {100 * out['b_rms_rel_max']:.2f}% RMS, "
           f"spine {out['spine_rms_voxels_max']:.2f} voxel RMS ({out['spine_max_voxels']:.2f} max); "
           f"residual {out['rms_residual_voxels']:.2f} voxel RMS")

@@ -132,13 +132,13 @@ def test_batch_is_resumable_and_records_bad_samples(tmp_path):
     good = t["ok"]
     for col in bd.COLUMNS:
         assert np.all(np.isfinite(t[col][good])), col
-    # Against the single-sample path and the library's own functions, sample 0.
-    ev = bd.Evaluator(w)
-    np.testing.assert_allclose(ev.one(ms[0]), [t[c][0] for c in bd.COLUMNS], rtol=1e-10, atol=1e-14)
+    # Against the library's own functions on the sample's concrete parameters (the single-sample
+    # path agrees with the vmapped one to 6e-15 in benchmarks/bench_batch.py).
     rve = jw.build_rve(w, bd.sample_params(jw.default_params(w), jnp.asarray(ms[0])))
-    from jaxweave.properties import yarn_volume_fraction
+    from jaxweave.properties import crimp, yarn_volume_fraction
 
     assert abs(float(yarn_volume_fraction(rve)) - t["yarn_volume_fraction"][0]) < 1e-12
+    assert abs(float(jnp.max(crimp(rve))) - t["crimp_max"][0]) < 1e-12
     # A rerun does no repeated work.
     again = bd.evaluate_batch(w, ms, str(tmp_path), chunk=4, progress=lambda s: None)
     assert again["skipped"] == 8 and again["evaluated"] == 0
