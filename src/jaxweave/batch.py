@@ -6,16 +6,16 @@ write a table; optionally mesh every sample, on local processes or on a Dask clu
 
 Ranges (multipliers of the nominal value, uniform): ``warp_spacing``, ``weft_spacing`` 0.95-1.2;
 ``layer_spacing`` 1.0-1.25; ``warp_a``, ``weft_a`` (all wefts together) 0.8-1.0; ``warp_b``,
-``weft_b`` 0.8-1.0 (the presets' nominal dimensions are their densest valid state). Samples that :class:`jaxweave.Weave` refuses (yarns wider than their spacing,
-a yarn that no longer fits between two layers, ...) are recorded as failed with its message, not
-evaluated.
+``weft_b`` 0.8-1.0: the presets' nominal dimensions are tight already, so the ranges loosen them.
+Samples that :class:`jaxweave.Weave` refuses (yarns wider than their spacing, a yarn that no
+longer fits between two layers, ...) are recorded as failed with its message, not evaluated.
 
 Columns per sample: the multipliers, ``ok``, ``error``, ``yarn_volume_fraction``,
 ``fibre_volume_fraction``, ``crimp_mean``, ``crimp_max``, ``min_gap``, ``max_penetration``,
 ``n_contacts`` (candidate pairs closer than ``contact_tol``), ``weft_clearance`` (smallest
-distance of a weft path from the warp yarns, less the weft's half-height). Written as ``samples.npz`` (and
-``samples.csv``) in the output folder, chunk by chunk (``chunks/NNNN.npz``, each written
-atomically): a rerun skips the chunks that exist.
+distance of a weft path from the warp yarns, less the weft's half-height). Written as
+``samples.npz`` (and ``samples.csv``) in the output folder, chunk by chunk (``chunks/NNNN.npz``,
+each written atomically): a rerun skips the chunks that exist.
 
 Meshing (``--mesh``): each sample's RVE made contact-free and meshed in its own process
 (``concurrent.futures`` on this machine by default, ``dask.distributed`` when a scheduler
@@ -311,8 +311,9 @@ def run_cli(args) -> int:
         raise ValueError(f"--n: need at least one sample, got {args.n}")
     if args.chunk < 1:
         raise ValueError(f"--chunk: need at least one sample per call, got {args.chunk}")
-    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
-        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    from .cli import check_out
+
+    check_out(args.out)
     ms = latin_hypercube(args.n, args.seed)
     res = evaluate_batch(weave, ms, args.out, args.chunk, progress)
     print(f"{args.preset}: {res['n']} samples, {res['ok']} valid, {res['evaluated']} evaluated "

@@ -25,6 +25,12 @@ def _write_atomic(path: str, text: str) -> None:
         fh.write(text)
 
 
+def check_out(path: str) -> None:
+    """``--out DIR`` may be created, but its parent folder must exist (a typo is an error)."""
+    if not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+        raise ValueError(f"--out: parent folder of {path!r} does not exist")
+
+
 def _finish(info: dict, files: dict, summary_path: str, as_json: bool) -> bool:
     """Record ``files`` in ``info``, write it to ``summary_path`` (if given) and print it as JSON
     when asked; True when the JSON was printed (the caller is done)."""
@@ -66,8 +72,8 @@ def cmd_show(args) -> int:
     if args.dump:
         print(dump_config(config), end="")
         return 0
-    if args.out is not None and not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
-        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    if args.out is not None:
+        check_out(args.out)
     t0 = time.perf_counter()
     weave = config.weave
     rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3)
@@ -111,8 +117,7 @@ def cmd_geometry(args) -> int:
     from .properties import fibre_volume_fraction, yarn_volume_fraction
     from .rve import build_rve
 
-    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
-        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    check_out(args.out)
     config = resolve(args.preset)
     _cli_overrides(args, config)
     t0 = time.perf_counter()
@@ -196,8 +201,7 @@ def cmd_mesh(args) -> int:
     from .mesh.pipeline import mesh_weave
     from .rve import default_params
 
-    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
-        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    check_out(args.out)
     for name in ("size", "envelope", "time_limit"):
         value = getattr(args, name)
         if value is not None and not value > 0:
@@ -244,8 +248,7 @@ def cmd_import_texgen(args) -> int:
     from .properties import yarn_volume_fraction
     from .texgen import read_texgen
 
-    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out)) or "."):
-        raise ValueError(f"--out: parent folder of {args.out!r} does not exist")
+    check_out(args.out)
     progress = _progress(args.quiet or args.json)
     model = read_texgen(args.model, packing=args.packing)
     rve = model.rve
