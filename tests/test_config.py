@@ -64,6 +64,7 @@ def test_full_coding_matrix():
     assert cfg.weave.n_weft == 2 and list(cfg.weave.weft_width) == [0.7, 0.6]
 
 
+@pytest.mark.slow
 def test_show_takes_a_config_file(tmp_path, capsys):
     f = tmp_path / "plain.toml"
     f.write_text('[weave]\npreset = "plain"\nname = "my-plain"\n')
