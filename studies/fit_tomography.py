@@ -286,16 +286,22 @@ def fit_sections(data: dict, n_ctrl: int = 12, n_stations: int = 12, max_steps: 
     return models, info
 
 
+@jax.jit(static_argnums=(3, 4))
+def _family_residuals(theta, pts, w, axis: int, period: float):
+    n_ctrl = theta["ctrl"].shape[1]
+    return jax.vmap(lambda th, p, ww: _residuals(th, (p, ww, axis, period, n_ctrl)))(theta, pts, w)
+
+
 def point_residuals(models: list[YarnModels], data: dict) -> np.ndarray:
     """Signed in-plane distance of every data point to its fitted section (for residual maps)."""
     out = np.zeros(len(data["points"]))
     for m in models:
         pts, w = _pad_points(data, m.yarn, m.axis)
+        theta = {"ctrl": jnp.asarray(m.ctrl), "log_a": jnp.log(jnp.asarray(m.a)), "log_b": jnp.log(jnp.asarray(m.b))}
+        r = np.asarray(_family_residuals(theta, jnp.asarray(pts), jnp.asarray(w), m.axis, m.period))
         for i, k in enumerate(m.yarn):
-            theta = {"ctrl": jnp.asarray(m.ctrl[i]), "log_a": jnp.log(m.a[i]), "log_b": jnp.log(m.b[i])}
-            r = _residuals(theta, (jnp.asarray(pts[i]), jnp.asarray(w[i]), m.axis, m.period, m.ctrl.shape[1]))
             sel = np.flatnonzero(data["yarn"] == k)
-            out[sel] = np.asarray(r)[: len(sel)]
+            out[sel] = r[i, : len(sel)]
     return out
 
 
@@ -400,6 +406,15 @@ def synthetic_sections(models: list[YarnModels], box, voxel: float, n_slices: in
     }
 
 
+@jax.jit(static_argnums=(4, 5))
+def _at_running(ctrl, a, b, s, axis: int, period: float):
+    """Spine points and radii of a model yarn at the running coordinates ``s``."""
+    y = model_yarn(ctrl, a, b, axis, period)
+    u = _running_to_u(y, s)
+    ra, rb = jax.vmap(y.section.radii)(u)
+    return jax.vmap(y.spine.evaluate)(u), ra, rb
+
+
 def compare(fitted: list[YarnModels], truth: list[YarnModels], n_samples: int = 400) -> dict:
     """Errors of the fit against the truth at equal running coordinates, per yarn: RMS relative
     error of a and b, RMS and largest distance between the spines."""
@@ -409,12 +424,11 @@ def compare(fitted: list[YarnModels], truth: list[YarnModels], n_samples: int = 
         for i, k in enumerate(m.yarn):
             mt, it = true_by_yarn[int(k)]
             s = (np.arange(n_samples) + 0.5) * m.period / n_samples
-            vals = []
-            for mm, ii in ((m, i), (mt, it)):
-                y = model_yarn(*(jnp.asarray(x[ii]) for x in (mm.ctrl, mm.a, mm.b)), mm.axis, mm.period)
-                u = _running_to_u(y, jnp.asarray(s))
-                a, b = jax.vmap(y.section.radii)(u)
-                vals.append((np.asarray(jax.vmap(y.spine.evaluate)(u)), np.asarray(a), np.asarray(b)))
+            vals = [
+                tuple(np.asarray(x) for x in _at_running(*(jnp.asarray(x[ii]) for x in (mm.ctrl, mm.a, mm.b)),
+                                                          jnp.asarray(s), mm.axis, mm.period))
+                for mm, ii in ((m, i), (mt, it))
+            ]
             (pf, af, bf), (pt, at, bt) = vals
             d = np.linalg.norm(pf - pt, axis=1)
             rows[int(k)] = {

@@ -128,7 +128,7 @@ def test_batch_is_resumable_and_records_bad_samples(tmp_path):
     res = bd.evaluate_batch(w, ms, str(tmp_path), chunk=4, progress=lambda s: None)
     t = res["table"]
     assert res["evaluated"] == 8 and res["ok"] == 7
-    assert not t["ok"][3] and "warp_width" in t["error"][3]
+    assert not t["ok"][3] and t["error"][3].startswith(("warp", "coding"))  # Weave's own message
     good = t["ok"]
     for col in bd.COLUMNS:
         assert np.all(np.isfinite(t[col][good])), col
