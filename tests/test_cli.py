@@ -45,6 +45,9 @@ def test_show_writes_files_and_picture(tmp_path, capsys):
     img = mpimg.imread(out / "rve.png")
     assert img.shape[0] > 400 and img.shape[1] > 1000
     assert img[..., :3].std() > 0.05  # not blank
+    diagram = mpimg.imread(out / "coding.png")  # the weave diagram of the coding matrix
+    assert diagram.shape[0] > 200 and diagram.shape[1] >= 600 and diagram[..., :3].std() > 0.05
+    assert str(out / "coding.png") in text
 
 
 @pytest.mark.parametrize(

@@ -86,9 +86,10 @@ def cmd_show(args) -> int:
         os.makedirs(args.out, exist_ok=True)
         summary_path = os.path.join(args.out, "geometry.json")
         if not args.no_png:
-            from .plot import render_rve
+            from .plot import render_coding, render_rve
 
             files["picture"] = render_rve(rve, os.path.join(args.out, "rve.png"), title=weave.name)
+            files["weave_diagram"] = render_coding(weave, os.path.join(args.out, "coding.png"))
     if _finish(info, files, summary_path, args.json):
         return 0
     box = info["box"]
@@ -315,7 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="a TOML config file (instead of PRESET)")
     p.add_argument("--dump", action="store_true", help="print the fully resolved config as TOML and stop")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--out", metavar="DIR", help="write DIR/geometry.json and DIR/rve.png")
+    p.add_argument("--out", metavar="DIR", help="write DIR/geometry.json, DIR/rve.png and DIR/coding.png")
     p.add_argument("--no-png", action="store_true", help="with --out, skip the picture")
     p.set_defaults(func=cmd_show)
     p = sub.add_parser("geometry", help="make a preset's yarns contact-free (2.6) and write their surfaces")

@@ -188,3 +188,31 @@ def render_mesh(mesh, quality: np.ndarray, path: str, title: str = "", dpi: int 
         Patch(color=FAMILY_COLOURS[f], label=FAMILY_NAMES[f]) for f in sorted(FAMILY_COLOURS)
     ]
     return _finish_figure(plt, fig, handles, title, path, dpi, bottom=0.07)
+
+
+def render_coding(weave, path: str, title: str = "", dpi: int = 110) -> str:
+    """The coding matrix as a weave diagram: one row per weft/binder yarn, one cell per warp
+    column, coloured by the warp layer the yarn passes (dark: above it, light: below it), with the
+    code written in the cell and the row's family and x1 stack on the left."""
+    plt = _matplotlib()
+    from matplotlib.patches import Patch
+
+    coding = np.asarray(weave.coding)
+    n_rows, n_cols = coding.shape
+    layer, above = coding // 2, coding % 2 == 1
+    cmap = plt.get_cmap("viridis", max(2, weave.n_layers))
+    rgb = np.array([[cmap(int(layer[i, j]))[:3] for j in range(n_cols)] for i in range(n_rows)])
+    rgb = np.where(above[..., None], rgb * 0.75, 0.55 + 0.45 * rgb)
+    fig, ax = plt.subplots(figsize=(max(6.0, 2.5 + 0.55 * n_cols), 1.4 + 0.38 * n_rows))
+    ax.imshow(rgb, aspect="auto", interpolation="nearest")
+    for i in range(n_rows):
+        for j in range(n_cols):
+            ax.text(j, i, f"{layer[i, j]}{'+' if above[i, j] else '-'}", ha="center", va="center", fontsize=8,
+                    color="white" if above[i, j] else "black")
+    ax.set_xticks(range(n_cols), [f"col {j}" for j in range(n_cols)], fontsize=7)
+    ax.set_yticks(range(n_rows), [f"{weave.weft_family[i]} {i} (stack {weave.weft_stack[i]})" for i in range(n_rows)],
+                  fontsize=7)
+    ax.set_xlabel("warp column (x2)")
+    handles = [Patch(color=cmap(lay)[:3], label=f"layer {lay}") for lay in range(weave.n_layers)]
+    return _finish_figure(plt, fig, handles[:8], title or f"{weave.name}: coding (+ above, - below)", path, dpi,
+                          bottom=0.12)
