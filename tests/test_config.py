@@ -106,6 +106,7 @@ BAD = [
     ('[weave]\npreset = "plain"\n[mesh]\nthreads = -2\n', "mesh.threads: must be >= 0"),
     ('[weave]\npreset = "plain"\n[mesh]\nperiodic = "yes"\n', "mesh.periodic: expected true or false"),
     ('[weave]\npreset = "plain"\n[mesh]\nbins = 2.5\n', "mesh.bins: expected an integer"),
+    ('[weave]\npreset = "plain"\n[mesh]\nopt_iter = -1\n', "mesh.opt_iter: must be >= 0"),
     ("[weave\n", "is not valid TOML"),
 ]
 

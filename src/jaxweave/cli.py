@@ -178,7 +178,7 @@ def _cli_overrides(args, config) -> None:
     if getattr(args, "master", None) is None:
         args.master = config.master
     if hasattr(args, "size"):
-        for key in ("size", "envelope", "bins", "threads", "time_limit"):
+        for key in ("size", "envelope", "bins", "threads", "time_limit", "opt_iter"):
             if getattr(args, key) is None:
                 setattr(args, key, config.mesh[key])
         args.periodic = config.mesh["periodic"] and not args.no_periodic
@@ -218,6 +218,7 @@ def cmd_mesh(args) -> int:
         "envelope": args.envelope * r_min,
         "time_limit": args.time_limit,
         "threads": args.threads,
+        "opt_iter": args.opt_iter,
     }
     out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, trim_x3=config.trim_x3,
                      n_bins=args.bins, periodic=args.periodic, progress=progress, **options)
@@ -344,6 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="mesher threads (default 1; 0 all cores)")
     p.add_argument("--time-limit", type=float, default=None,
                    help="seconds before the mesher is stopped (default 1800)")
+    p.add_argument("--opt-iter", type=int, default=None,
+                   help="fTetWild optimisation passes at most (default 80; fewer bound the run time)")
     p.add_argument("--no-periodic", action="store_true", help="skip the periodic *EQUATION constraints")
     p.add_argument("--no-png", action="store_true", help="skip DIR/mesh.png (sections and quality histogram)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -45,6 +45,7 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     threads = 1
     time_limit = 1800.0
     periodic = true
+    opt_iter = 80                  # fTetWild optimisation passes at most
 
 :func:`load_config` reads a file, :func:`parse_config` a dict; both return a :class:`Config`
 whose :meth:`Config.to_dict` is the fully resolved configuration (``jaxweave show --config FILE
@@ -71,7 +72,8 @@ _FAMILY_KEYS = {"width", "height", "packing"}
 _SECTIONS = {"weave", "rve", "contact", "mesh"}
 _RVE_KEYS = {"path", "trim_x3"}
 _CONTACT_KEYS = {"offset", "master"}
-_MESH_DEFAULTS = {"size": 2.0, "envelope": 0.04, "bins": 8, "threads": 1, "time_limit": 1800.0, "periodic": True}
+_MESH_DEFAULTS = {"size": 2.0, "envelope": 0.04, "bins": 8, "threads": 1, "time_limit": 1800.0, "periodic": True,
+                  "opt_iter": 80}
 # Weave's own field names in its error messages -> the config key paths.
 _WEAVE_FIELD_KEYS = {
     "warp_width": "weave.warp.width",
@@ -327,6 +329,10 @@ def parse_config(d: dict) -> Config:
             mesh[key] = _number(mesh_in[key], f"mesh.{key}")
     if "bins" in mesh_in:
         mesh["bins"] = _number(mesh_in["bins"], "mesh.bins", integer=True)
+    if "opt_iter" in mesh_in:
+        mesh["opt_iter"] = _number(mesh_in["opt_iter"], "mesh.opt_iter", positive=False, integer=True)
+        if mesh["opt_iter"] < 0:
+            raise ValueError(f"mesh.opt_iter: must be >= 0, got {mesh['opt_iter']}")
     if "threads" in mesh_in:
         mesh["threads"] = _number(mesh_in["threads"], "mesh.threads", positive=False, integer=True)
         if mesh["threads"] < 0:
