@@ -55,9 +55,7 @@ import optimistix as optx  # noqa: E402
 
 import jaxweave as jw  # noqa: E402
 from jaxweave.projection import local_coordinates, project  # noqa: E402
-
-#: Width-axis reference of the section frame for each running axis (as jaxweave's build uses).
-WIDTH_AXIS = {0: (0.0, -1.0, 0.0), 1: (1.0, 0.0, 0.0)}
+from jaxweave.rve import WIDTH_AXIS  # noqa: E402
 
 
 # ------------------------------------------------------------------------------------------

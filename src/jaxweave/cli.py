@@ -114,7 +114,6 @@ def cmd_geometry(args) -> int:
     from .config import resolve
     from .contact import detect_contacts
     from .export import write_yarns_vtu
-    from .inflate import inflate_until_contact, surface_penetration
     from .properties import fibre_volume_fraction, yarn_volume_fraction
     from .rve import build_rve
 
@@ -125,9 +124,8 @@ def cmd_geometry(args) -> int:
     weave = config.weave
     rve = build_rve(weave, path=args.path, trim_x3=config.trim_x3)
     t1 = time.perf_counter()
-    res = inflate_until_contact(rve, offset=args.offset, master=args.master)
+    res, depth, dmin = _contact_free(rve, args.offset, args.master, args.samples)
     t2 = time.perf_counter()
-    depth, dmin = surface_penetration(res.rve, res.pairs, n_samples=args.samples)
     nominal = detect_contacts(rve, weave)
     r_min = rve.min_radius()
     info = {
@@ -167,6 +165,16 @@ def cmd_geometry(args) -> int:
     for what, path in files.items():
         print(f"  {what:<12} {os.path.abspath(path)}")
     return 0
+
+
+def _contact_free(rve, offset, master, samples):
+    """Inflate until contact (2.6) and check the result by random surface sampling:
+    ``(InflateResult, penetration depths, min distances)`` per candidate pair."""
+    from .inflate import inflate_until_contact, surface_penetration
+
+    res = inflate_until_contact(rve, offset=offset, master=master)
+    depth, dmin = surface_penetration(res.rve, res.pairs, n_samples=samples)
+    return res, depth, dmin
 
 
 def _cli_overrides(args, config) -> None:
@@ -246,7 +254,6 @@ def cmd_import_texgen(args) -> int:
     _enable_x64()
     from .contact import detect_contacts
     from .export import write_yarns_vtu
-    from .inflate import inflate_until_contact, surface_penetration
     from .properties import yarn_volume_fraction
     from .texgen import read_texgen
 
@@ -257,8 +264,7 @@ def cmd_import_texgen(args) -> int:
     progress("contacts of the TexGen geometry")
     nominal = detect_contacts(rve)
     progress("contact-free geometry")
-    res = inflate_until_contact(rve)
-    depth, _ = surface_penetration(res.rve, res.pairs, n_samples=args.samples)
+    res, depth, _ = _contact_free(rve, None, None, args.samples)
     info = {
         "model": os.path.abspath(args.model),
         "textile": model.name,

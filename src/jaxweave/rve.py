@@ -21,7 +21,11 @@ from .spine import spline_spine, straight_spine, weft_spine
 from .weave import FAMILIES, Weave, transition_kinds
 from .yarn import Yarn
 
-__all__ = ["WeaveParams", "YarnGroup", "RVE", "build_rve", "default_params", "check_clearance"]
+__all__ = ["WeaveParams", "YarnGroup", "RVE", "build_rve", "default_params", "check_clearance", "WIDTH_AXIS"]
+
+#: The section's width-axis reference per running axis: yarns along x1 (warp) take -x2 and yarns
+#: along x2 (weft, binder) take +x1, so that the height axis e3 = e1 x e2 is +x3 for both.
+WIDTH_AXIS = {0: (0.0, -1.0, 0.0), 1: (1.0, 0.0, 0.0)}
 
 
 class WeaveParams(eqx.Module):
@@ -314,7 +318,7 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -
     jj, ll = np.meshgrid(np.arange(nc), np.arange(nl))
     starts = jnp.stack([jnp.zeros(nc * nl), col_x2[jj.ravel()], layer_z[ll.ravel()]], axis=-1)
     period1 = jnp.stack([l1, 0.0, 0.0])
-    warp_spines = jax.vmap(lambda s: straight_spine(s, period1, jnp.array([0.0, -1.0, 0.0]), axis=0))(starts)
+    warp_spines = jax.vmap(lambda s: straight_spine(s, period1, jnp.array(WIDTH_AXIS[0]), axis=0))(starts)
     ones_w = jnp.ones((nc * nl, 1))
     warp_sections = EllipseSection(
         jnp.zeros((nc * nl, 1)), p.warp_a * ones_w, p.warp_b * ones_w, jnp.zeros_like(ones_w), ones_w[:, :, None]
@@ -340,7 +344,7 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -
             zz = jnp.stack([z, (z + jnp.roll(z, -1)) / 2], axis=1).ravel()
             yy = jnp.stack([col_x2, col_x2 + p.warp_spacing / 2], axis=1).ravel()
             ctrl = jnp.stack([jnp.full(2 * nc, x1_i), yy, zz], axis=-1)
-            return spline_spine(ctrl, jnp.stack([0.0, l2, 0.0]), jnp.array([1.0, 0.0, 0.0]), axis=1, monotone=True)
+            return spline_spine(ctrl, jnp.stack([0.0, l2, 0.0]), jnp.array(WIDTH_AXIS[1]), axis=1, monotone=True)
         return weft_spine(x1_i, col_x2, cz, s, k, p.warp_a, p.warp_b, b_i, l2, n_arc, n_line, p.modulus)
 
     weft_spines = jax.vmap(one_weft)(x1, centre_z, jnp.asarray(sides), jnp.asarray(kinds), p.weft_b)

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .rve import RVE, YarnGroup
+from .rve import RVE, WIDTH_AXIS, YarnGroup
 from .section import EllipseSection
 from .spine import spline_spine, straight_spine
 from .weave import FAMILIES
@@ -43,8 +43,6 @@ from .yarn import Yarn
 
 __all__ = ["TexGenModel", "read_texgen", "power_ellipse_scale"]
 
-#: Width-axis reference of the section frame per running axis (as jaxweave's own build).
-_WIDTH_AXIS = {0: (0.0, -1.0, 0.0), 1: (1.0, 0.0, 0.0)}
 _INTERPOLATIONS = ("CInterpolationCubic", "CInterpolationBezier")
 
 
@@ -211,10 +209,10 @@ def _domain_box(textile):
 def _spine(rec: dict):
     pts, period, axis = rec["points"], rec["period"], rec["axis"]
     if len(pts) == 1:
-        return straight_spine(pts[0], period, _WIDTH_AXIS[axis], axis=axis)
+        return straight_spine(pts[0], period, WIDTH_AXIS[axis], axis=axis)
     if len(pts) == 2:
         raise ValueError("needs one master node (straight) or at least three per period")
-    return spline_spine(pts, period, _WIDTH_AXIS[axis], axis=axis, monotone=_monotone(rec))
+    return spline_spine(pts, period, WIDTH_AXIS[axis], axis=axis, monotone=_monotone(rec))
 
 
 def _monotone(rec: dict) -> bool:
