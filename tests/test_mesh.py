@@ -10,21 +10,18 @@ import pytest
 
 import jaxweave as jw
 from jaxweave.cli import main
-from jaxweave.inflate import inflate_until_contact
 from jaxweave.mesh import MeshError, boundary_faces, check_mesh, tetrahedralize_box
 from jaxweave.mesh.pipeline import mesh_rve, mesh_weave
-from jaxweave.rve import build_rve
 
 # Coarse enough for the default profile (about 30 s of meshing on 2 cores).
 COARSE = {"size": 0.4, "envelope": 0.012, "n_u": 48, "n_v": 24, "threads": 2}
 
 
 @pytest.fixture(scope="module")
-def coarse_plain():
+def coarse_plain(plain_contact_free):
     """The plain weave made contact-free and meshed coarsely (mesh_rve: the geometry checks and
     the report's contact part run in the slow CLI test)."""
-    res = inflate_until_contact(build_rve(jw.preset("plain")))
-    return mesh_rve(res.rve, **COARSE)
+    return mesh_rve(plain_contact_free.rve, **COARSE)
 
 
 def _assert_valid(out, vf_rtol):

@@ -152,7 +152,18 @@ def cmd_geometry(args) -> int:
         "timings_s": {"build": round(t1 - t0, 3), "inflate": round(t2 - t1, 3)},
     }
     os.makedirs(args.out, exist_ok=True)
-    files = {"surfaces": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
+    files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
+    if not args.no_surfaces:
+        from .io import write_surface_vtu
+        from .mesh.surface import build_surfaces, check_surface
+
+        t3 = time.perf_counter()
+        surf = build_surfaces(res.rve, ns=args.surface_ns, levels=args.surface_levels)
+        stats = check_surface(surf)
+        info["surfaces"] = {**surf.info, **{k: v for k, v in stats.items() if k != "region_volumes"}}
+        info["surfaces"]["region_volumes"] = stats["region_volumes"]
+        files["surfaces"] = write_surface_vtu(os.path.join(args.out, "surfaces.vtu"), surf)
+        info["timings_s"]["surfaces"] = round(time.perf_counter() - t3, 3)
     if _finish(info, files, os.path.join(args.out, "geometry.json"), args.json):
         return 0
     cf = info["contact_free"]
@@ -328,13 +339,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_show)
     p = sub.add_parser("geometry", help="make a preset's yarns contact-free (2.6) and write their surfaces")
     p.add_argument("preset", help=spec_help)
-    p.add_argument("--out", metavar="DIR", required=True, help="write DIR/yarns.vtu and DIR/geometry.json")
+    p.add_argument("--out", metavar="DIR", required=True,
+                   help="write DIR/yarns.vtu, DIR/surfaces.vtu and DIR/geometry.json")
     p.add_argument("--path", choices=("offset", "spline"), default=None,
                    help="weft paths: the 2.1 offset construction (default) or splines through the crossings")
     p.add_argument("--offset", type=float, default=None, help="detection offset (default 2%% of the smallest radius)")
     p.add_argument("--master", choices=("warp", "weft", "binder"), default=None,
                    help="family kept at nominal size (default: balanced contacts)")
     p.add_argument("--samples", type=int, default=4000, help="random surface samples per yarn for the check")
+    p.add_argument("--surface-ns", type=int, default=4,
+                   help="surface mesh: a quarter section in 2^NS segments (coarse size; default 4)")
+    p.add_argument("--surface-levels", type=int, default=2,
+                   help="surface mesh: quadtree splits at contacts and box planes (default 2)")
+    p.add_argument("--no-surfaces", action="store_true", help="skip DIR/surfaces.vtu (the trimmed surface mesh)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=cmd_geometry)
     p = sub.add_parser("mesh", help="mesh a preset's contact-free RVE: yarns and resin in one tetrahedral mesh")

@@ -20,7 +20,16 @@ import numpy as np
 from .mesh.periodic import PeriodicConstraints
 from .mesh.volume import TetMesh
 
-__all__ = ["write_vtu", "write_msh", "write_inp", "write_mesh_dir", "read_inp", "FAMILY_NAMES"]
+__all__ = [
+    "write_vtu",
+    "write_msh",
+    "write_inp",
+    "write_mesh_dir",
+    "read_inp",
+    "write_surface_vtu",
+    "read_surface_vtu",
+    "FAMILY_NAMES",
+]
 
 FAMILY_NAMES = {0: "RESIN", 1: "WARP", 2: "WEFT", 3: "BINDER"}
 
@@ -41,6 +50,39 @@ def write_vtu(path: str, mesh: TetMesh, quality: np.ndarray) -> None:
     meshio.write(
         path, meshio.Mesh(mesh.points, [("tetra", mesh.tets)], cell_data=_cell_data(mesh, quality)), file_format="vtu"
     )
+
+
+def write_surface_vtu(path: str, surface) -> str:
+    """Write a :class:`jaxweave.mesh.surface.SurfaceMesh` as VTU triangles with cell data
+    ``side_a``, ``side_b`` (the regions on either side: 0 resin, k yarn k, -1 outside) and
+    ``kind`` (0 yarn surface, 1 cap, 2 resin box face), atomically."""
+    import meshio
+
+    from .export import atomic_path
+
+    mesh = meshio.Mesh(
+        surface.points,
+        [("triangle", surface.triangles)],
+        cell_data={
+            "side_a": [surface.side_a.astype(np.int32)],
+            "side_b": [surface.side_b.astype(np.int32)],
+            "kind": [surface.kind.astype(np.int32)],
+        },
+    )
+    with atomic_path(path) as tmp:
+        meshio.write(tmp, mesh, file_format="vtu")
+    return path
+
+
+def read_surface_vtu(path: str) -> dict:
+    """Read back :func:`write_surface_vtu`: points, triangles, side_a, side_b, kind."""
+    import meshio
+
+    m = meshio.read(path)
+    out = {"points": m.points, "triangles": m.cells_dict["triangle"]}
+    for name in ("side_a", "side_b", "kind"):
+        out[name] = m.cell_data_dict[name]["triangle"]
+    return out
 
 
 def write_msh(path: str, mesh: TetMesh, quality: np.ndarray, n_yarns: int) -> None:

@@ -1,0 +1,134 @@
+"""The JAX-to-NumPy bridge of the surface stage: yarn surface points in the parameter space
+(U, V) of 2.4.1 and the contact test on the offset geometry (2.2).
+
+``U = L^s u`` and ``V = L^c v`` are arc lengths: along the spine (one period) and around the
+section contour. Callers pass fractions ``U / L^s`` (any real: the spine is periodic) and
+``V / L^c`` in [0, 1]; this module inverts both arc lengths numerically (tables of ``n_table``
+samples, linear inversion), so equal steps in (U, V) are equal lengths on the yarn, and a quarter
+of a section split into equal V steps has segments of equal length, as the paper asks.
+
+Every function returns NumPy arrays; inputs are padded to power-of-two buckets so that JAX
+compiles once per yarn shape and bucket, not once per call.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import projection as _proj
+from ..section import EllipseSection
+
+__all__ = ["surface_points", "contact_measure", "perimeter", "enlarged"]
+
+_N_SPINE = 2048
+_N_THETA = 256
+
+
+def _bucket(n: int, least: int = 256) -> int:
+    return max(least, 1 << int(np.ceil(np.log2(max(n, 1)))))
+
+
+def _spine_table(yarn):
+    """Normalised arc length ``s(u)`` of the spine on a uniform u grid over one period."""
+    u = jnp.linspace(0.0, 1.0, _N_SPINE + 1)
+    p = jax.vmap(yarn.spine.evaluate)(u)
+    s = jnp.concatenate([jnp.zeros(1), jnp.cumsum(jnp.linalg.norm(jnp.diff(p, axis=0), axis=1))])
+    return u, s / s[-1]
+
+
+def _theta_of_v(yarn, u, v):
+    """Ellipse angle theta at which the contour's normalised arc length from theta = 0 is v."""
+    th = jnp.linspace(0.0, 2 * jnp.pi, _N_THETA + 1)
+    a, b = yarn.section.radii(u)
+    r = jax.vmap(lambda t: yarn.section.scale_at(u, t))(th)
+    c = r[:, None] * jnp.stack([a * jnp.cos(th), b * jnp.sin(th)], axis=1)
+    s = jnp.concatenate([jnp.zeros(1), jnp.cumsum(jnp.linalg.norm(jnp.diff(c, axis=0), axis=1))])
+    return jnp.interp(v, s / s[-1], th)
+
+
+@eqx.filter_jit
+def _surface(yarn, uf, vf):
+    us, ss = _spine_table(yarn)
+    whole = jnp.floor(uf)
+    u = whole + jnp.interp(uf - whole, ss, us)
+
+    def one(uu, vv):
+        th = _theta_of_v(yarn, uu, vv)
+        return yarn.surface(uu, th / (2 * jnp.pi)), th, yarn.spine.evaluate(uu)
+
+    return jax.vmap(one)(u, vf) + (u,)
+
+
+def surface_points(yarn, u_frac, v_frac):
+    """Points ``S(u, theta)`` of ``yarn`` at arc-length fractions (U / L^s, V / L^c).
+
+    Args:
+        yarn: one (unbatched) :class:`jaxweave.yarn.Yarn`.
+        u_frac, v_frac: arrays of one length n.
+
+    Returns:
+        ``(points (n, 3), u (n,), theta (n,), centre (n, 3))``: the points, the spine parameters
+        and ellipse angles they map to, and the spine points ``M(u)``.
+    """
+    u_frac = np.asarray(u_frac, dtype=np.float64).ravel()
+    v_frac = np.asarray(v_frac, dtype=np.float64).ravel()
+    n = len(u_frac)
+    m = _bucket(n)
+    uf = np.zeros(m)
+    vf = np.zeros(m)
+    uf[:n], vf[:n] = u_frac, v_frac
+    x, th, centre, u = _surface(yarn, jnp.asarray(uf), jnp.asarray(vf))
+    return np.asarray(x)[:n], np.asarray(u)[:n], np.asarray(th)[:n], np.asarray(centre)[:n]
+
+
+def perimeter(yarn) -> float:
+    """Mean section perimeter over the stations (Ramanujan's formula, times the mean scale)."""
+    a = np.asarray(yarn.section.a, dtype=float)
+    b = np.asarray(yarn.section.b, dtype=float)
+    h = ((a - b) / (a + b)) ** 2
+    per = np.pi * (a + b) * (1 + 3 * h / (10 + np.sqrt(4 - 3 * h)))
+    return float(np.mean(per) * np.mean(np.asarray(yarn.section.scale)))
+
+
+def enlarged(rve, offset: float):
+    """The offset geometry of 2.2: every section's radii grown by ``offset`` (scale fields kept)."""
+
+    def grow(g):
+        sec = g.yarns.section
+        big = EllipseSection(sec.stations, sec.a + offset, sec.b + offset, sec.scale_stations, sec.scale)
+        return eqx.tree_at(lambda gg: gg.yarns.section, g, big)
+
+    return eqx.tree_at(lambda r: r.groups, rve, tuple(grow(g) for g in rve.groups))
+
+
+@eqx.filter_jit
+def _measures(rve, points):
+    return rve.near_query(points, lambda y, p: _proj.radial_measure(y, p), jnp.inf)
+
+
+def contact_measure(rve, points, own, chunk: int = 32768):
+    """The smallest Eq. 5 radial measure of each point with respect to every yarn but its own.
+
+    ``rve`` is the geometry to test against (pass :func:`enlarged` for the offset geometry);
+    ``own`` the 0-based yarn index of each point. A value <= 1 means inside or in contact.
+    Returns ``(measure (n,), other (n,))``: the measure and the yarn that attains it. Points go
+    through in chunks of ``chunk`` (one compiled shape, bounded memory)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    own = np.asarray(own, dtype=np.int64).ravel()
+    n = len(points)
+    measure, other = np.full(n, np.inf), np.zeros(n, dtype=np.int64)
+    for start in range(0, n, chunk):
+        part = points[start : start + chunk]
+        m = min(chunk, _bucket(len(part), 1024))
+        padded = np.repeat(part[:1], m, axis=0)
+        padded[: len(part)] = part
+        rho = np.array(_measures(rve, jnp.asarray(padded)))[:, : len(part)]  # (n_yarns, len(part))
+        idx = np.arange(len(part))
+        rho[own[start : start + chunk], idx] = np.inf
+        best = np.argmin(rho, axis=0)
+        measure[start : start + chunk] = rho[best, idx]
+        other[start : start + chunk] = best
+    return measure, other

@@ -1,0 +1,784 @@
+"""Yarn surface meshes in parameter space, trimmed by the RVE box, and the box faces
+(paper 2.3, 2.4.1, 2.4.2; Figs. 13-18, 22, 27), plain NumPy.
+
+For every yarn:
+
+1. **Parameter space.** One period of the yarn is the periodic rectangle (U, V), U the spine's
+   arc length, V the section contour's. A quarter of the section is split into ``2^ns`` segments
+   of equal length; their length ``t_max`` sets the coarse cells: ``4 * 2^ns`` around and about
+   ``L^s / t_max`` along, each the root of a quadtree (:mod:`jaxweave.mesh.quadtree`).
+2. **Adaptation** (Figs. 15-17). A cell is split (at most ``levels`` times) when one of its
+   corners or its centre lies inside or in contact with another yarn, tested on the offset geometry
+   (sections grown by ``offset``, 2.2), or lies within ``band`` cell sizes of an RVE plane
+   (Fig. 16). The forest is then 2:1 balanced and triangulated without hanging nodes.
+3. **Trimming** (Fig. 22). The period's mesh is repeated along the spine (the spine is periodic,
+   so the copies are exact translations) and, where the yarn reaches a transverse face, shifted
+   by the transverse period; every copy is clipped by the four planes normal to x1 and x2.
+   Clipping is done on the triangles (the cut points lie exactly on the plane), which handles
+   cuts that are not iso-u lines; vertices within ``snap`` finest cell sizes of a plane are moved
+   onto it first, so no sliver is cut off.
+4. **Box faces** (2.4.2, Fig. 27). Each box face is triangulated (Shewchuk's Triangle, through the
+   ``triangle`` package) with the trimmed yarns' boundary loops as constraints, graded from the
+   loops outwards; the triangles inside a loop are that yarn piece's cap. The faces x1 = hi and
+   x2 = hi are copies of x1 = lo and x2 = lo moved by the period, so the assembled surface is
+   periodic.
+
+The result is one :class:`SurfaceMesh`: every triangle once, with the regions on its two sides
+(``side_a`` -> ``side_b`` along its normal; 0 resin, k yarn k, -1 outside the box).
+
+Not yet here (issue 4): smoothing of the contact contours (Fig. 19), the master/slave
+conforming interfaces (Fig. 20), trimming in x3 (Figs. 23-25). Contact-free input (from
+:func:`jaxweave.inflate_until_contact`) leaves a resin gap at every contact instead.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..rve import RVE
+from .quadtree import Forest, uniform_forest
+from .sample import contact_measure, enlarged, perimeter, surface_points
+
+__all__ = [
+    "SurfaceMesh",
+    "SurfaceError",
+    "YarnForest",
+    "adapt_forests",
+    "box_shift",
+    "build_surfaces",
+    "check_surface",
+    "find_intersections",
+    "triangle_angles",
+]
+
+
+class SurfaceError(ValueError):
+    """The surface stage cannot build a valid surface for this RVE (the message says why)."""
+
+
+@dataclass(frozen=True)
+class YarnForest:
+    """One yarn's adapted multi-quadtree and its parameter-space scales."""
+
+    index: int
+    forest: Forest
+    t_max: float  # coarse cell size (length of one of the 4 * 2^ns section segments)
+    length: float  # spine arc length of one period
+    n_contact_leaves: int
+
+    @property
+    def h_min(self) -> float:
+        return self.t_max / 2**self.forest.max_level
+
+
+@dataclass(frozen=True)
+class SurfaceMesh:
+    """An assembled conforming surface: points (P, 3) float64, triangles (T, 3) int64, and per
+    triangle the regions on its two sides; the normal of a triangle points from ``side_a`` to
+    ``side_b``. ``kind`` is 0 for a yarn surface triangle, 1 for a cap, 2 for a resin box face."""
+
+    points: np.ndarray
+    triangles: np.ndarray
+    side_a: np.ndarray
+    side_b: np.ndarray
+    kind: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in ("points", "triangles", "side_a", "side_b", "kind"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name)))
+        if self.points.ndim != 2 or self.points.shape[1] != 3:
+            raise ValueError(f"surface mesh: points must have shape (P, 3), got {self.points.shape}")
+        if self.triangles.ndim != 2 or self.triangles.shape[1] != 3:
+            raise ValueError(f"surface mesh: triangles must have shape (T, 3), got {self.triangles.shape}")
+        n = len(self.triangles)
+        for name in ("side_a", "side_b", "kind"):
+            if getattr(self, name).shape != (n,):
+                raise ValueError(f"surface mesh: {name} must have one entry per triangle")
+        if n and (self.triangles.min() < 0 or self.triangles.max() >= len(self.points)):
+            raise ValueError("surface mesh: triangle index out of range")
+
+    @property
+    def n_regions(self) -> int:
+        return int(max(self.side_a.max(), self.side_b.max())) + 1
+
+    def region_triangles(self, k: int) -> np.ndarray:
+        """The closed boundary of region ``k``, oriented outwards from it."""
+        t = self.triangles
+        return np.concatenate([t[self.side_a == k], t[self.side_b == k][:, ::-1]])
+
+    def region_volumes(self) -> np.ndarray:
+        """Enclosed volume of every region (0 resin, k yarn k) by the divergence theorem."""
+        return np.array([signed_volume(self.points, self.region_triangles(k)) for k in range(self.n_regions)])
+
+    def angles(self) -> np.ndarray:
+        """Smallest angle of every triangle, degrees."""
+        return triangle_angles(self.points, self.triangles).min(axis=1)
+
+
+def signed_volume(points, triangles) -> float:
+    p = points[triangles]
+    return float(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0)
+
+
+def triangle_angles(points, triangles) -> np.ndarray:
+    """The three angles of every triangle, degrees, shape (T, 3)."""
+    p = points[triangles]
+    out = []
+    for k in range(3):
+        a = p[:, (k + 1) % 3] - p[:, k]
+        b = p[:, (k + 2) % 3] - p[:, k]
+        c = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        out.append(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    return np.stack(out, axis=1)
+
+
+# -- 1-2: parameter space and adaptation ----------------------------------------------------------
+def _plane_distance(points, lo, hi):
+    """Distance of each point to the nearest RVE plane: the periodic planes x1, x2 = lo + m L and
+    the two x3 planes."""
+    L = hi - lo
+    d = []
+    for ax in (0, 1):
+        r = np.mod(points[:, ax] - lo[ax], L[ax])
+        d.append(np.minimum(r, L[ax] - r))
+    d.append(np.minimum(np.abs(points[:, 2] - lo[2]), np.abs(points[:, 2] - hi[2])))
+    return np.min(np.stack(d, axis=1), axis=1)
+
+
+def box_shift(rve: RVE) -> np.ndarray:
+    """A translation of the periodic box in x1 and x2 after which no box plane cuts a yarn along
+    its length: each plane is put in the middle of the widest gap between the transverse extents
+    of the yarns running parallel to it. (The cell stays a valid RVE: any translate of a period
+    is one.) Raises :class:`SurfaceError` when the yarns leave no gap."""
+    lo, hi = np.asarray(rve.lo, dtype=float), np.asarray(rve.hi, dtype=float)
+    L = hi - lo
+    shift = np.zeros(3)
+    for ax in (0, 1):
+        spans = []
+        for g in rve.groups:
+            if g.transverse_axis != ax:
+                continue
+            pts = np.asarray(g.yarns.spine.points)[:, :, ax]
+            sec = g.yarns.section
+            r = np.maximum(np.asarray(sec.a).max(axis=1), np.asarray(sec.b).max(axis=1))
+            r = r * np.asarray(sec.scale).max(axis=(1, 2))
+            spans += list(zip(pts.min(axis=1) - r, pts.max(axis=1) + r))
+        if not spans:
+            continue
+        # Covered intervals on the circle [lo, lo + L): sort, merge, find the widest free arc.
+        ivs = sorted(((a - lo[ax]) % L[ax], (a - lo[ax]) % L[ax] + (b - a)) for a, b in spans)
+        if any(b - a >= L[ax] for a, b in ivs):
+            raise SurfaceError(f"surfaces: a yarn spans the whole period along x{ax + 1}: no box plane avoids it")
+        merged = [list(ivs[0])]
+        for a, b in ivs[1:]:
+            if a <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], b)
+            else:
+                merged.append([a, b])
+        gaps = [(merged[i + 1][0] - merged[i][1], merged[i][1]) for i in range(len(merged) - 1)]
+        gaps.append((merged[0][0] + L[ax] - merged[-1][1], merged[-1][1]))
+        width, start = max(gaps)
+        if width <= 0:
+            raise SurfaceError(
+                f"surfaces: the yarns running along x{2 - ax} cover every x{ax + 1} position:"
+                " no box plane avoids cutting one along its length (not supported yet)"
+            )
+        shift[ax] = (start + width / 2) % L[ax]
+    return shift
+
+
+def _coarse_sizes(rve: RVE, ns: int) -> np.ndarray:
+    """t_max per yarn: the length of one of the 4 * 2^ns equal segments of its section."""
+    return np.array([perimeter(rve.yarn(k)) / (4 * 2**ns) for k in range(rve.n_yarns)])
+
+
+def adapt_forests(
+    rve: RVE, ns: int = 4, levels: int = 2, offset: float | None = None, band: float = 1.0, shift=None, margin=0.0
+):
+    """The adapted, 2:1 balanced multi-quadtree of every yarn (steps 1-2 of the module doc).
+
+    Args:
+        rve: the (contact-free) RVE.
+        ns: a quarter of the section is split into ``2^ns`` equal-length segments (coarse size).
+        levels: how many times a cell may be split (the finest cells are ``2^levels`` smaller).
+        offset: growth of the sections for the contact test (2.2); default half the smallest
+            finest cell size.
+        band: cells within ``band`` of their own sizes of an RVE plane are split.
+        shift: translation of the box (see :func:`box_shift`; default none).
+        margin: resin layer added to the box above and below (x3).
+    """
+    if ns < 1 or levels < 0:
+        raise ValueError(f"surfaces: need ns >= 1 and levels >= 0, got ns={ns}, levels={levels}")
+    lo, hi = _box(rve, shift, margin)
+    yarns = [rve.yarn(k) for k in range(rve.n_yarns)]
+    t_max = _coarse_sizes(rve, ns)
+    length = np.array([float(y.spine.length()) for y in yarns])
+    if offset is None:
+        offset = 0.5 * float(t_max.min()) / 2**levels
+    if not np.isfinite(offset) or offset < 0:
+        raise ValueError(f"surfaces: offset must be a finite length >= 0, got {offset}")
+    big = enlarged(rve, offset)
+    forests = [uniform_forest(max(2, int(round(Ls / t))), 4 * 2**ns, levels) for Ls, t in zip(length, t_max)]
+    n_contact = np.zeros(len(yarns), dtype=int)
+    for level in range(levels):
+        per_yarn = []
+        for k, f in enumerate(forests):
+            lf = f.leaves()
+            sel = np.nonzero(lf.level == level)[0]
+            # Corners and centre of each leaf, on the doubled lattice: shared corners once.
+            LU, LV = f.lattice
+            I0, J0, S = 2 * lf.i0[sel], 2 * lf.j0[sel], 2 * lf.size[sel]
+            ci = np.stack([I0, I0 + S, I0 + S, I0, I0 + S // 2])
+            cj = np.stack([J0, J0, J0 + S, J0 + S, J0 + S // 2])
+            uniq, inv = np.unique((ci % LU) * LV + (cj % LV), return_inverse=True)
+            pts = surface_points(yarns[k], (uniq // LV) / LU, (uniq % LV) / LV)[0]
+            per_yarn.append((lf, sel, pts, inv.reshape(ci.shape)))
+        allpts = np.concatenate([q[2] for q in per_yarn])
+        own = np.concatenate([np.full(len(q[2]), k) for k, q in enumerate(per_yarn)])
+        rho = contact_measure(big, allpts, own)[0] if len(allpts) else np.zeros(0)
+        start = 0
+        for k, (lf, sel, pts, inv) in enumerate(per_yarn):
+            r = rho[start : start + len(pts)]
+            start += len(pts)
+            h = t_max[k] / 2**level
+            touch = (r[inv] <= 1.0).any(axis=0)
+            near = (_plane_distance(pts, lo, hi)[inv] < band * h).any(axis=0)
+            flags = np.zeros(len(lf), dtype=bool)
+            flags[sel] = touch | near
+            n_contact[k] += int(touch.sum())
+            forests[k] = forests[k].split(lf, flags)
+    return [
+        YarnForest(k, f.balance(), float(t_max[k]), float(length[k]), int(n_contact[k]))
+        for k, f in enumerate(forests)
+    ]
+
+
+def _box(rve: RVE, shift=None, margin: float = 0.0):
+    """The box of the surface stage: the RVE's, translated by ``shift`` and grown by ``margin``
+    below and above in x3."""
+    lo, hi = np.asarray(rve.lo, dtype=float).copy(), np.asarray(rve.hi, dtype=float).copy()
+    if shift is not None:
+        shift = np.asarray(shift, dtype=float)
+        lo, hi = lo + shift, hi + shift
+    lo[2] -= margin
+    hi[2] += margin
+    return lo, hi
+
+
+def _torus_mesh(yarn, forest: Forest):
+    """Nodes and triangles of one period: ``(points (N, 3), key_i, key_j, tri_i, tri_j, index)``
+    where ``index[t]`` holds torus node numbers and (tri_i, tri_j) the unwrapped lattice
+    coordinates (tri_i may equal the lattice period: the next period's first column)."""
+    tri_i, tri_j = forest.triangulate()
+    LU, LV = forest.lattice
+    keys = (tri_i % LU) * LV + (tri_j % LV)
+    uniq, index = np.unique(keys, return_inverse=True)
+    ki, kj = uniq // LV, uniq % LV
+    pts, _, _, centre = surface_points(yarn, ki / LU, kj / LV)
+    index = index.reshape(-1, 3)
+    # Orient outwards: each triangle's normal against the direction from the spine point of its
+    # first vertex to the triangle.
+    q = pts[index]
+    normal = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
+    if np.einsum("ij,ij->", normal, q.mean(axis=1) - centre[index[:, 0]]) < 0:
+        index = index[:, ::-1]
+        tri_i = tri_i[:, ::-1]
+    return pts, index, tri_i // LU
+
+
+# -- 3: repeating and trimming --------------------------------------------------------------------
+def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float):
+    """Keep the part of the triangle mesh on one side of the plane ``x[axis] = value``.
+
+    Cut points are placed on the triangle edges, exactly on the plane, once per edge (shared by
+    the two triangles of that edge), so the result stays conforming. Returns new arrays."""
+    points = points.copy()
+    d = (value - points[:, axis]) if keep_below else (points[:, axis] - value)
+    on = np.abs(d) < snap
+    points[on, axis] = value
+    d[on] = 0.0
+    dt = d[tris]
+    keep = (dt >= 0).all(axis=1)
+    cross = (dt > 0).any(axis=1) & (dt < 0).any(axis=1)
+    out = [tris[keep]]
+    if cross.any():
+        ct, cd = tris[cross], dt[cross]
+        a, b = ct, np.roll(ct, -1, axis=1)
+        da, db = cd, np.roll(cd, -1, axis=1)
+        strict = ((da > 0) & (db < 0)) | ((da < 0) & (db > 0))
+        e_lo, e_hi = np.minimum(a, b)[strict], np.maximum(a, b)[strict]
+        ekeys, inv = np.unique(e_lo * len(points) + e_hi, return_inverse=True)
+        u_lo, u_hi = ekeys // len(points), ekeys % len(points)
+        d_lo, d_hi = d[u_lo], d[u_hi]
+        t = d_lo / (d_lo - d_hi)
+        new = points[u_lo] + t[:, None] * (points[u_hi] - points[u_lo])
+        new[:, axis] = value
+        cut = np.full(strict.shape, -1, dtype=np.int64)
+        cut[strict] = len(points) + inv
+        points = np.concatenate([points, new])
+        # Sutherland-Hodgman on each crossing triangle: 6 slots (vertex, cut on the next edge).
+        slots = np.full((len(ct), 6), -1, dtype=np.int64)
+        slots[:, 0::2] = np.where(da >= 0, a, -1)
+        slots[:, 1::2] = cut
+        order = np.argsort(slots < 0, axis=1, kind="stable")
+        poly = np.take_along_axis(slots, order, axis=1)
+        count = (poly >= 0).sum(axis=1)
+        tri3 = poly[count == 3, :3]
+        quad = poly[count == 4, :4]
+        out += [tri3, _split_quads(points, quad)]
+    tris = np.concatenate(out)
+    return points, tris
+
+
+def _split_quads(points, quad):
+    """Two triangles per quad (a, b, c, d), along the diagonal that gives the larger smallest angle."""
+    if not len(quad):
+        return np.zeros((0, 3), dtype=np.int64)
+    t1 = np.concatenate([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]])
+    t2 = np.concatenate([quad[:, [0, 1, 3]], quad[:, [1, 2, 3]]])
+    n = len(quad)
+    m1 = triangle_angles(points, t1).min(axis=1).reshape(2, n).min(axis=0)
+    m2 = triangle_angles(points, t2).min(axis=1).reshape(2, n).min(axis=0)
+    use1 = m1 >= m2
+    return np.concatenate([np.where(use1[:, None], t1[:n], t2[:n]), np.where(use1[:, None], t1[n:], t2[n:])])
+
+
+def _compact(points, tris):
+    used, inv = np.unique(tris, return_inverse=True)
+    return points[used], inv.reshape(-1, 3)
+
+
+def _trimmed_yarn(rve: RVE, k: int, yf: YarnForest, snap: float, lo, hi):
+    """The yarn's surface inside the box: copies along the spine and across the transverse period,
+    clipped by the four planes normal to x1 and x2. Returns ``(points, triangles)`` oriented
+    outwards, or empty arrays when no part of the yarn is in the box."""
+    yarn = rve.yarn(k)
+    L = hi - lo
+    pts0, idx, period_of = _torus_mesh(yarn, yf.forest)
+    step = np.asarray(yarn.spine.period, dtype=float)
+    run = int(yarn.spine.axis)
+    if abs(step[run] - L[run]) > 1e-9 * L[run] or np.abs(np.delete(step, run)).max() > 1e-9 * L[run]:
+        raise SurfaceError(
+            f"surfaces: yarn {k + 1}: its spine repeats every {step.tolist()}, not the box period along x{run + 1}"
+        )
+    ext_lo, ext_hi = pts0.min(axis=0), pts0.max(axis=0)
+    p0 = int(np.floor((lo[run] - ext_hi[run]) / L[run])) - 1
+    p1 = int(np.ceil((hi[run] - ext_lo[run]) / L[run])) + 1
+    n0 = len(pts0)
+    periods = np.arange(p0, p1 + 2)
+    tiled = np.concatenate([pts0 + p * step for p in periods])
+    tris = np.concatenate([(idx + (period_of + p - p0) * n0) for p in periods[:-1]])
+    trans = 1 - run
+    copies = []
+    m_lo = int(np.floor((lo[trans] - ext_hi[trans]) / L[trans]))
+    m_hi = int(np.ceil((hi[trans] - ext_lo[trans]) / L[trans]))
+    for m in range(m_lo, m_hi + 1):
+        lo_t, hi_t = ext_lo[trans] + m * L[trans], ext_hi[trans] + m * L[trans]
+        if hi_t <= lo[trans] or lo_t >= hi[trans]:
+            continue
+        p = tiled.copy()
+        p[:, trans] += m * L[trans]
+        t = tris
+        for ax in (0, 1):
+            p, t = _clip(p, t, ax, lo[ax], False, snap)
+            p, t = _clip(p, t, ax, hi[ax], True, snap)
+        if len(t):
+            copies.append(_compact(p, t))
+    if not copies:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    points, off, tri = [], 0, []
+    for p, t in copies:
+        points.append(p)
+        tri.append(t + off)
+        off += len(p)
+    points, tri = np.concatenate(points), np.concatenate(tri)
+    return points, tri
+
+
+def _boundary_edges(tris):
+    """Directed edges used once (the reverse edge absent): the boundary of an oriented surface."""
+    e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    n = int(tris.max()) + 1
+    fwd = e[:, 0] * n + e[:, 1]
+    rev = e[:, 1] * n + e[:, 0]
+    return e[~np.isin(fwd, rev)]
+
+
+# -- 4: box faces ----------------------------------------------------------------------------------
+def _edge_points(lo, hi, h):
+    """The discretisation of the box edges along each axis: coordinates including both ends."""
+    return [np.linspace(lo[a], hi[a], max(2, int(np.ceil((hi[a] - lo[a]) / h)) + 1)) for a in range(3)]
+
+
+def _inside_loops(q, loops_2d):
+    """Index of the loop containing each 2D point (even-odd rule), -1 for none; ``loops_2d`` a
+    list of (m, 2) closed polygons."""
+    out = np.full(len(q), -1, dtype=np.int64)
+    for li, poly in enumerate(loops_2d):
+        x0, y0 = poly[:, 0], poly[:, 1]
+        x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+        qx, qy = q[:, 0][:, None], q[:, 1][:, None]
+        crosses = ((y0 > qy) != (y1 > qy)) & (qx < x0 + (qy - y0) * (x1 - x0) / np.where(y1 != y0, y1 - y0, 1.0))
+        out[np.sum(crosses, axis=1) % 2 == 1] = li
+    return out
+
+
+def _loops(edges):
+    """Split directed boundary edges into closed loops (lists of vertex ids)."""
+    nxt = {}
+    for a, b in edges:
+        if a in nxt:
+            raise SurfaceError("surfaces: a trimmed yarn's boundary is not a set of simple loops")
+        nxt[int(a)] = int(b)
+    loops, seen = [], set()
+    for start in nxt:
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen:
+            seen.add(v)
+            loop.append(v)
+            if v not in nxt:
+                raise SurfaceError("surfaces: a trimmed yarn's boundary loop is open")
+            v = nxt[v]
+        if v != start:
+            raise SurfaceError("surfaces: a trimmed yarn's boundary loops cross")
+        loops.append(np.array(loop))
+    return loops
+
+
+def _face_mesh(plane_2d, loops, corners, h_far, quality: float):
+    """Triangulate one box face: its boundary points (the discretised box edges, in order) and the
+    yarn loops as constraints. Returns (vertices (V, 2), triangles (T, 3), loop index per
+    triangle); the first vertices are the boundary points, then the loop vertices in order."""
+    import triangle
+
+    nb = len(corners)
+    verts = [corners]
+    segs = [np.stack([np.arange(nb), (np.arange(nb) + 1) % nb], axis=1)]
+    off = nb
+    for lp in loops:
+        m = len(lp)
+        verts.append(plane_2d[lp])
+        segs.append(off + np.stack([np.arange(m), (np.arange(m) + 1) % m], axis=1))
+        off += m
+    area = np.sqrt(3) / 4 * h_far**2
+    out = triangle.triangulate(
+        {"vertices": np.concatenate(verts), "segments": np.concatenate(segs)}, f"pq{quality}Ya{area:.17g}Q"
+    )
+    v, t = out["vertices"], out["triangles"].astype(np.int64)
+    which = _inside_loops(v[t].mean(axis=1), [plane_2d[lp] for lp in loops])
+    return v, t, which
+
+
+def _rectangle_boundary(b_pts, c_pts):
+    """Counter-clockwise boundary of the rectangle b_pts x c_pts, without repeats."""
+    b0, b1, c0, c1 = b_pts[0], b_pts[-1], c_pts[0], c_pts[-1]
+    bottom = np.stack([b_pts[:-1], np.full(len(b_pts) - 1, c0)], axis=1)
+    right = np.stack([np.full(len(c_pts) - 1, b1), c_pts[:-1]], axis=1)
+    top = np.stack([b_pts[::-1][:-1], np.full(len(b_pts) - 1, c1)], axis=1)
+    left = np.stack([np.full(len(c_pts) - 1, b0), c_pts[::-1][:-1]], axis=1)
+    return np.concatenate([bottom, right, top, left])
+
+
+def build_surfaces(
+    rve: RVE,
+    ns: int = 4,
+    levels: int = 2,
+    offset: float | None = None,
+    band: float = 1.0,
+    snap: float = 0.2,
+    quality: float = 28.0,
+    shift="auto",
+    x3_margin: float | None = None,
+) -> SurfaceMesh:
+    """The assembled conforming surface of the RVE: trimmed yarn surfaces, their caps, the resin's
+    box faces (the module doc gives the steps).
+
+    Args:
+        rve: the RVE, contact-free (``inflate_until_contact``) so that no two yarns overlap.
+        ns, levels, offset, band: see :func:`adapt_forests`.
+        snap: vertices closer than ``snap`` finest cell sizes to a box plane move onto it.
+        quality: smallest angle (degrees) asked of Triangle on the box faces.
+        shift: translation of the periodic box in x1, x2: ``"auto"`` (:func:`box_shift`, so that
+            no yarn is cut along its length), ``None`` for the RVE's own box, or a 3-vector.
+        x3_margin: resin layer added above and below the yarns (the RVE's x3 faces touch them);
+            default the coarse cell size t_max.
+    """
+    if rve.trimmed:
+        raise SurfaceError("surfaces: boxes trimmed in x3 are not supported yet (the yarns must fit between x3 faces)")
+    t0 = time.perf_counter()
+    if isinstance(shift, str):
+        if shift != "auto":
+            raise ValueError(f"surfaces: shift must be 'auto', None or a 3-vector, got {shift!r}")
+        shift = box_shift(rve)
+    if x3_margin is None:
+        x3_margin = float(_coarse_sizes(rve, ns).min())
+    if not np.isfinite(x3_margin) or x3_margin < 0:
+        raise ValueError(f"surfaces: x3_margin must be a finite length >= 0, got {x3_margin}")
+    lo, hi = _box(rve, shift, x3_margin)
+    forests = adapt_forests(rve, ns, levels, offset, band, shift, x3_margin)
+    t_adapt = time.perf_counter() - t0
+    h_min = min(f.h_min for f in forests)
+    t_coarse = min(f.t_max for f in forests)
+
+    pts, tris, side_a, side_b, kind = [], [], [], [], []
+    off = 0
+    loops_by_face = {(a, s): [] for a in (0, 1) for s in (0, 1)}
+    for yf in forests:
+        p, t = _trimmed_yarn(rve, yf.index, yf, snap * yf.h_min, lo, hi)
+        if not len(t):
+            continue
+        for e0, e1 in _boundary_edges(t):
+            pa, pb = p[e0], p[e1]
+            faces = [(a, s) for a in (0, 1) for s, v in ((0, lo[a]), (1, hi[a])) if pa[a] == v and pb[a] == v]
+            if len(faces) != 1:
+                raise SurfaceError(
+                    f"surfaces: yarn {yf.index + 1} is cut where two box planes meet (or not by a box plane);"
+                    " yarns that cross a box edge are not supported yet"
+                )
+            loops_by_face[faces[0]].append((e0 + off, e1 + off, yf.index))
+        pts.append(p)
+        tris.append(t + off)
+        side_a.append(np.full(len(t), yf.index + 1))
+        side_b.append(np.zeros(len(t), dtype=np.int64))
+        kind.append(np.zeros(len(t), dtype=np.int64))
+        off += len(p)
+    t_trim = time.perf_counter() - t0 - t_adapt
+    points = np.concatenate(pts) if pts else np.zeros((0, 3))
+    edge_pts = _edge_points(lo, hi, t_coarse)
+    h_far = 2.0 * t_coarse
+    face_sizes = {}
+    for a in (0, 1, 2):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        corners = _rectangle_boundary(edge_pts[b], edge_pts[c])
+        if a < 2:
+            lo_edges = loops_by_face[(a, 0)]
+            hi_edges = loops_by_face[(a, 1)]
+            lo_loops = _loops([(e0, e1) for e0, e1, _ in lo_edges])
+            hi_loops = _loops([(e0, e1) for e0, e1, _ in hi_edges])
+            owner = {e0: y for e0, _, y in lo_edges + hi_edges}
+            # The hi face's loops must be the lo face's moved by the period: match and copy.
+            _match_periodic(points, lo_loops, hi_loops, b, c)
+            loops = lo_loops
+        else:
+            loops, owner = [], {}
+        plane_2d = points[:, [b, c]] if len(points) else np.zeros((0, 2))
+        v2, t2, which = _face_mesh(plane_2d, loops, corners, h_far, quality)
+        face_sizes[f"x{a + 1}"] = len(t2)
+        region = np.array([owner[int(lp[0])] + 1 for lp in loops] + [0], dtype=np.int64)[which]
+        n_fixed = len(corners)
+        loop_ids = np.concatenate(loops) if loops else np.zeros(0, dtype=np.int64)
+        n_steiner = len(v2) - n_fixed - len(loop_ids)
+        for s, value in ((0, lo[a]), (1, hi[a])):
+            new = np.zeros((n_fixed + n_steiner, 3))
+            new[:, b] = np.concatenate([v2[:n_fixed, 0], v2[n_fixed + len(loop_ids) :, 0]])
+            new[:, c] = np.concatenate([v2[:n_fixed, 1], v2[n_fixed + len(loop_ids) :, 1]])
+            new[:, a] = value
+            ids = np.empty(len(v2), dtype=np.int64)
+            ids[:n_fixed] = off + np.arange(n_fixed)
+            ids[n_fixed + len(loop_ids) :] = off + n_fixed + np.arange(n_steiner)
+            if len(loop_ids):
+                ids[n_fixed : n_fixed + len(loop_ids)] = loop_ids if s == 0 else _partner(points, loop_ids, a, hi[a])
+            tt = ids[t2]
+            if s == 0:
+                tt = tt[:, ::-1]  # counter-clockwise in (x_b, x_c) is +x_a: outward on the hi face only
+            points = np.concatenate([points, new])
+            off += len(new)
+            tris.append(tt)
+            side_a.append(region)
+            side_b.append(np.full(len(tt), -1))
+            kind.append(np.where(region > 0, 1, 2))
+    tris = np.concatenate(tris)
+    points, tris = _weld(points, tris)
+    info = {
+        "ns": ns,
+        "box": [[float(a), float(b)] for a, b in zip(lo, hi)],
+        "shift": [float(x) for x in (shift if shift is not None else np.zeros(3))],
+        "levels": levels,
+        "h_min": h_min,
+        "t_max": t_coarse,
+        "contact_leaves": [f.n_contact_leaves for f in forests],
+        "face_triangles": face_sizes,
+        "timings_s": {"adapt": t_adapt, "trim": t_trim, "faces": time.perf_counter() - t0 - t_adapt - t_trim},
+    }
+    return SurfaceMesh(points, tris, np.concatenate(side_a), np.concatenate(side_b), np.concatenate(kind), lo, hi, info)
+
+
+def _match_periodic(points, lo_loops, hi_loops, b: int, c: int, rtol: float = 1e-9):
+    """Give every hi-face loop vertex exactly the in-plane coordinates of its lo-face partner."""
+    from scipy.spatial import cKDTree
+
+    lo_ids = np.concatenate(lo_loops) if lo_loops else np.zeros(0, dtype=np.int64)
+    hi_ids = np.concatenate(hi_loops) if hi_loops else np.zeros(0, dtype=np.int64)
+    if len(lo_ids) != len(hi_ids):
+        raise SurfaceError(
+            f"surfaces: the yarn loops on opposite box faces differ ({len(lo_ids)} vs {len(hi_ids)} vertices):"
+            " the yarns are not periodic in this box"
+        )
+    if not len(lo_ids):
+        return
+    scale = float(np.ptp(points[:, [b, c]], axis=0).max()) or 1.0
+    dist, j = cKDTree(points[lo_ids][:, [b, c]]).query(points[hi_ids][:, [b, c]])
+    if dist.max() > rtol * scale or len(np.unique(j)) != len(j):
+        raise SurfaceError(
+            f"surfaces: yarn loops on opposite box faces do not match (worst {dist.max():.3g}): not periodic"
+        )
+    points[hi_ids[:, None], [b, c]] = points[lo_ids[j]][:, [b, c]]
+
+
+def _partner(points, lo_ids, a: int, value: float):
+    """For each lo-face loop vertex, the hi-face vertex with the same in-plane coordinates."""
+    on_hi = np.nonzero(points[:, a] == value)[0]
+    b, c = (a + 1) % 3, (a + 2) % 3
+    keys_hi = {(points[i, b], points[i, c]): i for i in on_hi}
+    try:
+        return np.array([keys_hi[(points[i, b], points[i, c])] for i in lo_ids], dtype=np.int64)
+    except KeyError as err:
+        raise SurfaceError("surfaces: a yarn loop has no periodic partner on the opposite face") from err
+
+
+def _weld(points, tris):
+    """Merge points with identical coordinates (box edges and corners shared by faces)."""
+    uniq, inv = np.unique(points, axis=0, return_inverse=True)
+    return uniq, inv.reshape(-1)[tris]
+
+
+# -- checks ----------------------------------------------------------------------------------------
+def _directed_edges(tris):
+    return np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+
+
+def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
+    """Check the assembled surface; raise :class:`SurfaceError` on the first failure.
+
+    * no degenerate triangle, no triangle stored twice;
+    * every region's boundary (0 resin, k yarn k) is closed and consistently oriented: each of
+      its directed edges appears once, and so does the reverse edge;
+    * every region encloses a positive volume, and the volumes sum to the box volume;
+    * the faces x1 = hi and x2 = hi carry the triangulations of x1 = lo and x2 = lo, moved by
+      the period.
+
+    Returns a summary: counts, region volumes, smallest angles."""
+    p, t = s.points, s.triangles
+    scale = float(np.max(s.hi - s.lo))
+    area = 0.5 * np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1)
+    if (area <= rtol * scale**2).any():
+        raise SurfaceError(f"surface check: {int((area <= rtol * scale**2).sum())} degenerate triangles")
+    key = np.sort(t, axis=1)
+    if len(np.unique(key, axis=0)) != len(t):
+        raise SurfaceError("surface check: a triangle is stored twice")
+    n = len(p)
+    for k in range(s.n_regions):
+        e = _directed_edges(s.region_triangles(k))
+        fwd = e[:, 0] * n + e[:, 1]
+        uniq, count = np.unique(fwd, return_counts=True)
+        if (count != 1).any():
+            raise SurfaceError(f"surface check: region {k}: an edge is used twice in one direction")
+        missing = ~np.isin(uniq, e[:, 1] * n + e[:, 0])
+        if missing.any():
+            raise SurfaceError(f"surface check: region {k} is not closed ({int(missing.sum())} open edges)")
+    vol = s.region_volumes()
+    if (vol <= 0).any():
+        raise SurfaceError(f"surface check: non-positive region volumes {vol.tolist()}")
+    box = float(np.prod(s.hi - s.lo))
+    if abs(vol.sum() - box) > 1e-9 * box:
+        raise SurfaceError(f"surface check: region volumes sum to {vol.sum()}, the box is {box}")
+    for a in (0, 1):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        faces = []
+        for value in (s.lo[a], s.hi[a]):
+            on = np.all(p[t][:, :, a] == value, axis=1)
+            faces.append(_canonical(p[t[on]][:, :, [b, c]]))
+        if faces[0].shape != faces[1].shape or not np.array_equal(faces[0], faces[1]):
+            raise SurfaceError(f"surface check: the x{a + 1} faces are not periodic copies of each other")
+    ang = s.angles()
+    return {
+        "n_points": int(n),
+        "n_triangles": int(len(t)),
+        "region_volumes": vol.tolist(),
+        "min_angle_deg": {
+            name: float(ang[s.kind == i].min()) if (s.kind == i).any() else None
+            for i, name in enumerate(("yarn", "cap", "face"))
+        },
+    }
+
+
+def _canonical(tri2):
+    """Triangles given by their 2D vertex coordinates (T, 3, 2), as rows of 6 numbers independent
+    of the vertex order in a triangle and of the triangle order (for exact comparisons)."""
+    order = np.lexsort((tri2[:, :, 1], tri2[:, :, 0]), axis=1)
+    rows = np.take_along_axis(tri2, order[:, :, None], axis=1).reshape(len(tri2), 6)
+    return rows[np.lexsort(rows.T[::-1])]
+
+
+def _orient(a, b, c, d):
+    return np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a))
+
+
+def find_intersections(points, triangles, max_pairs: int = 20_000_000) -> np.ndarray:
+    """Pairs of triangles that cross each other: an edge of one passes through the interior of the
+    other. Triangles sharing a vertex are not compared (a conforming mesh makes them touch).
+    Floating-point orientation tests with a small tolerance: touching counts as not crossing.
+
+    Candidate pairs come from a uniform grid on the triangles' bounding boxes. Returns an
+    (m, 2) array of triangle indices, empty for a valid surface."""
+    p = np.asarray(points, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.int64)
+    box_lo, box_hi = p[t].min(axis=1), p[t].max(axis=1)
+    size = np.median(np.max(box_hi - box_lo, axis=1))
+    cell = 2.0 * size
+    g_lo = np.floor((box_lo - p.min(axis=0)) / cell).astype(np.int64)
+    g_hi = np.floor((box_hi - p.min(axis=0)) / cell).astype(np.int64)
+    span = g_hi - g_lo + 1
+    dims = g_hi.max(axis=0) + 1
+    rows_t, rows_k = [], []
+    for dx in range(int(span[:, 0].max())):
+        for dy in range(int(span[:, 1].max())):
+            for dz in range(int(span[:, 2].max())):
+                ok = (dx < span[:, 0]) & (dy < span[:, 1]) & (dz < span[:, 2])
+                g = g_lo[ok] + np.array([dx, dy, dz])
+                rows_t.append(np.nonzero(ok)[0])
+                rows_k.append((g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2])
+    tt, kk = np.concatenate(rows_t), np.concatenate(rows_k)
+    order = np.argsort(kk, kind="stable")
+    tt, kk = tt[order], kk[order]
+    pairs = []
+    total = 0
+    d = 1
+    while True:
+        same = kk[d:] == kk[:-d]
+        if not same.any():
+            break
+        a, b = tt[:-d][same], tt[d:][same]
+        pairs.append(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1))
+        total += len(a)
+        if total > max_pairs:
+            raise SurfaceError(f"find_intersections: more than {max_pairs} candidate pairs")
+        d += 1
+    if not pairs:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = np.unique(np.concatenate(pairs), axis=0)
+    i, j = pairs[:, 0], pairs[:, 1]
+    overlap = np.all((box_lo[i] <= box_hi[j]) & (box_lo[j] <= box_hi[i]), axis=1)
+    share = (t[i][:, :, None] == t[j][:, None, :]).any(axis=(1, 2))
+    pairs = pairs[overlap & ~share]
+    eps = 1e-12 * float(np.ptp(p, axis=0).max()) ** 3
+    hit = np.zeros(len(pairs), dtype=bool)
+    for first, second in ((0, 1), (1, 0)):
+        ta, tb = t[pairs[:, first]], t[pairs[:, second]]
+        a, b, c = p[tb[:, 0]], p[tb[:, 1]], p[tb[:, 2]]
+        for e in range(3):
+            q0, q1 = p[ta[:, e]], p[ta[:, (e + 1) % 3]]
+            s0, s1 = _orient(a, b, c, q0), _orient(a, b, c, q1)
+            o1, o2, o3 = _orient(q0, q1, a, b), _orient(q0, q1, b, c), _orient(q0, q1, c, a)
+            crosses = (s0 * s1 < 0) & (np.abs(s0) > eps) & (np.abs(s1) > eps)
+            inside = ((o1 > eps) & (o2 > eps) & (o3 > eps)) | ((o1 < -eps) & (o2 < -eps) & (o3 < -eps))
+            hit |= crosses & inside
+    return pairs[hit]

@@ -1,0 +1,197 @@
+"""Yarn surface meshes (issue 4): multi-quadtrees in parameter space, trimming by the box, box
+faces, the assembled surface. The default profile builds the contact-free plain weave at a coarse
+ns; the default ns and every preset are in the slow profile."""
+
+import numpy as np
+import pytest
+
+import jaxweave as jw
+from jaxweave.io import read_surface_vtu, write_surface_vtu
+from jaxweave.mesh.quadtree import Forest, uniform_forest
+from jaxweave.mesh.surface import (
+    SurfaceError,
+    SurfaceMesh,
+    adapt_forests,
+    box_shift,
+    build_surfaces,
+    check_surface,
+    find_intersections,
+)
+from jaxweave.properties import yarn_volumes
+
+NS, LEVELS = 3, 2
+
+
+def _random_forest(seed=0, n_u=5, n_v=8, levels=3, p=0.3):
+    rng = np.random.default_rng(seed)
+    f = uniform_forest(n_u, n_v, levels)
+    for _ in range(levels):
+        lf = f.leaves()
+        f = f.split(lf, rng.random(len(lf)) < p)
+    return f
+
+
+def _edges(keys):
+    return np.concatenate([keys[:, [0, 1]], keys[:, [1, 2]], keys[:, [2, 0]]])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_balanced_forest_triangulates_the_torus_without_hanging_nodes(seed):
+    f = _random_forest(seed)
+    g = f.balance()
+    assert g.is_balanced()
+    assert g.balance() is g, "balancing a balanced forest changes nothing"
+    # The balance only splits: every finest cell keeps or raises its level.
+    assert np.all(g.level >= f.level) and g.level.max() <= g.max_level
+    lv = g.level
+    for ax in (0, 1):
+        assert np.abs(lv - np.roll(lv, 1, axis=ax)).max() <= 1
+    ti, tj = g.triangulate()
+    LU, LV = g.lattice
+    keys = (ti % LU) * LV + (tj % LV)
+    e = _edges(keys)
+    fwd = set(map(tuple, e))
+    assert len(fwd) == len(e), "each directed edge once"
+    assert all((b, a) in fwd for a, b in fwd), "each edge in exactly two triangles: closed, no hanging node"
+    # In (U, V) every triangle is a right isosceles triangle (half a cell, or a centre fan piece).
+    a = np.stack([ti[:, 1] - ti[:, 0], tj[:, 1] - tj[:, 0]], axis=1).astype(float)
+    b = np.stack([ti[:, 2] - ti[:, 0], tj[:, 2] - tj[:, 0]], axis=1).astype(float)
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    assert np.all(cross > 0), "counter-clockwise in (U, V)"
+    # Area of the triangles = area of the torus lattice.
+    assert cross.sum() / 2 == pytest.approx(LU * LV)
+
+
+def test_forest_rejects_bad_shapes_and_splits_only_to_max_level():
+    with pytest.raises(ValueError, match="n_u"):
+        uniform_forest(0, 4, 2)
+    with pytest.raises(ValueError, match="level map"):
+        Forest(2, 2, 1, np.zeros((3, 4)))
+    f = uniform_forest(2, 2, 1)
+    f = f.split(f.leaves(), True)
+    assert f.level.min() == 1
+    assert f.split(f.leaves(), True) is f, "leaves at the finest level are not split"
+    unbalanced = Forest(1, 1, 2, np.array([[2, 2, 0, 0], [2, 2, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]]))
+    with pytest.raises(ValueError, match="balanced"):
+        unbalanced.triangulate()
+
+
+@pytest.fixture(scope="module")
+def plain_surface(plain_contact_free):
+    rve = plain_contact_free.rve
+    return rve, build_surfaces(rve, ns=NS, levels=LEVELS)
+
+
+def test_plain_surface_is_closed_oriented_and_periodic(plain_surface):
+    rve, s = plain_surface
+    stats = check_surface(s)  # closed, oriented, periodic faces, volumes sum to the box
+    assert stats["n_triangles"] == len(s.triangles)
+    assert set(np.unique(s.side_a)) == {0, 1, 2, 3, 4}
+    assert set(np.unique(s.side_b)) == {-1, 0}
+    # Every yarn triangle has resin on its other side (contact-free input: no shared interfaces).
+    assert np.all(s.side_b[s.kind == 0] == 0) and np.all(s.side_b[s.kind > 0] == -1)
+    # The box: the RVE's, moved so that no plane cuts a yarn lengthwise, plus a resin layer in x3.
+    L = np.asarray(rve.hi - rve.lo)
+    np.testing.assert_allclose(s.hi[:2] - s.lo[:2], L[:2], rtol=0, atol=1e-12)
+    assert s.lo[2] < float(rve.lo[2]) and s.hi[2] > float(rve.hi[2])
+
+
+def test_plain_surface_volumes_match_the_core(plain_surface):
+    rve, s = plain_surface
+    core = np.asarray(yarn_volumes(rve))
+    vol = s.region_volumes()
+    # Inscribed polygons of 32 segments lose 0.6-1% of a section's area (measured 0.64% for a
+    # circle); the default ns = 4 (0.5%) is in the slow profile.
+    err = vol[1:] / core - 1
+    assert np.all(err < 0) and np.all(err > -0.012), err
+    assert vol.sum() == pytest.approx(float(np.prod(s.hi - s.lo)), rel=1e-12)
+
+
+def test_refinement_is_local_and_quadtree_angles_are_bounded(plain_surface, plain_contact_free):
+    rve, s = plain_surface
+    forests = adapt_forests(rve, NS, LEVELS, shift=box_shift(rve), margin=s.info["t_max"])
+    for yf in forests:
+        assert yf.forest.is_balanced()
+        assert yf.n_contact_leaves > 0, "every plain-weave yarn has contacts"
+        assert yf.forest.level.max() == LEVELS and yf.forest.level.min() == 0
+    p, t = s.points, s.triangles[s.kind == 0]
+    edge = np.max(np.linalg.norm(p[t] - p[np.roll(t, 1, axis=1)], axis=2), axis=1)
+    on_plane = np.zeros(len(t), dtype=bool)
+    for a in (0, 1):
+        for value in (s.lo[a], s.hi[a]):
+            on_plane |= (p[t][:, :, a] == value).any(axis=1)
+    coarse = np.median(np.sort(edge)[-len(edge) // 10 :])  # the coarsest tenth
+    assert np.median(edge[on_plane]) * 2 ** (LEVELS - 1) <= coarse
+    ang = s.angles()
+    assert ang[s.kind == 0].min() >= 5.0
+    assert ang[s.kind > 0].min() >= 20.0  # Triangle asked for 28 degrees on the box faces
+
+
+def test_plain_surface_has_no_crossing_triangles(plain_surface):
+    _, s = plain_surface
+    assert len(find_intersections(s.points, s.triangles)) == 0
+    # The predicate finds crossings: a copy of yarn 1's triangles moved by a fraction of a radius.
+    t1 = s.triangles[(s.side_a == 1) & (s.kind == 0)]
+    moved = s.points.copy()
+    moved[:, 2] += 0.01
+    pts = np.concatenate([s.points, moved])
+    tris = np.concatenate([t1, t1 + len(s.points)])
+    assert len(find_intersections(pts, tris)) > 0
+
+
+def test_surface_is_deterministic_and_round_trips(plain_surface, tmp_path):
+    rve, s = plain_surface
+    again = build_surfaces(rve, ns=NS, levels=LEVELS)
+    np.testing.assert_array_equal(again.points, s.points)
+    np.testing.assert_array_equal(again.triangles, s.triangles)
+    np.testing.assert_array_equal(again.side_a, s.side_a)
+    path = write_surface_vtu(str(tmp_path / "surfaces.vtu"), s)
+    back = read_surface_vtu(path)
+    np.testing.assert_allclose(back["points"], s.points, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(back["triangles"], s.triangles)
+    for name in ("side_a", "side_b", "kind"):
+        np.testing.assert_array_equal(back[name], getattr(s, name))
+
+
+def test_surface_bad_input(plain_contact_free):
+    rve = plain_contact_free.rve
+    with pytest.raises(ValueError, match="ns"):
+        build_surfaces(rve, ns=0)
+    with pytest.raises(ValueError, match="offset"):
+        build_surfaces(rve, offset=-1.0)
+    with pytest.raises(ValueError, match="x3_margin"):
+        build_surfaces(rve, x3_margin=float("nan"))
+    with pytest.raises(ValueError, match="shift"):
+        build_surfaces(rve, shift="middle")
+    trimmed = jw.build_rve(jw.preset("plain"), trim_x3=(-0.05, 0.05))
+    with pytest.raises(SurfaceError, match="trimmed in x3"):
+        build_surfaces(trimmed)
+    with pytest.raises(ValueError, match="points"):
+        SurfaceMesh(np.zeros((3, 2)), np.zeros((1, 3), int), np.zeros(1), np.zeros(1), np.zeros(1), 0, 1)
+
+
+@pytest.mark.slow
+def test_plain_default_ns_volume_and_convergence(plain_contact_free):
+    rve = plain_contact_free.rve
+    core = np.asarray(yarn_volumes(rve))
+    worst = []
+    for ns in (3, 4, 5):
+        s = build_surfaces(rve, ns=ns, levels=1)
+        check_surface(s)
+        worst.append(float(np.max(np.abs(s.region_volumes()[1:] / core - 1))))
+    assert worst[1] <= 0.005, worst
+    assert worst[0] > worst[1] > worst[2], worst
+    assert worst[2] < worst[1] / 2.5, "the polygon error falls as (segments)^-2"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", jw.preset_names())
+def test_every_preset_gets_a_valid_surface(name):
+    from jaxweave.inflate import inflate_until_contact
+
+    rve = inflate_until_contact(jw.build_rve(jw.preset(name))).rve
+    s = build_surfaces(rve)
+    check_surface(s)
+    err = s.region_volumes()[1:] / np.asarray(yarn_volumes(rve)) - 1
+    assert np.all(np.abs(err) <= 0.005), err
+    assert s.angles()[s.kind == 0].min() >= 5.0
