@@ -84,4 +84,9 @@ def test_geometry_writes_contact_free_surfaces(tmp_path, capsys):
     assert info["contact_free"]["max_penetration"] <= 1e-6 * 0.075
     mesh = meshio.read(out / "yarns.vtu")
     assert sorted(set(mesh.cell_data["region"][0].tolist())) == [1, 2, 3, 4]
+    surf = meshio.read(out / "surfaces.vtu")
+    assert set(surf.cell_data_dict["side_a"]["triangle"].tolist()) == {0, 1, 2, 3, 4}
+    assert set(surf.cell_data_dict["side_b"]["triangle"].tolist()) == {-1, 0}
+    s = info["surfaces"]
+    assert s["n_triangles"] == len(surf.cells_dict["triangle"]) and s["min_angle_deg"]["yarn"] >= 5
     assert json.loads((out / "geometry.json").read_text())["n_yarns"] == 4

@@ -290,7 +290,7 @@ def cmd_import_texgen(args) -> int:
         "inflate": res.to_dict(),
     }
     os.makedirs(args.out, exist_ok=True)
-    files = {"surfaces": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
+    files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
     if args.mesh:
         from .io import write_mesh_dir
         from .mesh.pipeline import mesh_rve
