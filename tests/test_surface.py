@@ -149,7 +149,7 @@ def test_surface_is_deterministic_and_round_trips(plain_surface, tmp_path):
     back = read_surface_vtu(path)
     np.testing.assert_allclose(back["points"], s.points, rtol=0, atol=1e-14)
     np.testing.assert_array_equal(back["triangles"], s.triangles)
-    for name in ("side_a", "side_b", "kind"):
+    for name in ("side_a", "side_b", "kind", "contact"):
         np.testing.assert_array_equal(back[name], getattr(s, name))
 
 

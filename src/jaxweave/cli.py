@@ -160,10 +160,16 @@ def cmd_geometry(args) -> int:
         t3 = time.perf_counter()
         surf = build_surfaces(res.rve, ns=args.surface_ns, levels=args.surface_levels)
         stats = check_surface(surf)
-        info["surfaces"] = {**surf.info, **{k: v for k, v in stats.items() if k != "region_volumes"}}
-        info["surfaces"]["region_volumes"] = stats["region_volumes"]
+        info["surfaces"] = {**surf.info, **stats}
         files["surfaces"] = write_surface_vtu(os.path.join(args.out, "surfaces.vtu"), surf)
         info["timings_s"]["surfaces"] = round(time.perf_counter() - t3, 3)
+        if not args.no_png:
+            from .plot import render_surfaces
+
+            busiest = max(surf.forests, key=lambda f: f.n_contact_leaves)
+            files["surface_picture"] = render_surfaces(
+                surf, busiest, os.path.join(args.out, "surfaces.png"), title=f"{weave.name}: surface stage"
+            )
     if _finish(info, files, os.path.join(args.out, "geometry.json"), args.json):
         return 0
     cf = info["contact_free"]
@@ -352,6 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--surface-levels", type=int, default=2,
                    help="surface mesh: quadtree splits at contacts and box planes (default 2)")
     p.add_argument("--no-surfaces", action="store_true", help="skip DIR/surfaces.vtu (the trimmed surface mesh)")
+    p.add_argument("--no-png", action="store_true", help="skip DIR/surfaces.png (quadtree and box face picture)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=cmd_geometry)
     p = sub.add_parser("mesh", help="mesh a preset's contact-free RVE: yarns and resin in one tetrahedral mesh")

@@ -55,7 +55,8 @@ def write_vtu(path: str, mesh: TetMesh, quality: np.ndarray) -> None:
 def write_surface_vtu(path: str, surface) -> str:
     """Write a :class:`jaxweave.mesh.surface.SurfaceMesh` as VTU triangles with cell data
     ``side_a``, ``side_b`` (the regions on either side: 0 resin, k yarn k, -1 outside) and
-    ``kind`` (0 yarn surface, 1 cap, 2 resin box face), atomically."""
+    ``kind`` (0 yarn surface, 1 cap, 2 resin box face) and ``contact`` (the yarn a yarn surface
+    triangle touches on the offset geometry, 0 none), atomically."""
     import meshio
 
     from .export import atomic_path
@@ -67,6 +68,7 @@ def write_surface_vtu(path: str, surface) -> str:
             "side_a": [surface.side_a.astype(np.int32)],
             "side_b": [surface.side_b.astype(np.int32)],
             "kind": [surface.kind.astype(np.int32)],
+            "contact": [surface.contact.astype(np.int32)],
         },
     )
     with atomic_path(path) as tmp:
@@ -75,12 +77,12 @@ def write_surface_vtu(path: str, surface) -> str:
 
 
 def read_surface_vtu(path: str) -> dict:
-    """Read back :func:`write_surface_vtu`: points, triangles, side_a, side_b, kind."""
+    """Read back :func:`write_surface_vtu`: points, triangles, side_a, side_b, kind, contact."""
     import meshio
 
     m = meshio.read(path)
     out = {"points": m.points, "triangles": m.cells_dict["triangle"]}
-    for name in ("side_a", "side_b", "kind"):
+    for name in ("side_a", "side_b", "kind", "contact"):
         out[name] = m.cell_data_dict[name]["triangle"]
     return out
 

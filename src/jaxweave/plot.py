@@ -216,3 +216,55 @@ def render_coding(weave, path: str, title: str = "", dpi: int = 110) -> str:
     handles = [Patch(color=cmap(lay)[:3], label=f"layer {lay}") for lay in range(weave.n_layers)]
     return _finish_figure(plt, fig, handles[:8], title or f"{weave.name}: coding (+ above, - below)", path, dpi,
                           bottom=0.12)
+
+
+def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110) -> str:
+    """The surface stage in two pictures (paper Figs. 17 and 27): one yarn's multi-quadtree in
+    its parameter space (U along the spine, V around the section), cells shaded by level and the
+    cells in contact with another yarn in red; and the box face x1 = lo, its yarn caps coloured
+    and the resin part graded from them.
+
+    ``forest`` is that yarn's :class:`jaxweave.mesh.surface.YarnForest`."""
+    plt = _matplotlib()
+    from matplotlib.collections import PatchCollection, PolyCollection
+    from matplotlib.patches import Patch, Rectangle
+
+    fig, axes = plt.subplots(1, 2, figsize=(15, 5.2), gridspec_kw={"width_ratios": [1.6, 1]})
+    ax = axes[0]
+    f = forest.forest
+    leaves = f.leaves()
+    nu, nv = f.shape
+    du, dv = forest.length / nu, 1.0 / nv
+    touch = forest.contact[leaves.i0, leaves.j0]
+    grey = plt.get_cmap("Greys")
+    rects = [Rectangle((i * du, j * dv), s * du, s * dv) for i, j, s in zip(leaves.i0, leaves.j0, leaves.size)]
+    colours = [
+        "#ff7f0e" if t else grey(0.15 + 0.5 * lv / max(1, f.max_level)) for t, lv in zip(touch, leaves.level)
+    ]
+    ax.add_collection(PatchCollection(rects, facecolors=colours, edgecolors="k", linewidths=0.15))
+    ax.set_xlim(0, forest.length)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("U (arc length along the spine)")
+    ax.set_ylabel("V / L^c (around the section)")
+    ax.set_title(
+        f"yarn {forest.index + 1}: {len(leaves)} cells, levels 0-{f.max_level}, {int(touch.sum())} in contact"
+    )
+    ax = axes[1]
+    p, t = surface.points, surface.triangles
+    on = np.all(p[t][:, :, 0] == surface.lo[0], axis=1)
+    tri = p[t[on]][:, :, 1:]
+    region = surface.side_a[on]
+    families = surface.info.get("families", {})
+    face_col = ["#f2e6c9" if r == 0 else FAMILY_COLOURS.get(families.get(int(r), 1), "#1f77b4") for r in region]
+    ax.add_collection(PolyCollection(tri, facecolors=face_col, edgecolors="k", linewidths=0.1))
+    ax.set_xlim(surface.lo[1], surface.hi[1])
+    ax.set_ylim(surface.lo[2], surface.hi[2])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x2")
+    ax.set_ylabel("x3")
+    ax.set_title(f"box face x1 = {surface.lo[0]:.3g}: {int(on.sum())} triangles")
+    present = sorted({families.get(int(r), 1) for r in region if r > 0})
+    handles = [Patch(color="#ff7f0e", label="cells in contact"), Patch(color="#f2e6c9", label="resin face")] + [
+        Patch(color=FAMILY_COLOURS[k], label=f"{FAMILY_NAMES[k]} caps") for k in present
+    ]
+    return _finish_figure(plt, fig, handles, title, path, dpi, bottom=0.08)

@@ -65,7 +65,7 @@ class Forest:
     def _cell_size(self):
         return (2 ** (self.max_level - self.level.astype(np.int64))).astype(np.int64)
 
-    def _origins(self):
+    def origins(self):
         """Lower-left finest cell of the leaf covering each finest cell."""
         s = self._cell_size()
         i = np.arange(self.shape[0])[:, None]
@@ -74,7 +74,7 @@ class Forest:
 
     def leaves(self) -> Leaves:
         s = self._cell_size()
-        oi, oj = self._origins()
+        oi, oj = self.origins()
         i = np.arange(self.shape[0])[:, None]
         j = np.arange(self.shape[1])[None, :]
         is_origin = (oi == i) & (oj == j)
@@ -88,7 +88,7 @@ class Forest:
             return self
         mark = np.zeros(self.shape, dtype=bool)
         mark[leaves.i0[flags], leaves.j0[flags]] = True
-        oi, oj = self._origins()
+        oi, oj = self.origins()
         level = self.level + mark[oi, oj].astype(np.int8)
         return Forest(self.n_u, self.n_v, self.max_level, level)
 
@@ -106,7 +106,7 @@ class Forest:
             bad = forest._unbalanced()
             if not bad.any():
                 return forest
-            oi, oj = forest._origins()
+            oi, oj = forest.origins()
             mark = np.zeros(forest.shape, dtype=bool)
             mark[oi[bad], oj[bad]] = True
             forest = Forest(forest.n_u, forest.n_v, forest.max_level, forest.level + mark[oi, oj].astype(np.int8))

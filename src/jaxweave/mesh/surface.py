@@ -68,6 +68,8 @@ class YarnForest:
     t_max: float  # coarse cell size (length of one of the 4 * 2^ns section segments)
     length: float  # spine arc length of one period
     n_contact_leaves: int
+    offset: float  # growth of the sections in the contact test
+    contact: np.ndarray  # (finest cells) bool: the cell's leaf had a point in contact when tested
 
     @property
     def h_min(self) -> float:
@@ -78,7 +80,9 @@ class YarnForest:
 class SurfaceMesh:
     """An assembled conforming surface: points (P, 3) float64, triangles (T, 3) int64, and per
     triangle the regions on its two sides; the normal of a triangle points from ``side_a`` to
-    ``side_b``. ``kind`` is 0 for a yarn surface triangle, 1 for a cap, 2 for a resin box face."""
+    ``side_b``. ``kind`` is 0 for a yarn surface triangle, 1 for a cap, 2 for a resin box face;
+    ``contact`` the yarn (1-based) that a yarn surface triangle touches on the offset geometry,
+    0 for none (and for caps and faces)."""
 
     points: np.ndarray
     triangles: np.ndarray
@@ -87,17 +91,21 @@ class SurfaceMesh:
     kind: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    contact: np.ndarray | None = None
     info: dict = field(default_factory=dict)
+    forests: tuple = ()  # the YarnForest of every yarn (for pictures and inspection)
 
     def __post_init__(self):
-        for name in ("points", "triangles", "side_a", "side_b", "kind"):
+        if self.contact is None:
+            object.__setattr__(self, "contact", np.zeros(len(self.triangles), dtype=np.int64))
+        for name in ("points", "triangles", "side_a", "side_b", "kind", "contact"):
             object.__setattr__(self, name, np.asarray(getattr(self, name)))
         if self.points.ndim != 2 or self.points.shape[1] != 3:
             raise ValueError(f"surface mesh: points must have shape (P, 3), got {self.points.shape}")
         if self.triangles.ndim != 2 or self.triangles.shape[1] != 3:
             raise ValueError(f"surface mesh: triangles must have shape (T, 3), got {self.triangles.shape}")
         n = len(self.triangles)
-        for name in ("side_a", "side_b", "kind"):
+        for name in ("side_a", "side_b", "kind", "contact"):
             if getattr(self, name).shape != (n,):
                 raise ValueError(f"surface mesh: {name} must have one entry per triangle")
         if n and (self.triangles.min() < 0 or self.triangles.max() >= len(self.points)):
@@ -226,6 +234,7 @@ def adapt_forests(
     big = enlarged(rve, offset)
     forests = [uniform_forest(max(2, int(round(Ls / t))), 4 * 2**ns, levels) for Ls, t in zip(length, t_max)]
     n_contact = np.zeros(len(yarns), dtype=int)
+    contact = [np.zeros(f.shape, dtype=bool) for f in forests]
     for level in range(levels):
         per_yarn = []
         for k, f in enumerate(forests):
@@ -252,9 +261,15 @@ def adapt_forests(
             flags = np.zeros(len(lf), dtype=bool)
             flags[sel] = touch | near
             n_contact[k] += int(touch.sum())
-            forests[k] = forests[k].split(lf, flags)
+            f = forests[k]
+            mark = np.zeros(f.shape, dtype=bool)
+            mark[lf.i0[sel], lf.j0[sel]] = touch
+            oi, oj = f.origins()
+            tested = f.level == level
+            contact[k][tested] = mark[oi, oj][tested]
+            forests[k] = f.split(lf, flags)
     return [
-        YarnForest(k, f.balance(), float(t_max[k]), float(length[k]), int(n_contact[k]))
+        YarnForest(k, f.balance(), float(t_max[k]), float(length[k]), int(n_contact[k]), float(offset), contact[k])
         for k, f in enumerate(forests)
     ]
 
@@ -301,6 +316,16 @@ def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float):
     points = points.copy()
     d = (value - points[:, axis]) if keep_below else (points[:, axis] - value)
     on = np.abs(d) < snap
+    # Never snap all three vertices of a triangle: it would lie in the plane (over the cap), and
+    # where the surface grazes the plane the two sides would disagree on it. In each such
+    # triangle the vertex farthest from the plane stays (|d| is symmetric between the lo and hi
+    # copies, so both faces make the same choice).
+    while True:
+        full = on[tris].all(axis=1)
+        if not full.any():
+            break
+        tt = tris[full]
+        on[tt[np.arange(len(tt)), np.abs(d[tt]).argmax(axis=1)]] = False
     points[on, axis] = value
     d[on] = 0.0
     dt = d[tris]
@@ -528,7 +553,7 @@ def build_surfaces(
     h_min = min(f.h_min for f in forests)
     t_coarse = min(f.t_max for f in forests)
 
-    pts, tris, side_a, side_b, kind = [], [], [], [], []
+    pts, tris, side_a, side_b, kind, contact = [], [], [], [], [], []
     off = 0
     loops_by_face = {(a, s): [] for a in (0, 1) for s in (0, 1)}
     for yf in forests:
@@ -546,12 +571,16 @@ def build_surfaces(
             loops_by_face[faces[0]].append((e0 + off, e1 + off, yf.index))
         pts.append(p)
         tris.append(t + off)
-        side_a.append(np.full(len(t), yf.index + 1))
+        side_a.append(np.full(len(t), yf.index + 1, dtype=np.int64))
         side_b.append(np.zeros(len(t), dtype=np.int64))
         kind.append(np.zeros(len(t), dtype=np.int64))
         off += len(p)
-    t_trim = time.perf_counter() - t0 - t_adapt
     points = np.concatenate(pts) if pts else np.zeros((0, 3))
+    contact = []
+    if tris:
+        own = np.concatenate(side_a) - 1
+        contact.append(_tube_contacts(rve, forests[0].offset, points, np.concatenate(tris), own))
+    t_trim = time.perf_counter() - t0 - t_adapt
     edge_pts = _edge_points(lo, hi, t_coarse)
     h_far = 2.0 * t_coarse
     face_sizes = {}
@@ -595,6 +624,7 @@ def build_surfaces(
             side_a.append(region)
             side_b.append(np.full(len(tt), -1))
             kind.append(np.where(region > 0, 1, 2))
+            contact.append(np.zeros(len(tt), dtype=np.int64))
     tris = np.concatenate(tris)
     points, tris = _weld(points, tris)
     info = {
@@ -605,10 +635,39 @@ def build_surfaces(
         "h_min": h_min,
         "t_max": t_coarse,
         "contact_leaves": [f.n_contact_leaves for f in forests],
+        "families": {k + 1: fam for g in rve.groups for k, fam in zip(g.index, g.family)},
         "face_triangles": face_sizes,
         "timings_s": {"adapt": t_adapt, "trim": t_trim, "faces": time.perf_counter() - t0 - t_adapt - t_trim},
     }
-    return SurfaceMesh(points, tris, np.concatenate(side_a), np.concatenate(side_b), np.concatenate(kind), lo, hi, info)
+    contact = np.concatenate(contact)
+    pairs = {}
+    area = _areas(points, tris)
+    for a_, b_ in set(zip(np.concatenate(side_a)[contact > 0].tolist(), contact[contact > 0].tolist())):
+        sel = (np.concatenate(side_a) == a_) & (contact == b_)
+        pairs[f"{a_}-{b_}"] = float(area[sel].sum())
+    info["contact_area"] = dict(sorted(pairs.items()))
+    return SurfaceMesh(
+        points, tris, np.concatenate(side_a), np.concatenate(side_b), np.concatenate(kind), lo, hi, contact, info,
+        tuple(forests),
+    )
+
+
+def _areas(points, tris):
+    p = points[tris]
+    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+
+def _tube_contacts(rve, offset, points, tris, own_tri):
+    """Per yarn surface triangle, the yarn (1-based) all three of its vertices touch on the offset
+    geometry, else 0."""
+    if not len(tris):
+        return np.zeros(0, dtype=np.int64)
+    own = np.full(len(points), -1, dtype=np.int64)
+    own[tris.ravel()] = np.repeat(own_tri, 3)
+    rho, other = contact_measure(enlarged(rve, offset), points, own)
+    touch = np.where(rho <= 1.0, other + 1, 0)[tris]
+    same = (touch[:, 0] == touch[:, 1]) & (touch[:, 1] == touch[:, 2])
+    return np.where(same, touch[:, 0], 0)
 
 
 def _match_periodic(points, lo_loops, hi_loops, b: int, c: int, rtol: float = 1e-9):
@@ -668,7 +727,7 @@ def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
     Returns a summary: counts, region volumes, smallest angles."""
     p, t = s.points, s.triangles
     scale = float(np.max(s.hi - s.lo))
-    area = 0.5 * np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1)
+    area = _areas(p, t)
     if (area <= rtol * scale**2).any():
         raise SurfaceError(f"surface check: {int((area <= rtol * scale**2).sum())} degenerate triangles")
     key = np.sort(t, axis=1)
