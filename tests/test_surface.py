@@ -16,6 +16,7 @@ from jaxweave.mesh.surface import (
     build_surfaces,
     check_surface,
     find_intersections,
+    triangle_areas,
 )
 from jaxweave.properties import yarn_volumes
 
@@ -87,13 +88,32 @@ def test_plain_surface_is_closed_oriented_and_periodic(plain_surface):
     stats = check_surface(s)  # closed, oriented, periodic faces, volumes sum to the box
     assert stats["n_triangles"] == len(s.triangles)
     assert set(np.unique(s.side_a)) == {0, 1, 2, 3, 4}
-    assert set(np.unique(s.side_b)) == {-1, 0}
-    # Every yarn triangle has resin on its other side (contact-free input: no shared interfaces).
-    assert np.all(s.side_b[s.kind == 0] == 0) and np.all(s.side_b[s.kind > 0] == -1)
+    # Yarn surfaces face the resin or, at a contact, the slave yarn; caps and faces the outside.
+    assert set(np.unique(s.side_b[s.kind == 0])) == {0, 3, 4} and np.all(s.side_b[s.kind > 0] == -1)
     # The box: the RVE's, moved so that no plane cuts a yarn lengthwise, plus a resin layer in x3.
     L = np.asarray(rve.hi - rve.lo)
     np.testing.assert_allclose(s.hi[:2] - s.lo[:2], L[:2], rtol=0, atol=1e-12)
     assert s.lo[2] < float(rve.lo[2]) and s.hi[2] > float(rve.hi[2])
+
+
+def test_contacts_are_shared_interfaces(plain_surface):
+    rve, s = plain_surface
+    assert s.info["interfaces"] == {"conforming": 4, "skipped": 0}  # each warp on each weft
+    iface = (s.kind == 0) & (s.side_b > 0)
+    # Masters are the warps (family 1), slaves the wefts; each interface triangle is stored once
+    # and belongs to the closed boundaries of both yarns (check_surface closes every region).
+    assert set(zip(s.side_a[iface].tolist(), s.side_b[iface].tolist())) == {(1, 3), (1, 4), (2, 3), (2, 4)}
+    for a, b in ((1, 3), (2, 4)):
+        shared = s.triangles[iface & (s.side_a == a) & (s.side_b == b)]
+        rows_b = {tuple(sorted(t)) for t in s.region_triangles(b)}
+        assert all(tuple(sorted(t)) in rows_b for t in shared), "the slave's boundary uses the master's triangles"
+    # The interface covers the contact: about the contact area the master reports.
+    area = triangle_areas(s.points, s.triangles[iface])
+    assert area.sum() == pytest.approx(sum(v for k, v in s.info["contact_area"].items() if k[0] in "12"), rel=1e-9)
+    # Without the conforming step every contact keeps its resin gap.
+    gap = build_surfaces(rve, ns=NS, levels=LEVELS, conforming=False)
+    check_surface(gap)
+    assert gap.info["interfaces"]["conforming"] == 0 and np.all(gap.side_b[gap.kind == 0] == 0)
 
 
 def test_plain_surface_volumes_match_the_core(plain_surface):

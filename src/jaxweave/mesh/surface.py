@@ -52,6 +52,7 @@ __all__ = [
     "check_surface",
     "find_intersections",
     "triangle_angles",
+    "triangle_areas",
 ]
 
 
@@ -522,6 +523,7 @@ def build_surfaces(
     quality: float = 28.0,
     shift="auto",
     x3_margin: float | None = None,
+    conforming: bool = True,
 ) -> SurfaceMesh:
     """The assembled conforming surface of the RVE: trimmed yarn surfaces, their caps, the resin's
     box faces (the module doc gives the steps).
@@ -535,6 +537,8 @@ def build_surfaces(
             no yarn is cut along its length), ``None`` for the RVE's own box, or a 3-vector.
         x3_margin: resin layer added above and below the yarns (the RVE's x3 faces touch them);
             default the coarse cell size t_max.
+        conforming: make every contact a shared interface (Fig. 20, :func:`_conform_contacts`);
+            ``False`` leaves the resin gap of the contact-free input at every contact.
     """
     if rve.trimmed:
         raise SurfaceError("surfaces: boxes trimmed in x3 are not supported yet (the yarns must fit between x3 faces)")
@@ -577,9 +581,17 @@ def build_surfaces(
         off += len(p)
     points = np.concatenate(pts) if pts else np.zeros((0, 3))
     contact = []
+    n_interfaces = {"conforming": 0, "skipped": 0}
     if tris:
         own = np.concatenate(side_a) - 1
         contact.append(_tube_contacts(rve, forests[0].offset, points, np.concatenate(tris), own))
+        if conforming:
+            family = {k: fam for g in rve.groups for k, fam in zip(g.index, g.family)}
+            t_all, b_all, c_all, a_all, n_interfaces = _conform_contacts(
+                points, np.concatenate(tris), own, contact[0], family, lo, hi
+            )
+            tris, side_a, side_b, contact = [t_all], [a_all], [b_all], [c_all]
+            kind = [np.zeros(len(t_all), dtype=np.int64)]
     t_trim = time.perf_counter() - t0 - t_adapt
     edge_pts = _edge_points(lo, hi, t_coarse)
     h_far = 2.0 * t_coarse
@@ -637,11 +649,12 @@ def build_surfaces(
         "contact_leaves": [f.n_contact_leaves for f in forests],
         "families": {k + 1: fam for g in rve.groups for k, fam in zip(g.index, g.family)},
         "face_triangles": face_sizes,
+        "interfaces": n_interfaces,
         "timings_s": {"adapt": t_adapt, "trim": t_trim, "faces": time.perf_counter() - t0 - t_adapt - t_trim},
     }
     contact = np.concatenate(contact)
     pairs = {}
-    area = _areas(points, tris)
+    area = triangle_areas(points, tris)
     for a_, b_ in set(zip(np.concatenate(side_a)[contact > 0].tolist(), contact[contact > 0].tolist())):
         sel = (np.concatenate(side_a) == a_) & (contact == b_)
         pairs[f"{a_}-{b_}"] = float(area[sel].sum())
@@ -652,7 +665,8 @@ def build_surfaces(
     )
 
 
-def _areas(points, tris):
+def triangle_areas(points, tris) -> np.ndarray:
+    """Area of every triangle, shape (T,)."""
     p = points[tris]
     return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
 
@@ -727,7 +741,7 @@ def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
     Returns a summary: counts, region volumes, smallest angles."""
     p, t = s.points, s.triangles
     scale = float(np.max(s.hi - s.lo))
-    area = _areas(p, t)
+    area = triangle_areas(p, t)
     if (area <= rtol * scale**2).any():
         raise SurfaceError(f"surface check: {int((area <= rtol * scale**2).sum())} degenerate triangles")
     key = np.sort(t, axis=1)
@@ -841,3 +855,95 @@ def find_intersections(points, triangles, max_pairs: int = 20_000_000) -> np.nda
             inside = ((o1 > eps) & (o2 > eps) & (o3 > eps)) | ((o1 < -eps) & (o2 < -eps) & (o3 < -eps))
             hit |= crosses & inside
     return pairs[hit]
+
+
+# -- conforming interfaces (Fig. 20) ----------------------------------------------------------------
+def _components(tris) -> np.ndarray:
+    """Connected component of each triangle (through shared edges)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(tris)
+    e = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(n), 3)
+    key = e[:, 0] * (int(tris.max()) + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    same = key[order][1:] == key[order][:-1]
+    a, b = owner[order][:-1][same], owner[order][1:][same]
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _zip_loops(points, P, Q):
+    """Triangulate the strip between two closed loops walked in the same direction: the
+    triangles contain every edge ``P[i] -> P[i+1]`` and every edge ``Q[j+1] -> Q[j]``. Greedy: at
+    each step advance the loop whose new diagonal is shorter."""
+    n, m = len(P), len(Q)
+    j0 = int(np.argmin(np.linalg.norm(points[Q] - points[P[0]], axis=1)))
+    Q = np.roll(Q, -j0)
+    out = []
+    i = j = 0
+    while i < n or j < m:
+        pi, pn = P[i % n], P[(i + 1) % n]
+        qj, qn = Q[j % m], Q[(j + 1) % m]
+        if j == m or (i < n and np.linalg.norm(points[pn] - points[qj]) <= np.linalg.norm(points[qn] - points[pi])):
+            out.append((pi, pn, qj))
+            i += 1
+        else:
+            out.append((pi, qn, qj))
+            j += 1
+    return np.array(out, dtype=np.int64)
+
+
+def _conform_contacts(points, tris, own, contact, family, lo, hi):
+    """Make each contact a shared interface (Fig. 20): the master yarn keeps its contact patch,
+    which becomes the interface (side_a master, side_b slave); the slave's own patch is removed
+    and the hole is closed by a strip from its edge to the master patch's contour. The master of
+    a pair is the yarn of the lower family code (warp, then weft, then binder), then of the lower
+    index. Patches that touch a box plane, or whose contours are not one loop each, keep their
+    resin gap (counted as skipped).
+
+    Returns the tube triangles with ``side_b``, ``contact`` and ``side_a`` (all new arrays) and the
+    counts ``{"conforming": n, "skipped": m}``."""
+    side_b = np.zeros(len(tris), dtype=np.int64)
+    drop = np.zeros(len(tris), dtype=bool)
+    strips = []
+    on_plane = np.zeros(len(points), dtype=bool)
+    for a in (0, 1):
+        on_plane |= (points[:, a] == lo[a]) | (points[:, a] == hi[a])
+    counts = {"conforming": 0, "skipped": 0}
+    pairs = {(int(o), int(c) - 1) for o, c in zip(own[contact > 0], contact[contact > 0])}
+    for a, b in sorted(pairs):
+        if (family[a], a) > (family[b], b) or (b, a) not in pairs:
+            continue  # visit each pair once, from its master
+        ia = np.nonzero((own == a) & (contact == b + 1))[0]
+        ib = np.nonzero((own == b) & (contact == a + 1))[0]
+        ca, cb = _components(tris[ia]), _components(tris[ib])
+        cent_b = [points[tris[ib[cb == k]]].mean(axis=(0, 1)) for k in range(cb.max() + 1)]
+        for k in range(ca.max() + 1):
+            pa = ia[ca == k]
+            centre = points[tris[pa]].mean(axis=(0, 1))
+            kb = int(np.argmin([np.linalg.norm(c - centre) for c in cent_b]))
+            pb = ib[cb == kb]
+            if on_plane[tris[pa]].any() or on_plane[tris[pb]].any() or drop[pb].any():
+                counts["skipped"] += 1
+                continue
+            try:
+                loops_a = _loops(_boundary_edges(tris[pa]))
+                loops_b = _loops(_boundary_edges(tris[pb]))
+            except SurfaceError:
+                counts["skipped"] += 1
+                continue
+            if len(loops_a) != 1 or len(loops_b) != 1:
+                counts["skipped"] += 1
+                continue
+            strips.append((b, _zip_loops(points, loops_b[0], loops_a[0][::-1])))
+            side_b[pa] = b + 1
+            drop[pb] = True
+            counts["conforming"] += 1
+    keep = ~drop
+    new_t = [tris[keep]] + [t for _, t in strips]
+    new_a = [own[keep] + 1] + [np.full(len(t), k + 1) for k, t in strips]
+    new_b = [side_b[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips]
+    new_c = [contact[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips]
+    return np.concatenate(new_t), np.concatenate(new_b), np.concatenate(new_c), np.concatenate(new_a), counts
