@@ -107,9 +107,11 @@ def test_contacts_are_shared_interfaces(plain_surface):
         shared = s.triangles[iface & (s.side_a == a) & (s.side_b == b)]
         rows_b = {tuple(sorted(t)) for t in s.region_triangles(b)}
         assert all(tuple(sorted(t)) in rows_b for t in shared), "the slave's boundary uses the master's triangles"
-    # The interface covers the contact: about the contact area the master reports.
-    area = triangle_areas(s.points, s.triangles[iface])
-    assert area.sum() == pytest.approx(sum(v for k, v in s.info["contact_area"].items() if k[0] in "12"), rel=1e-9)
+    # The interface covers the contact the master reports, grown a little by the smoothing of
+    # its contour (Fig. 19: notches filled, nothing removed).
+    area = triangle_areas(s.points, s.triangles[iface]).sum()
+    touching = sum(v for k, v in s.info["contact_area"].items() if k[0] in "12")
+    assert touching <= area <= 1.2 * touching
     # Without the conforming step every contact keeps its resin gap.
     gap = build_surfaces(rve, ns=NS, levels=LEVELS, conforming=False)
     check_surface(gap)
@@ -194,9 +196,14 @@ def test_surface_bad_input(plain_contact_free):
 def test_plain_default_ns_volume_and_convergence(plain_contact_free):
     rve = plain_contact_free.rve
     core = np.asarray(yarn_volumes(rve))
+    s = build_surfaces(rve)  # the defaults, conforming interfaces included
+    check_surface(s)
+    assert np.max(np.abs(s.region_volumes()[1:] / core - 1)) <= 0.005
+    # The discretisation error alone (no interfaces: a slave also gains the resin gap under the
+    # master's patch, which does not shrink with ns) falls as the square of the ring's segments.
     worst = []
     for ns in (3, 4, 5):
-        s = build_surfaces(rve, ns=ns, levels=1)
+        s = build_surfaces(rve, ns=ns, levels=1, conforming=False)
         check_surface(s)
         worst.append(float(np.max(np.abs(s.region_volumes()[1:] / core - 1))))
     assert worst[1] <= 0.005, worst

@@ -42,9 +42,12 @@ class Yarn(eqx.Module):
         correction vanishes for a whole (symmetric) ellipse."""
         if z_range is None:
             speed = lambda u: jnp.linalg.norm(self.spine.derivative(u))  # noqa: E731
-            return integrate_over_period(
-                self.spine, lambda u: self.section.area(u) * speed(u), n_gauss, self.section.stations
-            )
+            # The area is piecewise smooth between the section stations and, for a deformed
+            # section, between the scale field's stations too: both are breakpoints.
+            breaks = self.section.stations
+            if self.section.deformed:
+                breaks = jnp.concatenate([breaks, self.section.scale_stations])
+            return integrate_over_period(self.spine, lambda u: self.section.area(u) * speed(u), n_gauss, breaks)
         if self.section.deformed:
             raise ValueError("volume: trimmed volumes of deformed sections (scale fields) are not supported yet")
         z_lo, z_hi = z_range

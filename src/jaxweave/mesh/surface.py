@@ -874,6 +874,27 @@ def _components(tris) -> np.ndarray:
     return connected_components(graph, directed=False)[1]
 
 
+def _smooth_patch(tris, candidates: np.ndarray, patch: np.ndarray, rounds: int = 4) -> np.ndarray:
+    """Break the 90-degree steps of a patch contour (Fig. 19) by adding, a few rounds, every
+    triangle that has two of its edges on the patch (a notch): the contour loses its staircase
+    corners and no node of the patch is removed. ``candidates`` are the indices of the
+    triangles that may join (the yarn's free ones), ``patch`` a mask over them. Returns the
+    indices of the grown patch."""
+    sub = tris[candidates]
+    if not len(sub):
+        return candidates[:0]
+    e = np.sort(np.concatenate([sub[:, [0, 1]], sub[:, [1, 2]], sub[:, [2, 0]]]), axis=1)
+    n = int(sub.max()) + 1
+    key = (e[:, 0] * n + e[:, 1]).reshape(3, -1).T  # (T, 3) undirected edge keys
+    patch = patch.copy()
+    for _ in range(rounds):
+        add = (np.isin(key, key[patch].ravel()).sum(axis=1) >= 2) & ~patch
+        if not add.any():
+            break
+        patch |= add
+    return candidates[patch]
+
+
 def _zip_loops(points, P, Q):
     """Triangulate the strip between two closed loops walked in the same direction: the
     triangles contain every edge ``P[i] -> P[i+1]`` and every edge ``Q[j+1] -> Q[j]``. Greedy: at
@@ -896,12 +917,12 @@ def _zip_loops(points, P, Q):
 
 
 def _conform_contacts(points, tris, own, contact, family, lo, hi):
-    """Make each contact a shared interface (Fig. 20): the master yarn keeps its contact patch,
-    which becomes the interface (side_a master, side_b slave); the slave's own patch is removed
-    and the hole is closed by a strip from its edge to the master patch's contour. The master of
-    a pair is the yarn of the lower family code (warp, then weft, then binder), then of the lower
-    index. Patches that touch a box plane, or whose contours are not one loop each, keep their
-    resin gap (counted as skipped).
+    """Make each contact a shared interface (Fig. 20). The master yarn keeps its contact patch,
+    its contour smoothed (Fig. 19, :func:`_smooth_patch`), as the interface (side_a master,
+    side_b slave); the slave's own patch is removed and the hole is closed by a strip zipped from
+    its edge to the master patch's contour. The master of a pair is the yarn of the lower family
+    code (warp, then weft, then binder), then of the lower index. Patches that touch a box plane,
+    or whose contours are not one loop each, keep their resin gap (counted as skipped).
 
     Returns the tube triangles with ``side_b``, ``contact`` and ``side_a`` (all new arrays) and the
     counts ``{"conforming": n, "skipped": m}``."""
@@ -916,8 +937,13 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
     for a, b in sorted(pairs):
         if (family[a], a) > (family[b], b) or (b, a) not in pairs:
             continue  # visit each pair once, from its master
-        ia = np.nonzero((own == a) & (contact == b + 1))[0]
-        ib = np.nonzero((own == b) & (contact == a + 1))[0]
+        free = ~drop & (side_b == 0)
+        cand_a, cand_b = np.nonzero((own == a) & free)[0], np.nonzero((own == b) & free)[0]
+        ia = _smooth_patch(tris, cand_a, contact[cand_a] == b + 1)
+        ib = _smooth_patch(tris, cand_b, contact[cand_b] == a + 1)
+        if not len(ia) or not len(ib):
+            counts["skipped"] += 1
+            continue
         ca, cb = _components(tris[ia]), _components(tris[ib])
         cent_b = [points[tris[ib[cb == k]]].mean(axis=(0, 1)) for k in range(cb.max() + 1)]
         for k in range(ca.max() + 1):
