@@ -916,6 +916,48 @@ def _zip_loops(points, P, Q):
     return np.array(out, dtype=np.int64)
 
 
+def _improve_strip(points, strip, passes: int = 8):
+    """Lawson flips inside a zipped strip: an edge shared by two strip triangles is flipped when
+    that raises the smaller of their smallest angles and keeps both normals on the same side
+    (no fold). The strip's boundary edges, hence its orientation and neighbours, do not change."""
+    strip = [tuple(int(v) for v in t) for t in strip]
+
+    def min_angle(t):
+        return triangle_angles(points, np.array([t])).min()
+
+    def normal(t):
+        p = points[list(t)]
+        return np.cross(p[1] - p[0], p[2] - p[0])
+
+    for _ in range(passes):
+        edges = {}
+        for ti, t in enumerate(strip):
+            for k in range(3):
+                edges.setdefault((t[k], t[(k + 1) % 3]), ti)
+        flipped = False
+        for (u, v), ti in list(edges.items()):
+            tj = edges.get((v, u))
+            if tj is None or ti > tj:
+                continue
+            t1, t2 = strip[ti], strip[tj]
+            if u not in t1 or v not in t1 or u not in t2 or v not in t2:
+                continue  # changed by an earlier flip in this pass
+            w1 = next(x for x in t1 if x not in (u, v))  # t1 has u -> v, t2 has v -> u
+            w2 = next(x for x in t2 if x not in (u, v))
+            if w1 == w2 or (w1, w2) in edges or (w2, w1) in edges:
+                continue
+            n1, n2 = (u, w2, w1), (v, w1, w2)
+            if np.dot(normal(n1), normal(n2)) <= 0 or np.dot(normal(n1), normal(t1) + normal(t2)) <= 0:
+                continue
+            if min(min_angle(n1), min_angle(n2)) > min(min_angle(t1), min_angle(t2)) + 1e-9:
+                strip[ti], strip[tj] = n1, n2
+                edges[(w2, w1)], edges[(w1, w2)] = ti, tj
+                flipped = True
+        if not flipped:
+            break
+    return np.array(strip, dtype=np.int64)
+
+
 def _conform_contacts(points, tris, own, contact, family, lo, hi):
     """Make each contact a shared interface (Fig. 20). The master yarn keeps its contact patch,
     its contour smoothed (Fig. 19, :func:`_smooth_patch`), as the interface (side_a master,
@@ -940,7 +982,10 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
         free = ~drop & (side_b == 0)
         cand_a, cand_b = np.nonzero((own == a) & free)[0], np.nonzero((own == b) & free)[0]
         ia = _smooth_patch(tris, cand_a, contact[cand_a] == b + 1)
+        # The slave's nodes close to the contour go too (one ring of triangles around its
+        # patch), so that the strip to the master's contour is not a wall as thin as the gap.
         ib = _smooth_patch(tris, cand_b, contact[cand_b] == a + 1)
+        ib = cand_b[np.isin(tris[cand_b], tris[ib]).any(axis=1)]
         if not len(ia) or not len(ib):
             counts["skipped"] += 1
             continue
@@ -963,7 +1008,7 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
             if len(loops_a) != 1 or len(loops_b) != 1:
                 counts["skipped"] += 1
                 continue
-            strips.append((b, _zip_loops(points, loops_b[0], loops_a[0][::-1])))
+            strips.append((b, _improve_strip(points, _zip_loops(points, loops_b[0], loops_a[0][::-1]))))
             side_b[pa] = b + 1
             drop[pb] = True
             counts["conforming"] += 1

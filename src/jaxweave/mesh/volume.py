@@ -370,6 +370,7 @@ def tetrahedralize_box(
     simplify: bool = False,
     sizing=None,
     opt_iter: int = 80,
+    surface=None,
 ) -> TetMesh:
     """The labelled tetrahedral mesh of the RVE box (robust route, pytetwild).
 
@@ -395,6 +396,10 @@ def tetrahedralize_box(
         opt_iter: fTetWild's optimisation passes at most (its default 80); fewer passes bound
             the run time where the energy target is not reached (close contacts), and the
             boundary mending here takes the worst tets from there.
+        surface: a :class:`jaxweave.mesh.surface.SurfaceMesh` of the RVE to mesh instead of the
+            sampled tubes: its box (translated, with its own x3 layer) and its conforming
+            surface, shared contact interfaces included, are the mesher's input; ``n_u``,
+            ``n_v`` and ``x3_margin`` are then unused.
 
     Returns a :class:`TetMesh` (region labels, no fibre frames yet) with ``info`` holding the
     counts, the largest snap distance and the seconds spent per step.
@@ -410,18 +415,22 @@ def tetrahedralize_box(
     envelope = 0.04 * r_min if envelope is None else float(envelope)
     if not np.isfinite(envelope) or not 0 < envelope < r_min:
         raise ValueError(f"envelope: must be in (0, smallest section radius {r_min:.4g}), got {envelope}")
-    if not rve.trimmed:
-        m3 = 0.5 * size if x3_margin is None else float(x3_margin)
-        if not m3 > 0:
-            raise ValueError(f"x3_margin: must be > 0 (a resin layer over the yarns), got {x3_margin}")
-        lo[2] -= m3
-        hi[2] += m3
     timings = {}
     t0 = time.perf_counter()
-    yp, yt, _ = _yarn_soup(rve, lo, hi, 2.0 * size, n_u, n_v)
-    bp, bt = _box_triangles(lo, hi)
-    soup_p = np.concatenate([yp, bp])
-    soup_t = np.concatenate([yt, bt + len(yp)])
+    if surface is not None:
+        lo, hi = np.asarray(surface.lo, dtype=float).copy(), np.asarray(surface.hi, dtype=float).copy()
+        soup_p, soup_t = surface.points, surface.triangles
+    else:
+        if not rve.trimmed:
+            m3 = 0.5 * size if x3_margin is None else float(x3_margin)
+            if not m3 > 0:
+                raise ValueError(f"x3_margin: must be > 0 (a resin layer over the yarns), got {x3_margin}")
+            lo[2] -= m3
+            hi[2] += m3
+        yp, yt, _ = _yarn_soup(rve, lo, hi, 2.0 * size, n_u, n_v)
+        bp, bt = _box_triangles(lo, hi)
+        soup_p = np.concatenate([yp, bp])
+        soup_t = np.concatenate([yt, bt + len(yp)])
     timings["surfaces"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -460,6 +469,7 @@ def tetrahedralize_box(
         "envelope": envelope,
         "epsilon": epsilon,
         "x3_margin": None if rve.trimmed else float(rve.lo[2] - lo[2]),
+        "input": "tubes" if surface is None else "surface stage",
         "input_triangles": int(len(soup_t)),
         "max_snap": moved,
         "dropped_flat_tets": n_flat,
