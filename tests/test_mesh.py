@@ -134,5 +134,20 @@ def test_every_preset_meshes_validly_at_its_defaults(name):
     assert r["quality"]["min"] >= 0.2, r["quality"]
 
 
+@pytest.mark.slow
+def test_plain_meshes_from_the_conforming_surface(plain_contact_free):
+    from jaxweave.mesh.surface import build_surfaces
+
+    rve = plain_contact_free.rve
+    surf = build_surfaces(rve, ns=3, levels=1)
+    assert surf.info["interfaces"]["conforming"] == 4
+    options = {k: v for k, v in COARSE.items() if k not in ("n_u", "n_v")}
+    out = mesh_rve(rve, surface=surf, **options)
+    np.testing.assert_array_equal(out.mesh.lo, surf.lo)  # the surface stage's box
+    np.testing.assert_array_equal(out.mesh.hi, surf.hi)
+    r = _assert_valid(out, vf_rtol=0.05)
+    assert r["quality"]["min"] > 0.05 and r["periodic_equations"] > 0
+
+
 def test_mesh_error_is_a_runtime_error():
     assert issubclass(MeshError, RuntimeError)

@@ -245,8 +245,9 @@ def cmd_mesh(args) -> int:
         "threads": args.threads,
         "opt_iter": args.opt_iter,
     }
+    surfaces = {"ns": args.surface_ns, "levels": args.surface_levels} if args.from_surfaces else None
     out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, trim_x3=config.trim_x3,
-                     n_bins=args.bins, periodic=args.periodic, progress=progress, **options)
+                     n_bins=args.bins, periodic=args.periodic, progress=progress, surfaces=surfaces, **options)
     progress("writing files")
     files = write_mesh_dir(args.out, out.mesh, out.quality, out.report, out.rve.n_yarns, out.periodic)
     if not args.no_png:
@@ -377,6 +378,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds before the mesher is stopped (default 1800)")
     p.add_argument("--opt-iter", type=int, default=None,
                    help="fTetWild optimisation passes at most (default 80; fewer bound the run time)")
+    p.add_argument("--from-surfaces", action="store_true",
+                   help="mesh the surface stage's conforming surface (shared contact interfaces) instead of tubes")
+    p.add_argument("--surface-ns", type=int, default=3, help="with --from-surfaces: ns of the surface stage (3)")
+    p.add_argument("--surface-levels", type=int, default=1,
+                   help="with --from-surfaces: quadtree levels of the surface stage (1)")
     p.add_argument("--no-periodic", action="store_true", help="skip the periodic *EQUATION constraints")
     p.add_argument("--no-png", action="store_true", help="skip DIR/mesh.png (sections and quality histogram)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -89,10 +89,15 @@ def mesh_weave(
     trim_x3=None,
     check_samples: int = 2000,
     progress=_noop,
+    surfaces: dict | None = None,
     **mesh_options,
 ) -> MeshResult:
     """Build the RVE of ``weave``, make it contact-free (2.6), mesh it; the report also holds the
-    contact counts, the contact-free penetration check and the geometry stage timings."""
+    contact counts, the contact-free penetration check and the geometry stage timings.
+
+    ``surfaces`` (options of :func:`jaxweave.mesh.surface.build_surfaces`, e.g. ``{"ns": 3,
+    "levels": 1}``) meshes the surface stage's conforming surface, shared contact interfaces
+    included, instead of the sampled tubes; ``{}`` takes its defaults."""
     from ..contact import detect_contacts
     from ..inflate import inflate_until_contact, surface_penetration
     from ..rve import build_rve
@@ -108,6 +113,17 @@ def mesh_weave(
     contacts = detect_contacts(rve, weave)
     depth, _ = surface_penetration(res.rve, res.pairs, n_samples=check_samples)
     t3 = time.perf_counter()
+    surface_info = None
+    if surfaces is not None:
+        from .surface import build_surfaces, check_surface
+
+        progress("surface stage")
+        surf = build_surfaces(res.rve, **surfaces)
+        check_surface(surf)
+        mesh_options["surface"] = surf
+        surface_info = {k: surf.info[k] for k in ("ns", "levels", "box", "shift", "interfaces", "timings_s")}
+        surface_info["n_triangles"] = int(len(surf.triangles))
+    t4 = time.perf_counter()
     out = mesh_rve(res.rve, progress=progress, **mesh_options)
     out.report = {
         "preset": weave.name,
@@ -118,10 +134,13 @@ def mesh_weave(
         "max_penetration": float(depth.max()) if len(depth) else 0.0,
         "inflate": res.to_dict(),
     }
+    if surface_info is not None:
+        out.report["surfaces"] = surface_info
     out.report["timings_s"] = {
         "build": round(t1 - t0, 3),
         "inflate": round(t2 - t1, 3),
         "contacts": round(t3 - t2, 3),
+        "surface_stage": round(t4 - t3, 3),
         **out.report["timings_s"],
     }
     return out

@@ -916,11 +916,18 @@ def _zip_loops(points, P, Q):
     return np.array(out, dtype=np.int64)
 
 
-def _improve_strip(points, strip, passes: int = 8):
+def _improve_strip(points, strip, first_loop, passes: int = 8):
     """Lawson flips inside a zipped strip: an edge shared by two strip triangles is flipped when
-    that raises the smaller of their smallest angles and keeps both normals on the same side
-    (no fold). The strip's boundary edges, hence its orientation and neighbours, do not change."""
+    that raises the smaller of their smallest angles, keeps both normals on the same side (no
+    fold) and leaves every triangle with nodes on both loops (a triangle of three nodes of one
+    contour could lie on that contour's own surface). The strip's boundary edges, hence its
+    orientation and neighbours, do not change. ``first_loop`` holds the nodes of one loop."""
     strip = [tuple(int(v) for v in t) for t in strip]
+    on_first = set(int(v) for v in first_loop)
+
+    def spans(t):
+        k = sum(v in on_first for v in t)
+        return 0 < k < 3
 
     def min_angle(t):
         return triangle_angles(points, np.array([t])).min()
@@ -947,6 +954,8 @@ def _improve_strip(points, strip, passes: int = 8):
             if w1 == w2 or (w1, w2) in edges or (w2, w1) in edges:
                 continue
             n1, n2 = (u, w2, w1), (v, w1, w2)
+            if not (spans(n1) and spans(n2)):
+                continue
             if np.dot(normal(n1), normal(n2)) <= 0 or np.dot(normal(n1), normal(t1) + normal(t2)) <= 0:
                 continue
             if min(min_angle(n1), min_angle(n2)) > min(min_angle(t1), min_angle(t2)) + 1e-9:
@@ -963,8 +972,9 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
     its contour smoothed (Fig. 19, :func:`_smooth_patch`), as the interface (side_a master,
     side_b slave); the slave's own patch is removed and the hole is closed by a strip zipped from
     its edge to the master patch's contour. The master of a pair is the yarn of the lower family
-    code (warp, then weft, then binder), then of the lower index. Patches that touch a box plane,
-    or whose contours are not one loop each, keep their resin gap (counted as skipped).
+    code (warp, then weft, then binder), then of the lower index. Patches that touch a box plane
+    or an interface already made, or whose contours are not one loop each, keep their resin gap
+    (counted as skipped).
 
     Returns the tube triangles with ``side_b``, ``contact`` and ``side_a`` (all new arrays) and the
     counts ``{"conforming": n, "skipped": m}``."""
@@ -975,6 +985,7 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
     for a in (0, 1):
         on_plane |= (points[:, a] == lo[a]) | (points[:, a] == hi[a])
     counts = {"conforming": 0, "skipped": 0}
+    touched = np.zeros(len(points), dtype=bool)
     pairs = {(int(o), int(c) - 1) for o, c in zip(own[contact > 0], contact[contact > 0])}
     for a, b in sorted(pairs):
         if (family[a], a) > (family[b], b) or (b, a) not in pairs:
@@ -996,7 +1007,10 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
             centre = points[tris[pa]].mean(axis=(0, 1))
             kb = int(np.argmin([np.linalg.norm(c - centre) for c in cent_b]))
             pb = ib[cb == kb]
-            if on_plane[tris[pa]].any() or on_plane[tris[pb]].any() or drop[pb].any():
+            # A patch at a box plane, or next to an interface or hole already made (their
+            # contours would share nodes), keeps its gap.
+            busy = on_plane | touched
+            if busy[tris[pa]].any() or busy[tris[pb]].any() or drop[pb].any():
                 counts["skipped"] += 1
                 continue
             try:
@@ -1008,9 +1022,11 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
             if len(loops_a) != 1 or len(loops_b) != 1:
                 counts["skipped"] += 1
                 continue
-            strips.append((b, _improve_strip(points, _zip_loops(points, loops_b[0], loops_a[0][::-1]))))
+            strips.append((b, _improve_strip(points, _zip_loops(points, loops_b[0], loops_a[0][::-1]), loops_b[0])))
             side_b[pa] = b + 1
             drop[pb] = True
+            touched[tris[pa]] = True
+            touched[tris[pb]] = True
             counts["conforming"] += 1
     keep = ~drop
     new_t = [tris[keep]] + [t for _, t in strips]
