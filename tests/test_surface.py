@@ -222,3 +222,5 @@ def test_every_preset_gets_a_valid_surface(name):
     err = s.region_volumes()[1:] / np.asarray(yarn_volumes(rve)) - 1
     assert np.all(np.abs(err) <= 0.005), err
     assert s.angles()[s.kind == 0].min() >= 5.0
+    assert s.info["interfaces"]["conforming"] > 0
+    assert len(find_intersections(s.points, s.triangles)) == 0

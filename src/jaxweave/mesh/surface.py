@@ -795,20 +795,21 @@ def _orient(a, b, c, d):
     return np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a))
 
 
-def find_intersections(points, triangles, max_pairs: int = 20_000_000) -> np.ndarray:
+def find_intersections(points, triangles, batch: int = 2_000_000) -> np.ndarray:
     """Pairs of triangles that cross each other: an edge of one passes through the interior of the
     other. Triangles sharing a vertex are not compared (a conforming mesh makes them touch).
     Floating-point orientation tests with a small tolerance: touching counts as not crossing.
 
-    Candidate pairs come from a uniform grid on the triangles' bounding boxes. Returns an
-    (m, 2) array of triangle indices, empty for a valid surface."""
+    Candidate pairs are the triangles listed in one cell of a uniform grid over their bounding
+    boxes, tested ``batch`` pairs at a time. Returns an (m, 2) array of triangle indices, empty
+    for a valid surface."""
     p = np.asarray(points, dtype=np.float64)
     t = np.asarray(triangles, dtype=np.int64)
     box_lo, box_hi = p[t].min(axis=1), p[t].max(axis=1)
-    size = np.median(np.max(box_hi - box_lo, axis=1))
-    cell = 2.0 * size
-    g_lo = np.floor((box_lo - p.min(axis=0)) / cell).astype(np.int64)
-    g_hi = np.floor((box_hi - p.min(axis=0)) / cell).astype(np.int64)
+    cell = 2.0 * np.median(np.max(box_hi - box_lo, axis=1))
+    origin = p.min(axis=0)
+    g_lo = np.floor((box_lo - origin) / cell).astype(np.int64)
+    g_hi = np.floor((box_hi - origin) / cell).astype(np.int64)
     span = g_hi - g_lo + 1
     dims = g_hi.max(axis=0) + 1
     rows_t, rows_k = [], []
@@ -822,27 +823,28 @@ def find_intersections(points, triangles, max_pairs: int = 20_000_000) -> np.nda
     tt, kk = np.concatenate(rows_t), np.concatenate(rows_k)
     order = np.argsort(kk, kind="stable")
     tt, kk = tt[order], kk[order]
-    pairs = []
-    total = 0
+    eps = 1e-12 * float(np.ptp(p, axis=0).max()) ** 3
+    hits = []
     d = 1
     while True:
-        same = kk[d:] == kk[:-d]
-        if not same.any():
+        same = np.nonzero(kk[d:] == kk[:-d])[0]
+        if not len(same):
             break
-        a, b = tt[:-d][same], tt[d:][same]
-        pairs.append(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1))
-        total += len(a)
-        if total > max_pairs:
-            raise SurfaceError(f"find_intersections: more than {max_pairs} candidate pairs")
+        for start in range(0, len(same), batch):
+            idx = same[start : start + batch]
+            i, j = tt[idx], tt[idx + d]
+            keep = np.all((box_lo[i] <= box_hi[j]) & (box_lo[j] <= box_hi[i]), axis=1)
+            keep &= ~(t[i][:, :, None] == t[j][:, None, :]).any(axis=(1, 2))
+            pairs = np.stack([np.minimum(i, j), np.maximum(i, j)], axis=1)[keep]
+            hits.append(pairs[_crossing(p, t, pairs, eps)])
         d += 1
-    if not pairs:
+    if not hits:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = np.unique(np.concatenate(pairs), axis=0)
-    i, j = pairs[:, 0], pairs[:, 1]
-    overlap = np.all((box_lo[i] <= box_hi[j]) & (box_lo[j] <= box_hi[i]), axis=1)
-    share = (t[i][:, :, None] == t[j][:, None, :]).any(axis=(1, 2))
-    pairs = pairs[overlap & ~share]
-    eps = 1e-12 * float(np.ptp(p, axis=0).max()) ** 3
+    return np.unique(np.concatenate(hits), axis=0)
+
+
+def _crossing(p, t, pairs, eps) -> np.ndarray:
+    """Whether an edge of one triangle of each pair passes through the other's interior."""
     hit = np.zeros(len(pairs), dtype=bool)
     for first, second in ((0, 1), (1, 0)):
         ta, tb = t[pairs[:, first]], t[pairs[:, second]]
@@ -854,7 +856,7 @@ def find_intersections(points, triangles, max_pairs: int = 20_000_000) -> np.nda
             crosses = (s0 * s1 < 0) & (np.abs(s0) > eps) & (np.abs(s1) > eps)
             inside = ((o1 > eps) & (o2 > eps) & (o3 > eps)) | ((o1 < -eps) & (o2 < -eps) & (o3 < -eps))
             hit |= crosses & inside
-    return pairs[hit]
+    return hit
 
 
 # -- conforming interfaces (Fig. 20) ----------------------------------------------------------------
