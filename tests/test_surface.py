@@ -9,6 +9,7 @@ import jaxweave as jw
 from jaxweave.io import read_surface_vtu, write_surface_vtu
 from jaxweave.mesh.quadtree import Forest, uniform_forest
 from jaxweave.mesh.surface import (
+    STRIP,
     SurfaceError,
     SurfaceMesh,
     adapt_forests,
@@ -88,8 +89,10 @@ def test_plain_surface_is_closed_oriented_and_periodic(plain_surface):
     stats = check_surface(s)  # closed, oriented, periodic faces, volumes sum to the box
     assert stats["n_triangles"] == len(s.triangles)
     assert set(np.unique(s.side_a)) == {0, 1, 2, 3, 4}
-    # Yarn surfaces face the resin or, at a contact, the slave yarn; caps and faces the outside.
-    assert set(np.unique(s.side_b[s.kind == 0])) == {0, 3, 4} and np.all(s.side_b[s.kind > 0] == -1)
+    # Yarn surfaces face the resin or, at a contact, the slave yarn; caps and faces the outside;
+    # the strips that join the slaves to the masters' contours face the resin.
+    assert set(np.unique(s.side_b[s.kind == 0])) == {0, 3, 4} and np.all(s.side_b[s.kind == STRIP] == 0)
+    assert np.all(s.side_b[(s.kind == 1) | (s.kind == 2)] == -1)
     # The box: the RVE's, moved so that no plane cuts a yarn lengthwise, plus a resin layer in x3.
     L = np.asarray(rve.hi - rve.lo)
     np.testing.assert_allclose(s.hi[:2] - s.lo[:2], L[:2], rtol=0, atol=1e-12)
@@ -146,7 +149,7 @@ def test_refinement_is_local_and_quadtree_angles_are_bounded(plain_surface, plai
     assert np.median(edge[on_plane]) * 2 ** (LEVELS - 1) <= coarse
     ang = s.angles()
     assert ang[s.kind == 0].min() >= 5.0
-    assert ang[s.kind > 0].min() >= 20.0  # Triangle asked for 28 degrees on the box faces
+    assert ang[(s.kind == 1) | (s.kind == 2)].min() >= 20.0  # Triangle asked for 28 degrees on the faces
 
 
 def test_plain_surface_has_no_crossing_triangles(plain_surface):
@@ -221,6 +224,8 @@ def test_every_preset_gets_a_valid_surface(name):
     check_surface(s)
     err = s.region_volumes()[1:] / np.asarray(yarn_volumes(rve)) - 1
     assert np.all(np.abs(err) <= 0.005), err
-    assert s.angles()[s.kind == 0].min() >= 5.0
+    ang = s.angles()
+    assert ang[s.kind == 0].min() >= 5.0  # the quadtree's triangles, trimmed
+    assert ang[s.kind == STRIP].min() >= 1.0  # the zipped strips at the interfaces
     assert s.info["interfaces"]["conforming"] > 0
     assert len(find_intersections(s.points, s.triangles)) == 0

@@ -55,7 +55,7 @@ def write_vtu(path: str, mesh: TetMesh, quality: np.ndarray) -> None:
 def write_surface_vtu(path: str, surface) -> str:
     """Write a :class:`jaxweave.mesh.surface.SurfaceMesh` as VTU triangles with cell data
     ``side_a``, ``side_b`` (the regions on either side: 0 resin, k yarn k, -1 outside) and
-    ``kind`` (0 yarn surface, 1 cap, 2 resin box face) and ``contact`` (the yarn a yarn surface
+    ``kind`` (0 yarn surface, 1 cap, 2 resin box face, 3 interface strip) and ``contact`` (the yarn a yarn surface
     triangle touches on the offset geometry, 0 none), atomically."""
     import meshio
 

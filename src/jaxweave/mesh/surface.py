@@ -56,6 +56,10 @@ __all__ = [
 ]
 
 
+#: ``SurfaceMesh.kind`` of the strip triangles that join a slave to the master's contour.
+STRIP = 3
+
+
 class SurfaceError(ValueError):
     """The surface stage cannot build a valid surface for this RVE (the message says why)."""
 
@@ -81,7 +85,9 @@ class YarnForest:
 class SurfaceMesh:
     """An assembled conforming surface: points (P, 3) float64, triangles (T, 3) int64, and per
     triangle the regions on its two sides; the normal of a triangle points from ``side_a`` to
-    ``side_b``. ``kind`` is 0 for a yarn surface triangle, 1 for a cap, 2 for a resin box face;
+    ``side_b``. ``kind`` is 0 for a yarn surface triangle (the quadtree's, trimmed), 1 for a cap,
+    2 for a resin box face, 3 (:data:`STRIP`) for a triangle of the strip that closes a slave's
+    surface to the master's contour at a conforming interface;
     ``contact`` the yarn (1-based) that a yarn surface triangle touches on the offset geometry,
     0 for none (and for caps and faces)."""
 
@@ -587,11 +593,10 @@ def build_surfaces(
         contact.append(_tube_contacts(rve, forests[0].offset, points, np.concatenate(tris), own))
         if conforming:
             family = {k: fam for g in rve.groups for k, fam in zip(g.index, g.family)}
-            t_all, b_all, c_all, a_all, n_interfaces = _conform_contacts(
+            t_all, b_all, c_all, a_all, k_all, n_interfaces = _conform_contacts(
                 points, np.concatenate(tris), own, contact[0], family, lo, hi
             )
-            tris, side_a, side_b, contact = [t_all], [a_all], [b_all], [c_all]
-            kind = [np.zeros(len(t_all), dtype=np.int64)]
+            tris, side_a, side_b, contact, kind = [t_all], [a_all], [b_all], [c_all], [k_all]
     t_trim = time.perf_counter() - t0 - t_adapt
     edge_pts = _edge_points(lo, hi, t_coarse)
     h_far = 2.0 * t_coarse
@@ -778,7 +783,7 @@ def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
         "region_volumes": vol.tolist(),
         "min_angle_deg": {
             name: float(ang[s.kind == i].min()) if (s.kind == i).any() else None
-            for i, name in enumerate(("yarn", "cap", "face"))
+            for i, name in enumerate(("yarn", "cap", "face", "strip"))
         },
     }
 
@@ -978,8 +983,8 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
     or an interface already made, or whose contours are not one loop each, keep their resin gap
     (counted as skipped).
 
-    Returns the tube triangles with ``side_b``, ``contact`` and ``side_a`` (all new arrays) and the
-    counts ``{"conforming": n, "skipped": m}``."""
+    Returns the tube triangles with ``side_b``, ``contact``, ``side_a`` and ``kind`` (all new
+    arrays; the strips are :data:`STRIP`) and the counts ``{"conforming": n, "skipped": m}``."""
     side_b = np.zeros(len(tris), dtype=np.int64)
     drop = np.zeros(len(tris), dtype=bool)
     strips = []
@@ -1035,4 +1040,8 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
     new_a = [own[keep] + 1] + [np.full(len(t), k + 1) for k, t in strips]
     new_b = [side_b[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips]
     new_c = [contact[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips]
-    return np.concatenate(new_t), np.concatenate(new_b), np.concatenate(new_c), np.concatenate(new_a), counts
+    new_k = [np.zeros(int(keep.sum()), dtype=np.int64)] + [np.full(len(t), STRIP) for _, t in strips]
+    return (
+        np.concatenate(new_t), np.concatenate(new_b), np.concatenate(new_c), np.concatenate(new_a),
+        np.concatenate(new_k), counts,
+    )
