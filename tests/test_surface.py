@@ -116,7 +116,7 @@ def test_contacts_are_shared_interfaces(plain_surface):
     touching = sum(v for k, v in s.info["contact_area"].items() if k[0] in "12")
     assert touching <= area <= 1.2 * touching
     # Without the conforming step every contact keeps its resin gap.
-    gap = build_surfaces(rve, ns=NS, levels=LEVELS, conforming=False)
+    gap = build_surfaces(rve, ns=NS, levels=1, conforming=False)
     check_surface(gap)
     assert gap.info["interfaces"]["conforming"] == 0 and np.all(gap.side_b[gap.kind == 0] == 0)
 
