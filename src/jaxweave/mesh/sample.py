@@ -7,8 +7,8 @@ section contour. Callers pass fractions ``U / L^s`` (any real: the spine is peri
 samples, linear inversion), so equal steps in (U, V) are equal lengths on the yarn, and a quarter
 of a section split into equal V steps has segments of equal length, as the paper asks.
 
-Every function returns NumPy arrays; inputs are padded to power-of-two buckets so that JAX
-compiles once per yarn shape and bucket, not once per call.
+Every function returns NumPy arrays; inputs go through in chunks padded to one of two lengths,
+so that JAX compiles twice per yarn shape at most, not once per call.
 """
 
 from __future__ import annotations
@@ -27,8 +27,12 @@ _N_SPINE = 2048
 _N_THETA = 256
 
 
-def _bucket(n: int, least: int = 256) -> int:
-    return max(least, 1 << int(np.ceil(np.log2(max(n, 1)))))
+_SIZES = (2048, 16384)  # the padded lengths: few shapes, so few compilations
+
+
+def _padded(n: int) -> int:
+    """The padded length for a chunk of ``n <= _SIZES[-1]`` items."""
+    return next(m for m in _SIZES if n <= m)
 
 
 def _spine_table(yarn):
@@ -76,12 +80,17 @@ def surface_points(yarn, u_frac, v_frac):
     u_frac = np.asarray(u_frac, dtype=np.float64).ravel()
     v_frac = np.asarray(v_frac, dtype=np.float64).ravel()
     n = len(u_frac)
-    m = _bucket(n)
-    uf = np.zeros(m)
-    vf = np.zeros(m)
-    uf[:n], vf[:n] = u_frac, v_frac
-    x, th, centre, u = _surface(yarn, jnp.asarray(uf), jnp.asarray(vf))
-    return np.asarray(x)[:n], np.asarray(u)[:n], np.asarray(th)[:n], np.asarray(centre)[:n]
+    out = [np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 3))]
+    chunk = _SIZES[-1]
+    for start in range(0, n, chunk):
+        k = min(chunk, n - start)
+        m = _padded(k)
+        uf, vf = np.zeros(m), np.zeros(m)
+        uf[:k], vf[:k] = u_frac[start : start + k], v_frac[start : start + k]
+        x, th, centre, u = _surface(yarn, jnp.asarray(uf), jnp.asarray(vf))
+        for dst, src in zip(out, (x, u, th, centre)):
+            dst[start : start + k] = np.asarray(src)[:k]
+    return tuple(out)
 
 
 def perimeter(yarn) -> float:
@@ -109,20 +118,21 @@ def _measures(rve, points):
     return rve.near_query(points, lambda y, p: _proj.radial_measure(y, p), jnp.inf)
 
 
-def contact_measure(rve, points, own, chunk: int = 32768):
+def contact_measure(rve, points, own):
     """The smallest Eq. 5 radial measure of each point with respect to every yarn but its own.
 
     ``rve`` is the geometry to test against (pass :func:`enlarged` for the offset geometry);
     ``own`` the 0-based yarn index of each point. A value <= 1 means inside or in contact.
     Returns ``(measure (n,), other (n,))``: the measure and the yarn that attains it. Points go
-    through in chunks of ``chunk`` (one compiled shape, bounded memory)."""
+    through in chunks (two compiled shapes, bounded memory)."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     own = np.asarray(own, dtype=np.int64).ravel()
     n = len(points)
     measure, other = np.full(n, np.inf), np.zeros(n, dtype=np.int64)
+    chunk = _SIZES[-1]
     for start in range(0, n, chunk):
         part = points[start : start + chunk]
-        m = min(chunk, _bucket(len(part), 1024))
+        m = _padded(len(part))
         padded = np.repeat(part[:1], m, axis=0)
         padded[: len(part)] = part
         rho = np.array(_measures(rve, jnp.asarray(padded)))[:, : len(part)]  # (n_yarns, len(part))
