@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxweave as jw
 from jaxweave.section import EllipseSection
@@ -14,6 +15,7 @@ def _yarn(scale_stations, scale, a=0.4, b=0.1, length=2.0):
     return jw.Yarn(sp, sec)
 
 
+@pytest.mark.slow  # moved out of the default profile to keep CI under 10 minutes
 def test_uniform_scale_is_a_scaled_ellipse():
     y = _yarn([0.0], [[0.8] * 16])
     assert abs(float(y.volume()) - np.pi * 0.32 * 0.08 * 2.0) < 1e-12
@@ -27,6 +29,7 @@ def test_uniform_scale_is_a_scaled_ellipse():
     assert float(jnp.max(jnp.abs(d - ref))) < 2e-4  # polyline of 128 segments
 
 
+@pytest.mark.slow  # moved out of the default profile to keep CI under 10 minutes
 def test_flattened_top_volume_and_inside():
     # r = 1 except a dent on top, varying linearly along u between two stations.
     n_t = 32

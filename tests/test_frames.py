@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxweave as jw
 
@@ -40,6 +41,7 @@ def test_frenet_equations_on_weft_spines(rves):
         np.testing.assert_allclose(tn, 0.0, atol=1e-12)
 
 
+@pytest.mark.slow  # moved out of the default profile to keep CI under 10 minutes
 def test_rotation_minimising_frame_on_a_3d_spline():
     ctrl = jnp.array([[0.0, 0.0, 0.0], [1.0, 0.3, 0.2], [2.0, -0.1, 0.4], [3.0, 0.2, -0.1], [4.0, -0.2, 0.1]])
     sp = jw.spline_spine(ctrl, jnp.array([5.0, 0.0, 0.0]))

@@ -20,6 +20,7 @@ def test_polygon_ellipse_recovers_an_ellipse():
     np.testing.assert_allclose([ct, cz, a, b], [0.3, -0.1, 0.4, 0.1], rtol=1e-5, atol=1e-8)
 
 
+@pytest.mark.slow  # moved out of the default profile to keep CI under 10 minutes
 def test_fit_recovers_the_truth_from_noisy_slices(tmp_path):
     """Plain weave, radii varying by 8% along every yarn, slices blurred, grey-level noise and
     contour points jittered by one voxel: a(u), b(u) within 2% RMS, spines within half a voxel."""
