@@ -223,7 +223,8 @@ def adapt_forests(
         ns: a quarter of the section is split into ``2^ns`` equal-length segments (coarse size).
         levels: how many times a cell may be split (the finest cells are ``2^levels`` smaller).
         offset: growth of the sections for the contact test (2.2); default half the smallest
-            finest cell size.
+            finest cell size, at least 4% of the smallest radius (twice the default resin gap
+            that ``inflate_until_contact`` leaves at a contact).
         band: cells within ``band`` of their own sizes of an RVE plane are split.
         shift: translation of the box (see :func:`box_shift`; default none).
         margin: resin layer added to the box above and below (x3).
@@ -235,7 +236,9 @@ def adapt_forests(
     t_max = _coarse_sizes(rve, ns)
     length = np.array([float(y.spine.length()) for y in yarns])
     if offset is None:
-        offset = 0.5 * float(t_max.min()) / 2**levels
+        # Half the finest cell, but never below twice the inflate step's default gap (2% of the
+        # smallest radius): a finer offset would miss the contacts of a contact-free RVE.
+        offset = max(0.5 * float(t_max.min()) / 2**levels, 0.04 * rve.min_radius())
     if not np.isfinite(offset) or offset < 0:
         raise ValueError(f"surfaces: offset must be a finite length >= 0, got {offset}")
     big = enlarged(rve, offset)
