@@ -8,6 +8,7 @@ import jaxweave as jw
 from jaxweave.contact import candidate_pairs, detect_contacts
 
 
+@pytest.mark.slow  # kept out of the default profile (CI budget)
 def test_candidate_pairs_contain_every_touching_pair(rves):
     _, rve = rves["layer-to-layer"]
     cand = {tuple(p) for p in candidate_pairs(rve, margin=0.01)}

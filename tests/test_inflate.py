@@ -78,6 +78,7 @@ def test_master_family_keeps_its_shape():
     np.testing.assert_array_equal(np.asarray(a.rve.yarn(0).section.scale), np.asarray(b.rve.yarn(0).section.scale))
 
 
+@pytest.mark.slow  # kept out of the default profile (CI budget)
 def test_too_dense_names_the_pair():
     with pytest.raises(ValueError, match=r"too dense: yarn 1 \(warp\) and yarn 2 \(warp\)"):
         inf.inflate_until_contact(_cylinders(0.05), offset=0.0, n_theta=32)
