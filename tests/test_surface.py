@@ -229,3 +229,15 @@ def test_every_preset_gets_a_valid_surface(name):
     assert ang[s.kind == STRIP].min() >= 1.0  # the zipped strips at the interfaces
     assert s.info["interfaces"]["conforming"] > 0
     assert len(find_intersections(s.points, s.triangles)) == 0
+
+
+def test_contour_smoothing_fills_notches_and_keeps_the_patch():
+    from jaxweave.mesh.surface import _smooth_patch
+
+    # A fan of four triangles around vertex 0; the patch holds the 1st and 3rd: the 2nd shares
+    # two edges with them (a notch) and joins; the 4th and the triangle on edge 1-2 share one
+    # edge with the patch each and do not.
+    fan = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5], [1, 6, 2]])
+    grown = _smooth_patch(fan, np.arange(5), np.array([True, False, True, False, False]))
+    assert set(grown.tolist()) == {0, 1, 2}, "the notch joins; a one-edge neighbour does not"
+    assert {0, 2} <= set(grown.tolist()), "no patch triangle (hence no contour node) is removed"

@@ -86,7 +86,7 @@ def yarn_tubes(rve: RVE, n_u: int = 256, n_v: int = 48, u_range=(0.0, 1.0)):
     for k, surf, ends in sorted(order, key=lambda x: x[0]):
         p = np.concatenate([surf.reshape(-1, 3), ends])
         tri = local
-        if _signed_volume(p, tri) < 0:  # e1 x e3 may point inwards: make every tube outward
+        if signed_volume(p, tri) < 0:  # e1 x e3 may point inwards: make every tube outward
             tri = tri[:, ::-1]
         pts_all.append(p)
         tri_all.append(tri + offset)
@@ -95,7 +95,8 @@ def yarn_tubes(rve: RVE, n_u: int = 256, n_v: int = 48, u_range=(0.0, 1.0)):
     return np.concatenate(pts_all), np.concatenate(tri_all), np.concatenate(reg_all)
 
 
-def _signed_volume(points, triangles) -> float:
+def signed_volume(points, triangles) -> float:
+    """Volume enclosed by a closed, consistently oriented triangle surface (divergence theorem)."""
     p = points[triangles]
     return float(np.sum(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2]))) / 6.0)
 

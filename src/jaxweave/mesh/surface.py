@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..export import signed_volume
 from ..rve import RVE
 from .quadtree import Forest, uniform_forest
 from .sample import contact_measure, enlarged, perimeter, surface_points
@@ -134,11 +135,6 @@ class SurfaceMesh:
     def angles(self) -> np.ndarray:
         """Smallest angle of every triangle, degrees."""
         return triangle_angles(self.points, self.triangles).min(axis=1)
-
-
-def signed_volume(points, triangles) -> float:
-    p = points[triangles]
-    return float(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0)
 
 
 def triangle_angles(points, triangles) -> np.ndarray:
@@ -436,9 +432,14 @@ def _trimmed_yarn(rve: RVE, k: int, yf: YarnForest, snap: float, lo, hi):
     return points, tri
 
 
+def _directed_edges(tris):
+    """The three directed edges of every triangle, edge k of all triangles first: shape (3T, 2)."""
+    return np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+
+
 def _boundary_edges(tris):
     """Directed edges used once (the reverse edge absent): the boundary of an oriented surface."""
-    e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    e = _directed_edges(tris)
     n = int(tris.max()) + 1
     fwd = e[:, 0] * n + e[:, 1]
     rev = e[:, 1] * n + e[:, 0]
@@ -614,10 +615,10 @@ def build_surfaces(
             hi_loops = _loops([(e0, e1) for e0, e1, _ in hi_edges])
             owner = {e0: y for e0, _, y in lo_edges + hi_edges}
             # The hi face's loops must be the lo face's moved by the period: match and copy.
-            _match_periodic(points, lo_loops, hi_loops, b, c)
+            partner = _match_periodic(points, lo_loops, hi_loops, b, c)
             loops = lo_loops
         else:
-            loops, owner = [], {}
+            loops, owner, partner = [], {}, {}
         plane_2d = points[:, [b, c]] if len(points) else np.zeros((0, 2))
         v2, t2, which = _face_mesh(plane_2d, loops, corners, h_far, quality)
         face_sizes[f"x{a + 1}"] = len(t2)
@@ -634,7 +635,7 @@ def build_surfaces(
             ids[:n_fixed] = off + np.arange(n_fixed)
             ids[n_fixed + len(loop_ids) :] = off + n_fixed + np.arange(n_steiner)
             if len(loop_ids):
-                ids[n_fixed : n_fixed + len(loop_ids)] = loop_ids if s == 0 else _partner(points, loop_ids, a, hi[a])
+                ids[n_fixed : n_fixed + len(loop_ids)] = loop_ids if s == 0 else partner[loop_ids]
             tt = ids[t2]
             if s == 0:
                 tt = tt[:, ::-1]  # counter-clockwise in (x_b, x_c) is +x_a: outward on the hi face only
@@ -661,14 +662,13 @@ def build_surfaces(
         "timings_s": {"adapt": t_adapt, "trim": t_trim, "faces": time.perf_counter() - t0 - t_adapt - t_trim},
     }
     contact = np.concatenate(contact)
-    pairs = {}
-    area = triangle_areas(points, tris)
-    for a_, b_ in set(zip(np.concatenate(side_a)[contact > 0].tolist(), contact[contact > 0].tolist())):
-        sel = (np.concatenate(side_a) == a_) & (contact == b_)
-        pairs[f"{a_}-{b_}"] = float(area[sel].sum())
-    info["contact_area"] = dict(sorted(pairs.items()))
+    side_a = np.concatenate(side_a)
+    touch = contact > 0
+    keys, where = np.unique(np.stack([side_a[touch], contact[touch]], axis=1), axis=0, return_inverse=True)
+    area = np.bincount(where.ravel(), weights=triangle_areas(points, tris[touch]), minlength=len(keys))
+    info["contact_area"] = dict(sorted((f"{a_}-{b_}", float(x)) for (a_, b_), x in zip(keys.tolist(), area)))
     return SurfaceMesh(
-        points, tris, np.concatenate(side_a), np.concatenate(side_b), np.concatenate(kind), lo, hi, contact, info,
+        points, tris, side_a, np.concatenate(side_b), np.concatenate(kind), lo, hi, contact, info,
         tuple(forests),
     )
 
@@ -693,7 +693,8 @@ def _tube_contacts(rve, offset, points, tris, own_tri):
 
 
 def _match_periodic(points, lo_loops, hi_loops, b: int, c: int, rtol: float = 1e-9):
-    """Give every hi-face loop vertex exactly the in-plane coordinates of its lo-face partner."""
+    """Give every hi-face loop vertex exactly the in-plane coordinates of its lo-face partner.
+    Returns the partner map: an array ``partner[lo_vertex] = hi_vertex`` (-1 elsewhere)."""
     from scipy.spatial import cKDTree
 
     lo_ids = np.concatenate(lo_loops) if lo_loops else np.zeros(0, dtype=np.int64)
@@ -703,8 +704,9 @@ def _match_periodic(points, lo_loops, hi_loops, b: int, c: int, rtol: float = 1e
             f"surfaces: the yarn loops on opposite box faces differ ({len(lo_ids)} vs {len(hi_ids)} vertices):"
             " the yarns are not periodic in this box"
         )
+    partner = np.full(len(points), -1, dtype=np.int64)
     if not len(lo_ids):
-        return
+        return partner
     scale = float(np.ptp(points[:, [b, c]], axis=0).max()) or 1.0
     dist, j = cKDTree(points[lo_ids][:, [b, c]]).query(points[hi_ids][:, [b, c]])
     if dist.max() > rtol * scale or len(np.unique(j)) != len(j):
@@ -712,17 +714,8 @@ def _match_periodic(points, lo_loops, hi_loops, b: int, c: int, rtol: float = 1e
             f"surfaces: yarn loops on opposite box faces do not match (worst {dist.max():.3g}): not periodic"
         )
     points[hi_ids[:, None], [b, c]] = points[lo_ids[j]][:, [b, c]]
-
-
-def _partner(points, lo_ids, a: int, value: float):
-    """For each lo-face loop vertex, the hi-face vertex with the same in-plane coordinates."""
-    on_hi = np.nonzero(points[:, a] == value)[0]
-    b, c = (a + 1) % 3, (a + 2) % 3
-    keys_hi = {(points[i, b], points[i, c]): i for i in on_hi}
-    try:
-        return np.array([keys_hi[(points[i, b], points[i, c])] for i in lo_ids], dtype=np.int64)
-    except KeyError as err:
-        raise SurfaceError("surfaces: a yarn loop has no periodic partner on the opposite face") from err
+    partner[lo_ids[j]] = hi_ids
+    return partner
 
 
 def _weld(points, tris):
@@ -732,10 +725,6 @@ def _weld(points, tris):
 
 
 # -- checks ----------------------------------------------------------------------------------------
-def _directed_edges(tris):
-    return np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-
-
 def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
     """Check the assembled surface; raise :class:`SurfaceError` on the first failure.
 
@@ -874,7 +863,7 @@ def _components(tris) -> np.ndarray:
     from scipy.sparse.csgraph import connected_components
 
     n = len(tris)
-    e = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    e = np.sort(_directed_edges(tris), axis=1)
     owner = np.tile(np.arange(n), 3)
     key = e[:, 0] * (int(tris.max()) + 1) + e[:, 1]
     order = np.argsort(key, kind="stable")
@@ -893,7 +882,7 @@ def _smooth_patch(tris, candidates: np.ndarray, patch: np.ndarray, rounds: int =
     sub = tris[candidates]
     if not len(sub):
         return candidates[:0]
-    e = np.sort(np.concatenate([sub[:, [0, 1]], sub[:, [1, 2]], sub[:, [2, 0]]]), axis=1)
+    e = np.sort(_directed_edges(sub), axis=1)
     n = int(sub.max()) + 1
     key = (e[:, 0] * n + e[:, 1]).reshape(3, -1).T  # (T, 3) undirected edge keys
     patch = patch.copy()
