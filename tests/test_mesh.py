@@ -4,6 +4,11 @@ its defaults is in the slow profile."""
 
 import json
 import os
+import select
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -72,12 +77,49 @@ def test_time_limit_gives_a_clear_error(coarse_plain):
         tetrahedralize_box(coarse_plain.rve, time_limit=0.5, **{k: v for k, v in COARSE.items()})
 
 
+def test_memory_limit_gives_a_clear_error(plain_contact_free):
+    """A mesher that needs more than its memory limit stops with an error naming the limit
+    (here a limit too small even to load the mesher) instead of exhausting the machine."""
+    with pytest.raises(MeshError, match="memory limit of 0.25 GiB"):
+        tetrahedralize_box(plain_contact_free.rve, memory_limit=0.25, **COARSE)
+    with pytest.raises(ValueError, match="memory_limit"):
+        tetrahedralize_box(plain_contact_free.rve, memory_limit=-1.0, **COARSE)
+
+
 @pytest.mark.slow
 def test_time_limit_in_the_cli_leaves_no_files(tmp_path):
     out = tmp_path / "mesh"
     code = main(["mesh", "plain", "--out", str(out), "--time-limit", "0.5", "--quiet", "--size", "4"])
     assert code == 1
     assert not out.exists() or os.listdir(out) == []
+
+
+@pytest.mark.slow
+def test_killed_run_leaves_the_output_folder_as_it_was(tmp_path):
+    """A run killed while fTetWild works (SIGKILL to the CLI and its mesher child) leaves the
+    output folder exactly as it was: nothing added, nothing removed, no staging folder."""
+    out = tmp_path / "mesh"
+    out.mkdir()
+    (out / "notes.txt").write_text("kept")
+    cmd = [sys.executable, "-m", "jaxweave.cli", "mesh", "plain", "--out", str(out), "--size", "4", "--no-png"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+                            start_new_session=True)
+    seen, deadline = "", time.monotonic() + 600
+    try:
+        while "tetrahedra" not in seen:  # the progress line printed before fTetWild starts
+            ready, _, _ = select.select([proc.stderr], [], [], max(0.0, deadline - time.monotonic()))
+            line = proc.stderr.readline() if ready else ""
+            assert line, f"no meshing stage reached: {seen!r}"
+            seen += line
+        time.sleep(3.0)  # inside fTetWild (tens of seconds at this size)
+        assert proc.poll() is None, "the run ended before it could be killed"
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    assert os.listdir(out) == ["notes.txt"] and (out / "notes.txt").read_text() == "kept"
+    assert os.listdir(tmp_path) == ["mesh"]
 
 
 @pytest.mark.parametrize(

@@ -161,7 +161,13 @@ def test_mesh_dir_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
     out2 = tmp_path / "mesh2"
     with pytest.raises(OSError):
         write_mesh_dir(str(out2), m, m.quality(), {}, 2)
-    assert os.listdir(out2) == []
+    assert not out2.exists()
+    # A failed rewrite of a finished folder leaves it as it was, and no staging folder behind.
+    before = {name: (out / name).read_bytes() for name in os.listdir(out)}
+    with pytest.raises(OSError):
+        write_mesh_dir(str(out), m, m.quality(), {"n_tets": -1}, 2)
+    assert {name: (out / name).read_bytes() for name in os.listdir(out)} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mesh"]
 
 
 @pytest.mark.slow  # 17 s; the default profile's coarse mesh checks unit, zero-in-resin and warp axes

@@ -203,7 +203,7 @@ def _cli_overrides(args, config) -> None:
     if getattr(args, "master", None) is None:
         args.master = config.master
     if hasattr(args, "size"):
-        for key in ("size", "envelope", "bins", "threads", "time_limit", "opt_iter"):
+        for key in ("size", "envelope", "bins", "threads", "time_limit", "opt_iter", "memory_limit"):
             if getattr(args, key) is None:
                 setattr(args, key, config.mesh[key])
         args.periodic = config.mesh["periodic"] and not args.no_periodic
@@ -228,7 +228,7 @@ def cmd_mesh(args) -> int:
     from .rve import default_params
 
     check_out(args.out)
-    for name in ("size", "envelope", "time_limit"):
+    for name in ("size", "envelope", "time_limit", "memory_limit"):
         value = getattr(args, name)
         if value is not None and not value > 0:
             raise ValueError(f"--{name.replace('_', '-')}: must be > 0, got {value}")
@@ -244,6 +244,7 @@ def cmd_mesh(args) -> int:
         "time_limit": args.time_limit,
         "threads": args.threads,
         "opt_iter": args.opt_iter,
+        "memory_limit": args.memory_limit,
     }
     surfaces = {"ns": args.surface_ns, "levels": args.surface_levels} if args.from_surfaces else None
     out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, trim_x3=config.trim_x3,
@@ -376,6 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="mesher threads (default 1; 0 all cores)")
     p.add_argument("--time-limit", type=float, default=None,
                    help="seconds before the mesher is stopped (default 1800)")
+    p.add_argument("--memory-limit", type=float, default=None,
+                   help="GiB the mesher may take before it is stopped (default 80%% of the physical memory)")
     p.add_argument("--opt-iter", type=int, default=None,
                    help="fTetWild optimisation passes at most (default 80; fewer bound the run time)")
     p.add_argument("--from-surfaces", action="store_true",

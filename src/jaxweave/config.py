@@ -46,6 +46,7 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     time_limit = 1800.0
     periodic = true
     opt_iter = 80                  # fTetWild optimisation passes at most
+    # memory_limit = 16.0          # GiB for the mesher (default: 80% of the physical memory)
 
 :func:`load_config` reads a file, :func:`parse_config` a dict; both return a :class:`Config`
 whose :meth:`Config.to_dict` is the fully resolved configuration (``jaxweave show --config FILE
@@ -73,7 +74,7 @@ _SECTIONS = {"weave", "rve", "contact", "mesh"}
 _RVE_KEYS = {"path", "trim_x3"}
 _CONTACT_KEYS = {"offset", "master"}
 _MESH_DEFAULTS = {"size": 2.0, "envelope": 0.04, "bins": 8, "threads": 1, "time_limit": 1800.0, "periodic": True,
-                  "opt_iter": 80}
+                  "opt_iter": 80, "memory_limit": None}
 # Weave's own field names in its error messages -> the config key paths.
 _WEAVE_FIELD_KEYS = {
     "warp_width": "weave.warp.width",
@@ -122,7 +123,8 @@ class Config:
                 weave[name] = {"width": [float(x) for x in w.weft_width[rows]],
                                "height": [float(x) for x in w.weft_height[rows]],
                                "packing": float(w.packing.get(name, 0.7))}
-        out = {"weave": weave, "rve": {"path": self.path}, "contact": {}, "mesh": dict(self.mesh)}
+        mesh = {k: v for k, v in self.mesh.items() if v is not None}  # TOML has no null
+        out = {"weave": weave, "rve": {"path": self.path}, "contact": {}, "mesh": mesh}
         if self.trim_x3 is not None:
             out["rve"]["trim_x3"] = list(self.trim_x3)
         if self.offset is not None:
@@ -324,7 +326,7 @@ def parse_config(d: dict) -> Config:
     mesh_in = _table(d.get("mesh", {}), "mesh")
     _check_keys(mesh_in, set(_MESH_DEFAULTS), "mesh.")
     mesh = dict(_MESH_DEFAULTS)
-    for key in ("size", "envelope", "time_limit"):
+    for key in ("size", "envelope", "time_limit", "memory_limit"):
         if key in mesh_in:
             mesh[key] = _number(mesh_in[key], f"mesh.{key}")
     if "bins" in mesh_in:

@@ -234,10 +234,10 @@ def _compact(mask, cap: int):
 def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, caps):
     """Hard stop rule for one ordered pair (source nodes against ``dst``, already enlarged).
 
-    Returns per source node: the scale at which it meets ``dst`` (1 if never), the first level
-    index at which it meets (``len(levels)`` if never), ``f`` at the lowest level (for the
-    too-dense error); and the counts of near rays and of rays inside ``dst`` at full size, which
-    overflowed the buffers ``caps`` if larger than them."""
+    Returns per source node the scale at which it meets ``dst`` (1 if never); over the nodes, the
+    first level index at which one meets (``len(levels)`` if none) and the smallest ``f`` at
+    the lowest level (for the too-dense error); and the counts of near rays and of rays that meet
+    ``dst``, which overflowed the buffers ``caps`` if larger than them."""
     cap_near, cap_hit = caps
     f = _meet_function(dst, ref, axis, period, mode == 1)
     m, d = _rays(src, n_u, n_theta, refine)
@@ -246,35 +246,44 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     n = m.shape[0]
     n_lev = levels.shape[0]
 
-    # Stage 1: the rays that can reach dst at all, at every level; stage 2: the rays that meet
-    # dst at some level, solved within their first such increment.
+    # Stage 1: the rays that can reach dst at all; on those, the meeting function at a few
+    # probe levels (the lowest, the middle one, full size). Stage 2: the rays that meet dst at a
+    # probe, solved in the bracket of their first meeting probe. The meeting point is the first
+    # root of f along the ray; each increment level at or above it is a level at which the node
+    # meets (f decreases along a ray that approaches dst: a piece of dst thinner than the gap
+    # between two probes and crossed whole by the ray would go unseen).
     near = _near_rays(m, d, dst, ref, axis, period) & (mode != 2)
     i1 = _compact(near, cap_near)
     # The padding ray lies far above everything (the projection's far shortcut: well posed).
     far = jnp.max(jnp.abs(m)) + 1e3 * (1.0 + jnp.max(jnp.abs(d)))
     m_pad = jnp.concatenate([m, jnp.zeros((1, 3)).at[0, 2].set(far)])
     d_pad = jnp.concatenate([d, jnp.zeros((1, 3))])
-    fs = jax.vmap(lambda mi, di: jax.vmap(lambda s: f(mi, di, s))(levels))(m_pad[i1], d_pad[i1])
+    probes = levels[jnp.array(sorted({0, (n_lev - 1) // 2, n_lev - 1}))]
+    n_pr = probes.shape[0]
+    fs = jax.vmap(lambda mi, di: jax.vmap(lambda s: f(mi, di, s))(probes))(m_pad[i1], d_pad[i1])
     meets = fs <= 0
     hit1 = (i1 < n) & jnp.any(meets, axis=1)
     j2 = _compact(hit1, cap_hit)
     i2 = jnp.concatenate([i1, jnp.array([n])])[j2]
-    fs2 = jnp.concatenate([fs, jnp.ones((1, n_lev))])[j2]
-    k_c = jnp.argmax(jnp.concatenate([meets, jnp.ones((1, n_lev), bool)])[j2], axis=1)
+    fs2 = jnp.concatenate([fs, jnp.ones((1, n_pr))])[j2]
+    k_p = jnp.argmax(jnp.concatenate([meets, jnp.ones((1, n_pr), bool)])[j2], axis=1)
 
     def resolve(mi, di, fi, k):
         km = jnp.maximum(k - 1, 0)
-        lo = jnp.where(k > 0, levels[km], 0.0)
+        lo = jnp.where(k > 0, probes[km], 0.0)
         # k == 0 (meets even at the smallest level) is refused by the caller; any bracket will do.
         f_lo = jnp.where(k > 0, fi[km], 1.0)
-        root = _root_in_bracket(lambda s: f(mi, di, s), lo, levels[k], jnp.maximum(f_lo, 1e-300), fi[k])
+        root = _root_in_bracket(lambda s: f(mi, di, s), lo, probes[k], jnp.maximum(f_lo, 1e-300), fi[k])
         return jnp.minimum(root, 1.0)
 
-    scale_c = jax.vmap(resolve)(m_pad[i2], d_pad[i2], fs2, k_c)
+    scale_c = jax.vmap(resolve)(m_pad[i2], d_pad[i2], fs2, k_p)
+    # The first increment level at or above the meeting point (0 if it meets at the lowest).
+    k_c = jnp.where(k_p == 0, 0, jnp.clip(jnp.searchsorted(levels, scale_c - 1e-12), 1, n_lev - 1))
     flow_c = fs2[:, 0]
     scale = jnp.ones(n + 1).at[i2].set(scale_c)[:n]
-    first = jnp.full(n + 1, n_lev).at[i2].set(k_c)[:n]
-    f_low = jnp.full(n + 1, jnp.inf).at[i2].set(flow_c)[:n]
+    valid = i2 < n
+    first = jnp.min(jnp.where(valid, k_c, n_lev))
+    f_low = jnp.min(jnp.where(valid, flow_c, jnp.inf))
     return scale, first, f_low, (jnp.sum(near), jnp.sum(hit1))
 
 
@@ -347,23 +356,29 @@ def _ordered_pairs(rve: RVE, offset: float, pairs=None):
     return cand, _both_ways(cand)
 
 
-@jax.jit(static_argnums=2)
-def _batch_scales(src, dst, key, ref, period, modes, levels):
+def _take(tree, sel):
+    return jax.tree.map(lambda x: x[sel], tree)
+
+
+@jax.jit(static_argnums=3)
+def _batch_scales(src, dst, sel, key, ref, period, modes, levels):
+    """The stop rule for the pairs ``sel`` of a batch (selected inside the compiled call)."""
     n_u, n_theta, axis, refine, caps = key
     return jax.vmap(lambda s, d, r, m: _pair_scales(s, d, r, axis, period, m, n_u, n_theta, refine, levels, caps))(
-        src, dst, ref, modes
+        _take(src, sel), _take(dst, sel), ref[sel], modes[sel]
     )
 
 
-@jax.jit(static_argnums=2)
-def _batch_near_counts(src, dst, key, ref, period):
+@jax.jit(static_argnums=3)
+def _batch_near_counts(src, dst, sel, key, ref, period):
     n_u, n_theta, axis, refine = key
 
     def one(s, d, r):
         m, v = _rays(s, n_u, n_theta, refine)
         return jnp.sum(_near_rays(m.reshape(-1, 3), v.reshape(-1, 3), d, r, axis, period))
 
-    return jax.vmap(one)(src, dst, ref)
+    # One pair at a time inside the call: the box test holds rays x boxes booleans.
+    return jax.lax.map(lambda x: one(*x), (_take(src, sel), _take(dst, sel), ref[sel]))
 
 
 def _bucket(n: int) -> int:
@@ -405,23 +420,20 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
         n_nodes = grid.n_u[gi] * grid.n_theta * refine**2
         big = _enlarged(dst, offset)
         shape = (grid.n_u[gi], grid.n_theta, axis, refine)
-        n_near = 0
-        for sel, _ in _pair_chunks(len(rows), max(1, _RAYS_PER_CALL // (8 * n_nodes))):
-            take = lambda tree, sel=sel: jax.tree.map(lambda x: x[sel], tree)  # noqa: E731
-            n_near = max(n_near, int(jnp.max(_batch_near_counts(take(src), take(big), shape, ref[sel], period))))
+        n_near = int(jnp.max(_batch_near_counts(src, big, np.arange(len(rows)), shape, ref, period)))
         caps = (min(n_nodes, _bucket(n_near)), min(n_nodes, _bucket(max(1, n_near // 4))))
         # Bounded memory: at most ``_RAYS_PER_CALL`` near rays per call, pairs in equal chunks
         # (the last one padded by repeating its last pair, so one compiled shape serves all).
         per_call = max(1, _RAYS_PER_CALL // caps[0])
+        batch_modes = jnp.asarray(modes[rows])
         for sel, n_real in _pair_chunks(len(rows), per_call):
             start = int(sel[0])
-            take = lambda tree, sel=sel: jax.tree.map(lambda x: x[sel], tree)  # noqa: E731
-            args = (take(src), take(big), ref[sel], period, jnp.asarray(modes[rows][sel]), levels)
-            s, k, f_low, (c_near, c_hit) = _batch_scales(args[0], args[1], shape + (caps,), *args[2:])
+            args = (src, big, sel, shape + (caps,), ref, period, batch_modes, levels)
+            s, k, f_low, (c_near, c_hit) = _batch_scales(*args)
             need = (int(jnp.max(c_near)), int(jnp.max(c_hit)))
             if need[0] > caps[0] or need[1] > caps[1]:
                 bigger = (min(n_nodes, _bucket(need[0])), min(n_nodes, _bucket(need[1])))
-                s, k, f_low, _ = _batch_scales(args[0], args[1], shape + (bigger,), *args[2:])
+                s, k, f_low, _ = _batch_scales(*args[:3], shape + (bigger,), *args[4:])
             yield rows[start : start + n_real], s[:n_real], k[:n_real], f_low[:n_real]
 
 
@@ -499,12 +511,17 @@ def inflate_until_contact(
 
     # One pass of the stop rule on the node grid refined ``refine`` times: its values at the
     # nodes are the node scales; the others drive the conforming step.
-    batches = list(_evaluate_pairs(rve, ordered, modes, grid, offset, levels, refine))
+    # The per-pair limits are folded into the per-yarn fields batch by batch (bounded memory).
     first = np.full(len(ordered), len(levels), dtype=np.int64)
     worst = np.full(len(ordered), np.inf)
-    for rows, _, k, f_low in batches:
-        first[rows] = np.asarray(jnp.min(k, axis=1))
-        worst[rows] = np.asarray(jnp.min(f_low, axis=1))
+
+    def limits():
+        for rows, s, k, f_low in _evaluate_pairs(rve, ordered, modes, grid, offset, levels, refine):
+            first[rows] = np.asarray(k)
+            worst[rows] = np.asarray(f_low)
+            yield rows, s
+
+    fine = _assemble(rve, grid, ordered, limits(), refine)
     if first.min() == 0:
         row = int(np.argmin(worst))
         i, j = (int(x) for x in ordered[row])
@@ -513,7 +530,6 @@ def inflate_until_contact(
             f"radius shrunk to {min_shrink:g} of its size; check their spacings, radii and coding"
         )
     threshold = float(levels[first.min() - 1])
-    fine = _assemble(rve, grid, ordered, [(rows, s) for rows, s, _, _ in batches], refine)
     # Conforming step: wherever the bilinear field between nodes reaches past the limit of a
     # refined sample (at the edge of a contact, where the limit has a kink), the nodes that carry
     # that sample shrink by the factor that brings it back.

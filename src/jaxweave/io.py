@@ -227,12 +227,14 @@ def write_mesh_dir(
     periodic: PeriodicConstraints | None = None,
 ) -> dict:
     """Write ``rve.vtu``, ``rve.msh``, ``rve.inp`` and ``report.json`` into ``out_dir``: all of
-    them into a staging folder first, moved into place once every one is complete."""
-    parent = os.path.dirname(os.path.abspath(out_dir))
+    them into a staging folder beside ``out_dir`` first (hidden, same file system), moved into
+    place once every one is complete, so that a run that fails or is killed while writing
+    leaves nothing half-written inside ``out_dir``."""
+    out_dir = os.path.abspath(out_dir)
+    parent = os.path.dirname(out_dir)
     if not os.path.isdir(parent):
         raise ValueError(f"out: parent folder {parent!r} does not exist")
-    os.makedirs(out_dir, exist_ok=True)
-    stage = tempfile.mkdtemp(prefix=".staging-", dir=out_dir)
+    stage = tempfile.mkdtemp(prefix=f".{os.path.basename(out_dir)}.staging-", dir=parent)
     try:
         names = {"vtu": "rve.vtu", "msh": "rve.msh", "inp": "rve.inp", "report": "report.json"}
         write_vtu(os.path.join(stage, names["vtu"]), mesh, quality)
@@ -241,6 +243,7 @@ def write_mesh_dir(
         with open(os.path.join(stage, names["report"]), "w") as f:
             json.dump(report, f, indent=2)
         files = {}
+        os.makedirs(out_dir, exist_ok=True)
         for what, name in names.items():
             os.replace(os.path.join(stage, name), os.path.join(out_dir, name))
             files[what] = os.path.join(out_dir, name)

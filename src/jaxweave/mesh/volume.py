@@ -248,8 +248,18 @@ def _yarn_soup(rve, lo, hi, margin: float, n_u: int, n_v: int):
     return np.concatenate(out_p), np.concatenate(out_t), np.concatenate(out_r)
 
 
+def default_memory_limit() -> float:
+    """The mesher's default memory limit in GiB: 80% of this machine's physical memory."""
+    return 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+
+
+_OUT_OF_MEMORY = ("bad_alloc", "MemoryError", "Cannot allocate memory", "out of memory")
+_WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_tetwild_worker.py")
+
+
 def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, stop_energy, simplify, bg=None,
-                 opt_iter: int = 80):
+                 opt_iter: int = 80, memory_limit: float | None = None):
+    memory_limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     with tempfile.TemporaryDirectory(prefix="jaxweave-tetwild-") as tmp:
         src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
         extra = {} if bg is None else {"bg_points": bg[0], "bg_tets": bg[1], "bg_values": bg[2]}
@@ -263,9 +273,10 @@ def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, s
             stop_energy=stop_energy,
             simplify=simplify,
             opt_iter=opt_iter,
+            memory_limit=memory_limit,
             **extra,
         )
-        cmd = [sys.executable, "-m", "jaxweave.mesh._tetwild_worker", src, dst]
+        cmd = [sys.executable, _WORKER, src, dst]
         try:
             # cwd: fTetWild drops debug files (__tracked_surface.stl, ...) where it runs.
             run = subprocess.run(cmd, capture_output=True, text=True, timeout=time_limit, cwd=tmp)
@@ -274,7 +285,13 @@ def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, s
                 f"tetwild: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)"
             ) from exc
         if run.returncode != 0 or not os.path.exists(dst):
-            tail = (run.stderr or run.stdout).strip().splitlines()[-3:]
+            text = (run.stderr or "") + (run.stdout or "")
+            if any(word in text for word in _OUT_OF_MEMORY):
+                raise MeshError(
+                    f"tetwild: ran out of its memory limit of {memory_limit:.3g} GiB (raise memory_limit, or "
+                    f"coarsen the mesh: a larger envelope and size give fewer tets)"
+                )
+            tail = text.strip().splitlines()[-3:]
             raise MeshError(f"tetwild: failed with exit status {run.returncode}: {' | '.join(tail)}")
         out = np.load(dst)
         return out["points"], out["tets"].astype(np.int64)
@@ -371,6 +388,7 @@ def tetrahedralize_box(
     sizing=None,
     opt_iter: int = 80,
     surface=None,
+    memory_limit: float | None = None,
 ) -> TetMesh:
     """The labelled tetrahedral mesh of the RVE box (robust route, pytetwild).
 
@@ -400,6 +418,9 @@ def tetrahedralize_box(
             sampled tubes: its box (translated, with its own x3 layer) and its conforming
             surface, shared contact interfaces included, are the mesher's input; ``n_u``,
             ``n_v`` and ``x3_margin`` are then unused.
+        memory_limit: GiB of address space the mesher child may take (default
+            :func:`default_memory_limit`, 80% of the physical memory); past it the run stops with
+            a :class:`MeshError` instead of exhausting the machine's memory.
 
     Returns a :class:`TetMesh` (region labels, no fibre frames yet) with ``info`` holding the
     counts, the largest snap distance and the seconds spent per step.
@@ -413,6 +434,8 @@ def tetrahedralize_box(
     if int(opt_iter) != opt_iter or opt_iter < 0:
         raise ValueError(f"opt_iter: must be an integer >= 0, got {opt_iter}")
     envelope = 0.04 * r_min if envelope is None else float(envelope)
+    if memory_limit is not None and not (np.isfinite(memory_limit) and memory_limit > 0):
+        raise ValueError(f"memory_limit: must be a positive number of GiB, got {memory_limit}")
     if not np.isfinite(envelope) or not 0 < envelope < r_min:
         raise ValueError(f"envelope: must be in (0, smallest section radius {r_min:.4g}), got {envelope}")
     timings = {}
@@ -438,7 +461,7 @@ def tetrahedralize_box(
     diag = float(np.linalg.norm(soup_p.max(axis=0) - soup_p.min(axis=0)))
     epsilon = envelope / diag
     points, tets = _run_tetwild(
-        soup_p, soup_t, size, epsilon, time_limit, threads, stop_energy, simplify, sizing, int(opt_iter)
+        soup_p, soup_t, size, epsilon, time_limit, threads, stop_energy, simplify, sizing, int(opt_iter), memory_limit
     )
     timings["tetwild"] = time.perf_counter() - t0
 
