@@ -50,12 +50,25 @@ def test_show_writes_files_and_picture(tmp_path, capsys):
     assert str(out / "coding.png") in text
 
 
+def test_render_a_preset(tmp_path, capsys):
+    import matplotlib.image as mpimg
+
+    out = tmp_path / "pics"
+    assert main(["render", "plain", "--out", str(out), "--json"]) == 0
+    files = json.loads(capsys.readouterr().out)["files"]
+    assert sorted(files) == ["picture", "weave_diagram"]
+    for path in files.values():
+        img = mpimg.imread(path)
+        assert img.shape[0] > 200 and img[..., :3].std() > 0.05
+
+
 @pytest.mark.parametrize(
     "argv, needle",
     [
         (["show", "no-such-weave"], "unknown name 'no-such-weave'"),
         (["show", "plain", "--out", "/no/such/folder/x"], "--out"),
         (["frobnicate"], ""),
+        (["render", "no-such-weave", "--out", "/tmp/jaxweave-render-never"], "unknown name 'no-such-weave'"),
     ],
 )
 def test_bad_input_exit_2(argv, needle, capsys):
@@ -90,3 +103,31 @@ def test_geometry_writes_contact_free_surfaces(tmp_path, capsys):
     s = info["surfaces"]
     assert s["n_triangles"] == len(surf.cells_dict["triangle"]) and s["min_angle_deg"]["yarn"] >= 5
     assert json.loads((out / "geometry.json").read_text())["n_yarns"] == 4
+
+
+def test_progress_lines_and_live_display(monkeypatch):
+    """Plain stage lines in a log; on a terminal the same lines above a live (rich) line that
+    main() stops; nothing with --quiet."""
+    import io
+
+    from jaxweave import cli
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    for stream in (io.StringIO(), Terminal()):
+        monkeypatch.setattr("sys.stderr", stream)
+        report = cli._progress(quiet=False)
+        report("geometry")
+        report("tetrahedra")
+        assert bool(cli._LIVE) == stream.isatty()
+        cli._stop_progress()
+        assert not cli._LIVE
+        text = stream.getvalue()
+        assert "s] geometry ..." in text and "s] tetrahedra ..." in text
+    quiet = io.StringIO()
+    monkeypatch.setattr("sys.stderr", quiet)
+    cli._progress(quiet=True)("geometry")
+    assert quiet.getvalue() == ""
+

@@ -77,6 +77,29 @@ def test_time_limit_gives_a_clear_error(coarse_plain):
         tetrahedralize_box(coarse_plain.rve, time_limit=0.5, **{k: v for k, v in COARSE.items()})
 
 
+def test_render_a_mesh_folder(coarse_plain, tmp_path, capsys):
+    """``jaxweave render DIR`` pictures a written mesh read back from its rve.vtu."""
+    import matplotlib.image as mpimg
+
+    from jaxweave.io import read_mesh_vtu, write_mesh_dir
+
+    m = coarse_plain.mesh
+    folder = tmp_path / "mesh"
+    write_mesh_dir(str(folder), m, coarse_plain.quality, coarse_plain.report, coarse_plain.rve.n_yarns)
+    back, quality = read_mesh_vtu(str(folder / "rve.vtu"))
+    np.testing.assert_array_equal(back.tets, m.tets)
+    np.testing.assert_array_equal(back.family, m.family)
+    np.testing.assert_array_equal(back.lo, m.lo)
+    np.testing.assert_array_equal(back.hi, m.hi)
+    np.testing.assert_allclose(quality, coarse_plain.quality)
+    assert main(["render", str(folder), "--out", str(tmp_path / "pics")]) == 0
+    assert str(tmp_path / "pics" / "mesh.png") in capsys.readouterr().out
+    img = mpimg.imread(tmp_path / "pics" / "mesh.png")
+    assert img.shape[0] > 400 and img.shape[1] > 1200 and img[..., :3].std() > 0.05
+    assert main(["render", str(tmp_path / "pics"), "--out", str(tmp_path / "x")]) == 2
+    assert "has no rve.vtu" in capsys.readouterr().err
+
+
 def test_memory_limit_gives_a_clear_error(plain_contact_free):
     """A mesher that needs more than its memory limit stops with an error naming the limit
     (here a limit too small even to load the mesher) instead of exhausting the machine."""

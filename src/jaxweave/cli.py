@@ -108,6 +108,43 @@ def cmd_show(args) -> int:
     return 0
 
 
+def cmd_render(args) -> int:
+    """Pictures of a preset or config (the RVE, its weave diagram) or of a mesh folder (two
+    sections through the labelled mesh and its quality histogram)."""
+    _enable_x64()
+    from .plot import render_coding, render_mesh, render_rve
+
+    check_out(args.out)
+    files = {}
+    if os.path.isdir(args.source):
+        from .io import read_mesh_vtu
+
+        vtu = os.path.join(args.source, "rve.vtu")
+        if not os.path.isfile(vtu):
+            raise ValueError(f"source: folder {args.source!r} has no rve.vtu (give a preset, a config file, "
+                             "or a folder written by jaxweave mesh)")
+        mesh, quality = read_mesh_vtu(vtu)
+        os.makedirs(args.out, exist_ok=True)
+        title = os.path.basename(os.path.abspath(args.source))
+        files["mesh_picture"] = render_mesh(mesh, quality, os.path.join(args.out, "mesh.png"), title=title)
+    else:
+        from .config import resolve
+        from .rve import build_rve
+
+        config = resolve(args.source)
+        weave = config.weave
+        rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3)
+        os.makedirs(args.out, exist_ok=True)
+        files["picture"] = render_rve(rve, os.path.join(args.out, "rve.png"), title=weave.name)
+        files["weave_diagram"] = render_coding(weave, os.path.join(args.out, "coding.png"))
+    if args.json:
+        print(json.dumps({"files": files}, indent=2))
+        return 0
+    for what, path in files.items():
+        print(f"{what:<14} {os.path.abspath(path)}")
+    return 0
+
+
 def cmd_geometry(args) -> int:
     _enable_x64()
 
@@ -209,15 +246,41 @@ def _cli_overrides(args, config) -> None:
         args.periodic = config.mesh["periodic"] and not args.no_periodic
 
 
-def _progress(quiet: bool):
-    """A progress line per stage on stderr, with the seconds since the start."""
-    start = time.perf_counter()
+_LIVE = []  # live progress displays of the running command, stopped by main()
 
-    def report(stage: str) -> None:
-        if not quiet:
+
+def _progress(quiet: bool):
+    """Progress on stderr: a line per stage with the seconds since the start, and on a terminal
+    also a live line (spinner, the stage running, its elapsed time: rich) that keeps moving
+    while a long stage, such as fTetWild in its child process, runs."""
+    start = time.perf_counter()
+    if quiet:
+        return lambda stage: None
+    if not sys.stderr.isatty():  # a log or a pipe: plain lines only
+
+        def report(stage: str) -> None:
             print(f"[{time.perf_counter() - start:7.1f} s] {stage} ...", file=sys.stderr, flush=True)
 
+        return report
+    from rich.console import Console
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    live = Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                    console=Console(stderr=True), transient=True)
+    task = live.add_task("starting", total=None)
+    live.start()
+    _LIVE.append(live)
+
+    def report(stage: str) -> None:
+        live.console.print(f"[{time.perf_counter() - start:7.1f} s] {stage} ...", markup=False, highlight=False)
+        live.reset(task, description=stage)
+
     return report
+
+
+def _stop_progress() -> None:
+    while _LIVE:
+        _LIVE.pop().stop()
 
 
 def cmd_mesh(args) -> int:
@@ -345,6 +408,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="write DIR/geometry.json, DIR/rve.png and DIR/coding.png")
     p.add_argument("--no-png", action="store_true", help="with --out, skip the picture")
     p.set_defaults(func=cmd_show)
+    p = sub.add_parser("render", help="pictures of a preset or config (RVE, weave diagram) or of a mesh folder")
+    p.add_argument("source", help=spec_help + ", or a folder written by `jaxweave mesh` (its rve.vtu)")
+    p.add_argument("--out", metavar="DIR", required=True,
+                   help="write DIR/rve.png and DIR/coding.png, or DIR/mesh.png for a mesh folder")
+    p.add_argument("--json", action="store_true", help="print the files written as one JSON object")
+    p.set_defaults(func=cmd_render)
     p = sub.add_parser("geometry", help="make a preset's yarns contact-free (2.6) and write their surfaces")
     p.add_argument("preset", help=spec_help)
     p.add_argument("--out", metavar="DIR", required=True,
@@ -421,11 +490,15 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except ValueError as exc:
+        _stop_progress()
         print(f"jaxweave: error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - the CLI reports, never shows a traceback
+        _stop_progress()
         print(f"jaxweave: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
+    finally:
+        _stop_progress()
 
 
 if __name__ == "__main__":

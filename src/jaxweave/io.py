@@ -52,6 +52,30 @@ def write_vtu(path: str, mesh: TetMesh, quality: np.ndarray) -> None:
     )
 
 
+def read_mesh_vtu(path: str) -> tuple[TetMesh, np.ndarray]:
+    """Read back an ``rve.vtu`` written by :func:`write_mesh_dir`: the labelled :class:`TetMesh`
+    (region, family, fibre direction as the first frame row, material; the box from the
+    extreme nodes, which lie exactly on the box planes) and the per-tet quality."""
+    import meshio
+
+    m = meshio.read(path)
+    if "tetra" not in m.cells_dict:
+        raise ValueError(f"{path}: no tetrahedra in this file (expected a jaxweave rve.vtu)")
+    data = m.cell_data_dict
+    missing = [k for k in ("region", "family", "fibre_direction", "material", "quality") if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing cell data {', '.join(missing)} (expected a jaxweave rve.vtu)")
+    tets = m.cells_dict["tetra"].astype(np.int64)
+    frame = np.zeros((len(tets), 3, 3))
+    frame[:, 0] = data["fibre_direction"]["tetra"]
+    mesh = TetMesh(
+        np.asarray(m.points, dtype=float), tets, data["region"]["tetra"].astype(np.int32),
+        m.points.min(axis=0), m.points.max(axis=0), family=data["family"]["tetra"].astype(np.int32), frame=frame,
+        material=data["material"]["tetra"].astype(np.int32),
+    )
+    return mesh, np.asarray(data["quality"]["tetra"], dtype=float)
+
+
 def write_surface_vtu(path: str, surface) -> str:
     """Write a :class:`jaxweave.mesh.surface.SurfaceMesh` as VTU triangles with cell data
     ``side_a``, ``side_b`` (the regions on either side: 0 resin, k yarn k, -1 outside) and
