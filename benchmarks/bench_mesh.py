@@ -1,6 +1,7 @@
 """Wall time per stage and peak memory of the volume mesh (robust route, pytetwild).
 
-    .venv/bin/python benchmarks/bench_mesh.py [PRESET] [--envelope E ...] [--threads N]
+    .venv/bin/python benchmarks/bench_mesh.py [PRESET] [--envelope E ...] [--threads N] [--size H]
+        [--offset D] [--opt-iter K] [--time-limit S]
 
 For each envelope (as a fraction of the smallest section radius; it sets the tet count) the
 whole `mesh_weave` pipeline runs once: geometry, contact-free inflate, contacts, tetrahedra
@@ -28,6 +29,10 @@ def main(argv=None):
     ap.add_argument("preset", nargs="?", default="layer-to-layer-32")
     ap.add_argument("--envelope", type=float, nargs="+", default=[0.08, 0.04], help="fractions of the smallest radius")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--size", type=float, default=None, help="mesh size in smallest radii (default: the mesher's)")
+    ap.add_argument("--offset", type=float, default=None, help="inflate offset in smallest radii (default: inflate's)")
+    ap.add_argument("--opt-iter", type=int, default=80, help="fTetWild optimisation passes at most")
+    ap.add_argument("--time-limit", type=float, default=1800.0)
     args = ap.parse_args(argv)
     weave = jw.preset(args.preset)
     rve = jw.build_rve(weave)
@@ -35,7 +40,11 @@ def main(argv=None):
     print(f"{args.preset}: {rve.n_yarns} yarns, smallest radius {r_min:.4g}, mesher threads {args.threads}")
     for frac in args.envelope:
         t0 = time.perf_counter()
-        out = mesh_weave(weave, envelope=frac * r_min, threads=args.threads)
+        extra = {} if args.size is None else {"size": args.size * r_min}
+        if args.offset is not None:
+            extra["offset"] = args.offset * r_min
+        out = mesh_weave(weave, envelope=frac * r_min, threads=args.threads, opt_iter=args.opt_iter,
+                         time_limit=args.time_limit, **extra)
         wall = time.perf_counter() - t0
         r = out.report
         own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

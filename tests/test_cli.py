@@ -131,3 +131,19 @@ def test_progress_lines_and_live_display(monkeypatch):
     cli._progress(quiet=True)("geometry")
     assert quiet.getvalue() == ""
 
+
+
+def test_cli_reference_is_up_to_date():
+    """docs/cli.md is generated from the parser (docs/make_cli_reference.py): every option of
+    every subcommand is documented, and the page says what the parser does."""
+    import importlib.util
+    import pathlib
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "docs" / "make_cli_reference.py"
+    spec = importlib.util.spec_from_file_location("make_cli_reference", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    page = pathlib.Path(module.PAGE).read_text()
+    assert page == module.render(), "docs/cli.md is stale: run python docs/make_cli_reference.py"
+    for flag in ("--memory-limit", "--from-surfaces", "--surface-ns", "--scheduler"):
+        assert f"`{flag}`" in page
