@@ -203,16 +203,16 @@ def _chunk_boxes(yarn, offset, chunk: int = 8):
     return jnp.stack([p.min(axis=1) - grow, p.max(axis=1) + grow], axis=1)
 
 
-def _near_rays(m, d, dst, ref, axis, period):
-    """(N,) bool: the ray segment ``[M, M + d]`` may reach ``dst`` (its bounding box meets one
-    of ``dst``'s grown spine-chunk boxes, in the nearest periodic images)."""
+def _near_boxes(lo, hi, m, dst, ref, axis, period):
+    """(N,) bool: the boxes ``[lo, hi]`` (of rays from the spine points ``m``) meet one of
+    ``dst``'s grown spine-chunk boxes, in the nearest periodic images."""
     n_seg = dst.spine.points.shape[0] - 1
     boxes = _chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16)))  # short spines: box per segment
     run = dst.spine.axis
     run_period = dst.spine.period[run]
-    shift = jax.vmap(lambda q: _proj.wrap_transverse(q, ref, axis, period))(m) - m  # same for both ends
-    lo = jnp.minimum(m, m + d) + shift
-    hi = jnp.maximum(m, m + d) + shift
+    shift = jax.vmap(lambda q: _proj.wrap_transverse(q, ref, axis, period))(m) - m  # same for the whole box
+    lo = lo + shift
+    hi = hi + shift
     start = dst.spine.points[0, run]
     base = start + run_period * jnp.floor((lo[:, run] - start) / run_period)
     lo = lo.at[:, run].add(-(base - start))
@@ -226,6 +226,36 @@ def _near_rays(m, d, dst, ref, axis, period):
     return meets(0.0) | meets(-run_period) | meets(run_period)
 
 
+def _near_rays(m, d, dst, ref, axis, period):
+    """(N,) bool: the ray segment ``[M, M + d]`` may reach ``dst`` (its bounding box meets one
+    of ``dst``'s grown spine-chunk boxes, in the nearest periodic images)."""
+    return _near_boxes(jnp.minimum(m, m + d), jnp.maximum(m, m + d), m, dst, ref, axis, period)
+
+
+def _near_stations(m, d, dst, ref, axis, period):
+    """(S,) bool for rays ``m, d`` of shape (S, T, 3): whether any ray of a spine station may
+    reach ``dst`` (the box of all the station's rays meets a chunk box)."""
+    lo = jnp.minimum(m, m + d).min(axis=1)
+    hi = jnp.maximum(m, m + d).max(axis=1)
+    return _near_boxes(lo, hi, m[:, 0], dst, ref, axis, period)
+
+
+def _near_candidates(m, d, dst, ref, axis, period, cap_st: int):
+    """The near-ray test on the rays of the near stations only (at most ``cap_st`` of them), so
+    that its cost follows the contact, not the length of the source yarn. Returns ``(near,
+    index, n_stations)``: per tested ray whether it is near and its index in the flattened
+    (S T) rays (the rays of padding stations are never near), and the near station count."""
+    n_st, n_t = m.shape[:2]
+    st = _near_stations(m, d, dst, ref, axis, period)
+    ist = _compact(st, cap_st)
+    valid = ist < n_st
+    ist = jnp.minimum(ist, n_st - 1)
+    near = _near_rays(m[ist].reshape(-1, 3), d[ist].reshape(-1, 3), dst, ref, axis, period)
+    near = near & jnp.repeat(valid, n_t)
+    index = (ist[:, None] * n_t + jnp.arange(n_t)[None, :]).reshape(-1)
+    return near, index, jnp.sum(st)
+
+
 def _compact(mask, cap: int):
     """Indices of the first ``cap`` true entries of ``mask``, padded with ``len(mask)``."""
     return jnp.nonzero(mask, size=cap, fill_value=mask.shape[0])[0]
@@ -236,11 +266,12 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
 
     Returns per source node the scale at which it meets ``dst`` (1 if never); over the nodes, the
     first level index at which one meets (``len(levels)`` if none) and the smallest ``f`` at
-    the lowest level (for the too-dense error); and the counts of near rays and of rays that meet
-    ``dst``, which overflowed the buffers ``caps`` if larger than them."""
-    cap_near, cap_hit = caps
+    the lowest level (for the too-dense error); and the counts of near spine stations, near rays
+    and rays that meet ``dst``, which overflowed the buffers ``caps`` if larger than them."""
+    cap_st, cap_near, cap_hit = caps
     f = _meet_function(dst, ref, axis, period, mode == 1)
     m, d = _rays(src, n_u, n_theta, refine)
+    near_c, index, n_st = _near_candidates(m, d, dst, ref, axis, period, cap_st)
     m = m.reshape(-1, 3)
     d = d.reshape(-1, 3)
     n = m.shape[0]
@@ -252,8 +283,8 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     # root of f along the ray; each increment level at or above it is a level at which the node
     # meets (f decreases along a ray that approaches dst: a piece of dst thinner than the gap
     # between two probes and crossed whole by the ray would go unseen).
-    near = _near_rays(m, d, dst, ref, axis, period) & (mode != 2)
-    i1 = _compact(near, cap_near)
+    near = near_c & (mode != 2)
+    i1 = jnp.concatenate([index, jnp.array([n])])[_compact(near, cap_near)]
     # The padding ray lies far above everything (the projection's far shortcut: well posed).
     far = jnp.max(jnp.abs(m)) + 1e3 * (1.0 + jnp.max(jnp.abs(d)))
     m_pad = jnp.concatenate([m, jnp.zeros((1, 3)).at[0, 2].set(far)])
@@ -284,7 +315,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     valid = i2 < n
     first = jnp.min(jnp.where(valid, k_c, n_lev))
     f_low = jnp.min(jnp.where(valid, flow_c, jnp.inf))
-    return scale, first, f_low, (jnp.sum(near), jnp.sum(hit1))
+    return scale, first, f_low, (n_st, jnp.sum(near), jnp.sum(hit1))
 
 
 @dataclass
@@ -371,11 +402,15 @@ def _batch_scales(src, dst, sel, key, ref, period, modes, levels):
 
 @jax.jit(static_argnums=3)
 def _batch_near_counts(src, dst, sel, key, ref, period):
-    n_u, n_theta, axis, refine = key
+    """Per pair of ``sel``: the near stations (``key`` without a station buffer), or the near
+    rays (``key`` ending with the station buffer size)."""
+    n_u, n_theta, axis, refine = key[:4]
 
     def one(s, d, r):
         m, v = _rays(s, n_u, n_theta, refine)
-        return jnp.sum(_near_rays(m.reshape(-1, 3), v.reshape(-1, 3), d, r, axis, period))
+        if len(key) == 4:
+            return jnp.sum(_near_stations(m, v, d, r, axis, period))
+        return jnp.sum(_near_candidates(m, v, d, r, axis, period, key[4])[0])
 
     # One pair at a time inside the call: the box test holds rays x boxes booleans.
     return jax.lax.map(lambda x: one(*x), (_take(src, sel), _take(dst, sel), ref[sel]))
@@ -420,19 +455,23 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
         n_nodes = grid.n_u[gi] * grid.n_theta * refine**2
         big = _enlarged(dst, offset)
         shape = (grid.n_u[gi], grid.n_theta, axis, refine)
-        n_near = int(jnp.max(_batch_near_counts(src, big, np.arange(len(rows)), shape, ref, period)))
-        caps = (min(n_nodes, _bucket(n_near)), min(n_nodes, _bucket(max(1, n_near // 4))))
+        everything = np.arange(len(rows))
+        n_stations = grid.n_u[gi] * refine
+        n_st = int(jnp.max(_batch_near_counts(src, big, everything, shape, ref, period)))
+        cap_st = min(n_stations, _bucket(n_st))
+        n_near = int(jnp.max(_batch_near_counts(src, big, everything, shape + (cap_st,), ref, period)))
+        caps = (cap_st, min(n_nodes, _bucket(n_near)), min(n_nodes, _bucket(max(1, n_near // 4))))
         # Bounded memory: at most ``_RAYS_PER_CALL`` near rays per call, pairs in equal chunks
         # (the last one padded by repeating its last pair, so one compiled shape serves all).
-        per_call = max(1, _RAYS_PER_CALL // caps[0])
+        per_call = max(1, _RAYS_PER_CALL // max(caps[1], caps[0] * grid.n_theta * refine // 4))
         batch_modes = jnp.asarray(modes[rows])
         for sel, n_real in _pair_chunks(len(rows), per_call):
             start = int(sel[0])
             args = (src, big, sel, shape + (caps,), ref, period, batch_modes, levels)
-            s, k, f_low, (c_near, c_hit) = _batch_scales(*args)
-            need = (int(jnp.max(c_near)), int(jnp.max(c_hit)))
-            if need[0] > caps[0] or need[1] > caps[1]:
-                bigger = (min(n_nodes, _bucket(need[0])), min(n_nodes, _bucket(need[1])))
+            s, k, f_low, counts = _batch_scales(*args)
+            need = tuple(int(jnp.max(c)) for c in counts)
+            if any(x > c for x, c in zip(need, caps)):
+                bigger = (min(n_stations, _bucket(need[0])), *(min(n_nodes, _bucket(x)) for x in need[1:]))
                 s, k, f_low, _ = _batch_scales(*args[:3], shape + (bigger,), *args[4:])
             yield rows[start : start + n_real], s[:n_real], k[:n_real], f_low[:n_real]
 
@@ -572,7 +611,7 @@ def _smooth_pair(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     differentiable through the solve (implicit adjoint)."""
     n = n_u * n_theta * refine**2
     hard = jax.lax.stop_gradient(
-        _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, (n, n))[0]
+        _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, (n_u * refine, n, n))[0]
     )
     m, d = _rays(src, n_u, n_theta, refine)
     f = _meet_function(dst, ref, axis, period, mode == 1)
