@@ -3,13 +3,15 @@
 Every case writes a random TOML configuration, valid or not, and runs ``jaxweave show FILE --json``
 in-process. It must end in one of two ways: exit 0 with a JSON summary whose numbers are all
 finite, or exit 2 with one ``jaxweave: error: KEY: reason`` line. Exit 1 (an unexpected exception
-caught by the command line's last guard), a traceback, a NaN in the output or a hang fails.
+caught by the command line's last guard), a traceback or a NaN in the output fails (a hang would
+stop the run at CI's time limit).
 
 The fast profile (in ``make test``) is seeded (``derandomize``), so it runs the same cases every
 time. Its valid weaves are drawn from a few coding shapes so that the JAX code compiles a handful
 of times, not once per case. The long profile (``pytest -m slow tests/test_fuzz.py``; more cases
-with ``JAXWEAVE_FUZZ_EXAMPLES=N``) draws freely, also runs ``jaxweave geometry`` (contact-free
-geometry, checked for penetration) and meshes a few cases with ``jaxweave mesh``.
+with ``JAXWEAVE_FUZZ_EXAMPLES=N``) draws from more shapes, both path kinds, two warp layers and
+every preset, and also runs ``jaxweave geometry`` on a dozen cases (the contact-free geometry,
+checked for penetration). Random meshing is not fuzzed (fTetWild takes 30 s and more per case).
 """
 
 import contextlib
