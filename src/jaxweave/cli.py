@@ -86,10 +86,7 @@ def cmd_show(args) -> int:
         os.makedirs(args.out, exist_ok=True)
         summary_path = os.path.join(args.out, "geometry.json")
         if not args.no_png:
-            from .plot import render_coding, render_rve
-
-            files["picture"] = render_rve(rve, os.path.join(args.out, "rve.png"), title=weave.name)
-            files["weave_diagram"] = render_coding(weave, os.path.join(args.out, "coding.png"))
+            files.update(_rve_pictures(rve, weave, args.out))
     if _finish(info, files, summary_path, args.json):
         return 0
     box = info["box"]
@@ -108,16 +105,23 @@ def cmd_show(args) -> int:
     return 0
 
 
+def _rve_pictures(rve, weave, out: str) -> dict:
+    """``out/rve.png`` (the RVE) and ``out/coding.png`` (the weave diagram)."""
+    from .plot import render_coding, render_rve
+
+    return {"picture": render_rve(rve, os.path.join(out, "rve.png"), title=weave.name),
+            "weave_diagram": render_coding(weave, os.path.join(out, "coding.png"))}
+
+
 def cmd_render(args) -> int:
     """Pictures of a preset or config (the RVE, its weave diagram) or of a mesh folder (two
     sections through the labelled mesh and its quality histogram)."""
     _enable_x64()
-    from .plot import render_coding, render_mesh, render_rve
-
     check_out(args.out)
     files = {}
     if os.path.isdir(args.source):
         from .io import read_mesh_vtu
+        from .plot import render_mesh
 
         vtu = os.path.join(args.source, "rve.vtu")
         if not os.path.isfile(vtu):
@@ -135,8 +139,7 @@ def cmd_render(args) -> int:
         weave = config.weave
         rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3)
         os.makedirs(args.out, exist_ok=True)
-        files["picture"] = render_rve(rve, os.path.join(args.out, "rve.png"), title=weave.name)
-        files["weave_diagram"] = render_coding(weave, os.path.join(args.out, "coding.png"))
+        files.update(_rve_pictures(rve, weave, args.out))
     if args.json:
         print(json.dumps({"files": files}, indent=2))
         return 0
@@ -254,14 +257,11 @@ def _progress(quiet: bool):
     also a live line (spinner, the stage running, its elapsed time: rich) that keeps moving
     while a long stage, such as fTetWild in its child process, runs."""
     start = time.perf_counter()
+    line = lambda stage: f"[{time.perf_counter() - start:7.1f} s] {stage} ..."  # noqa: E731
     if quiet:
         return lambda stage: None
     if not sys.stderr.isatty():  # a log or a pipe: plain lines only
-
-        def report(stage: str) -> None:
-            print(f"[{time.perf_counter() - start:7.1f} s] {stage} ...", file=sys.stderr, flush=True)
-
-        return report
+        return lambda stage: print(line(stage), file=sys.stderr, flush=True)
     from rich.console import Console
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
@@ -272,7 +272,7 @@ def _progress(quiet: bool):
     _LIVE.append(live)
 
     def report(stage: str) -> None:
-        live.console.print(f"[{time.perf_counter() - start:7.1f} s] {stage} ...", markup=False, highlight=False)
+        live.console.print(line(stage), markup=False, highlight=False)
         live.reset(task, description=stage)
 
     return report

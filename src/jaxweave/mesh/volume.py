@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._tetwild_worker import OUT_OF_MEMORY
+
 __all__ = [
     "ALPHA",
     "MeshError",
@@ -253,6 +255,7 @@ def default_memory_limit() -> float:
     return 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
 
 
+# The child's own exit status for a MemoryError, and what a C++ allocation failure prints.
 _OUT_OF_MEMORY = ("bad_alloc", "MemoryError", "Cannot allocate memory", "out of memory")
 _WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_tetwild_worker.py")
 
@@ -286,7 +289,7 @@ def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, s
             ) from exc
         if run.returncode != 0 or not os.path.exists(dst):
             text = (run.stderr or "") + (run.stdout or "")
-            if any(word in text for word in _OUT_OF_MEMORY):
+            if run.returncode == OUT_OF_MEMORY or any(word in text for word in _OUT_OF_MEMORY):
                 raise MeshError(
                     f"tetwild: ran out of its memory limit of {memory_limit:.3g} GiB (raise memory_limit, or "
                     f"coarsen the mesh: a larger envelope and size give fewer tets)"
