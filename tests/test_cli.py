@@ -69,6 +69,7 @@ def test_render_a_preset(tmp_path, capsys):
         (["show", "plain", "--out", "/no/such/folder/x"], "--out"),
         (["frobnicate"], ""),
         (["render", "no-such-weave", "--out", "/tmp/jaxweave-render-never"], "unknown name 'no-such-weave'"),
+        (["mesh", "plain", "--out", "/tmp/jaxweave-mesh-never", "--formats", "vtu,stl"], "--formats[1]: expected"),
     ],
 )
 def test_bad_input_exit_2(argv, needle, capsys):

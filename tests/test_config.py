@@ -19,6 +19,10 @@ packing = 0.75
 [weave.binder]
 height = 0.08
 
+[weave.binder.profile]
+u = [0.0, 0.25, 0.5, 0.75]
+height = [1.0, 0.8, 1.0, 0.8]
+
 [rve]
 path = "spline"
 
@@ -28,6 +32,9 @@ master = "warp"
 [mesh]
 size = 3.0
 bins = 4
+
+[output]
+formats = ["vtu", "inp"]
 """
 
 
@@ -44,6 +51,9 @@ def test_preset_with_overrides(tmp_path):
         assert w.weft_height[i] == expect
     assert (w.coding == base.coding).all() and cfg.path == "spline" and cfg.master == "warp"
     assert cfg.mesh["size"] == 3.0 and cfg.mesh["bins"] == 4 and cfg.mesh["envelope"] == 0.04
+    assert w.profiles == {"binder": {"u": (0.0, 0.25, 0.5, 0.75), "width": (1.0,) * 4, "height": (1.0, 0.8, 1.0, 0.8)}}
+    assert cfg.output["formats"] == ("vtu", "inp")
+    assert w.min_radius() == 0.08 * 0.8 / 2
 
 
 def test_dump_reads_back_to_the_same_config(tmp_path, capsys):
@@ -107,6 +117,20 @@ BAD = [
     ('[weave]\npreset = "plain"\n[mesh]\nperiodic = "yes"\n', "mesh.periodic: expected true or false"),
     ('[weave]\npreset = "plain"\n[mesh]\nbins = 2.5\n', "mesh.bins: expected an integer"),
     ('[weave]\npreset = "plain"\n[mesh]\nopt_iter = -1\n', "mesh.opt_iter: must be >= 0"),
+    ('[weave]\npreset = "plain"\n[weave.warp]\nprofile = 1\n', "weave.warp.profile: expected a table"),
+    ('[weave]\npreset = "plain"\n[weave.warp.profile]\nwidth = [1.0]\n', "weave.warp.profile.u: missing"),
+    ('[weave]\npreset = "plain"\n[weave.warp.profile]\nu = [0.5, 0.0]\n', "weave.warp.profile.u: expected stations"),
+    ('[weave]\npreset = "plain"\n[weave.warp.profile]\nu = [0.0, 1.0]\n', "weave.warp.profile.u: expected stations"),
+    ('[weave]\npreset = "plain"\n[weave.weft.profile]\nu = [0.0, 0.5]\nheight = [1.0]\n',
+     "weave.weft.profile.height: expected 2 factors"),
+    ('[weave]\npreset = "plain"\n[weave.weft.profile]\nu = [0.0, 0.5]\nwidth = [1.0, 1.2]\n',
+     "weave.weft.profile.width: factors must lie in (0, 1]"),
+    ('[weave]\npreset = "plain"\n[weave.weft.profile]\nu = [0.0]\ndepth = [1.0]\n',
+     "weave.weft.profile.depth: unknown key"),
+    ('[weave]\npreset = "plain"\n[weave.warp.profile]\nu = ["a"]\n', "weave.warp.profile.u[0]: expected a number"),
+    ('[weave]\npreset = "plain"\n[output]\nformats = ["vtu", "stl"]\n', "output.formats[1]: expected one of"),
+    ('[weave]\npreset = "plain"\n[output]\nformats = []\n', "output.formats: give at least one"),
+    ('[weave]\npreset = "plain"\n[output]\npictures = true\n', "output.pictures: unknown key"),
     ("[weave\n", "is not valid TOML"),
 ]
 
@@ -118,6 +142,38 @@ def test_bad_config_exit_code_and_one_line(tmp_path, capsys, text, message):
     assert main(["show", str(f)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+
+
+def test_config_reference_is_generated_from_the_schema():
+    """The key table of docs/config.md is generated from SCHEMA (docs/make_config_reference.py),
+    and the parser accepts exactly the schema's keys: every generic key set to a valid,
+    non-default value is read back, and each table rejects a key the schema does not have."""
+    import importlib.util
+    import pathlib
+
+    from jaxweave.config import SCHEMA
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "docs" / "make_config_reference.py"
+    spec = importlib.util.spec_from_file_location("make_config_reference", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    page = pathlib.Path(module.PAGE).read_text()
+    assert page == module.render(page), "docs/config.md is stale: run python docs/make_config_reference.py"
+    values = {"rve.path": "spline", "rve.trim_x3": [-0.1, 0.2], "contact.offset": 0.002, "contact.master": "weft",
+              "mesh.size": 3.0, "mesh.envelope": 0.05, "mesh.bins": 3, "mesh.threads": 2, "mesh.time_limit": 60.0,
+              "mesh.periodic": False, "mesh.opt_iter": 5, "mesh.memory_limit": 4.0, "output.formats": ["inp"]}
+    assert set(values) == {k.path for k in SCHEMA if k.check is not None}
+    doc = {"weave": {"preset": "plain"}}
+    for path, v in values.items():
+        table, key = path.split(".")
+        doc.setdefault(table, {})[key] = v
+    d = parse_config(doc).to_dict()
+    for path, v in values.items():
+        table, key = path.split(".")
+        assert d[table][key] == v, path
+    for table in ("rve", "contact", "mesh", "output"):
+        with pytest.raises(ValueError, match=f"^{table}.colour: unknown key"):
+            parse_config({"weave": {"preset": "plain"}, table: {"colour": 1}})
 
 
 def test_missing_config_file_and_output_folder(tmp_path, capsys):

@@ -153,6 +153,12 @@ def test_mesh_dir_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
     np.testing.assert_array_equal(back.cell_data["region"][0], m.region)
     msh = meshio.read(files["msh"])
     np.testing.assert_array_equal(msh.cell_data["gmsh:physical"][0], m.region + 1)
+    # Only the formats asked for (output.formats / --formats), the report always.
+    files = write_mesh_dir(str(tmp_path / "inp_only"), m, m.quality(), {}, 2, formats=("inp",))
+    assert sorted(files) == ["inp", "report"]
+    assert sorted(os.listdir(tmp_path / "inp_only")) == ["report.json", "rve.inp"]
+    with pytest.raises(ValueError, match="formats: expected some of vtu, msh, inp"):
+        write_mesh_dir(str(tmp_path / "bad"), m, m.quality(), {}, 2, formats=("stl",))
 
     def broken(*args, **kwargs):
         raise OSError("disk full")
@@ -167,7 +173,7 @@ def test_mesh_dir_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         write_mesh_dir(str(out), m, m.quality(), {"n_tets": -1}, 2)
     assert {name: (out / name).read_bytes() for name in os.listdir(out)} == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["mesh"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["inp_only", "mesh"]
 
 
 @pytest.mark.slow  # 17 s; the default profile's coarse mesh checks unit, zero-in-resin and warp axes

@@ -285,10 +285,9 @@ def _stop_progress() -> None:
 
 def cmd_mesh(args) -> int:
     _enable_x64()
-    from .config import resolve
+    from .config import check_formats, resolve
     from .io import write_mesh_dir
     from .mesh.pipeline import mesh_weave
-    from .rve import default_params
 
     check_out(args.out)
     for name in ("size", "envelope", "time_limit", "memory_limit"):
@@ -297,10 +296,13 @@ def cmd_mesh(args) -> int:
             raise ValueError(f"--{name.replace('_', '-')}: must be > 0, got {value}")
     config = resolve(args.preset)
     _cli_overrides(args, config)
+    if args.formats is None:
+        formats = config.output["formats"]
+    else:
+        formats = check_formats([f.strip() for f in args.formats.split(",") if f.strip()], "--formats")
     weave = config.weave
     progress = _progress(args.quiet or args.json)
-    params = default_params(weave)
-    r_min = min(float(params.warp_a), float(params.warp_b), float(params.weft_a.min()), float(params.weft_b.min()))
+    r_min = weave.min_radius()
     options = {
         "size": args.size * r_min,
         "envelope": args.envelope * r_min,
@@ -313,7 +315,7 @@ def cmd_mesh(args) -> int:
     out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, trim_x3=config.trim_x3,
                      n_bins=args.bins, periodic=args.periodic, progress=progress, surfaces=surfaces, **options)
     progress("writing files")
-    files = write_mesh_dir(args.out, out.mesh, out.quality, out.report, out.rve.n_yarns, out.periodic)
+    files = write_mesh_dir(args.out, out.mesh, out.quality, out.report, out.rve.n_yarns, out.periodic, formats)
     if not args.no_png:
         from .plot import render_mesh
 
@@ -456,6 +458,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--surface-levels", type=int, default=1,
                    help="with --from-surfaces: quadtree levels of the surface stage (1)")
     p.add_argument("--no-periodic", action="store_true", help="skip the periodic *EQUATION constraints")
+    p.add_argument("--formats", default=None, metavar="LIST",
+                   help="mesh files to write, comma-separated, of vtu, msh, inp (default all; report.json always)")
     p.add_argument("--no-png", action="store_true", help="skip DIR/mesh.png (sections and quality histogram)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")

@@ -30,6 +30,11 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     height = 0.1
     packing = 0.7
 
+    [weave.binder.profile]         # a(u), b(u): factors of width/height at stations u (2.1)
+    u = [0.0, 0.25, 0.5, 0.75]
+    width = [1.0, 0.9, 1.0, 0.9]
+    height = [1.0, 0.8, 1.0, 0.8]
+
     [rve]
     path = "offset"                # or "spline" (TexGen-style paths, then made contact-free)
     # trim_x3 = [-0.1, 1.0]
@@ -48,6 +53,12 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     opt_iter = 80                  # fTetWild optimisation passes at most
     # memory_limit = 16.0          # GiB for the mesher (default: 80% of the physical memory)
 
+    [output]
+    formats = ["vtu", "msh", "inp"]  # the mesh files written (report.json always)
+
+Every key, its type, default and meaning is in :data:`SCHEMA` (the reference in docs/config.md is
+generated from it).
+
 :func:`load_config` reads a file, :func:`parse_config` a dict; both return a :class:`Config`
 whose :meth:`Config.to_dict` is the fully resolved configuration (``jaxweave show --config FILE
 --dump``). Every error is a ``ValueError`` whose message starts with the key path, e.g.
@@ -59,22 +70,168 @@ from __future__ import annotations
 import math
 import os
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .weave import Weave, format_code, parse_code, preset, preset_names
 
-__all__ = ["Config", "load_config", "parse_config", "dump_config", "resolve"]
+__all__ = ["Config", "Key", "SCHEMA", "load_config", "parse_config", "dump_config", "resolve"]
 
-_WEAVE_KEYS = {"preset", "name", "description", "coding", "n_layers", "weft_stack", "n_stacks", "weft_family",
-               "warp_spacing", "weft_spacing", "layer_spacing", "modulus", "warp", "weft", "binder"}
-_FAMILY_KEYS = {"width", "height", "packing"}
-_SECTIONS = {"weave", "rve", "contact", "mesh"}
-_RVE_KEYS = {"path", "trim_x3"}
-_CONTACT_KEYS = {"offset", "master"}
-_MESH_DEFAULTS = {"size": 2.0, "envelope": 0.04, "bins": 8, "threads": 1, "time_limit": 1800.0, "periodic": True,
-                  "opt_iter": 80, "memory_limit": None}
+FAMILY = "<family>"  # stands for warp, weft and binder in a key path
+
+
+@dataclass(frozen=True)
+class Key:
+    """One configuration key: its path, how the reference shows its type and default, what it
+    means, and (for the keys read generically) the function that validates a value.
+
+    ``check(value, path)`` returns the parsed value or raises ``ValueError`` naming ``path``;
+    ``default`` is the parsed value when the key is absent (``None``: none, or worked out from the
+    other keys, as ``shown_default`` says). The keys of ``[weave]`` have ``check = None``: they
+    are read together by ``_parse_weave`` (a preset's values are their defaults)."""
+
+    path: str
+    type: str
+    doc: str
+    default: object = None
+    shown_default: str | None = None
+    check: Callable | None = None
+
+
+def _num(low: float | None = 0.0, closed: bool = False, high: float | None = None, integer: bool = False):
+    """A checker for a number > low (>= low when ``closed``) and < high."""
+
+    def check(v, key):
+        x = _number(v, key, positive=False, integer=integer)
+        if low is not None and (x < low if closed else x <= low):
+            raise ValueError(f"{key}: must be {'>=' if closed else '>'} {low:g}, got {x}")
+        if high is not None and not x < high:
+            raise ValueError(f"{key}: must be below {high:g}, got {x}")
+        return x
+
+    return check
+
+
+def _choice(*choices):
+    return lambda v, key: _string(v, key, choices)
+
+
+def _boolean(v, key):
+    if not isinstance(v, bool):
+        raise ValueError(f"{key}: expected true or false, got {v!r}")
+    return v
+
+
+def _trim(v, key):
+    t = _list(v, key)
+    if len(t) != 2:
+        raise ValueError(f"{key}: expected [z_lo, z_hi], got {t!r}")
+    trim = tuple(_number(x, f"{key}[{i}]", positive=False) for i, x in enumerate(t))
+    if not trim[0] < trim[1]:
+        raise ValueError(f"{key}: expected z_lo < z_hi, got {list(trim)}")
+    return trim
+
+
+MESH_FORMATS = ("vtu", "msh", "inp")
+
+
+def check_formats(v, key):
+    """The mesh formats of a list such as ``["vtu", "inp"]``, in the list's order, once each."""
+    names = [_string(x, f"{key}[{i}]", MESH_FORMATS) for i, x in enumerate(_list(v, key))]
+    if not names:
+        raise ValueError(f"{key}: give at least one of {', '.join(MESH_FORMATS)}")
+    return tuple(dict.fromkeys(names))
+
+
+#: Every key of a configuration file, in the order of the reference (docs/config.md).
+SCHEMA = (
+    Key("weave.preset", "string", "start from this preset (`jaxweave presets`); the other keys override it"),
+    Key("weave.coding", "list of rows of codes",
+        'one row per weft/binder yarn, one code `"LAYER+"`/`"LAYER-"` per warp column (above/below '
+        "that warp layer); replaces the preset's", shown_default="the preset's"),
+    Key("weave.n_layers", "integer >= 1", "warp layers", shown_default="1 or the preset's"),
+    Key("weave.weft_stack", "list of integers", "x1 stack of every coding row", shown_default="one stack per row"),
+    Key("weave.n_stacks", "integer", "stacks per period along x1", shown_default="largest stack + 1"),
+    Key("weave.weft_family", 'list of `"weft"`/`"binder"`', "family of every coding row",
+        shown_default='all `"weft"`'),
+    Key("weave.warp_spacing", "number > 0", "pitch of the warp columns along x2", shown_default="1.0"),
+    Key("weave.weft_spacing", "number > 0", "pitch of the weft stacks along x1", shown_default="1.0"),
+    Key("weave.layer_spacing", "number > 0", "pitch of the warp layers along x3",
+        shown_default="warp height + largest weft height"),
+    Key("weave.modulus", "number > 0", "tangent modulus of the Eq. 3 Hermite joins (1: the chord)",
+        shown_default="1.0"),
+    Key("weave.name", "string", "name used in reports and pictures", shown_default='the preset\'s or "custom"'),
+    Key("weave.description", "string", "one line shown by `jaxweave show`", shown_default="the preset's"),
+    Key("weave.warp.width", "number > 0", "full width (along x2) of the warp sections", shown_default="0.8"),
+    Key("weave.warp.height", "number > 0", "full height (along x3) of the warp sections", shown_default="0.2"),
+    Key("weave.weft.width", "number > 0, or a list", "full width of the rows of family weft (a list: one per such "
+        "row, in coding order)", shown_default="0.8"),
+    Key("weave.weft.height", "number > 0, or a list", "full height of the rows of family weft",
+        shown_default="0.2"),
+    Key("weave.binder.width", "number > 0, or a list", "full width of the rows of family binder",
+        shown_default="0.8"),
+    Key("weave.binder.height", "number > 0, or a list", "full height of the rows of family binder",
+        shown_default="0.2"),
+    Key(f"weave.{FAMILY}.packing", "number in (0, 1]", "fibre packing fraction inside the yarns of the family",
+        shown_default="0.7"),
+    Key(f"weave.{FAMILY}.profile.u", "list of numbers in [0, 1), increasing",
+        "section stations along the yarns of the family, as spine parameters (the fraction of the "
+        "yarn's length over one period; x1 / period for warp yarns): a(u), b(u) linear between "
+        "them, periodic (2.1, Fig. 7)", shown_default="none (constant sections)"),
+    Key(f"weave.{FAMILY}.profile.width", "list of numbers in (0, 1]",
+        "width at each station as a fraction of the family's width (which is thus the largest)",
+        shown_default="all 1"),
+    Key(f"weave.{FAMILY}.profile.height", "list of numbers in (0, 1]",
+        "height at each station as a fraction of the family's height", shown_default="all 1"),
+    Key("rve.path", '`"offset"` or `"spline"`',
+        "weft paths: the 2.1 construction (offset curves and Hermite joins), or TexGen-style splines "
+        "through the passage points, made contact-free (2.6)", "offset", check=_choice("offset", "spline")),
+    Key("rve.trim_x3", "`[z_lo, z_hi]`", "trim planes normal to x3 (2.3, Fig. 23)", shown_default="none",
+        check=_trim),
+    Key("contact.offset", "number >= 0", "detection offset of the contact-free geometry (2.2)",
+        shown_default="2% of the smallest radius", check=_num(closed=True)),
+    Key("contact.master", '`"warp"`, `"weft"` or `"binder"`', "family kept at nominal size where yarns meet "
+        "(Fig. 33)", shown_default="none (balanced)", check=_choice("warp", "weft", "binder")),
+    Key("mesh.size", "number > 0", "tet edge length away from surfaces, in smallest section radii", 2.0,
+        check=_num()),
+    Key("mesh.envelope", "number in (0, 1)", "fTetWild envelope, in smallest section radii", 0.04,
+        check=_num(high=1.0)),
+    Key("mesh.bins", "integer > 0", "material bins by fibre angle (2.5)", 8, check=_num(integer=True)),
+    Key("mesh.threads", "integer >= 0", "mesher threads (0: all cores)", 1, check=_num(closed=True, integer=True)),
+    Key("mesh.time_limit", "number > 0", "seconds before the mesher is stopped", 1800.0, check=_num()),
+    Key("mesh.periodic", "boolean", "write the periodic `*EQUATION`s into rve.inp", True, check=_boolean),
+    Key("mesh.opt_iter", "integer >= 0", "fTetWild optimisation passes at most", 80,
+        check=_num(closed=True, integer=True)),
+    Key("mesh.memory_limit", "number > 0", "GiB of address space for the mesher; past it the run stops with an "
+        "error naming the limit", shown_default="80% of the physical memory", check=_num()),
+    Key("output.formats", 'list of `"vtu"`, `"msh"`, `"inp"`', "mesh files `jaxweave mesh` writes besides "
+        "report.json", MESH_FORMATS, check=check_formats),
+)
+
+
+def _expand(path: str) -> list[str]:
+    return [path.replace(FAMILY, f) for f in ("warp", "weft", "binder")] if FAMILY in path else [path]
+
+
+_PATHS = [p for key in SCHEMA for p in _expand(key.path)]
+
+
+def _children(prefix: str) -> set:
+    """The keys allowed right below ``prefix`` (``""``: the tables)."""
+    return {p[len(prefix):].split(".")[0] for p in _PATHS if p.startswith(prefix)}
+
+
+_SECTIONS = _children("")
+_WEAVE_KEYS = _children("weave.")
+_FAMILY_KEYS = _children("weave.warp.") | _children("weave.weft.")
+_PROFILE_KEYS = _children("weave.warp.profile.")
+_GENERIC = {key.path: key for key in SCHEMA if key.check is not None}
+
+
+def _section_defaults(name: str) -> dict:
+    return {k: _GENERIC[f"{name}.{k}"].default for k in sorted(_children(name + "."))}
 # Weave's own field names in its error messages -> the config key paths.
 _WEAVE_FIELD_KEYS = {
     "warp_width": "weave.warp.width",
@@ -96,7 +253,8 @@ class Config:
     trim_x3: tuple | None = None
     offset: float | None = None
     master: str | None = None
-    mesh: dict = field(default_factory=lambda: dict(_MESH_DEFAULTS))
+    mesh: dict = field(default_factory=lambda: _section_defaults("mesh"))
+    output: dict = field(default_factory=lambda: _section_defaults("output"))
 
     def to_dict(self) -> dict:
         """The fully resolved configuration, in the file's layout (every key explicit)."""
@@ -123,8 +281,12 @@ class Config:
                 weave[name] = {"width": [float(x) for x in w.weft_width[rows]],
                                "height": [float(x) for x in w.weft_height[rows]],
                                "packing": float(w.packing.get(name, 0.7))}
+        for name, profile in w.profiles.items():
+            if name in weave:
+                weave[name]["profile"] = {k: list(v) for k, v in profile.items()}
         mesh = {k: v for k, v in self.mesh.items() if v is not None}  # TOML has no null
-        out = {"weave": weave, "rve": {"path": self.path}, "contact": {}, "mesh": mesh}
+        output = {"formats": list(self.output["formats"])}
+        out = {"weave": weave, "rve": {"path": self.path}, "contact": {}, "mesh": mesh, "output": output}
         if self.trim_x3 is not None:
             out["rve"]["trim_x3"] = list(self.trim_x3)
         if self.offset is not None:
@@ -262,6 +424,9 @@ def _parse_weave(d: dict) -> Weave:
             kw[attr] = getattr(base, attr)
     if "packing" in warp:
         packing["warp"] = _number(warp["packing"], "weave.warp.packing")
+    profiles = dict(base.profiles) if base is not None else {}
+    if "profile" in warp:
+        profiles["warp"] = _parse_profile(warp["profile"], "weave.warp.profile")
     fam_arr = np.asarray(fam)
     widths = np.array(base.weft_width, float) if same_rows else np.full(n_rows, 0.8)
     heights = np.array(base.weft_height, float) if same_rows else np.full(n_rows, 0.2)
@@ -277,11 +442,26 @@ def _parse_weave(d: dict) -> Weave:
             heights[rows] = _per_row(t["height"], f"weave.{name}.height", len(rows))
         if "packing" in t:
             packing[name] = _number(t["packing"], f"weave.{name}.packing")
-    kw.update(weft_width=widths, weft_height=heights, packing=packing)
+        if "profile" in t:
+            profiles[name] = _parse_profile(t["profile"], f"weave.{name}.profile")
+        elif name in profiles and not len(rows):
+            del profiles[name]  # the preset's profile of a family this coding no longer has
+    kw.update(weft_width=widths, weft_height=heights, packing=packing, profiles=profiles)
     try:
         return Weave(**kw)
     except ValueError as err:
         raise ValueError(_weave_error(str(err), fam)) from None
+
+
+def _parse_profile(v, key: str) -> dict:
+    """``[weave.FAMILY.profile]``: stations ``u`` and the ``width``/``height`` factors (lists of
+    numbers; the ranges are checked by :class:`Weave`)."""
+    t = _table(v, key)
+    _check_keys(t, _PROFILE_KEYS, key + ".")
+    if "u" not in t:
+        raise ValueError(f"{key}.u: missing (the stations, spine parameters in [0, 1))")
+    return {k: [_number(x, f"{key}.{k}[{i}]", positive=False) for i, x in enumerate(_list(t[k], f"{key}.{k}"))]
+            for k in t}
 
 
 def _weave_error(msg: str, fam) -> str:
@@ -296,6 +476,9 @@ def _weave_error(msg: str, fam) -> str:
         return f"weave.{name}.{base.split('_')[1]}[{within}] (coding row {row}){sep}{rest}"
     if head in _WEAVE_FIELD_KEYS:
         return _WEAVE_FIELD_KEYS[head] + sep + rest
+    if head.startswith("profiles."):
+        _, family, *leaf = head.split(".")
+        return ".".join(["weave", family, "profile", *leaf]) + sep + rest
     return "weave." + msg
 
 
@@ -306,46 +489,20 @@ def parse_config(d: dict) -> Config:
     if "weave" not in d:
         raise ValueError("weave: missing table [weave] (a preset or a coding matrix)")
     weave = _parse_weave(_table(d["weave"], "weave"))
-    rve = _table(d.get("rve", {}), "rve")
-    _check_keys(rve, _RVE_KEYS, "rve.")
-    path = _string(rve.get("path", "offset"), "rve.path", ("offset", "spline"))
-    trim = None
-    if "trim_x3" in rve:
-        t = _list(rve["trim_x3"], "rve.trim_x3")
-        if len(t) != 2:
-            raise ValueError(f"rve.trim_x3: expected [z_lo, z_hi], got {t!r}")
-        trim = tuple(_number(x, f"rve.trim_x3[{i}]", positive=False) for i, x in enumerate(t))
-        if not trim[0] < trim[1]:
-            raise ValueError(f"rve.trim_x3: expected z_lo < z_hi, got {list(trim)}")
-    contact = _table(d.get("contact", {}), "contact")
-    _check_keys(contact, _CONTACT_KEYS, "contact.")
-    offset = _number(contact["offset"], "contact.offset", positive=False) if "offset" in contact else None
-    if offset is not None and offset < 0:
-        raise ValueError(f"contact.offset: must be >= 0, got {offset}")
-    master = _string(contact["master"], "contact.master", ("warp", "weft", "binder")) if "master" in contact else None
-    mesh_in = _table(d.get("mesh", {}), "mesh")
-    _check_keys(mesh_in, set(_MESH_DEFAULTS), "mesh.")
-    mesh = dict(_MESH_DEFAULTS)
-    for key in ("size", "envelope", "time_limit", "memory_limit"):
-        if key in mesh_in:
-            mesh[key] = _number(mesh_in[key], f"mesh.{key}")
-    if "bins" in mesh_in:
-        mesh["bins"] = _number(mesh_in["bins"], "mesh.bins", integer=True)
-    if "opt_iter" in mesh_in:
-        mesh["opt_iter"] = _number(mesh_in["opt_iter"], "mesh.opt_iter", positive=False, integer=True)
-        if mesh["opt_iter"] < 0:
-            raise ValueError(f"mesh.opt_iter: must be >= 0, got {mesh['opt_iter']}")
-    if "threads" in mesh_in:
-        mesh["threads"] = _number(mesh_in["threads"], "mesh.threads", positive=False, integer=True)
-        if mesh["threads"] < 0:
-            raise ValueError(f"mesh.threads: must be >= 0 (0: all cores), got {mesh['threads']}")
-    if "periodic" in mesh_in:
-        if not isinstance(mesh_in["periodic"], bool):
-            raise ValueError(f"mesh.periodic: expected true or false, got {mesh_in['periodic']!r}")
-        mesh["periodic"] = mesh_in["periodic"]
-    if not mesh["envelope"] < 1.0:
-        raise ValueError(f"mesh.envelope: must be below 1 smallest radius, got {mesh['envelope']}")
-    return Config(weave, path, trim, offset, master, mesh)
+    rve, contact, mesh, output = (_parse_section(d, name) for name in ("rve", "contact", "mesh", "output"))
+    return Config(weave, rve["path"], rve["trim_x3"], contact["offset"], contact["master"], mesh, output)
+
+
+def _parse_section(d: dict, name: str) -> dict:
+    """A table read generically from :data:`SCHEMA`: every key checked, absent ones defaulted."""
+    t = _table(d.get(name, {}), name)
+    allowed = _children(name + ".")
+    _check_keys(t, allowed, name + ".")
+    out = {}
+    for k in sorted(allowed):
+        key = _GENERIC[f"{name}.{k}"]
+        out[k] = key.check(t[k], key.path) if k in t else key.default
+    return out
 
 
 def load_config(path: str) -> Config:

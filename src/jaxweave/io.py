@@ -249,21 +249,30 @@ def write_mesh_dir(
     report: dict,
     n_yarns: int,
     periodic: PeriodicConstraints | None = None,
+    formats=("vtu", "msh", "inp"),
 ) -> dict:
-    """Write ``rve.vtu``, ``rve.msh``, ``rve.inp`` and ``report.json`` into ``out_dir``: all of
-    them into a staging folder beside ``out_dir`` first (hidden, same file system), moved into
-    place once every one is complete, so that a run that fails or is killed while writing
-    leaves nothing half-written inside ``out_dir``."""
+    """Write ``rve.vtu``, ``rve.msh``, ``rve.inp`` (those of ``formats``) and ``report.json``
+    into ``out_dir``: all of them into a staging folder beside ``out_dir`` first (hidden, same
+    file system), moved into place once every one is complete, so that a run that fails or is
+    killed while writing leaves nothing half-written inside ``out_dir``."""
+    writers = {
+        "vtu": lambda path: write_vtu(path, mesh, quality),
+        "msh": lambda path: write_msh(path, mesh, quality, n_yarns),
+        "inp": lambda path: write_inp(path, mesh, n_yarns, periodic),
+    }
+    unknown = [f for f in formats if f not in writers]
+    if unknown or not formats:
+        raise ValueError(f"formats: expected some of {', '.join(writers)}, got {list(formats)}")
     out_dir = os.path.abspath(out_dir)
     parent = os.path.dirname(out_dir)
     if not os.path.isdir(parent):
         raise ValueError(f"out: parent folder {parent!r} does not exist")
     stage = tempfile.mkdtemp(prefix=f".{os.path.basename(out_dir)}.staging-", dir=parent)
     try:
-        names = {"vtu": "rve.vtu", "msh": "rve.msh", "inp": "rve.inp", "report": "report.json"}
-        write_vtu(os.path.join(stage, names["vtu"]), mesh, quality)
-        write_msh(os.path.join(stage, names["msh"]), mesh, quality, n_yarns)
-        write_inp(os.path.join(stage, names["inp"]), mesh, n_yarns, periodic)
+        names = {f: f"rve.{f}" for f in writers if f in formats}
+        for what, name in names.items():
+            writers[what](os.path.join(stage, name))
+        names["report"] = "report.json"
         with open(os.path.join(stage, names["report"]), "w") as f:
             json.dump(report, f, indent=2)
         files = {}

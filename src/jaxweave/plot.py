@@ -68,9 +68,10 @@ def render_rve(rve: RVE, path: str, title: str = "", dpi: int = 110) -> str:
     x1 = float(weft.yarns.spine.points[pick, 0, 0])
     ax = fig.add_subplot(1, 3, 2)
     l2 = float(rve.lengths[1])
+    u_plane = (x1 - lo[0]) / (hi[0] - lo[0])  # warp spines: u = x1 / l1
     for j in range(warp.n):
         c = np.asarray(warp.yarns.spine.points[j, 0])
-        a, b = float(warp.yarns.section.a[j, 0]), float(warp.yarns.section.b[j, 0])
+        a, b = (float(r) for r in warp.yarn(j).section.radii(u_plane))
         for shift in (-l2, 0.0, l2):
             ax.add_patch(Ellipse((c[1] + shift, c[2]), 2 * a, 2 * b, fc="#aec7e8", ec=FAMILY_COLOURS[1], lw=0.8))
     for k, f, sp, _ in samples:
@@ -80,7 +81,7 @@ def render_rve(rve: RVE, path: str, title: str = "", dpi: int = 110) -> str:
         u = jnp.linspace(0, 1, 400)
         m = np.asarray(jax.vmap(y.spine.evaluate)(u))
         e3 = np.asarray(jax.vmap(lambda uu: y.spine.frame(uu)[2])(u))
-        b = float(y.section.b[0])
+        b = np.asarray(y.section.radii(u)[1])
         col = FAMILY_COLOURS[f]
         ax.plot(m[:, 1], m[:, 2], color=col, lw=1.0)
         ax.fill(

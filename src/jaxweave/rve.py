@@ -18,7 +18,7 @@ from . import projection as _proj
 from ._numerics import require_x64
 from .section import EllipseSection, ellipse_signed_distance
 from .spine import spline_spine, straight_spine, weft_spine
-from .weave import FAMILIES, Weave, transition_kinds
+from .weave import FAMILIES, Weave, profile_factors, transition_kinds
 from .yarn import Yarn
 
 __all__ = ["WeaveParams", "YarnGroup", "RVE", "build_rve", "default_params", "check_clearance", "WIDTH_AXIS"]
@@ -292,6 +292,7 @@ def build_rve(
         tuple(weave.weft_stack.tolist()),
         weave.n_stacks,
         tuple(FAMILIES[f] for f in weave.weft_family),
+        tuple(sorted((f, pr["u"], pr["width"], pr["height"]) for f, pr in weave.profiles.items())),
     )
     rve = _build(key, p, n_arc, n_line, path)
     if path == "offset" and not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(p)):
@@ -306,7 +307,8 @@ def build_rve(
 
 @jax.jit(static_argnums=(0, 2, 3, 4))
 def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -> RVE:
-    coding_t, nl, stack_t, n_stacks, fam_t = key
+    coding_t, nl, stack_t, n_stacks, fam_t, profiles_t = key
+    profiles = {f: {"u": u, "width": w, "height": h} for f, u, w, h in profiles_t}
     coding = np.asarray(coding_t)
     nw, nc = coding.shape
     l1 = n_stacks * p.weft_spacing
@@ -319,9 +321,8 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -
     starts = jnp.stack([jnp.zeros(nc * nl), col_x2[jj.ravel()], layer_z[ll.ravel()]], axis=-1)
     period1 = jnp.stack([l1, 0.0, 0.0])
     warp_spines = jax.vmap(lambda s: straight_spine(s, period1, jnp.array(WIDTH_AXIS[0]), axis=0))(starts)
-    ones_w = jnp.ones((nc * nl, 1))
-    warp_sections = EllipseSection(
-        jnp.zeros((nc * nl, 1)), p.warp_a * ones_w, p.warp_b * ones_w, jnp.zeros_like(ones_w), ones_w[:, :, None]
+    warp_sections = _profiled_sections(
+        ("warp",) * (nc * nl), profiles, jnp.full(nc * nl, p.warp_a), jnp.full(nc * nl, p.warp_b)
     )
     warp = YarnGroup(
         Yarn(warp_spines, warp_sections),
@@ -348,14 +349,8 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -
         return weft_spine(x1_i, col_x2, cz, s, k, p.warp_a, p.warp_b, b_i, l2, n_arc, n_line, p.modulus)
 
     weft_spines = jax.vmap(one_weft)(x1, centre_z, jnp.asarray(sides), jnp.asarray(kinds), p.weft_b)
-    ones_f = jnp.ones((nw, 1))
-    weft_sections = EllipseSection(
-        jnp.zeros((nw, 1)),
-        p.weft_a[:, None] * ones_f,
-        p.weft_b[:, None] * ones_f,
-        jnp.zeros_like(ones_f),
-        ones_f[:, :, None],
-    )
+    names = {v: k for k, v in FAMILIES.items()}
+    weft_sections = _profiled_sections(tuple(names[f] for f in fam_t), profiles, p.weft_a, p.weft_b)
     weft = YarnGroup(
         Yarn(weft_spines, weft_sections),
         p.packing[nc * nl :],
@@ -371,9 +366,26 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -
     return RVE(jnp.stack([0.0, 0.0, z_lo]), jnp.stack([l1, l2, z_hi]), (warp, weft))
 
 
+def _profiled_sections(families: tuple, profiles: dict, a, b) -> EllipseSection:
+    """Sections of one group (nominal radii ``a``, ``b`` per yarn), with the section profiles of
+    their families: every yarn on the union of the group's stations (a piecewise-linear law is
+    exact on a finer set of breakpoints), a yarn without a profile constant there."""
+    used = [profiles[f] for f in dict.fromkeys(families) if f in profiles]
+    stations = np.unique(np.concatenate([np.asarray(pr["u"]) for pr in used])) if used else np.zeros(1)
+    fw, fh = zip(*(profile_factors(profiles.get(f), stations) for f in families), strict=True)
+    n, m = len(families), len(stations)
+    return EllipseSection(
+        jnp.broadcast_to(jnp.asarray(stations), (n, m)),
+        a[:, None] * jnp.asarray(np.stack(fw)),
+        b[:, None] * jnp.asarray(np.stack(fh)),
+        jnp.zeros((n, 1)),
+        jnp.ones((n, 1, 1)),
+    )
+
+
 @jax.jit(static_argnums=1)
 def weft_warp_clearance(rve: RVE, n_samples: int = 2048):
-    """For every weft yarn, the smallest ``distance(spine, warp ellipse) - b_weft`` over dense
+    """For every weft yarn, the smallest ``distance(spine, warp ellipse) - b_weft(u)`` over dense
     samples of its spine against every warp section in its plane (and their x2 images).
 
     Independent of Eq. 4: the warp is straight, so its section in the weft's plane is exactly its
@@ -381,17 +393,18 @@ def weft_warp_clearance(rve: RVE, n_samples: int = 2048):
     warp, weft = rve.groups
     l2 = rve.lengths[1]
     wc = warp.yarns.spine.points[:, 0, 1:]  # (n_warp, 2): x2, x3 of each warp centre
-    wa = warp.yarns.section.a[:, 0]
-    wb = warp.yarns.section.b[:, 0]
     u = jnp.arange(n_samples) / n_samples
 
     def one(yarn):
         pts = jax.vmap(yarn.spine.evaluate)(u)[:, 1:]  # (S, 2)
+        # The warp sections in the weft's plane (warp spines run along x1 with u = x1 / l1).
+        u_plane = (yarn.spine.points[0, 0] - rve.lo[0]) / rve.lengths[0]
+        wa, wb = jax.vmap(lambda s: s.radii(u_plane))(warp.yarns.section)
         d = pts[None, :, :] - wc[:, None, :]
         d = d.at[..., 0].add(-l2 * jnp.round(d[..., 0] / l2))
         dist = ellipse_signed_distance(d[..., 0], d[..., 1], wa[:, None], wb[:, None])
-        b = yarn.section.b[0]
-        per_warp = jnp.min(dist, axis=1) - b
+        b = yarn.section.radii(u)[1]
+        per_warp = jnp.min(dist - b[None, :], axis=1)
         return jnp.min(per_warp), jnp.argmin(per_warp)
 
     return jax.vmap(one)(weft.yarns)

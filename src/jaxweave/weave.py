@@ -77,6 +77,43 @@ def _positive(name: str, value) -> float:
     return v
 
 
+def _check_profile(family: str, profile) -> dict:
+    """A section profile, validated: ``{"u": (...), "width": (...), "height": (...)}`` as tuples."""
+    where = f"profiles.{family}"
+    if family not in FAMILIES:
+        raise ValueError(f"{where}: unknown family {family!r} (expected warp, weft or binder)")
+    if not isinstance(profile, dict) or "u" not in profile:
+        raise ValueError(f"{where}: expected a table with the stations u and width and/or height factors")
+    unknown = set(profile) - {"u", "width", "height"}
+    if unknown:
+        raise ValueError(f"{where}.{sorted(unknown)[0]}: unknown key (expected u, width, height)")
+    u = np.asarray(profile["u"], dtype=float).reshape(-1)
+    if len(u) < 1 or not np.all(np.isfinite(u)) or np.any(u < 0) or np.any(u >= 1) or np.any(np.diff(u) <= 0):
+        raise ValueError(f"{where}.u: expected stations increasing strictly within [0, 1), got {u.tolist()}")
+    out = {"u": tuple(float(x) for x in u)}
+    for key in ("width", "height"):
+        f = np.asarray(profile.get(key, np.ones(len(u))), dtype=float).reshape(-1)
+        if f.shape != u.shape:
+            raise ValueError(f"{where}.{key}: expected {len(u)} factors (one per station u), got {len(f)}")
+        if not np.all(np.isfinite(f)) or np.any(f <= 0) or np.any(f > 1):
+            raise ValueError(
+                f"{where}.{key}: factors must lie in (0, 1] (the nominal size is the yarn's largest), got {f.tolist()}"
+            )
+        out[key] = tuple(float(x) for x in f)
+    return out
+
+
+def profile_factors(profile: dict | None, u) -> tuple[np.ndarray, np.ndarray]:
+    """The (width, height) factors of ``profile`` at the parameters ``u`` (ones without one)."""
+    u = np.asarray(u, dtype=float)
+    if not profile:
+        return np.ones_like(u), np.ones_like(u)
+    st = np.asarray(profile["u"])
+    if len(st) == 1:
+        return np.full_like(u, profile["width"][0]), np.full_like(u, profile["height"][0])
+    return tuple(np.interp(u, st, np.asarray(profile[k]), period=1.0) for k in ("width", "height"))
+
+
 @dataclass(frozen=True)
 class Weave:
     """A weave: the coding matrix and the nominal dimensions (lengths in any consistent unit).
@@ -92,6 +129,13 @@ class Weave:
         weft_width, weft_height: per weft yarn (scalar broadcast).
         packing: fibre packing fraction inside yarns per family (fibre volume / yarn volume).
         modulus: tangent modulus factor of the Eq. 3 Hermite joins.
+        profiles: optional section laws a(u), b(u) per family (paper 2.1, Fig. 7):
+            ``{family: {"u": stations, "width": factors, "height": factors}}``. ``u`` are sorted
+            spine parameters in [0, 1) (the fraction of the yarn's length over one period); the
+            factors, in (0, 1], multiply the family's width and height at each station (one list
+            may be left out: all ones), linear between stations and periodic. The nominal width
+            and height are thus each yarn's largest, which is what the path construction and the
+            fit checks use, so a profile never makes yarns meet.
     """
 
     coding: np.ndarray
@@ -110,6 +154,7 @@ class Weave:
     modulus: float = 1.0
     name: str = "custom"
     description: str = ""
+    profiles: dict = field(default_factory=dict)
 
     def __post_init__(self):
         raw = self.coding
@@ -165,6 +210,7 @@ class Weave:
             phi = float(self.packing.get(fam_name, 0.7))
             if not (0 < phi <= 1):
                 raise ValueError(f"packing.{fam_name}: must lie in (0, 1], got {phi}")
+        object.__setattr__(self, "profiles", {f: _check_profile(f, p) for f, p in dict(self.profiles).items()})
         self._check_fit()
 
     # -- validation of the dimensions against the coding --------------------------------------
@@ -263,6 +309,18 @@ class Weave:
         c = self.warp_height / 2 + self.weft_height[:, None] / 2
         return self.layers * self.layer_spacing + self.sides * c
 
+    def min_radius(self) -> float:
+        """The smallest section radius (half width or half height) of any yarn, profiles included."""
+        fam = np.asarray(self.weft_family)
+        sizes = {"warp": ([self.warp_width], [self.warp_height])}
+        sizes.update({f: (self.weft_width[fam == f], self.weft_height[fam == f]) for f in ("weft", "binder")})
+        radii = []
+        for name, (widths, heights) in sizes.items():
+            if len(widths):
+                prof = self.profiles.get(name, {"width": (1.0,), "height": (1.0,)})
+                radii += [min(widths) * min(prof["width"]) / 2, min(heights) * min(prof["height"]) / 2]
+        return float(min(radii))
+
     def families(self) -> dict[str, int]:
         fam = {"warp": self.n_warp, "weft": 0, "binder": 0}
         for f in self.weft_family:
@@ -291,6 +349,7 @@ class Weave:
             "weft_height": self.weft_height.tolist(),
             "packing": dict(self.packing),
             "modulus": self.modulus,
+            "profiles": {f: {k: list(v) for k, v in p.items()} for f, p in self.profiles.items()},
         }
 
 
