@@ -10,7 +10,7 @@ PRESET ?= layer-to-layer-32
 MESH_PRESET ?= plain
 MESH_OPTS ?= --size 4 --envelope 0.1
 
-.PHONY: demo test test-all bench lint clean
+.PHONY: demo test test-all bench lint docs clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,12 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_queries.py
+
+# The generated reference pages (the tests check that they are up to date).
+docs: $(STAMP)
+	$(PY) docs/make_cli_reference.py
+	$(PY) docs/make_config_reference.py
+	$(PY) docs/make_api_reference.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests studies benchmarks

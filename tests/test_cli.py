@@ -56,10 +56,51 @@ def test_render_a_preset(tmp_path, capsys):
     out = tmp_path / "pics"
     assert main(["render", "plain", "--out", str(out), "--json"]) == 0
     files = json.loads(capsys.readouterr().out)["files"]
-    assert sorted(files) == ["picture", "weave_diagram"]
+    assert sorted(files) == ["picture", "sections", "weave_diagram", "yarns_3d"]
     for path in files.values():
         img = mpimg.imread(path)
         assert img.shape[0] > 200 and img[..., :3].std() > 0.05
+    # The 3D view highlights the contacts: pixels in the contact colour (shaded), in the view
+    # and in the legend; a plain weave's wefts touch the warps over about a tenth of the surface.
+    from matplotlib.colors import to_rgb
+
+    from jaxweave.plot import CONTACT_COLOUR
+
+    rgb = mpimg.imread(files["yarns_3d"])[..., :3]
+    hue = np.asarray(to_rgb(CONTACT_COLOUR))
+    unit = rgb / np.maximum(np.linalg.norm(rgb, axis=-1, keepdims=True), 1e-9)
+    contact = (unit @ (hue / np.linalg.norm(hue)) > 0.995) & (rgb.sum(-1) > 0.3)
+    assert contact.mean() > 0.005, contact.mean()
+
+
+def test_region_section_against_the_analytic_warp_ellipses():
+    """The sections picture's pixels come from the inside test; in a plane x1 = const the warp
+    sections are exact ellipses, so the pixels labelled warp are those inside one of them."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jaxweave as jw
+    from jaxweave.plot import region_section, section_planes
+
+    weave = jw.preset("plain")
+    rve = jw.build_rve(weave)
+    axis, x1 = section_planes(rve)[0]
+    assert axis == 0
+    region, (h0, h1, z0, z1) = region_section(rve, 0, x1, n=160)
+    n_z, n = region.shape
+    x2 = h0 + (np.arange(n) + 0.5) * (h1 - h0) / n
+    x3 = z0 + (np.arange(n_z) + 0.5) * (z1 - z0) / n_z
+    yy, zz = np.meshgrid(x2, x3)
+    a, b = weave.warp_width / 2, weave.warp_height / 2
+    warp = rve.groups[0]
+    expected = np.zeros_like(region, dtype=bool)
+    for c2, c3 in np.asarray(warp.yarns.spine.points[:, 0, 1:]):
+        for shift in (-float(rve.lengths[1]), 0.0, float(rve.lengths[1])):
+            expected |= ((yy - c2 - shift) / a) ** 2 + ((zz - c3) / b) ** 2 <= 1.0
+    labelled = np.isin(region, np.asarray(warp.index) + 1)
+    assert expected.sum() > 500
+    assert (labelled != expected).mean() < 2e-3  # pixels within round-off of an ellipse boundary
+    assert (region > 0).sum() > expected.sum()  # the wefts are there too
 
 
 @pytest.mark.parametrize(

@@ -131,6 +131,8 @@ BAD = [
     ('[weave]\npreset = "plain"\n[output]\nformats = ["vtu", "stl"]\n', "output.formats[1]: expected one of"),
     ('[weave]\npreset = "plain"\n[output]\nformats = []\n', "output.formats: give at least one"),
     ('[weave]\npreset = "plain"\n[output]\npictures = true\n', "output.pictures: unknown key"),
+    ('[weave]\npreset = "plain"\nweft_spacing = 1e300\n', "weave.weft_spacing: the lengths span more than 1e+06"),
+    ('[weave]\npreset = "plain"\n[weave.warp]\nheight = 1e-300\n', "weave.warp.height: the lengths span more"),
     ("[weave\n", "is not valid TOML"),
 ]
 

@@ -47,6 +47,9 @@ from .export import atomic_path
 from .rve import WeaveParams, build_rve, default_params, weft_warp_clearance
 from .weave import Weave, preset
 
+__all__ = ["RANGES", "COLUMNS", "latin_hypercube", "sample_params", "sample_weave", "check_sample", "Evaluator",
+           "evaluate_batch", "mesh_sample", "mesh_batch", "weave_mesh_options"]
+
 #: name -> (low, high) multiplier of the nominal value.
 RANGES = {
     "warp_spacing": (0.95, 1.2),
@@ -329,5 +332,6 @@ def run_cli(args) -> int:
 
 
 def weave_mesh_options(weave: Weave, size: float, envelope: float) -> dict:
+    """Mesher options (absolute lengths) from ``size`` and ``envelope`` in smallest section radii."""
     r = build_rve(weave).min_radius()
     return {"size": size * r, "envelope": envelope * r, "threads": 1}

@@ -74,6 +74,8 @@ def cmd_show(args) -> int:
         return 0
     if args.out is not None:
         check_out(args.out)
+    progress = _progress(args.quiet or args.json, lines=False)
+    progress("geometry")
     t0 = time.perf_counter()
     weave = config.weave
     rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3)
@@ -86,7 +88,9 @@ def cmd_show(args) -> int:
         os.makedirs(args.out, exist_ok=True)
         summary_path = os.path.join(args.out, "geometry.json")
         if not args.no_png:
+            progress("pictures")
             files.update(_rve_pictures(rve, weave, args.out))
+    _stop_progress()
     if _finish(info, files, summary_path, args.json):
         return 0
     box = info["box"]
@@ -106,11 +110,23 @@ def cmd_show(args) -> int:
 
 
 def _rve_pictures(rve, weave, out: str) -> dict:
-    """``out/rve.png`` (the RVE) and ``out/coding.png`` (the weave diagram)."""
-    from .plot import render_coding, render_rve
+    """``out/rve.png`` (centre lines, a section, the top view), ``out/yarns.png`` (the surfaces
+    in 3D, contacts highlighted), ``out/sections.png`` (yarns and resin in an x2-x3 and an x1-x3
+    plane, from the inside test) and ``out/coding.png`` (the weave diagram)."""
+    from .plot import render_coding, render_rve, render_sections, render_yarns
 
     return {"picture": render_rve(rve, os.path.join(out, "rve.png"), title=weave.name),
+            "yarns_3d": render_yarns(rve, os.path.join(out, "yarns.png"), title=weave.name),
+            "sections": render_sections(rve, os.path.join(out, "sections.png"), title=weave.name),
             "weave_diagram": render_coding(weave, os.path.join(out, "coding.png"))}
+
+
+def _contact_free_picture(res, out: str, name: str) -> str:
+    """``out/yarns.png``: the contact-free surfaces in 3D, where yarns meet (gap below two
+    detection offsets) highlighted."""
+    from .plot import render_yarns
+
+    return render_yarns(res.rve, os.path.join(out, "yarns.png"), title=f"{name}: contact-free", tol=2 * res.offset)
 
 
 def cmd_render(args) -> int:
@@ -119,6 +135,8 @@ def cmd_render(args) -> int:
     _enable_x64()
     check_out(args.out)
     files = {}
+    progress = _progress(args.quiet or args.json, lines=False)
+    progress("pictures")
     if os.path.isdir(args.source):
         from .io import read_mesh_vtu
         from .plot import render_mesh
@@ -140,6 +158,7 @@ def cmd_render(args) -> int:
         rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3)
         os.makedirs(args.out, exist_ok=True)
         files.update(_rve_pictures(rve, weave, args.out))
+    _stop_progress()
     if args.json:
         print(json.dumps({"files": files}, indent=2))
         return 0
@@ -160,12 +179,16 @@ def cmd_geometry(args) -> int:
     check_out(args.out)
     config = resolve(args.preset)
     _cli_overrides(args, config)
+    progress = _progress(args.quiet or args.json, lines=False)
+    progress("geometry")
     t0 = time.perf_counter()
     weave = config.weave
     rve = build_rve(weave, path=args.path, trim_x3=config.trim_x3)
     t1 = time.perf_counter()
+    progress("contact-free geometry (inflate until contact)")
     res, depth, dmin = _contact_free(rve, args.offset, args.master, args.samples)
     t2 = time.perf_counter()
+    progress("contacts of the nominal geometry")
     nominal = detect_contacts(rve, weave)
     r_min = rve.min_radius()
     info = {
@@ -193,7 +216,11 @@ def cmd_geometry(args) -> int:
     }
     os.makedirs(args.out, exist_ok=True)
     files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
+    if not args.no_png:
+        progress("picture of the contact-free yarns")
+        files["yarns_3d"] = _contact_free_picture(res, args.out, weave.name)
     if not args.no_surfaces:
+        progress("surface meshes")
         from .io import write_surface_vtu
         from .mesh.surface import build_surfaces, check_surface
 
@@ -210,6 +237,7 @@ def cmd_geometry(args) -> int:
             files["surface_picture"] = render_surfaces(
                 surf, busiest, os.path.join(args.out, "surfaces.png"), title=f"{weave.name}: surface stage"
             )
+    _stop_progress()
     if _finish(info, files, os.path.join(args.out, "geometry.json"), args.json):
         return 0
     cf = info["contact_free"]
@@ -252,15 +280,20 @@ def _cli_overrides(args, config) -> None:
 _LIVE = []  # live progress displays of the running command, stopped by main()
 
 
-def _progress(quiet: bool):
+def _progress(quiet: bool, lines: bool = True):
     """Progress on stderr: a line per stage with the seconds since the start, and on a terminal
     also a live line (spinner, the stage running, its elapsed time: rich) that keeps moving
-    while a long stage, such as fTetWild in its child process, runs."""
+    while a long stage, such as fTetWild in its child process, runs.
+
+    ``lines=False`` (the shorter commands: show, geometry, render) keeps only the live line, which
+    vanishes when the command ends, so that their stderr holds nothing but an error line."""
     start = time.perf_counter()
     line = lambda stage: f"[{time.perf_counter() - start:7.1f} s] {stage} ..."  # noqa: E731
     if quiet:
         return lambda stage: None
     if not sys.stderr.isatty():  # a log or a pipe: plain lines only
+        if not lines:
+            return lambda stage: None
         return lambda stage: print(line(stage), file=sys.stderr, flush=True)
     from rich.console import Console
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
@@ -272,7 +305,8 @@ def _progress(quiet: bool):
     _LIVE.append(live)
 
     def report(stage: str) -> None:
-        live.console.print(line(stage), markup=False, highlight=False)
+        if lines:
+            live.console.print(line(stage), markup=False, highlight=False)
         live.reset(task, description=stage)
 
     return report
@@ -364,6 +398,8 @@ def cmd_import_texgen(args) -> int:
     }
     os.makedirs(args.out, exist_ok=True)
     files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
+    if not args.no_png:
+        files["yarns_3d"] = _contact_free_picture(res, args.out, model.name or "TexGen model")
     if args.mesh:
         from .io import write_mesh_dir
         from .mesh.pipeline import mesh_rve
@@ -407,14 +443,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="a TOML config file (instead of PRESET)")
     p.add_argument("--dump", action="store_true", help="print the fully resolved config as TOML and stop")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.add_argument("--out", metavar="DIR", help="write DIR/geometry.json, DIR/rve.png and DIR/coding.png")
-    p.add_argument("--no-png", action="store_true", help="with --out, skip the picture")
+    p.add_argument("--no-png", action="store_true", help="with --out, skip the pictures")
     p.set_defaults(func=cmd_show)
-    p = sub.add_parser("render", help="pictures of a preset or config (RVE, weave diagram) or of a mesh folder")
+    p = sub.add_parser("render", help="pictures of a preset or config (RVE, 3D, sections, weave diagram) or a mesh")
     p.add_argument("source", help=spec_help + ", or a folder written by `jaxweave mesh` (its rve.vtu)")
     p.add_argument("--out", metavar="DIR", required=True,
-                   help="write DIR/rve.png and DIR/coding.png, or DIR/mesh.png for a mesh folder")
+                   help="write DIR/rve.png, yarns.png, sections.png, coding.png, or DIR/mesh.png for a mesh folder")
     p.add_argument("--json", action="store_true", help="print the files written as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.set_defaults(func=cmd_render)
     p = sub.add_parser("geometry", help="make a preset's yarns contact-free (2.6) and write their surfaces")
     p.add_argument("preset", help=spec_help)
@@ -431,8 +469,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--surface-levels", type=int, default=2,
                    help="surface mesh: quadtree splits at contacts and box planes (default 2)")
     p.add_argument("--no-surfaces", action="store_true", help="skip DIR/surfaces.vtu (the trimmed surface mesh)")
-    p.add_argument("--no-png", action="store_true", help="skip DIR/surfaces.png (quadtree and box face picture)")
+    p.add_argument("--no-png", action="store_true", help="skip DIR/yarns.png (3D) and DIR/surfaces.png (quadtree)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.set_defaults(func=cmd_geometry)
     p = sub.add_parser("mesh", help="mesh a preset's contact-free RVE: yarns and resin in one tetrahedral mesh")
     p.add_argument("preset", help=spec_help)
@@ -468,6 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", help="the .tg3 file")
     p.add_argument("--out", metavar="DIR", required=True, help="write DIR/yarns.vtu, DIR/geometry.json [, DIR/mesh/]")
     p.add_argument("--packing", type=float, default=0.7, help="fibre packing of every yarn (not in a .tg3)")
+    p.add_argument("--no-png", action="store_true", help="skip DIR/yarns.png (3D, contacts highlighted)")
     p.add_argument("--samples", type=int, default=4000, help="random surface samples per yarn for the check")
     p.add_argument("--mesh", action="store_true", help="also mesh it into DIR/mesh/ (the output contract)")
     p.add_argument("--size", type=float, default=2.0, help="mesh size in smallest section radii")

@@ -25,6 +25,7 @@ __all__ = [
     "write_msh",
     "write_inp",
     "write_mesh_dir",
+    "read_mesh_vtu",
     "read_inp",
     "write_surface_vtu",
     "read_surface_vtu",
@@ -45,6 +46,8 @@ def _cell_data(mesh: TetMesh, quality: np.ndarray) -> dict:
 
 
 def write_vtu(path: str, mesh: TetMesh, quality: np.ndarray) -> None:
+    """``rve.vtu``: the tets with cell data ``region``, ``family``, ``fibre_direction``,
+    ``material`` and ``quality``, through meshio."""
     import meshio
 
     meshio.write(

@@ -11,6 +11,10 @@ import numpy as np
 
 from .rve import RVE
 
+__all__ = ["render_rve", "render_yarns", "render_sections", "render_mesh", "render_coding", "render_surfaces",
+           "surface_gaps", "region_section", "section_planes", "tet_section", "FAMILY_COLOURS", "CONTACT_COLOUR",
+           "RESIN_COLOUR"]
+
 FAMILY_COLOURS = {1: "#1f77b4", 2: "#2ca02c", 3: "#d62728"}
 FAMILY_NAMES = {1: "warp", 2: "weft", 3: "binder"}
 
@@ -110,6 +114,136 @@ def render_rve(rve: RVE, path: str, title: str = "", dpi: int = 110) -> str:
     return _finish_figure(plt, fig, handles, title, path, dpi, bottom=0.06)
 
 
+CONTACT_COLOUR = "#ffb000"
+
+
+def surface_gaps(rve: RVE, n_u: int = 64, n_v: int = 16):
+    """Every yarn's surface on an ``(n_u + 1) x (n_v + 1)`` grid of (u, v) and the distance of each
+    grid point to the nearest other yarn (negative inside it; ``inf`` beyond every other yarn's
+    bounding box): ``[(yarn index, family code, points (n_u+1, n_v+1, 3), gaps (n_u+1, n_v+1))]``."""
+    from .projection import signed_distance
+
+    u = jnp.linspace(0.0, 1.0, n_u + 1)
+    v = jnp.linspace(0.0, 1.0, n_v + 1)
+    grids, owners, meta = [], [], []
+    for g in rve.groups:
+        pts = jax.vmap(lambda y: jax.vmap(lambda uu: jax.vmap(lambda vv: y.surface(uu, vv))(v))(u))(g.yarns)
+        for i, k in enumerate(g.index):
+            grids.append(pts[i])
+            owners.append(k)
+            meta.append((k, g.family[i]))
+    flat = jnp.concatenate([p.reshape(-1, 3) for p in grids])
+    d = np.array(rve.near_query(flat, signed_distance, jnp.inf))  # (n_yarns, n_points)
+    owner = np.repeat(np.asarray(owners), (n_u + 1) * (n_v + 1))
+    d[owner, np.arange(len(owner))] = np.inf  # a yarn is not its own neighbour
+    gaps = d.min(axis=0).reshape(len(grids), n_u + 1, n_v + 1)
+    out = [(k, fam, np.asarray(p), gp) for (k, fam), p, gp in zip(meta, grids, gaps)]
+    return sorted(out, key=lambda t: t[0])
+
+
+def render_yarns(rve: RVE, path: str, title: str = "", tol: float | None = None, n_u: int = 64, n_v: int = 16,
+                 dpi: int = 110) -> str:
+    """The yarn surfaces in 3D, shaded, coloured by family, with the surface where another yarn
+    is nearer than ``tol`` (default 5% of the smallest section radius) highlighted: the contacts
+    (touching or penetrating) that the contact-free stage and the conforming mesh must resolve.
+    ``n_u`` x ``n_v`` surface cells per yarn (the gaps are true distances, Eq. 4, at every grid
+    point). Written atomically; returns ``path``."""
+    plt = _matplotlib()
+    from matplotlib.colors import to_rgb
+    from matplotlib.patches import Patch
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    tol = 0.05 * rve.min_radius() if tol is None else float(tol)
+    quads, colours = [], []
+    n_contact = n_all = 0
+    light = np.array([0.4, -0.5, 0.77])
+    for _, fam, p, gap in surface_gaps(rve, n_u, n_v):
+        q = np.stack([p[:-1, :-1], p[1:, :-1], p[1:, 1:], p[:-1, 1:]], axis=2)  # (nu, nv, 4, 3)
+        normal = np.cross(q[..., 2, :] - q[..., 0, :], q[..., 3, :] - q[..., 1, :])
+        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-300)
+        shade = 0.45 + 0.55 * np.abs(normal @ light)
+        touch = np.minimum.reduce([gap[:-1, :-1], gap[1:, :-1], gap[1:, 1:], gap[:-1, 1:]]) < tol
+        base = np.where(touch[..., None], to_rgb(CONTACT_COLOUR), to_rgb(FAMILY_COLOURS[fam]))
+        quads.append(q.reshape(-1, 4, 3))
+        colours.append((base * shade[..., None]).reshape(-1, 3))
+        n_contact += int(touch.sum())
+        n_all += touch.size
+    fig = plt.figure(figsize=(9, 7))
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    ax.add_collection3d(Poly3DCollection(np.concatenate(quads), facecolors=np.concatenate(colours), linewidths=0))
+    lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
+    pad = 0.08 * (hi - lo)
+    ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
+    ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
+    ax.set_zlim(lo[2] - pad[2], hi[2] + pad[2])
+    ax.set_box_aspect((hi - lo + 2 * pad) / max(hi - lo + 2 * pad))
+    ax.view_init(elev=28, azim=-58)
+    ax.set_xlabel("x1")
+    ax.set_ylabel("x2")
+    ax.set_zlabel("x3")
+    ax.set_title(f"contacts: {100 * n_contact / n_all:.1f}% of the yarn surface nearer than {tol:.3g} to another yarn")
+    present = sorted({f for g in rve.groups for f in g.family})
+    handles = [Patch(color=FAMILY_COLOURS[f], label=FAMILY_NAMES[f]) for f in present]
+    handles.append(Patch(color=CONTACT_COLOUR, label=f"contact (gap < {tol:.3g})"))
+    return _finish_figure(plt, fig, handles, title, path, dpi, bottom=0.05)
+
+
+RESIN_COLOUR = "#f2e6c9"
+
+
+def section_planes(rve: RVE) -> list[tuple[int, float]]:
+    """The two default cut planes ``(axis, value)``: x1 through the first binder (or weft) yarn's
+    plane, and x2 through the warp column nearest the middle of the box."""
+    warp, weft = rve.groups[0], rve.groups[1]
+    fam = np.asarray(weft.family)
+    pick = int(np.flatnonzero(fam == 3)[0]) if (fam == 3).any() else 0
+    x1 = float(weft.yarns.spine.points[pick, 0, 0])
+    cols = np.unique(np.round(np.asarray(warp.yarns.spine.points[:, 0, 1]), 12))
+    mid = float(rve.lo[1] + rve.hi[1]) / 2
+    return [(0, x1), (1, float(cols[np.argmin(np.abs(cols - mid))]))]
+
+
+def region_section(rve: RVE, axis: int, value: float, n: int = 240):
+    """The region (0 resin, k yarn k) on a pixel grid of the plane ``x[axis] = value`` over the
+    box, from the inside test (Eq. 5): ``(region (n_z, n_h), extent)`` for ``imshow``."""
+    lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
+    h = 1 - axis  # the in-plane horizontal axis: x2 for an x1 cut, x1 for an x2 cut
+    n_z = max(8, int(round(n * (hi[2] - lo[2]) / (hi[h] - lo[h]))))
+    xs = lo[h] + (np.arange(n) + 0.5) * (hi[h] - lo[h]) / n
+    zs = lo[2] + (np.arange(n_z) + 0.5) * (hi[2] - lo[2]) / n_z
+    hh, zz = np.meshgrid(xs, zs)
+    pts = np.zeros((hh.size, 3))
+    pts[:, axis], pts[:, h], pts[:, 2] = value, hh.ravel(), zz.ravel()
+    region = np.asarray(rve.region(jnp.asarray(pts))).reshape(n_z, n)
+    return region, (lo[h], hi[h], lo[2], hi[2])
+
+
+def render_sections(rve: RVE, path: str, title: str = "", n: int = 240, dpi: int = 110) -> str:
+    """Cross-sections of the RVE in an x2-x3 and an x1-x3 plane (:func:`section_planes`), every
+    pixel coloured by what the inside test (Eq. 5) finds there: resin or the family of the yarn.
+    Written atomically; returns ``path``."""
+    plt = _matplotlib()
+    from matplotlib.colors import to_rgb
+    from matplotlib.patches import Patch
+
+    family = np.zeros(rve.n_yarns + 1, dtype=int)
+    for g in rve.groups:
+        family[np.asarray(g.index) + 1] = g.family
+    palette = np.array([to_rgb(RESIN_COLOUR)] + [to_rgb(FAMILY_COLOURS[f]) for f in (1, 2, 3)])
+    fig, axes = plt.subplots(2, 1, figsize=(11, 6.5))
+    for ax, (axis, value) in zip(axes, section_planes(rve)):
+        region, extent = region_section(rve, axis, value, n)
+        ax.imshow(palette[family[region]], origin="lower", extent=extent, interpolation="nearest")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x2" if axis == 0 else "x1")
+        ax.set_ylabel("x3")
+        share = float((region > 0).mean())
+        ax.set_title(f"section x{axis + 1} = {value:.4g}: yarns {100 * share:.1f}% of the section")
+    handles = [Patch(color=RESIN_COLOUR, label="resin")]
+    handles += [Patch(color=FAMILY_COLOURS[f], label=FAMILY_NAMES[f]) for f in sorted(set(family[1:]))]
+    return _finish_figure(plt, fig, handles, title, path, dpi, bottom=0.06)
+
+
 def _finish_figure(plt, fig, handles, title: str, path: str, dpi: int, bottom: float) -> str:
     """Legend below, title above, saved atomically, closed."""
     fig.legend(handles=handles, loc="lower center", ncol=len(handles))
@@ -161,7 +295,7 @@ def render_mesh(mesh, quality: np.ndarray, path: str, title: str = "", dpi: int 
     plt = _matplotlib()
     from matplotlib.collections import PolyCollection
 
-    colours = {0: "#f2e6c9", **FAMILY_COLOURS}
+    colours = {0: RESIN_COLOUR, **FAMILY_COLOURS}
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), gridspec_kw={"width_ratios": [1.3, 1.3, 1]})
     mid = (mesh.lo + mesh.hi) / 2
     for ax, (axis, name, other) in zip(axes[:2], [(1, "x2", (0, 2)), (0, "x1", (1, 2))]):
@@ -256,7 +390,7 @@ def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110)
     tri = p[t[on]][:, :, 1:]
     region = surface.side_a[on]
     families = surface.info.get("families", {})
-    face_col = ["#f2e6c9" if r == 0 else FAMILY_COLOURS.get(families.get(int(r), 1), "#1f77b4") for r in region]
+    face_col = [RESIN_COLOUR if r == 0 else FAMILY_COLOURS.get(families.get(int(r), 1), "#1f77b4") for r in region]
     ax.add_collection(PolyCollection(tri, facecolors=face_col, edgecolors="k", linewidths=0.1))
     ax.set_xlim(surface.lo[1], surface.hi[1])
     ax.set_ylim(surface.lo[2], surface.hi[2])
@@ -265,7 +399,7 @@ def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110)
     ax.set_ylabel("x3")
     ax.set_title(f"box face x1 = {surface.lo[0]:.3g}: {int(on.sum())} triangles")
     present = sorted({families.get(int(r), 1) for r in region if r > 0})
-    handles = [Patch(color="#ff7f0e", label="cells in contact"), Patch(color="#f2e6c9", label="resin face")] + [
+    handles = [Patch(color="#ff7f0e", label="cells in contact"), Patch(color=RESIN_COLOUR, label="resin face")] + [
         Patch(color=FAMILY_COLOURS[k], label=f"{FAMILY_NAMES[k]} caps") for k in present
     ]
     return _finish_figure(plt, fig, handles, title, path, dpi, bottom=0.08)

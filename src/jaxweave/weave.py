@@ -30,6 +30,8 @@ __all__ = [
 ]
 
 FAMILIES = {"warp": 1, "weft": 2, "binder": 3}
+#: The largest ratio between two lengths of a weave (spacings against yarn sizes).
+MAX_SCALE_RATIO = 1e6
 
 
 def parse_code(code) -> int:
@@ -43,6 +45,7 @@ def parse_code(code) -> int:
 
 
 def format_code(code: int) -> str:
+    """7 -> ``"3+"``, 0 -> ``"0-"``: the inverse of :func:`parse_code`."""
     return f"{code // 2}{'+' if code % 2 else '-'}"
 
 
@@ -216,6 +219,20 @@ class Weave:
     # -- validation of the dimensions against the coding --------------------------------------
     def _check_fit(self):
         tol = 1e-12
+        # Lengths spanning more than MAX_SCALE_RATIO overflow or lose the float64 tolerances of the
+        # geometry (squared lengths of 1e300 are inf): refuse them, naming the one further from 1.
+        sizes = {"warp_width": self.warp_width, "warp_height": self.warp_height,
+                 "weft_width": float(self.weft_width.min()), "weft_height": float(self.weft_height.min())}
+        lengths = {"warp_spacing": self.warp_spacing, "weft_spacing": self.weft_spacing,
+                   "layer_spacing": self.layer_spacing, "warp_width": self.warp_width,
+                   "weft_width": float(self.weft_width.max())}
+        small, large = min(sizes, key=sizes.get), max(lengths, key=lengths.get)
+        if lengths[large] > MAX_SCALE_RATIO * sizes[small]:
+            name = large if abs(math.log10(lengths[large])) >= abs(math.log10(sizes[small])) else small
+            raise ValueError(
+                f"{name}: the lengths span more than {MAX_SCALE_RATIO:.0e} ({large} {lengths[large]:.6g} against "
+                f"{small} {sizes[small]:.6g}); give them in a unit that keeps them within that range"
+            )
         if self.warp_width >= self.warp_spacing:
             raise ValueError(
                 f"warp_width: warp yarns wider than their spacing "
@@ -481,6 +498,7 @@ PRESETS = {
 
 
 def preset_names() -> list[str]:
+    """The names of the presets, in the order ``jaxweave presets`` lists them."""
     return list(PRESETS)
 
 
