@@ -271,7 +271,8 @@ def _cli_overrides(args, config) -> None:
     if getattr(args, "master", None) is None:
         args.master = config.master
     if hasattr(args, "size"):
-        for key in ("size", "envelope", "bins", "threads", "time_limit", "opt_iter", "memory_limit"):
+        for key in ("size", "envelope", "bins", "threads", "time_limit", "opt_iter", "memory_limit",
+                    "from_surfaces", "surface_ns", "surface_levels"):
             if getattr(args, key) is None:
                 setattr(args, key, config.mesh[key])
         args.periodic = config.mesh["periodic"] and not args.no_periodic
@@ -491,10 +492,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="GiB the mesher may take before it is stopped (default 80%% of the physical memory)")
     p.add_argument("--opt-iter", type=int, default=None,
                    help="fTetWild optimisation passes at most (default 80; fewer bound the run time)")
-    p.add_argument("--from-surfaces", action="store_true",
+    p.add_argument("--from-surfaces", action="store_true", default=None,
                    help="mesh the surface stage's conforming surface (shared contact interfaces) instead of tubes")
-    p.add_argument("--surface-ns", type=int, default=3, help="with --from-surfaces: ns of the surface stage (3)")
-    p.add_argument("--surface-levels", type=int, default=1,
+    p.add_argument("--surface-ns", type=int, default=None, help="with --from-surfaces: ns of the surface stage (3)")
+    p.add_argument("--surface-levels", type=int, default=None,
                    help="with --from-surfaces: quadtree levels of the surface stage (1)")
     p.add_argument("--no-periodic", action="store_true", help="skip the periodic *EQUATION constraints")
     p.add_argument("--formats", default=None, metavar="LIST",

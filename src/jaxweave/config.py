@@ -51,6 +51,9 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     time_limit = 1800.0
     periodic = true
     opt_iter = 80                  # fTetWild optimisation passes at most
+    from_surfaces = false          # true: mesh the conforming surface stage instead of the tubes
+    surface_ns = 3                 # its coarse size: a quarter section in 2^ns segments
+    surface_levels = 1             # its quadtree splits at contacts and box planes
     # memory_limit = 16.0          # GiB for the mesher (default: 80% of the physical memory)
 
     [output]
@@ -206,6 +209,12 @@ SCHEMA = (
         check=_num(closed=True, integer=True)),
     Key("mesh.memory_limit", "number > 0", "GiB of address space for the mesher; past it the run stops with an "
         "error naming the limit", shown_default="80% of the physical memory", check=_num()),
+    Key("mesh.from_surfaces", "boolean", "mesh the surface stage's conforming surface (contact interfaces shared "
+        "node for node) instead of the yarn tubes", False, check=_boolean),
+    Key("mesh.surface_ns", "integer >= 1", "with from_surfaces: a quarter section in 2^ns segments (the coarse "
+        "surface size, 2.4.1)", 3, check=_num(low=1, closed=True, integer=True)),
+    Key("mesh.surface_levels", "integer >= 0", "with from_surfaces: quadtree splits at contacts and box planes "
+        "(Figs. 15-18)", 1, check=_num(closed=True, integer=True)),
     Key("output.formats", 'list of `"vtu"`, `"msh"`, `"inp"`', "mesh files `jaxweave mesh` writes besides "
         "report.json", MESH_FORMATS, check=check_formats),
 )
