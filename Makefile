@@ -23,6 +23,10 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxweave show $(PRESET) --out $(OUT)
 	$(VENV)/bin/jaxweave geometry $(PRESET) --out $(OUT)/contact-free
 	$(VENV)/bin/jaxweave mesh $(MESH_PRESET) --out $(OUT)/mesh-$(MESH_PRESET) --threads 0 $(MESH_OPTS)
+	@echo ""
+	@echo "make demo wrote (mesh: rve.vtu / rve.inp / rve.msh; report: report.json; pictures: *.png):"
+	@find $(abspath $(OUT)) -maxdepth 2 -type f \( -name '*.png' -o -name '*.vtu' -o -name '*.inp' \
+		-o -name '*.msh' -o -name '*.json' \) | sort | sed 's/^/  /'
 
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"

@@ -271,3 +271,17 @@ def test_mesher_input_is_deterministic_and_covers_the_box(rves):
     # The tubes reach past the box in x1 and x2 (periodic continuation), within the margin.
     used = points[np.unique(tri)]
     assert np.all(used[:, :2].min(axis=0) < lo[:2]) and np.all(used[:, :2].max(axis=0) > hi[:2])
+
+
+def test_atomic_files_get_the_usual_permissions(tmp_path):
+    """Files written through a temporary name get 0666 less the umask, as with a plain open
+    (not the 0600 of a temporary file): a picture or mesh others can read."""
+    from jaxweave.export import atomic_path
+
+    old = os.umask(0o022)
+    try:
+        with atomic_path(str(tmp_path / "a.txt")) as tmp, open(tmp, "w") as fh:
+            fh.write("x")
+    finally:
+        os.umask(old)
+    assert (os.stat(tmp_path / "a.txt").st_mode & 0o777) == 0o644

@@ -18,7 +18,10 @@ __all__ = ["yarn_tubes", "write_yarns_vtu", "atomic_path"]
 
 
 class atomic_path:
-    """Context manager giving a temporary path beside ``path`` that replaces it on success."""
+    """Context manager giving a temporary path beside ``path`` that replaces it on success.
+
+    The file gets the permissions a plain ``open`` would give it (0666 less the umask), not the
+    0600 of a temporary file."""
 
     def __init__(self, path: str, suffix: str = ""):
         self.path = os.path.abspath(path)
@@ -31,6 +34,9 @@ class atomic_path:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
+            mask = os.umask(0)
+            os.umask(mask)
+            os.chmod(self.tmp, 0o666 & ~mask)
             os.replace(self.tmp, self.path)
         elif os.path.exists(self.tmp):
             os.remove(self.tmp)

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -256,15 +253,10 @@ def _finish_figure(plt, fig, handles, title: str, path: str, dpi: int, bottom: f
 
 
 def _atomic_savefig(fig, path: str, dpi: int) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=folder)
-    os.close(fd)
-    try:
+    from .export import atomic_path
+
+    with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def tet_section(points: np.ndarray, tets: np.ndarray, axis: int, value: float):
