@@ -2,6 +2,7 @@
 faces, the assembled surface. The default profile builds the contact-free plain weave at a coarse
 ns; the default ns and every preset are in the slow profile."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -241,3 +242,53 @@ def test_contour_smoothing_fills_notches_and_keeps_the_patch():
     grown = _smooth_patch(fan, np.arange(5), np.array([True, False, True, False, False]))
     assert set(grown.tolist()) == {0, 1, 2}, "the notch joins; a one-edge neighbour does not"
     assert {0, 2} <= set(grown.tolist()), "no patch triangle (hence no contour node) is removed"
+
+
+def test_box_shift_puts_every_plane_in_a_gap_and_refuses_covered_periods():
+    """box_shift moves each periodic plane into the widest gap between the yarns that run
+    parallel to it (no yarn cut along its length); yarns that cover every position, or one that
+    spans the whole period, are refused with a SurfaceError that says which axis."""
+    import equinox as eqx
+
+    rve = jw.build_rve(jw.preset("twill"))
+    shift = box_shift(rve)
+    lo, L = np.asarray(rve.lo), np.asarray(rve.lengths)
+    for ax in (0, 1):
+        plane = (lo[ax] + shift[ax] - lo[ax]) % L[ax]
+        for g in rve.groups:
+            if g.transverse_axis != ax:
+                continue
+            pts = np.asarray(g.yarns.spine.points)[:, :, ax]
+            r = np.maximum(np.asarray(g.yarns.section.a).max(1), np.asarray(g.yarns.section.b).max(1))
+            for lo_k, hi_k in zip(pts.min(1) - r, pts.max(1) + r):
+                # the plane, taken modulo the period, lies outside the yarn's transverse extent
+                rel = (plane - (lo_k - lo[ax])) % L[ax]
+                assert rel > hi_k - lo_k, (ax, plane, lo_k, hi_k)
+
+    def scaled(factor):
+        warp = rve.groups[0]
+        sec = eqx.tree_at(lambda s: s.scale, warp.yarns.section, jnp.full_like(warp.yarns.section.scale, factor))
+        warp = eqx.tree_at(lambda g: g.yarns.section, warp, sec)
+        return eqx.tree_at(lambda r_: r_.groups, rve, (warp, *rve.groups[1:]))
+
+    with pytest.raises(SurfaceError, match="cover every x2 position"):
+        box_shift(scaled(1.6))  # warp 0.7 wide at spacing 1: 1.12 wide, overlapping neighbours
+    with pytest.raises(SurfaceError, match="spans the whole period along x2"):
+        box_shift(scaled(6.0))  # 4.2 wide in a period of 4
+
+
+def test_render_surfaces_picture(plain_surface, tmp_path):
+    """The surface-stage picture (the busiest yarn's quadtree, a box face) is written, not blank,
+    and shows the cells in contact in their colour."""
+    import matplotlib.image as mpimg
+
+    from jaxweave.plot import render_surfaces
+
+    _, surface = plain_surface
+    busiest = max(surface.forests, key=lambda f: f.n_contact_leaves)
+    assert busiest.n_contact_leaves > 0
+    path = render_surfaces(surface, busiest, str(tmp_path / "s.png"), title="plain")
+    rgb = mpimg.imread(path)[..., :3]
+    assert rgb.shape[0] > 300 and rgb.shape[1] > 800 and rgb.std() > 0.05
+    orange = np.all(np.abs(rgb - np.array([1.0, 0.498, 0.055])) < 0.03, axis=-1)  # #ff7f0e
+    assert orange.mean() > 1e-3
