@@ -84,3 +84,15 @@ def test_volume_fraction_gradient_with_profiles(profiled):
 def test_min_radius_counts_the_profiles(profiled):
     w, rve = profiled
     assert w.min_radius() == pytest.approx(rve.min_radius(), rel=1e-12)
+
+
+def test_the_surface_stage_refuses_profiles_by_name(profiled):
+    """The surface stage does not close the box faces around varying sections yet: it says so
+    (the tube route meshes them; the geometry command skips the stage with a note)."""
+    from jaxweave.mesh.surface import SurfaceError, build_surfaces, varying_sections
+
+    w, rve = profiled
+    assert varying_sections(rve) == list(range(rve.n_yarns))
+    assert varying_sections(jw.build_rve(jw.preset("plain"))) == []
+    with pytest.raises(SurfaceError, match="yarn 1 has a section that varies along it"):
+        build_surfaces(rve)

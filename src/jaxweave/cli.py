@@ -219,7 +219,12 @@ def cmd_geometry(args) -> int:
     if not args.no_png:
         progress("picture of the contact-free yarns")
         files["yarns_3d"] = _contact_free_picture(res, args.out, weave.name)
-    if not args.no_surfaces:
+    from .mesh.surface import varying_sections
+
+    if not args.no_surfaces and varying_sections(res.rve):
+        info["surfaces"] = {"skipped": "sections vary along the yarns (profiles): not supported by the surface "
+                                       "stage yet"}
+    elif not args.no_surfaces:
         progress("surface meshes")
         from .io import write_surface_vtu
         from .mesh.surface import build_surfaces, check_surface
@@ -247,6 +252,8 @@ def cmd_geometry(args) -> int:
     print(f"  contact-free yarn VF {cf['yarn_volume_fraction']:.4f}, max penetration {cf['max_penetration']:.3e}, "
           f"min distance {cf['min_distance']:.3e}")
     print(f"  deformed nodes {int(res.contact_nodes.sum())}, offset {res.offset:.3g}")
+    if "skipped" in info.get("surfaces", {}):
+        print(f"  surfaces     skipped: {info['surfaces']['skipped']}")
     for what, path in files.items():
         print(f"  {what:<12} {os.path.abspath(path)}")
     return 0

@@ -49,6 +49,7 @@ __all__ = [
     "YarnForest",
     "adapt_forests",
     "box_shift",
+    "varying_sections",
     "build_surfaces",
     "check_surface",
     "find_intersections",
@@ -160,6 +161,16 @@ def _plane_distance(points, lo, hi):
         d.append(np.minimum(r, L[ax] - r))
     d.append(np.minimum(np.abs(points[:, 2] - lo[2]), np.abs(points[:, 2] - hi[2])))
     return np.min(np.stack(d, axis=1), axis=1)
+
+
+def varying_sections(rve: RVE) -> list[int]:
+    """The 0-based indices of the yarns whose radii a(u), b(u) are not constant along them."""
+    out = []
+    for g in rve.groups:
+        a, b = np.asarray(g.yarns.section.a), np.asarray(g.yarns.section.b)
+        vary = (np.ptp(a, axis=1) > 0) | (np.ptp(b, axis=1) > 0)
+        out += [k for k, v in zip(g.index, vary) if v]
+    return sorted(out)
 
 
 def box_shift(rve: RVE) -> np.ndarray:
@@ -552,6 +563,12 @@ def build_surfaces(
     """
     if rve.trimmed:
         raise SurfaceError("surfaces: boxes trimmed in x3 are not supported yet (the yarns must fit between x3 faces)")
+    varying = varying_sections(rve)
+    if varying:
+        raise SurfaceError(
+            f"surfaces: yarn {varying[0] + 1} has a section that varies along it (an a(u), b(u) profile), which the "
+            "surface stage does not support yet (the box faces do not close); mesh such RVEs from the yarn tubes"
+        )
     t0 = time.perf_counter()
     if isinstance(shift, str):
         if shift != "auto":
