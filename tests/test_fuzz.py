@@ -61,6 +61,10 @@ def valid_weave(draw, shapes, presets, codes, layers):
             # Width relative to the spacing it must fit in: above 1 is refused.
             weave[fam] = {"width": spacing.get(key, 1.0) * draw(st.floats(0.3, 1.1)),
                           "height": draw(st.floats(0.05, 0.3)), "packing": draw(st.floats(0.4, 0.9))}
+    if draw(st.booleans()):  # a(u), b(u) of the warp: stations and factors in (0, 1]
+        u = draw(st.lists(st.floats(0.0, 0.99), min_size=1, max_size=4, unique=True))
+        weave.setdefault("warp", {})["profile"] = {
+            "u": sorted(u), "height": [draw(st.floats(0.5, 1.0)) for _ in u]}
     return weave
 
 
@@ -84,7 +88,10 @@ def config(draw, shapes, presets, codes=CODES, layers=2, paths=("offset", "splin
     if draw(st.booleans()):
         doc["mesh"] = {"size": draw(st.floats(1.0, 4.0)), "envelope": draw(st.floats(0.02, 0.2)),
                        "bins": draw(st.integers(1, 12)), "periodic": draw(st.booleans())}
-    fault = draw(st.sampled_from(["none"] * 6 + ["number", "number", "key", "code", "coding", "choice", "table"]))
+    if draw(st.booleans()):
+        doc["output"] = {"formats": draw(st.lists(st.sampled_from(["vtu", "msh", "inp"]), min_size=1, max_size=3))}
+    fault = draw(st.sampled_from(["none"] * 6 + ["number", "number", "key", "code", "coding", "choice", "table",
+                                                  "profile"]))
     if fault == "number":
         leaves = list(_numeric_leaves(doc)) + [("weave", "warp_spacing"), ("mesh", "size"), ("contact", "offset")]
         path = draw(st.sampled_from(leaves))
@@ -106,8 +113,13 @@ def config(draw, shapes, presets, codes=CODES, layers=2, paths=("offset", "splin
         key = draw(st.sampled_from([("rve", "path", "bogus"), ("contact", "master", "resin"),
                                     ("weave", "preset", "plainn"), ("rve", "trim_x3", [1.0, 0.0])]))
         doc.setdefault(key[0], {})[key[1]] = key[2]
+    elif fault == "profile":
+        broken = [{"u": [0.5, 0.1]}, {"u": [0.0, 1.0]}, {"u": [0.0], "width": [1.5]},
+                  {"u": [0.0, 0.5], "height": [1.0]}, {"height": [1.0]}, {"u": "0.5"}, {"u": [math.nan]}, 0.5]
+        doc["weave"].setdefault("warp", {})["profile"] = draw(st.sampled_from(broken))
     elif fault == "table":
-        doc[draw(st.sampled_from(["weave", "rve", "mesh", "contact"]))] = draw(st.sampled_from([1, "x", [1, 2]]))
+        table = draw(st.sampled_from(["weave", "rve", "mesh", "contact", "output"]))
+        doc[table] = draw(st.sampled_from([1, "x", [1, 2]]))
     return doc
 
 

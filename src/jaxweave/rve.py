@@ -292,9 +292,12 @@ def build_rve(
         tuple(weave.weft_stack.tolist()),
         weave.n_stacks,
         tuple(FAMILIES[f] for f in weave.weft_family),
-        tuple(sorted((f, pr["u"], pr["width"], pr["height"]) for f, pr in weave.profiles.items())),
     )
-    rve = _build(key, p, n_arc, n_line, path)
+    # The section profiles as arrays (not in the static key: a new profile of the same number of
+    # stations reuses the compiled construction).
+    factors = (_section_factors(("warp",) * weave.n_warp, weave.profiles),
+               _section_factors(weave.weft_family, weave.profiles))
+    rve = _build(key, p, factors, n_arc, n_line, path)
     if path == "offset" and not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(p)):
         check_clearance(rve, weave)
     if trim_x3 is not None:
@@ -305,10 +308,9 @@ def build_rve(
     return rve
 
 
-@jax.jit(static_argnums=(0, 2, 3, 4))
-def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -> RVE:
-    coding_t, nl, stack_t, n_stacks, fam_t, profiles_t = key
-    profiles = {f: {"u": u, "width": w, "height": h} for f, u, w, h in profiles_t}
+@jax.jit(static_argnums=(0, 3, 4, 5))
+def _build(key, p: WeaveParams, factors, n_arc: int, n_line: int, path: str = "offset") -> RVE:
+    coding_t, nl, stack_t, n_stacks, fam_t = key
     coding = np.asarray(coding_t)
     nw, nc = coding.shape
     l1 = n_stacks * p.weft_spacing
@@ -321,9 +323,7 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -
     starts = jnp.stack([jnp.zeros(nc * nl), col_x2[jj.ravel()], layer_z[ll.ravel()]], axis=-1)
     period1 = jnp.stack([l1, 0.0, 0.0])
     warp_spines = jax.vmap(lambda s: straight_spine(s, period1, jnp.array(WIDTH_AXIS[0]), axis=0))(starts)
-    warp_sections = _profiled_sections(
-        ("warp",) * (nc * nl), profiles, jnp.full(nc * nl, p.warp_a), jnp.full(nc * nl, p.warp_b)
-    )
+    warp_sections = _profiled_sections(factors[0], jnp.full(nc * nl, p.warp_a), jnp.full(nc * nl, p.warp_b))
     warp = YarnGroup(
         Yarn(warp_spines, warp_sections),
         p.packing[: nc * nl],
@@ -349,8 +349,7 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -
         return weft_spine(x1_i, col_x2, cz, s, k, p.warp_a, p.warp_b, b_i, l2, n_arc, n_line, p.modulus)
 
     weft_spines = jax.vmap(one_weft)(x1, centre_z, jnp.asarray(sides), jnp.asarray(kinds), p.weft_b)
-    names = {v: k for k, v in FAMILIES.items()}
-    weft_sections = _profiled_sections(tuple(names[f] for f in fam_t), profiles, p.weft_a, p.weft_b)
+    weft_sections = _profiled_sections(factors[1], p.weft_a, p.weft_b)
     weft = YarnGroup(
         Yarn(weft_spines, weft_sections),
         p.packing[nc * nl :],
@@ -366,21 +365,23 @@ def _build(key, p: WeaveParams, n_arc: int, n_line: int, path: str = "offset") -
     return RVE(jnp.stack([0.0, 0.0, z_lo]), jnp.stack([l1, l2, z_hi]), (warp, weft))
 
 
-def _profiled_sections(families: tuple, profiles: dict, a, b) -> EllipseSection:
-    """Sections of one group (nominal radii ``a``, ``b`` per yarn), with the section profiles of
-    their families: every yarn on the union of the group's stations (a piecewise-linear law is
-    exact on a finer set of breakpoints), a yarn without a profile constant there."""
+def _section_factors(families, profiles: dict):
+    """The section profiles of one group's yarns (their families, in order) as arrays
+    ``(stations (n, m), width factors (n, m), height factors (n, m))``: every yarn on the union of
+    the group's stations (a piecewise-linear law is exact on a finer set of breakpoints), a yarn
+    without a profile constant there."""
     used = [profiles[f] for f in dict.fromkeys(families) if f in profiles]
     stations = np.unique(np.concatenate([np.asarray(pr["u"]) for pr in used])) if used else np.zeros(1)
     fw, fh = zip(*(profile_factors(profiles.get(f), stations) for f in families), strict=True)
-    n, m = len(families), len(stations)
-    return EllipseSection(
-        jnp.broadcast_to(jnp.asarray(stations), (n, m)),
-        a[:, None] * jnp.asarray(np.stack(fw)),
-        b[:, None] * jnp.asarray(np.stack(fh)),
-        jnp.zeros((n, 1)),
-        jnp.ones((n, 1, 1)),
-    )
+    st = np.broadcast_to(stations, (len(families), len(stations)))
+    return tuple(jnp.asarray(x, dtype=jnp.float64) for x in (st, np.stack(fw), np.stack(fh)))
+
+
+def _profiled_sections(factors, a, b) -> EllipseSection:
+    """Sections of one group from :func:`_section_factors` and the nominal radii per yarn."""
+    stations, fw, fh = factors
+    n = stations.shape[0]
+    return EllipseSection(stations, a[:, None] * fw, b[:, None] * fh, jnp.zeros((n, 1)), jnp.ones((n, 1, 1)))
 
 
 @jax.jit(static_argnums=1)
