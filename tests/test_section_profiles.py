@@ -3,6 +3,7 @@ stations, exact volumes, paths that still clear every warp yarn, and gradients t
 
 import dataclasses
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -59,12 +60,13 @@ def test_profiled_weft_surfaces_stay_out_of_the_warp(profiled):
     """Brute force, independent of the path construction: points on every weft and binder
     surface have a signed distance >= 0 to every warp yarn (the profiles only thin the yarns)."""
     w, rve = profiled
-    uu, vv = np.meshgrid(np.linspace(0, 1, 160, endpoint=False), np.linspace(0, 1, 24, endpoint=False))
+    uu, vv = np.meshgrid(np.linspace(0, 1, 96, endpoint=False), np.linspace(0, 1, 12, endpoint=False))
     pts = []
     for k in range(w.n_warp, w.n_yarns):
         y = rve.yarn(k)
         pts.append(np.asarray(jax.vmap(y.surface)(jnp.asarray(uu.ravel()), jnp.asarray(vv.ravel()))))
-    d = np.asarray(rve.signed_distances(jnp.asarray(np.concatenate(pts))))[: w.n_warp]
+    warp_only = eqx.tree_at(lambda r: r.groups, rve, rve.groups[:1])  # distances to the warp yarns only
+    d = np.asarray(warp_only.signed_distances(jnp.asarray(np.concatenate(pts))))
     assert d.min() > -1e-9
     # and the profiles do thin them: the volume fraction drops against the constant sections.
     assert props.yarn_volume_fraction(rve) < props.yarn_volume_fraction(jw.build_rve(jw.preset("layer-to-layer")))

@@ -114,12 +114,17 @@ def render_rve(rve: RVE, path: str, title: str = "", dpi: int = 110) -> str:
 CONTACT_COLOUR = "#ffb000"
 
 
+@jax.jit
+def _distances(rve: RVE, points):
+    from .projection import signed_distance
+
+    return rve.near_query(points, signed_distance, jnp.inf)
+
+
 def surface_gaps(rve: RVE, n_u: int = 64, n_v: int = 16):
     """Every yarn's surface on an ``(n_u + 1) x (n_v + 1)`` grid of (u, v) and the distance of each
     grid point to the nearest other yarn (negative inside it; ``inf`` beyond every other yarn's
     bounding box): ``[(yarn index, family code, points (n_u+1, n_v+1, 3), gaps (n_u+1, n_v+1))]``."""
-    from .projection import signed_distance
-
     u = jnp.linspace(0.0, 1.0, n_u + 1)
     v = jnp.linspace(0.0, 1.0, n_v + 1)
     grids, owners, meta = [], [], []
@@ -130,7 +135,7 @@ def surface_gaps(rve: RVE, n_u: int = 64, n_v: int = 16):
             owners.append(k)
             meta.append((k, g.family[i]))
     flat = jnp.concatenate([p.reshape(-1, 3) for p in grids])
-    d = np.array(rve.near_query(flat, signed_distance, jnp.inf))  # (n_yarns, n_points)
+    d = np.array(_distances(rve, flat))  # (n_yarns, n_points)
     owner = np.repeat(np.asarray(owners), (n_u + 1) * (n_v + 1))
     d[owner, np.arange(len(owner))] = np.inf  # a yarn is not its own neighbour
     gaps = d.min(axis=0).reshape(len(grids), n_u + 1, n_v + 1)
@@ -211,7 +216,9 @@ def region_section(rve: RVE, axis: int, value: float, n: int = 240):
     hh, zz = np.meshgrid(xs, zs)
     pts = np.zeros((hh.size, 3))
     pts[:, axis], pts[:, h], pts[:, 2] = value, hh.ravel(), zz.ravel()
-    region = np.asarray(rve.region(jnp.asarray(pts))).reshape(n_z, n)
+    from .mesh.volume import label_points
+
+    region = label_points(rve, pts).reshape(n_z, n)
     return region, (lo[h], hi[h], lo[2], hi[2])
 
 
