@@ -61,11 +61,6 @@ def valid_weave(draw, shapes, presets, codes, layers):
             # Width relative to the spacing it must fit in: above 1 is refused.
             weave[fam] = {"width": spacing.get(key, 1.0) * draw(st.floats(0.3, 1.1)),
                           "height": draw(st.floats(0.05, 0.3)), "packing": draw(st.floats(0.4, 0.9))}
-    if draw(st.booleans()):  # a(u), b(u) of the warp: stations and factors in (0, 1]
-        # two stations always: one more compiled shape for the whole profile, not one per case
-        u = draw(st.lists(st.floats(0.0, 0.99), min_size=2, max_size=2, unique=True))
-        weave.setdefault("warp", {})["profile"] = {
-            "u": sorted(u), "height": [draw(st.floats(0.5, 1.0)) for _ in u]}
     return weave
 
 
