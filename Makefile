@@ -28,11 +28,13 @@ demo: $(STAMP)
 	@find $(abspath $(OUT)) -maxdepth 2 -type f \( -name '*.png' -o -name '*.vtu' -o -name '*.inp' \
 		-o -name '*.msh' -o -name '*.json' \) | sort | sed 's/^/  /'
 
+# Two pytest-xdist workers, one test file each at a time (module fixtures stay in one worker):
+# the suite is bound by single-threaded XLA compiles, so two workers use both cores.
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" -n 2 --dist loadfile
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_queries.py
