@@ -189,3 +189,41 @@ def test_cli_reference_is_up_to_date():
     assert page == module.render(), "docs/cli.md is stale: run python docs/make_cli_reference.py"
     for flag in ("--memory-limit", "--from-surfaces", "--surface-ns", "--scheduler"):
         assert f"`{flag}`" in page
+
+
+def test_surface_gaps_against_the_analytic_warp_ellipses():
+    """The gaps behind the 3D picture's contact colour are true distances: on the warp yarns of
+    an orthogonal weave alone (straight, side by side), a surface point's gap is its in-plane
+    distance to the nearest neighbouring warp ellipse (and its periodic images), computed here
+    by the closed-form point-to-ellipse distance, not by the projection solve."""
+    import equinox as eqx
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jaxweave as jw
+    from jaxweave.plot import surface_gaps
+
+    weave = jw.preset("orthogonal")
+    full = jw.build_rve(weave)
+    warp_only = eqx.tree_at(lambda r: r.groups, full, full.groups[:1])
+    warp = warp_only.groups[0]
+    centres = np.asarray(warp.yarns.spine.points[:, 0, 1:])
+    a, b = weave.warp_width / 2, weave.warp_height / 2
+    l2 = float(full.lengths[1])
+    out = surface_gaps(warp_only, n_u=8, n_v=16)
+    assert [k for k, *_ in out] == list(range(weave.n_warp))
+    worst = 0.0
+    for k, _, pts, gaps in out:
+        q = pts.reshape(-1, 3)[:, 1:]
+        expect = np.full(len(q), np.inf)
+        for j, c in enumerate(centres):
+            if j == k:
+                continue
+            for shift in (-l2, 0.0, l2):
+                d = np.asarray(jw.ellipse_signed_distance(q[:, 0] - c[0] - shift, q[:, 1] - c[1], a, b))
+                expect = np.minimum(expect, d)
+        got = gaps.reshape(-1)
+        near = np.isfinite(got)  # beyond every other yarn's box the gap is not computed (inf)
+        assert near.mean() > 0.2 and np.all(expect[~near] > 0)
+        worst = max(worst, float(np.abs(got[near] - expect[near]).max()))
+    assert worst < 1e-9, worst

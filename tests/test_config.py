@@ -53,7 +53,7 @@ def test_preset_with_overrides(tmp_path):
     assert cfg.mesh["size"] == 3.0 and cfg.mesh["bins"] == 4 and cfg.mesh["envelope"] == 0.04
     assert w.profiles == {"binder": {"u": (0.0, 0.25, 0.5, 0.75), "width": (1.0,) * 4, "height": (1.0, 0.8, 1.0, 0.8)}}
     assert cfg.output["formats"] == ("vtu", "inp")
-    assert w.min_radius() == 0.08 * 0.8 / 2
+    assert jw.build_rve(w, path="spline").min_radius() == pytest.approx(0.08 * 0.8 / 2, rel=1e-12)
 
 
 def test_dump_reads_back_to_the_same_config(tmp_path, capsys):

@@ -84,8 +84,17 @@ def test_volume_fraction_gradient_with_profiles(profiled):
 
 
 def test_min_radius_counts_the_profiles(profiled):
+    """The smallest radius (which sets mesh sizes) is the nominal one times the smallest factor."""
     w, rve = profiled
-    assert w.min_radius() == pytest.approx(rve.min_radius(), rel=1e-12)
+    fam = np.asarray(w.weft_family)
+    expect = min(
+        w.warp_height / 2 * min(WARP["height"]),
+        w.weft_height[fam == "weft"].min() / 2 * min(WEFT["height"]),
+        w.weft_height[fam == "binder"].min() / 2 * min(BINDER["height"]),
+        w.warp_width / 2 * min(WARP["width"]),
+        w.weft_width[fam == "binder"].min() / 2 * min(BINDER["width"]),
+    )
+    assert rve.min_radius() == pytest.approx(expect, rel=1e-12)
 
 
 def test_the_surface_stage_refuses_profiles_by_name(profiled):

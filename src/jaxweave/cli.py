@@ -330,6 +330,7 @@ def cmd_mesh(args) -> int:
     from .config import check_formats, resolve
     from .io import write_mesh_dir
     from .mesh.pipeline import mesh_weave
+    from .rve import build_rve
 
     check_out(args.out)
     for name in ("size", "envelope", "time_limit", "memory_limit"):
@@ -344,7 +345,7 @@ def cmd_mesh(args) -> int:
         formats = check_formats([f.strip() for f in args.formats.split(",") if f.strip()], "--formats")
     weave = config.weave
     progress = _progress(args.quiet or args.json)
-    r_min = weave.min_radius()
+    r_min = build_rve(weave, path=args.path).min_radius()  # profiles included
     options = {
         "size": args.size * r_min,
         "envelope": args.envelope * r_min,

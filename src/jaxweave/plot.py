@@ -63,10 +63,8 @@ def render_rve(rve: RVE, path: str, title: str = "", dpi: int = 110) -> str:
     ax3.set_title("centre lines and sections")
 
     # Section x1 = const through the first binder (or weft) plane.
-    warp, weft = rve.groups[0], rve.groups[1]
-    fam = np.asarray(weft.family)
-    pick = int(np.flatnonzero(fam == 3)[0]) if (fam == 3).any() else 0
-    x1 = float(weft.yarns.spine.points[pick, 0, 0])
+    warp = rve.groups[0]
+    x1 = section_planes(rve)[0][1]
     ax = fig.add_subplot(1, 3, 2)
     l2 = float(rve.lengths[1])
     u_plane = (x1 - lo[0]) / (hi[0] - lo[0])  # warp spines: u = x1 / l1
@@ -122,24 +120,23 @@ def _distances(rve: RVE, points):
 
 
 def surface_gaps(rve: RVE, n_u: int = 64, n_v: int = 16):
-    """Every yarn's surface on an ``(n_u + 1) x (n_v + 1)`` grid of (u, v) and the distance of each
-    grid point to the nearest other yarn (negative inside it; ``inf`` beyond every other yarn's
-    bounding box): ``[(yarn index, family code, points (n_u+1, n_v+1, 3), gaps (n_u+1, n_v+1))]``."""
-    u = jnp.linspace(0.0, 1.0, n_u + 1)
-    v = jnp.linspace(0.0, 1.0, n_v + 1)
-    grids, owners, meta = [], [], []
-    for g in rve.groups:
-        pts = jax.vmap(lambda y: jax.vmap(lambda uu: jax.vmap(lambda vv: y.surface(uu, vv))(v))(u))(g.yarns)
-        for i, k in enumerate(g.index):
-            grids.append(pts[i])
-            owners.append(k)
-            meta.append((k, g.family[i]))
+    """Every yarn's surface on an ``(n_u + 1) x (n_v + 1)`` grid of (u, v) (the last column
+    repeats the first: a closed grid) and the distance of each grid point to the nearest other
+    yarn (negative inside it; ``inf`` beyond every other yarn's bounding box):
+    ``[(yarn index, family code, points (n_u+1, n_v+1, 3), gaps (n_u+1, n_v+1))]``."""
+    from .export import _tube_points
+
+    grids, meta = [], []
+    for g, (surf, _) in zip(rve.groups, _tube_points(rve, n_u, n_v)):  # surf: (n, n_u + 1, n_v, 3)
+        grids += list(surf)
+        meta += list(zip(g.index, g.family))
     flat = jnp.concatenate([p.reshape(-1, 3) for p in grids])
     d = np.array(_distances(rve, flat))  # (n_yarns, n_points)
-    owner = np.repeat(np.asarray(owners), (n_u + 1) * (n_v + 1))
+    owner = np.repeat([k for k, _ in meta], (n_u + 1) * n_v)
     d[owner, np.arange(len(owner))] = np.inf  # a yarn is not its own neighbour
-    gaps = d.min(axis=0).reshape(len(grids), n_u + 1, n_v + 1)
-    out = [(k, fam, np.asarray(p), gp) for (k, fam), p, gp in zip(meta, grids, gaps)]
+    gaps = d.min(axis=0).reshape(len(grids), n_u + 1, n_v)
+    close = lambda x: np.concatenate([x, x[:, :1]], axis=1)  # noqa: E731
+    out = [(k, fam, close(np.asarray(p)), close(gp)) for (k, fam), p, gp in zip(meta, grids, gaps)]
     return sorted(out, key=lambda t: t[0])
 
 

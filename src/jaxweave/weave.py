@@ -112,8 +112,6 @@ def profile_factors(profile: dict | None, u) -> tuple[np.ndarray, np.ndarray]:
     if not profile:
         return np.ones_like(u), np.ones_like(u)
     st = np.asarray(profile["u"])
-    if len(st) == 1:
-        return np.full_like(u, profile["width"][0]), np.full_like(u, profile["height"][0])
     return tuple(np.interp(u, st, np.asarray(profile[k]), period=1.0) for k in ("width", "height"))
 
 
@@ -325,18 +323,6 @@ class Weave:
         """x3 of every weft spine at every column, shape (n_weft, n_columns)."""
         c = self.warp_height / 2 + self.weft_height[:, None] / 2
         return self.layers * self.layer_spacing + self.sides * c
-
-    def min_radius(self) -> float:
-        """The smallest section radius (half width or half height) of any yarn, profiles included."""
-        fam = np.asarray(self.weft_family)
-        sizes = {"warp": ([self.warp_width], [self.warp_height])}
-        sizes.update({f: (self.weft_width[fam == f], self.weft_height[fam == f]) for f in ("weft", "binder")})
-        radii = []
-        for name, (widths, heights) in sizes.items():
-            if len(widths):
-                prof = self.profiles.get(name, {"width": (1.0,), "height": (1.0,)})
-                radii += [min(widths) * min(prof["width"]) / 2, min(heights) * min(prof["height"]) / 2]
-        return float(min(radii))
 
     def families(self) -> dict[str, int]:
         fam = {"warp": self.n_warp, "weft": 0, "binder": 0}
