@@ -1,7 +1,7 @@
 """Wall time per stage and peak memory of the volume mesh (robust route, pytetwild).
 
-    .venv/bin/python benchmarks/bench_mesh.py [PRESET] [--envelope E ...] [--threads N] [--size H]
-        [--offset D] [--opt-iter K] [--time-limit S]
+    .venv/bin/python benchmarks/bench_mesh.py [PRESET | CONFIG.toml] [--envelope E ...] [--threads N]
+        [--size H] [--offset D] [--opt-iter K] [--time-limit S] [--fit volume|surface|none]
 
 For each envelope (as a fraction of the smallest section radius; it sets the tet count) the
 whole `mesh_weave` pipeline runs once: geometry, contact-free inflate, contacts, tetrahedra
@@ -21,6 +21,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import jaxweave as jw
+from jaxweave.config import resolve
 from jaxweave.mesh.pipeline import mesh_weave
 
 
@@ -33,8 +34,9 @@ def main(argv=None):
     ap.add_argument("--offset", type=float, default=None, help="inflate offset in smallest radii (default: inflate's)")
     ap.add_argument("--opt-iter", type=int, default=80, help="fTetWild optimisation passes at most")
     ap.add_argument("--time-limit", type=float, default=1800.0)
+    ap.add_argument("--fit", default="volume", choices=("volume", "surface", "none"))
     args = ap.parse_args(argv)
-    weave = jw.preset(args.preset)
+    weave = resolve(args.preset).weave
     rve = jw.build_rve(weave)
     r_min = min(min(float(g.yarns.section.a.min()), float(g.yarns.section.b.min())) for g in rve.groups)
     print(f"{args.preset}: {rve.n_yarns} yarns, smallest radius {r_min:.4g}, mesher threads {args.threads}")
@@ -44,7 +46,7 @@ def main(argv=None):
         if args.offset is not None:
             extra["offset"] = args.offset * r_min
         out = mesh_weave(weave, envelope=frac * r_min, threads=args.threads, opt_iter=args.opt_iter,
-                         time_limit=args.time_limit, **extra)
+                         time_limit=args.time_limit, fit=args.fit, **extra)
         wall = time.perf_counter() - t0
         r = out.report
         own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -60,6 +62,13 @@ def main(argv=None):
             f"({vf['yarn_meshed'] / vf['yarn'] - 1:+.2%})",
             flush=True,
         )
+        m = r["mesher"]
+        if args.fit != "none":
+            print(f"  fit {args.fit}: yarn volume error as fTetWild left it {m['yarn_volume_error_unfitted']:+.2%}, "
+                  f"on the surfaces {m['yarn_volume_error_fitted']:+.2%}, final {m.get('yarn_volume_error', 0.0):+.2e}; "
+                  f"{m['fitted_vertices']} of {m['interface_vertices']} interface vertices moved, "
+                  f"largest move {m['max_fit_move'] / r_min:.3f} r, volume offset {m.get('volume_offset_max', 0.0) / r_min:.3f} r",
+                  flush=True)
 
 
 if __name__ == "__main__":

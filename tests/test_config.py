@@ -74,6 +74,20 @@ def test_full_coding_matrix():
     assert cfg.weave.n_weft == 2 and list(cfg.weave.weft_width) == [0.7, 0.6]
 
 
+def test_example_configs_load():
+    import glob
+    import os
+
+    root = os.path.join(os.path.dirname(__file__), "..", "examples")
+    files = sorted(glob.glob(os.path.join(root, "*.toml")))
+    assert files
+    for f in files:
+        cfg = load_config(f)
+        assert cfg.weave.n_yarns > 0
+    big = load_config(os.path.join(root, "layer-to-layer-90.toml"))
+    assert big.weave.n_yarns == 90 and big.mesh["fit"] == "volume" and big.offset == 0.015
+
+
 @pytest.mark.slow
 def test_show_takes_a_config_file(tmp_path, capsys):
     f = tmp_path / "plain.toml"

@@ -55,11 +55,29 @@ def _assert_valid(out, vf_rtol):
 
 
 def test_coarse_plain_mesh_is_valid(coarse_plain):
-    # The coarse envelope (16% of the smallest radius) costs 2.5-3.3% of the yarn volume
-    # (measured; fTetWild cuts the corners of the convex sections inside its envelope).
-    r = _assert_valid(coarse_plain, vf_rtol=0.05)
+    # fit="volume" (the default): each yarn's meshed volume is its geometric volume.
+    r = _assert_valid(coarse_plain, vf_rtol=1e-6)
     assert r["quality"]["min"] > 0.05
     assert r["n_tets"] == coarse_plain.mesh.n_tets and r["periodic_equations"] > 0
+
+
+def test_interfaces_fitted_onto_the_yarn_surfaces(coarse_plain):
+    from jaxweave.mesh.sample import surface_feet
+    from jaxweave.mesh.volume import _interface_vertices
+
+    info, m, rve = coarse_plain.report["mesher"], coarse_plain.mesh, coarse_plain.rve
+    # As fTetWild left them, the coarse envelope (16% of the smallest radius) costs 2.5-3.5% of
+    # the yarn volume (it cuts the convex sections); on the surfaces, the chords' part remains.
+    assert -0.05 < info["yarn_volume_error_unfitted"] < info["yarn_volume_error_fitted"] < 0
+    assert abs(info["yarn_volume_error"]) < 1e-9
+    assert info["fitted_vertices"] > 0.8 * info["interface_vertices"]
+    verts, yarn, _ = _interface_vertices(m.points, m.tets, m.region, m.lo, m.hi)
+    feet, dist = surface_feet(rve, m.points[verts], yarn - 1)
+    np.testing.assert_allclose(np.linalg.norm(feet - m.points[verts], axis=1), np.abs(dist), rtol=1e-6, atol=1e-12)
+    r_min = rve.min_radius()
+    # Out by the volume offset (a fraction of the chords' sag), in by nothing much.
+    assert np.median(np.abs(dist)) < 0.05 * r_min and info["volume_offset_max"] < 0.05 * r_min
+    assert np.mean(dist >= 0.0) > 0.8
 
 
 def test_coarse_plain_periodic_equations(coarse_plain):

@@ -73,6 +73,71 @@ def test_check_mesh_accepts_a_box_mesh_and_rejects_broken_ones():
         check_mesh(TetMesh(off, m.tets, m.region, m.lo, m.hi))
 
 
+def test_surface_feet_are_the_nearest_contour_points(rves):
+    from jaxweave.mesh.sample import surface_feet
+
+    _, rve = rves["plain"]
+    warp = rve.groups[0]
+    k = warp.index[0]
+    y = rve.yarn(k)
+    a, b = float(y.section.a[0]), float(y.section.b[0])
+    centre = np.asarray(y.spine.points[0])
+    rng = np.random.default_rng(3)
+    th = rng.uniform(0, 2 * np.pi, 200)
+    r = rng.uniform(0.6, 1.4, 200)
+    # Straight warp along x1: its sections are the ellipse (a along x2, b along x3); one period away
+    # in x2 the nearest image is used.
+    pts = np.stack([rng.uniform(0, 1, 200), centre[1] + r * a * np.cos(th), centre[2] + r * b * np.sin(th)], axis=1)
+    pts[::2, 1] += float(rve.lengths[1])
+    feet, dist = surface_feet(rve, pts, np.full(200, k))
+    d = feet - pts
+    np.testing.assert_allclose(d[:, 0], 0.0, atol=1e-12)
+    fy = feet[:, 1] - centre[1] - np.where(np.arange(200) % 2 == 0, float(rve.lengths[1]), 0.0)
+    fz = feet[:, 2] - centre[2]
+    np.testing.assert_allclose((fy / a) ** 2 + (fz / b) ** 2, 1.0, atol=1e-10)  # on the ellipse
+    normal = np.stack([fy / a**2, fz / b**2], axis=1)
+    cross = d[:, 1] * normal[:, 1] - d[:, 2] * normal[:, 0]
+    assert np.abs(cross).max() < 1e-9 * np.abs(normal).max(), "p - foot along the ellipse normal"
+    np.testing.assert_array_equal(np.sign(dist), np.sign(r - 1))
+
+
+def test_safe_moves_never_take_a_tet_below_the_floor():
+    from jaxweave.mesh.volume import _safe_move, _signed_quality
+
+    m = box_mesh(n=(6, 5, 4), jitter=0.3)
+    rng = np.random.default_rng(1)
+    inner = np.flatnonzero(np.all((m.points > m.lo + 1e-9) & (m.points < m.hi - 1e-9), axis=1))
+    step = rng.normal(scale=0.1, size=(len(inner), 3))  # a third of the cell size: some would invert
+    before = _signed_quality(m.points, m.tets)
+    moved, scale = _safe_move(m.points, m.tets, inner, step, threshold=0.2, rounds=4)
+    after = _signed_quality(moved, m.tets)
+    assert np.all(after >= np.minimum(0.2, before))
+    assert set(np.unique(scale)) <= {0.0, 1.0, 0.5, 0.25, 0.125, 0.0625}
+    assert 0 < np.sum(scale == 1.0) < len(inner), "some moves made whole, some cut back"
+    np.testing.assert_array_equal(moved[inner], m.points[inner] + scale[:, None] * step)
+
+
+def test_conserve_volume_reaches_the_target_volume():
+    from jaxweave.mesh.volume import _conserve_volume, _signed_quality
+
+    m = box_mesh(n=(8, 8, 8), lo=(0, 0, 0), hi=(1, 1, 1))
+    c = m.centroids()
+    # Two "yarns": blocks of tets in the resin, one touching the x1 = 0 box plane.
+    region = np.zeros(len(m.tets), dtype=np.int32)
+    region[np.all((c > [0.25, 0.25, 0.25]) & (c < [0.75, 0.5, 0.75]), axis=1)] = 1
+    region[np.all((c > [0.0, 0.625, 0.25]) & (c < [0.5, 0.875, 0.5]), axis=1)] = 2
+    vol = np.bincount(region, weights=m.volumes())
+    target = np.array([0.0, 1.04 * vol[1], 0.97 * vol[2]])
+    moved, info = _conserve_volume(m.points, m.tets, region, m.lo, m.hi, target)
+    got = np.bincount(region, weights=tet_volumes(moved, m.tets))
+    np.testing.assert_allclose(got[1:], target[1:], rtol=1e-9)
+    assert got.sum() == pytest.approx(1.0, abs=1e-12), "the box keeps its volume"
+    assert np.all(_signed_quality(moved, m.tets) >= np.minimum(0.2, _signed_quality(m.points, m.tets)))
+    on_plane = (m.points == m.lo) | (m.points == m.hi)
+    assert np.all(moved[on_plane] == m.points[on_plane]), "box-plane vertices stay on their planes"
+    assert info["volume_offset_max"] > 0
+
+
 @pytest.mark.parametrize("jitter", [0.0, 0.35])
 def test_periodic_equations_hold_for_affine_fields(jitter):
     m = box_mesh(jitter=jitter, seed=3)

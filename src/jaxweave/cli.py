@@ -279,7 +279,7 @@ def _cli_overrides(args, config) -> None:
         args.master = config.master
     if hasattr(args, "size"):
         for key in ("size", "envelope", "bins", "threads", "time_limit", "opt_iter", "memory_limit",
-                    "from_surfaces", "surface_ns", "surface_levels"):
+                    "from_surfaces", "surface_ns", "surface_levels", "fit"):
             if getattr(args, key) is None:
                 setattr(args, key, config.mesh[key])
         args.periodic = config.mesh["periodic"] and not args.no_periodic
@@ -353,6 +353,7 @@ def cmd_mesh(args) -> int:
         "threads": args.threads,
         "opt_iter": args.opt_iter,
         "memory_limit": args.memory_limit,
+        "fit": args.fit,
     }
     surfaces = {"ns": args.surface_ns, "levels": args.surface_levels} if args.from_surfaces else None
     out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, trim_x3=config.trim_x3,
@@ -500,6 +501,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="GiB the mesher may take before it is stopped (default 80%% of the physical memory)")
     p.add_argument("--opt-iter", type=int, default=None,
                    help="fTetWild optimisation passes at most (default 80; fewer bound the run time)")
+    p.add_argument("--fit", choices=("volume", "surface", "none"), default=None,
+                   help="interface vertices: onto the yarn surfaces with each yarn's volume kept (volume, the "
+                   "default), onto the surfaces only (surface), or as fTetWild left them (none)")
     p.add_argument("--from-surfaces", action="store_true", default=None,
                    help="mesh the surface stage's conforming surface (shared contact interfaces) instead of tubes")
     p.add_argument("--surface-ns", type=int, default=None, help="with --from-surfaces: ns of the surface stage (3)")

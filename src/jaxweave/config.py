@@ -51,6 +51,7 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     time_limit = 1800.0
     periodic = true
     opt_iter = 80                  # fTetWild optimisation passes at most
+    fit = "volume"                 # interface vertices onto the yarn surfaces, yarn volumes kept
     from_surfaces = false          # true: mesh the conforming surface stage instead of the tubes
     surface_ns = 3                 # its coarse size: a quarter section in 2^ns segments
     surface_levels = 1             # its quadtree splits at contacts and box planes
@@ -209,6 +210,9 @@ SCHEMA = (
         check=_num(closed=True, integer=True)),
     Key("mesh.memory_limit", "number > 0", "GiB of address space for the mesher; past it the run stops with an "
         "error naming the limit", shown_default="80% of the physical memory", check=_num()),
+    Key("mesh.fit", '`"volume"`, `"surface"` or `"none"`', "interface vertices moved onto the exact yarn "
+        "surfaces, then offset so each yarn's meshed volume is its geometric one (volume); onto the surfaces only "
+        "(surface); left where fTetWild put them (none)", "volume", check=_choice("volume", "surface", "none")),
     Key("mesh.from_surfaces", "boolean", "mesh the surface stage's conforming surface (contact interfaces shared "
         "node for node) instead of the yarn tubes", False, check=_boolean),
     Key("mesh.surface_ns", "integer >= 1", "with from_surfaces: a quarter section in 2^ns segments (the coarse "

@@ -21,7 +21,7 @@ import numpy as np
 from .. import projection as _proj
 from ..section import EllipseSection
 
-__all__ = ["surface_points", "contact_measure", "perimeter", "enlarged"]
+__all__ = ["surface_points", "contact_measure", "surface_feet", "perimeter", "enlarged"]
 
 _N_SPINE = 2048
 _N_THETA = 256
@@ -142,3 +142,53 @@ def contact_measure(rve, points, own):
         measure[start : start + chunk] = rho[best, idx]
         other[start : start + chunk] = best
     return measure, other
+
+
+@eqx.filter_jit
+def _feet(yarns, refs, axis, period, points):
+    def one(yarn, ref, p):
+        q = _proj.wrap_transverse(p, ref, axis, period)
+        u, _ = _proj.project(yarn, q, far=None)
+        e1, _, e3 = yarn.spine.frame(u)
+        centre = yarn.spine.evaluate(u)
+        x = jnp.stack([jnp.dot(q - centre, e1), jnp.dot(q - centre, e3)])
+        dist, grad = jax.value_and_grad(lambda xx: yarn.section.signed_distance(u, xx[0], xx[1]))(x)
+        # The foot point: back along the distance's gradient (the contour normal) by the distance.
+        foot = x - dist * grad
+        return centre + foot[0] * e1 + foot[1] * e3 + (p - q), dist
+
+    return jax.vmap(one)(yarns, refs, points)
+
+
+def surface_feet(rve, points, yarn):
+    """The nearest point of each point's yarn surface in the section plane through the point
+    (the foot point of Eq. 5's section-plane distance).
+
+    Args:
+        rve: the RVE.
+        points: (n, 3).
+        yarn: (n,) 0-based global yarn index of each point; the nearest periodic image of that
+            yarn is used.
+
+    Returns ``(feet (n, 3), distance (n,))``: the foot points and the signed distances to them
+    (negative inside)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    yarn = np.asarray(yarn, dtype=np.int64).ravel()
+    feet, dist = points.copy(), np.zeros(len(points))
+    chunk = _SIZES[0]
+    for g in rve.groups:
+        local = {k: i for i, k in enumerate(g.index)}
+        sel = np.flatnonzero(np.isin(yarn, list(g.index)))
+        period = rve.lengths[g.transverse_axis]
+        refs = g.transverse_reference()
+        for start in range(0, len(sel), chunk):
+            rows = sel[start : start + chunk]
+            idx = np.full(chunk, local[int(yarn[rows[0]])])
+            idx[: len(rows)] = [local[int(k)] for k in yarn[rows]]
+            pts = np.repeat(points[rows[:1]], chunk, axis=0)
+            pts[: len(rows)] = points[rows]
+            ys = jax.tree.map(lambda x, idx=idx: x[idx], g.yarns)
+            f, d = _feet(ys, refs[idx], g.transverse_axis, period, jnp.asarray(pts))
+            feet[rows] = np.asarray(f)[: len(rows)]
+            dist[rows] = np.asarray(d)[: len(rows)]
+    return feet, dist

@@ -11,6 +11,12 @@ are sets of tet faces. Then, here:
 - the boundary vertices, which fTetWild leaves within its envelope of the box planes, are
   snapped exactly onto them (checked not to invert anything);
 - each tet is labelled by the core's region test at its centroid (0 resin, k yarn k);
+- the vertices of every yarn/resin interface are moved onto the exact yarn surface (the
+  nearest point of the section contour in their section plane), then out along their normals
+  by one distance per yarn so that every yarn's meshed volume equals its geometric volume
+  (``fit="volume"``; each move halved or dropped where it would take a tet below quality
+  0.2): fTetWild's interfaces follow the inscribed polygonal tubes within its envelope, which
+  cuts the convex sections;
 - the mesh is checked: positive volumes, each interior face in exactly two tets, boundary
   faces on the box planes, volumes summing to the box volume.
 
@@ -34,6 +40,7 @@ from ._tetwild_worker import OUT_OF_MEMORY
 
 __all__ = [
     "ALPHA",
+    "FIT_MODES",
     "MeshError",
     "TetMesh",
     "boundary_faces",
@@ -43,6 +50,9 @@ __all__ = [
     "tet_volumes",
     "tetrahedralize_box",
 ]
+
+#: Where the yarn/resin interface vertices go after fTetWild (:func:`tetrahedralize_box`'s ``fit``).
+FIT_MODES = ("volume", "surface", "none")
 
 #: Eq. 6: q = ALPHA * r_in / h_max is 1 for the regular tetrahedron.
 ALPHA = 2.0 * np.sqrt(6.0)
@@ -377,6 +387,138 @@ def _improve(points, tets, lo, hi, max_move: float, threshold: float = 0.2, roun
     return points, len(moved)
 
 
+def _signed_quality(points, tets):
+    return tet_quality(points, tets) * np.sign(tet_volumes(points, tets))
+
+
+def _interface_vertices(points, tets, region, lo, hi):
+    """The vertices free to move onto a yarn surface: those whose tets are the resin and one yarn
+    k only, and that lie on at most one box plane. Returns (vertices, k (1-based), on_plane (N, 3))."""
+    flat = tets.ravel()
+    pairs = np.unique(np.stack([flat, np.repeat(region, 4)], axis=1), axis=0)  # distinct (vertex, region)
+    n_regions = np.bincount(pairs[:, 0], minlength=len(points))
+    with_resin = np.zeros(len(points), dtype=bool)
+    with_resin[pairs[pairs[:, 1] == 0, 0]] = True
+    yarn_of = np.zeros(len(points), dtype=np.int64)
+    yarn_pairs = pairs[pairs[:, 1] > 0]
+    yarn_of[yarn_pairs[:, 0]] = yarn_pairs[:, 1]
+    on_plane = (points == lo) | (points == hi)
+    cand = np.flatnonzero((n_regions == 2) & with_resin & (on_plane.sum(axis=1) <= 1))
+    return cand, yarn_of[cand], on_plane
+
+
+def _safe_move(points, tets, verts, step, threshold: float, rounds: int):
+    """``points[verts] += scale * step`` with the largest ``scale`` in {1, 1/2, ..., 2^-rounds, 0}
+    per vertex that keeps every tet at or above ``min(threshold, its quality before)`` in Eq. 6
+    (so nothing inverts). Moves are tried together; the vertices of a tet that falls below get
+    their move halved, then dropped, until none does. Returns (points, scale)."""
+    ring = np.flatnonzero(np.isin(tets, verts).any(axis=1))
+    floor = np.minimum(threshold, _signed_quality(points, tets[ring]))
+    slot = np.full(len(points), -1)
+    slot[verts] = np.arange(len(verts))
+    scale = np.ones(len(verts))
+    it = 0
+    while True:  # ends: after `rounds` halvings a hit move is dropped, so the moved set shrinks
+        moved = points.copy()
+        moved[verts] += scale[:, None] * step
+        bad = _signed_quality(moved, tets[ring]) < floor
+        if not bad.any():
+            return moved, scale
+        hit = slot[tets[ring][bad].ravel()]
+        hit = np.unique(hit[hit >= 0])
+        scale[hit] = 0.0 if it >= rounds else 0.5 * scale[hit]
+        it += 1
+
+
+def _fit_interfaces(rve, points, tets, region, lo, hi, max_move: float, threshold: float = 0.2, rounds: int = 6):
+    """Move the yarn/resin interface vertices onto the exact yarn surfaces.
+
+    fTetWild keeps the interfaces within its envelope of the input tubes, and the tubes are
+    polygons inscribed in the sections: both cut the convex sections, so the meshed yarns come out
+    smaller than the geometry. Each vertex of :func:`_interface_vertices` goes to the nearest
+    point of its yarn's section contour in its section plane (within its box plane if it lies
+    on one) through :func:`_safe_move`; moves longer than ``max_move`` are not made. Returns (points, info)."""
+    from .sample import surface_feet
+
+    cand, yarn, on_plane = _interface_vertices(points, tets, region, lo, hi)
+    info = {"interface_vertices": int(len(cand)), "fitted_vertices": 0, "max_fit_move": 0.0}
+    if len(cand) == 0:
+        return points, info
+    target, _ = surface_feet(rve, points[cand], yarn - 1)
+    step = target - points[cand]
+    step[on_plane[cand]] = 0.0
+    length = np.linalg.norm(step, axis=1)
+    keep = np.isfinite(length) & (length > 0) & (length <= max_move)
+    moved, scale = _safe_move(points, tets, cand[keep], step[keep], threshold, rounds)
+    info["fitted_vertices"] = int(np.sum(scale > 0))
+    info["max_fit_move"] = float((scale * length[keep]).max(initial=0.0))
+    return moved, info
+
+
+def _interface_normals(points, tets, region):
+    """Per vertex, one third of the area-weighted outward normals of its yarn/resin faces (the
+    derivative of its yarn's volume with respect to the vertex position), shape (N, 3)."""
+    f = tets[:, _FACES].reshape(-1, 3)
+    side = np.repeat(region, 4)
+    key = np.sort(f, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    order = np.argsort(inverse, kind="stable")
+    shared = counts[inverse[order]] == 2
+    first, second = order[shared][0::2], order[shared][1::2]  # the two sides of each interior face
+    yarn_face = np.concatenate([first[(side[first] > 0) & (side[second] == 0)],
+                                second[(side[second] > 0) & (side[first] == 0)]])
+    tri = points[f[yarn_face]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) / 6.0  # (area x unit normal) / 3
+    out = np.zeros_like(points)
+    for c in range(3):
+        np.add.at(out, f[yarn_face, c], n)
+    return out
+
+
+def _conserve_volume(points, tets, region, lo, hi, target, threshold: float = 0.2, rounds: int = 6, passes: int = 3):
+    """Offset each yarn's interface vertices along their normals by one distance per yarn, so that
+    its meshed volume equals ``target[k]`` (its geometric volume in the box; index 0 unused).
+
+    The vertices fitted onto the exact surface bound a polyhedron inscribed in the convex yarn:
+    it misses the segments between the chords (sag ~ h^2 / 8R per edge h). This moves them out
+    by about a third of the sag, to the placement whose enclosed volume is the yarn's, as a
+    volume-conserving discretisation does. The volume derivative is exact (a vertex's area
+    normal), so a few Newton passes through :func:`_safe_move` reach it. Returns (points, info)."""
+    n_reg = len(target)
+    cand, yarn, on_plane = _interface_vertices(points, tets, region, lo, hi)
+    offset = np.zeros(n_reg)
+    for _ in range(passes):
+        deficit = np.asarray(target) - np.bincount(region, weights=tet_volumes(points, tets), minlength=n_reg)
+        normal = _interface_normals(points, tets, region)[cand]
+        length = np.linalg.norm(normal, axis=1)
+        direction = normal / np.where(length > 0, length, 1.0)[:, None]
+        direction[on_plane[cand]] = 0.0
+        rate = np.bincount(yarn, weights=np.einsum("ij,ij->i", normal, direction), minlength=n_reg)
+        step_k = np.where(rate > 0, deficit / np.where(rate > 0, rate, 1.0), 0.0)
+        step_k[0] = 0.0
+        points, scale = _safe_move(points, tets, cand, step_k[yarn][:, None] * direction, threshold, rounds)
+        offset += step_k
+    return points, {"volume_offset_max": float(np.abs(offset[1:]).max(initial=0.0))}
+
+
+def _geometric_volumes(rve, lo, hi) -> np.ndarray:
+    """Each yarn's geometric volume in the box ``[lo, hi]``, index k for yarn k (0: unused)."""
+    import jax.numpy as jnp
+
+    from ..properties import yarn_volumes
+    from ..rve import RVE
+
+    box = RVE(jnp.asarray(lo), jnp.asarray(hi), rve.groups, trimmed=rve.trimmed)
+    return np.concatenate([[0.0], np.asarray(yarn_volumes(box))])
+
+
+def _volume_error(points, tets, region, target) -> float:
+    """(meshed - geometric) / geometric yarn volume, all yarns together."""
+    meshed = np.bincount(region, weights=tet_volumes(points, tets), minlength=len(target))[1:]
+    return float(meshed.sum() / np.sum(target[1:]) - 1.0)
+
+
 def tetrahedralize_box(
     rve,
     size: float | None = None,
@@ -392,6 +534,7 @@ def tetrahedralize_box(
     opt_iter: int = 80,
     surface=None,
     memory_limit: float | None = None,
+    fit: str = "volume",
 ) -> TetMesh:
     """The labelled tetrahedral mesh of the RVE box (robust route, pytetwild).
 
@@ -424,6 +567,14 @@ def tetrahedralize_box(
         memory_limit: GiB of address space the mesher child may take (default
             :func:`default_memory_limit`, 80% of the physical memory); past it the run stops with
             a :class:`MeshError` instead of exhausting the machine's memory.
+        fit: where the yarn/resin interface vertices go (see :data:`FIT_MODES`): ``"volume"``
+            (default) onto the exact yarn surfaces (the nearest point in the section plane),
+            then out along their normals by one distance per yarn so that every yarn's meshed
+            volume equals its geometric volume;
+            ``"surface"`` onto the exact surfaces only (the mesh keeps the chords' deficit,
+            about h^2 / 8R per edge h); ``"none"`` where fTetWild left them (within the envelope
+            of the inscribed tubes: the meshed yarns come out about 1-3% small). No move takes
+            a tet below Eq. 6 quality 0.2 (or below its quality before, if lower).
 
     Returns a :class:`TetMesh` (region labels, no fibre frames yet) with ``info`` holding the
     counts, the largest snap distance and the seconds spent per step.
@@ -437,6 +588,8 @@ def tetrahedralize_box(
     if int(opt_iter) != opt_iter or opt_iter < 0:
         raise ValueError(f"opt_iter: must be an integer >= 0, got {opt_iter}")
     envelope = 0.04 * r_min if envelope is None else float(envelope)
+    if fit not in FIT_MODES:
+        raise ValueError(f"fit: must be one of {', '.join(FIT_MODES)}, got {fit!r}")
     if memory_limit is not None and not (np.isfinite(memory_limit) and memory_limit > 0):
         raise ValueError(f"memory_limit: must be a positive number of GiB, got {memory_limit}")
     if not np.isfinite(envelope) or not 0 < envelope < r_min:
@@ -490,6 +643,17 @@ def tetrahedralize_box(
     t0 = time.perf_counter()
     region = label_points(rve, points[tets].mean(axis=1))
     timings["labels"] = time.perf_counter() - t0
+    fit_info = {"fit": fit}
+    if fit != "none":
+        t0 = time.perf_counter()
+        target = _geometric_volumes(rve, lo, hi)
+        fit_info["yarn_volume_error_unfitted"] = _volume_error(points, tets, region, target)
+        points, more = _fit_interfaces(rve, points, tets, region, lo, hi, max_move=4.0 * envelope + 0.1 * r_min)
+        fit_info.update(more, yarn_volume_error_fitted=_volume_error(points, tets, region, target))
+        if fit == "volume":
+            points, more = _conserve_volume(points, tets, region, lo, hi, target)
+            fit_info.update(more, yarn_volume_error=_volume_error(points, tets, region, target))
+        timings["fit_interfaces"] = time.perf_counter() - t0
     info = {
         "size": size,
         "envelope": envelope,
@@ -500,6 +664,7 @@ def tetrahedralize_box(
         "max_snap": moved,
         "dropped_flat_tets": n_flat,
         "repaired_vertices": n_repaired,
+        **fit_info,
         "timings_s": timings,
     }
     return TetMesh(points, tets, region.astype(np.int32), lo, hi, info=info)
