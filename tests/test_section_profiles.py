@@ -97,13 +97,19 @@ def test_min_radius_counts_the_profiles(profiled):
     assert rve.min_radius() == pytest.approx(expect, rel=1e-12)
 
 
-def test_the_surface_stage_refuses_profiles_by_name(profiled):
-    """The surface stage does not close the box faces around varying sections yet: it says so
-    (the tube route meshes them; the geometry command skips the stage with a note)."""
-    from jaxweave.mesh.surface import SurfaceError, build_surfaces, varying_sections
+def test_the_surface_stage_closes_around_profiles():
+    """The surface stage on varying sections: every region closed and outward (check_surface),
+    and each yarn's enclosed volume against the core's in the same box. (The seam triangles of a
+    yarn's torus mesh once outweighed the others in its orientation test; a profile flipped it.)"""
+    from jaxweave.inflate import inflate_until_contact
+    from jaxweave.mesh.surface import build_surfaces, check_surface
+    from jaxweave.rve import RVE
 
-    w, rve = profiled
-    assert varying_sections(rve) == list(range(rve.n_yarns))
-    assert varying_sections(jw.build_rve(jw.preset("plain"))) == []
-    with pytest.raises(SurfaceError, match="yarn 1 has a section that varies along it"):
-        build_surfaces(rve)
+    w = dataclasses.replace(jw.preset("plain"), profiles={"warp": WARP, "weft": WEFT})
+    free = inflate_until_contact(jw.build_rve(w)).rve
+    s = build_surfaces(free, ns=3, levels=1)
+    vol = np.asarray(check_surface(s)["region_volumes"])
+    box = RVE(jnp.asarray(s.lo), jnp.asarray(s.hi), free.groups, trimmed=free.trimmed)
+    geo = np.asarray(props.yarn_volumes(box))
+    # ns = 3 is coarse (8 segments a quarter section): about 1.2% measured; 0.37% at ns = 4.
+    assert np.abs(vol[1:] / geo - 1).max() < 0.02

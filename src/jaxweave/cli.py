@@ -219,12 +219,7 @@ def cmd_geometry(args) -> int:
     if not args.no_png:
         progress("picture of the contact-free yarns")
         files["yarns_3d"] = _contact_free_picture(res, args.out, weave.name)
-    from .mesh.surface import varying_sections
-
-    if not args.no_surfaces and varying_sections(res.rve):
-        info["surfaces"] = {"skipped": "sections vary along the yarns (profiles): not supported by the surface "
-                                       "stage yet"}
-    elif not args.no_surfaces:
+    if not args.no_surfaces:
         progress("surface meshes")
         from .io import write_surface_vtu
         from .mesh.surface import build_surfaces, check_surface

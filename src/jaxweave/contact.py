@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import projection as _proj
-from .rve import RVE, pair_batches
+from .rve import RVE, pair_chunks
 
 __all__ = ["ContactReport", "candidate_pairs", "pair_distances", "detect_contacts", "CONTACT_TYPES"]
 
@@ -128,15 +128,18 @@ def pair_distances(rve: RVE, pairs: np.ndarray, n_u: int = 96, n_v: int = 32, sa
     The samples are a regular ``n_u x n_v`` grid in (u, v), or ``samples = (u, v)``, two arrays of
     parameters in [0, 1) (the area weights then assume they are uniformly spread).
 
-    Returns ``(distance (n_pairs, n_samples), area (n_pairs, n_samples))``, vectorised per
-    combination of yarn groups (no loop over pairs or points)."""
+    Returns NumPy arrays ``(distance (n_pairs, n_samples), area (n_pairs, n_samples))``,
+    vectorised per combination of yarn groups (no loop over points); the pairs of a combination
+    go through in chunks (:func:`jaxweave.rve.pair_chunks`), so that the memory of one call is
+    bounded whatever the number of pairs."""
     uu, vv = _surface_grid(n_u, n_v) if samples is None else (jnp.asarray(x, dtype=float) for x in samples)
-    dist = jnp.zeros((len(pairs), uu.shape[0]))
-    area = jnp.zeros((len(pairs), uu.shape[0]))
-    for rows, ys, yd, ref, axis, period in pair_batches(rve, pairs):
+    n_s = uu.shape[0]
+    dist = np.zeros((len(pairs), n_s))
+    area = np.zeros((len(pairs), n_s))
+    for rows, ys, yd, ref, axis, period in pair_chunks(rve, pairs, n_s):
         d, a = _batched_pair_distances(ys, yd, ref, period, axis, uu, vv)
-        dist = dist.at[rows].set(d)
-        area = area.at[rows].set(a)
+        dist[rows] = np.asarray(d)[: len(rows)]
+        area[rows] = np.asarray(a)[: len(rows)]
     return dist, area
 
 

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import projection as _proj
-from .rve import RVE, pair_batches
+from .rve import RVE, pair_chunks
 
 __all__ = [
     "yarn_volumes",
@@ -102,8 +102,9 @@ def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int =
     pairs = np.asarray(pairs)
     both = np.concatenate([pairs, pairs[:, ::-1]])  # each side's samples against the other
     per_row = jnp.full(len(both), jnp.inf)
-    for rows, ys, yd, ref, axis, period in pair_batches(rve, both):
-        per_row = per_row.at[rows].set(_pair_min_distance(ys, yd, ref, period, axis, n_u, n_v, n_refine))
+    for rows, ys, yd, ref, axis, period in pair_chunks(rve, both, n_u * n_v):
+        d = _pair_min_distance(ys, yd, ref, period, axis, n_u, n_v, n_refine)
+        per_row = per_row.at[rows].set(d[: len(rows)])
     per_pair = jnp.minimum(per_row[: len(pairs)], per_row[len(pairs) :])
     return jnp.min(per_pair), per_pair
 

@@ -49,7 +49,6 @@ __all__ = [
     "YarnForest",
     "adapt_forests",
     "box_shift",
-    "varying_sections",
     "build_surfaces",
     "check_surface",
     "find_intersections",
@@ -161,16 +160,6 @@ def _plane_distance(points, lo, hi):
         d.append(np.minimum(r, L[ax] - r))
     d.append(np.minimum(np.abs(points[:, 2] - lo[2]), np.abs(points[:, 2] - hi[2])))
     return np.min(np.stack(d, axis=1), axis=1)
-
-
-def varying_sections(rve: RVE) -> list[int]:
-    """The 0-based indices of the yarns whose radii a(u), b(u) are not constant along them."""
-    out = []
-    for g in rve.groups:
-        a, b = np.asarray(g.yarns.section.a), np.asarray(g.yarns.section.b)
-        vary = (np.ptp(a, axis=1) > 0) | (np.ptp(b, axis=1) > 0)
-        out += [k for k, v in zip(g.index, vary) if v]
-    return sorted(out)
 
 
 def box_shift(rve: RVE) -> np.ndarray:
@@ -315,10 +304,13 @@ def _torus_mesh(yarn, forest: Forest):
     pts, _, _, centre = surface_points(yarn, ki / LU, kj / LV)
     index = index.reshape(-1, 3)
     # Orient outwards: each triangle's normal against the direction from the spine point of its
-    # first vertex to the triangle.
-    q = pts[index]
+    # first vertex to the triangle, by majority. The triangles across the seam u = 1 take their
+    # next-period vertices one period on (unwrapped, they would span the whole yarn and, in a sum
+    # of dot products, outweigh the rest).
+    q = pts[index] + (tri_i // LU)[:, :, None] * np.asarray(yarn.spine.period, dtype=float)
     normal = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
-    if np.einsum("ij,ij->", normal, q.mean(axis=1) - centre[index[:, 0]]) < 0:
+    c = centre[index[:, 0]] + (tri_i[:, 0] // LU)[:, None] * np.asarray(yarn.spine.period, dtype=float)
+    if np.mean(np.einsum("ij,ij->i", normal, q.mean(axis=1) - c) > 0) < 0.5:
         index = index[:, ::-1]
         tri_i = tri_i[:, ::-1]
     return pts, index, tri_i // LU
@@ -563,12 +555,6 @@ def build_surfaces(
     """
     if rve.trimmed:
         raise SurfaceError("surfaces: boxes trimmed in x3 are not supported yet (the yarns must fit between x3 faces)")
-    varying = varying_sections(rve)
-    if varying:
-        raise SurfaceError(
-            f"surfaces: yarn {varying[0] + 1} has a section that varies along it (an a(u), b(u) profile), which the "
-            "surface stage does not support yet (the box faces do not close); mesh such RVEs from the yarn tubes"
-        )
     t0 = time.perf_counter()
     if isinstance(shift, str):
         if shift != "auto":
