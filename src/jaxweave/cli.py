@@ -366,6 +366,10 @@ def cmd_mesh(args) -> int:
     r, q, vf = out.report, out.report["quality"], out.report["volume_fraction"]
     print(f"{weave.name}: {r['n_yarns']} yarns, {r['n_points']} nodes, {r['n_tets']} tetrahedra")
     print(f"  yarn VF   geometric {vf['yarn']:.4f}, meshed {vf['yarn_meshed']:.4f}")
+    mesher = r["mesher"]
+    if mesher.get("fit", "none") != "none":
+        print(f"  fit       {mesher['fit']}: {mesher['fitted_vertices']} of {mesher['interface_vertices']} interface "
+              f"vertices moved; yarn volume {mesher['yarn_volume_error_unfitted']:+.2%} as fTetWild left it")
     print(f"  quality   min {q['min']:.3f}, 1st percentile {q['p01']:.3f}, median {q['median']:.3f} (Eq. 6)")
     print(f"  periodic  {r['periodic_equations']} node equations")
     for what, path in files.items():

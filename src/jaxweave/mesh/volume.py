@@ -437,7 +437,8 @@ def _fit_interfaces(rve, points, tets, region, lo, hi, max_move: float, threshol
     polygons inscribed in the sections: both cut the convex sections, so the meshed yarns come out
     smaller than the geometry. Each vertex of :func:`_interface_vertices` goes to the nearest
     point of its yarn's section contour in its section plane (within its box plane if it lies
-    on one) through :func:`_safe_move`; moves longer than ``max_move`` are not made. Returns (points, info)."""
+    on one) through :func:`_safe_move`; moves longer than ``max_move`` are not made.
+    Returns (points, info)."""
     from .sample import surface_feet
 
     cand, yarn, on_plane = _interface_vertices(points, tets, region, lo, hi)
@@ -484,7 +485,9 @@ def _conserve_volume(points, tets, region, lo, hi, target, threshold: float = 0.
     it misses the segments between the chords (sag ~ h^2 / 8R per edge h). This moves them out
     by about a third of the sag, to the placement whose enclosed volume is the yarn's, as a
     volume-conserving discretisation does. The volume derivative is exact (a vertex's area
-    normal), so a few Newton passes through :func:`_safe_move` reach it. Returns (points, info)."""
+    normal), so a few Newton passes through :func:`_safe_move` reach it. Returns (points, info);
+    ``info["volume_offset_max"]`` is the largest per-yarn offset asked (moves that
+    :func:`_safe_move` cut back are covered by the next pass)."""
     n_reg = len(target)
     cand, yarn, on_plane = _interface_vertices(points, tets, region, lo, hi)
     offset = np.zeros(n_reg)
