@@ -74,3 +74,19 @@ def test_candidate_pairs_buffer_overflow_reallocates(rves):
     small = candidate_pairs(rve, margin=0.01, capacity=1)
     np.testing.assert_array_equal(full, small)
     assert len(full) > 1 and np.all(full[:, 0] < full[:, 1])
+
+
+def test_pair_distances_in_chunks_equal_one_call(monkeypatch):
+    """Pairs go through in fixed chunks (the last padded) on large RVEs: the same numbers."""
+    import jaxweave.rve as rve_module
+    from jaxweave.contact import pair_distances
+
+    rve = jw.build_rve(jw.preset("twill"))
+    pairs = candidate_pairs(rve)
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    d1, a1 = pair_distances(rve, both, n_u=8, n_v=4)
+    monkeypatch.setattr(rve_module, "SAMPLES_PER_CALL", 3 * 32)  # chunks of 2 pairs
+    assert max(len(r) for r, *_ in rve_module.pair_chunks(rve, both, 32)) == 2
+    d2, a2 = pair_distances(rve, both, n_u=8, n_v=4)
+    np.testing.assert_array_equal(d1, d2)
+    np.testing.assert_array_equal(a1, a2)

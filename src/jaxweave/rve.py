@@ -248,19 +248,21 @@ def pair_batches(rve: RVE, pairs):
         yield rows, sources, targets, g_dst.transverse_reference()[di], axis, rve.lengths[axis]
 
 
-#: Surface samples per compiled call in :func:`pair_chunks`' default.
+#: Surface samples per compiled call of :func:`pair_chunks` (its default budget).
 SAMPLES_PER_CALL = 1 << 17
 
 
-def pair_chunks(rve: RVE, pairs, n_samples: int, samples_per_call: int = SAMPLES_PER_CALL):
+def pair_chunks(rve: RVE, pairs, n_samples: int, samples_per_call: int | None = None):
     """:func:`pair_batches` in chunks of a fixed number of pairs: a power of two near
     ``samples_per_call / n_samples``, so that a call evaluating ``n_samples`` points per pair
     holds bounded memory whatever the number of pairs (a 90-yarn RVE's contact check once took
     more than 23 GB in one call). A combination with more pairs than a chunk has its last chunk
     padded with copies of its first pair (one compiled shape); yields ``(rows, sources, targets,
     target_refs, axis, period)`` as :func:`pair_batches` does, the batched arrays possibly longer
-    than ``rows`` (keep the first ``len(rows)`` results)."""
-    per = 1 << max(0, int(np.floor(np.log2(max(1, samples_per_call // max(1, n_samples))))))
+    than ``rows`` (keep the first ``len(rows)`` results). ``samples_per_call`` defaults to
+    :data:`SAMPLES_PER_CALL`."""
+    budget = SAMPLES_PER_CALL if samples_per_call is None else int(samples_per_call)
+    per = 1 << max(0, int(np.floor(np.log2(max(1, budget // max(1, n_samples))))))
     for rows, ys, yd, ref, axis, period in pair_batches(rve, pairs):
         if len(rows) <= per:
             yield rows, ys, yd, ref, axis, period
