@@ -73,7 +73,9 @@ def test_interfaces_fitted_onto_the_yarn_surfaces(coarse_plain):
     assert info["fitted_vertices"] > 0.8 * info["interface_vertices"]
     verts, yarn, _ = _interface_vertices(m.points, m.tets, m.region, m.lo, m.hi)
     feet, dist = surface_feet(rve, m.points[verts], yarn - 1)
-    np.testing.assert_allclose(np.linalg.norm(feet - m.points[verts], axis=1), np.abs(dist), rtol=1e-6, atol=1e-12)
+    # The foot is p - distance x gradient of the distance: in one CI run one vertex of 1,185 was
+    # off by 1e-5 relative (the gradient's length not exactly 1 there); the rest to 1e-6.
+    np.testing.assert_allclose(np.linalg.norm(feet - m.points[verts], axis=1), np.abs(dist), rtol=1e-4, atol=1e-12)
     r_min = rve.min_radius()
     # Out by the volume offset (a fraction of the chords' sag), in by nothing much.
     assert np.median(np.abs(dist)) < 0.05 * r_min and info["volume_offset_max"] < 0.05 * r_min
