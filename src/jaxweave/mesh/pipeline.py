@@ -9,7 +9,7 @@ import numpy as np
 
 from .material import fibre_frames
 from .periodic import PeriodicConstraints, periodic_constraints
-from .volume import TetMesh, check_mesh, quality_summary, tetrahedralize_box
+from .volume import TetMesh, _geometric_volumes, check_mesh, quality_summary, tetrahedralize_box
 
 __all__ = ["MeshResult", "mesh_rve", "mesh_weave"]
 
@@ -30,11 +30,6 @@ def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volu
     """Mesh a (contact-free) RVE: :func:`tetrahedralize_box`, fibre frames and material bins,
     quality, validity checks, periodic constraints. ``progress(stage)`` is called before each
     stage. Returns a :class:`MeshResult` whose ``report`` follows DESIGN.md section 3."""
-    import jax.numpy as jnp
-
-    from ..properties import yarn_volumes
-    from ..rve import RVE
-
     timings = {}
     progress("tetrahedra")
     mesh = tetrahedralize_box(rve, **volume_options)
@@ -51,9 +46,8 @@ def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volu
     constraints = periodic_constraints(mesh) if periodic else None
     timings["checks_and_periodic"] = time.perf_counter() - t0
 
-    box_rve = RVE(jnp.asarray(mesh.lo), jnp.asarray(mesh.hi), rve.groups, trimmed=rve.trimmed)
     box = float(np.prod(mesh.hi - mesh.lo))
-    geo = np.asarray(yarn_volumes(box_rve))
+    geo = _geometric_volumes(rve, mesh.lo, mesh.hi)[1:]
     packing = np.zeros(rve.n_yarns)
     for g in rve.groups:
         packing[list(g.index)] = np.asarray(g.packing)
