@@ -15,8 +15,10 @@ import pytest
 
 import jaxweave as jw
 from jaxweave.cli import main
-from jaxweave.mesh import MeshError, boundary_faces, check_mesh, tetrahedralize_box
+from jaxweave.mesh import MeshError, tetrahedralize_box
 from jaxweave.mesh.pipeline import mesh_rve, mesh_weave
+
+from .helpers import assert_valid_mesh as _assert_valid
 
 # Coarse enough for the default profile (about 30 s of meshing on 2 cores).
 COARSE = {"size": 0.4, "envelope": 0.012, "n_u": 48, "n_v": 24, "threads": 2}
@@ -27,31 +29,6 @@ def coarse_plain(plain_contact_free):
     """The plain weave made contact-free and meshed coarsely (mesh_rve: the geometry checks and
     the report's contact part run in the slow CLI test)."""
     return mesh_rve(plain_contact_free.rve, **COARSE)
-
-
-def _assert_valid(out, vf_rtol):
-    m, r = out.mesh, out.report
-    check_mesh(m)  # positive tets, faces in <= 2 tets, boundary on the box planes, volumes sum
-    vol = m.volumes()
-    box = float(np.prod(m.hi - m.lo))
-    assert abs(m.region_volumes(out.rve.n_yarns + 1).sum() - box) <= 1e-9 * box
-    f = boundary_faces(m.tets)
-    p = m.points[f]
-    on_plane = np.zeros(len(f), dtype=bool)
-    for a in range(3):
-        for side in (m.lo[a], m.hi[a]):
-            on_plane |= np.all(p[:, :, a] == side, axis=1)
-    assert on_plane.all()
-    assert vol.min() > 0
-    vf = r["volume_fraction"]
-    assert abs(vf["yarn_meshed"] / vf["yarn"] - 1) <= vf_rtol, vf
-    yarn = m.region > 0
-    np.testing.assert_allclose(np.linalg.norm(m.fibre_direction[yarn], axis=1), 1.0, atol=1e-12)
-    assert np.all(m.fibre_direction[~yarn] == 0)
-    warp = m.family == 1
-    np.testing.assert_allclose(m.fibre_direction[warp], np.broadcast_to([1.0, 0.0, 0.0], (warp.sum(), 3)), atol=1e-6)
-    assert set(np.unique(m.region)) == set(range(out.rve.n_yarns + 1)), "every yarn and the resin get tets"
-    return r
 
 
 def test_coarse_plain_mesh_is_valid(coarse_plain):

@@ -274,7 +274,7 @@ def _cli_overrides(args, config) -> None:
         args.master = config.master
     if hasattr(args, "size"):
         for key in ("size", "envelope", "bins", "threads", "time_limit", "opt_iter", "memory_limit",
-                    "from_surfaces", "surface_ns", "surface_levels", "fit"):
+                    "from_surfaces", "surface_ns", "surface_levels", "fit", "mesher"):
             if getattr(args, key) is None:
                 setattr(args, key, config.mesh[key])
         args.periodic = config.mesh["periodic"] and not args.no_periodic
@@ -349,8 +349,10 @@ def cmd_mesh(args) -> int:
         "opt_iter": args.opt_iter,
         "memory_limit": args.memory_limit,
         "fit": args.fit,
+        "mesher": args.mesher,
     }
-    surfaces = {"ns": args.surface_ns, "levels": args.surface_levels} if args.from_surfaces else None
+    use_surfaces = args.from_surfaces or args.mesher == "gmsh"
+    surfaces = {"ns": args.surface_ns, "levels": args.surface_levels} if use_surfaces else None
     out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, trim_x3=config.trim_x3,
                      n_bins=args.bins, periodic=args.periodic, progress=progress, surfaces=surfaces, **options)
     progress("writing files")
@@ -364,14 +366,17 @@ def cmd_mesh(args) -> int:
         print(json.dumps(info, indent=2))
         return 0
     r, q, vf = out.report, out.report["quality"], out.report["volume_fraction"]
-    print(f"{weave.name}: {r['n_yarns']} yarns, {r['n_points']} nodes, {r['n_tets']} tetrahedra")
+    print(f"{weave.name}: {r['n_yarns']} yarns, {r['n_points']} nodes, {r['n_tets']} tetrahedra "
+          f"({r['mesher'].get('mesher', 'tetwild')})")
     print(f"  yarn VF   geometric {vf['yarn']:.4f}, meshed {vf['yarn_meshed']:.4f}")
     mesher = r["mesher"]
     if mesher.get("fit", "none") != "none":
         print(f"  fit       {mesher['fit']}: {mesher['fitted_vertices']} of {mesher['interface_vertices']} interface "
               f"vertices moved; yarn volume {mesher['yarn_volume_error_unfitted']:+.2%} as fTetWild left it")
     print(f"  quality   min {q['min']:.3f}, 1st percentile {q['p01']:.3f}, median {q['median']:.3f} (Eq. 6)")
-    print(f"  periodic  {r['periodic_equations']} node equations")
+    partners = r["periodic_node_partners"]
+    matched = ", ".join(f"{ax} {m} of {n}" for ax, (m, n) in partners.items())
+    print(f"  periodic  {r['periodic_equations']} node equations; face nodes with their partner: {matched}")
     for what, path in files.items():
         print(f"  {what:<9} {os.path.abspath(path)}")
     return 0
@@ -503,11 +508,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fit", choices=("volume", "surface", "none"), default=None,
                    help="interface vertices: onto the yarn surfaces with each yarn's volume kept (volume, the "
                    "default), onto the surfaces only (surface), or as fTetWild left them (none)")
+    p.add_argument("--mesher", choices=("tetwild", "gmsh"), default=None,
+                   help="fTetWild on the yarn tubes (tetwild, the default), or gmsh on the surface stage's "
+                   "conforming surface kept node for node: periodic, deterministic (gmsh)")
     p.add_argument("--from-surfaces", action="store_true", default=None,
                    help="mesh the surface stage's conforming surface (shared contact interfaces) instead of tubes")
-    p.add_argument("--surface-ns", type=int, default=None, help="with --from-surfaces: ns of the surface stage (3)")
+    p.add_argument("--surface-ns", type=int, default=None,
+                   help="with --from-surfaces or --mesher gmsh: ns of the surface stage (3)")
     p.add_argument("--surface-levels", type=int, default=None,
-                   help="with --from-surfaces: quadtree levels of the surface stage (1)")
+                   help="with --from-surfaces or --mesher gmsh: quadtree levels of the surface stage (1)")
     p.add_argument("--no-periodic", action="store_true", help="skip the periodic *EQUATION constraints")
     p.add_argument("--formats", default=None, metavar="LIST",
                    help="mesh files to write, comma-separated, of vtu, msh, inp (default all; report.json always)")

@@ -52,6 +52,7 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     periodic = true
     opt_iter = 80                  # fTetWild optimisation passes at most
     fit = "volume"                 # interface vertices onto the yarn surfaces, yarn volumes kept
+    mesher = "tetwild"             # "gmsh": the surface stage kept node for node (periodic)
     from_surfaces = false          # true: mesh the conforming surface stage instead of the tubes
     surface_ns = 3                 # its coarse size: a quarter section in 2^ns segments
     surface_levels = 1             # its quadtree splits at contacts and box planes
@@ -213,11 +214,14 @@ SCHEMA = (
     Key("mesh.fit", '`"volume"`, `"surface"` or `"none"`', "interface vertices moved onto the exact yarn "
         "surfaces, then offset so each yarn's meshed volume is its geometric one (volume); onto the surfaces only "
         "(surface); left where fTetWild put them (none)", "volume", check=_choice("volume", "surface", "none")),
+    Key("mesh.mesher", '`"tetwild"` or `"gmsh"`', "fTetWild on the yarn tubes (robust); or gmsh filling the "
+        "surface stage's conforming surface without changing it: opposite faces match node for node, the same "
+        "input gives the same mesh", "tetwild", check=_choice("tetwild", "gmsh")),
     Key("mesh.from_surfaces", "boolean", "mesh the surface stage's conforming surface (contact interfaces shared "
         "node for node) instead of the yarn tubes", False, check=_boolean),
-    Key("mesh.surface_ns", "integer >= 1", "with from_surfaces: a quarter section in 2^ns segments (the coarse "
+    Key("mesh.surface_ns", "integer >= 1", "with from_surfaces or gmsh: a quarter section in 2^ns segments (the coarse "
         "surface size, 2.4.1)", 3, check=_num(low=1, closed=True, integer=True)),
-    Key("mesh.surface_levels", "integer >= 0", "with from_surfaces: quadtree splits at contacts and box planes "
+    Key("mesh.surface_levels", "integer >= 0", "with from_surfaces or gmsh: quadtree splits at contacts and box planes "
         "(Figs. 15-18)", 1, check=_num(closed=True, integer=True)),
     Key("output.formats", 'list of `"vtu"`, `"msh"`, `"inp"`', "mesh files `jaxweave mesh` writes besides "
         "report.json", MESH_FORMATS, check=check_formats),

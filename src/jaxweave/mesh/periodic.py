@@ -21,7 +21,7 @@ import numpy as np
 
 from .volume import MeshError, TetMesh, _plane_of_faces, boundary_faces
 
-__all__ = ["PeriodicConstraints", "periodic_constraints"]
+__all__ = ["PeriodicConstraints", "node_partners", "periodic_constraints"]
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,31 @@ def _locate(tri2, queries, tol=1e-9):
                 best[s + i] = cand[j]
                 weights[s + i] = np.clip(lam[j], 0.0, None) / np.clip(lam[j], 0.0, None).sum()
     return best, weights
+
+
+def node_partners(mesh: TetMesh, axes=(0, 1), tol: float = 1e-12) -> dict:
+    """How many nodes of each low face (x_a = lo_a) have a node of the high face at their image
+    ``x + L_a e_a`` within ``tol`` times the box diagonal: all of them for a node-matching
+    (periodic) mesh, few for fTetWild's. Returns ``{"x1": [matched, nodes], ...}``."""
+    pts, lo, hi = mesh.points, mesh.lo, mesh.hi
+    on_box = np.zeros(len(pts), dtype=bool)
+    on_box[boundary_faces(mesh.tets).ravel()] = True
+    scale = float(np.linalg.norm(hi - lo))
+    out = {}
+    for a in axes:
+        low = pts[on_box & (pts[:, a] == lo[a])]
+        high = pts[on_box & (pts[:, a] == hi[a])]
+        image = low.copy()
+        image[:, a] = hi[a]
+        # nearest high node by sorting on a grid 100 tolerances wide, then an exact distance test
+        cell = 100.0 * tol * scale
+        keys = {tuple(k): i for i, k in enumerate(np.round(high / cell).astype(np.int64).tolist())}
+        matched = 0
+        for p, k in zip(image, np.round(image / cell).astype(np.int64).tolist()):
+            j = keys.get(tuple(k))
+            matched += j is not None and float(np.linalg.norm(high[j] - p)) <= tol * scale
+        out[f"x{a + 1}"] = [int(matched), int(len(low))]
+    return out
 
 
 def periodic_constraints(mesh: TetMesh, axes=(0, 1)) -> PeriodicConstraints:

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 
 from .material import fibre_frames
-from .periodic import PeriodicConstraints, periodic_constraints
+from .periodic import PeriodicConstraints, node_partners, periodic_constraints
 from .volume import TetMesh, _geometric_volumes, check_mesh, quality_summary, tetrahedralize_box
 
 __all__ = ["MeshResult", "mesh_rve", "mesh_weave"]
@@ -67,6 +67,7 @@ def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volu
         "quality": quality_summary(quality),
         "checks": checks,
         "periodic_equations": 0 if constraints is None else int(len(constraints.slave)),
+        "periodic_node_partners": node_partners(mesh),
         "material_bins": int(n_bins),
         "mesher": {k: v for k, v in mesh.info.items() if k != "timings_s"},
         "timings_s": {k: round(float(v), 3) for k, v in timings.items()},
@@ -91,7 +92,8 @@ def mesh_weave(
 
     ``surfaces`` (options of :func:`jaxweave.mesh.surface.build_surfaces`, e.g. ``{"ns": 3,
     "levels": 1}``) meshes the surface stage's conforming surface, shared contact interfaces
-    included, instead of the sampled tubes; ``{}`` takes its defaults."""
+    included, instead of the sampled tubes; ``{}`` takes its defaults. ``mesher="gmsh"`` (the
+    periodic route: the surface kept node for node) implies it."""
     from ..contact import detect_contacts
     from ..inflate import inflate_until_contact, surface_penetration
     from ..rve import build_rve
@@ -107,6 +109,8 @@ def mesh_weave(
     contacts = detect_contacts(rve, weave)
     depth, _ = surface_penetration(res.rve, res.pairs, n_samples=check_samples)
     t3 = time.perf_counter()
+    if mesh_options.get("mesher") == "gmsh" and surfaces is None:
+        surfaces = {}
     surface_info = None
     if surfaces is not None:
         from .surface import build_surfaces, check_surface

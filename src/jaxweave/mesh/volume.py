@@ -41,6 +41,7 @@ from ._tetwild_worker import OUT_OF_MEMORY
 __all__ = [
     "ALPHA",
     "FIT_MODES",
+    "MESHERS",
     "MeshError",
     "TetMesh",
     "boundary_faces",
@@ -49,10 +50,14 @@ __all__ = [
     "tet_quality",
     "tet_volumes",
     "tetrahedralize_box",
+    "tetrahedralize_surface",
 ]
 
 #: Where the yarn/resin interface vertices go after fTetWild (:func:`tetrahedralize_box`'s ``fit``).
 FIT_MODES = ("volume", "surface", "none")
+
+#: The volume meshers: fTetWild (robust, any input) and gmsh (keeps a conforming surface).
+MESHERS = ("tetwild", "gmsh")
 
 #: Eq. 6: q = ALPHA * r_in / h_max is 1 for the regular tetrahedron.
 ALPHA = 2.0 * np.sqrt(6.0)
@@ -267,47 +272,55 @@ def default_memory_limit() -> float:
 
 # The child's own exit status for a MemoryError, and what a C++ allocation failure prints.
 _OUT_OF_MEMORY = ("bad_alloc", "MemoryError", "Cannot allocate memory", "out of memory")
-_WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_tetwild_worker.py")
+_HERE = os.path.dirname(os.path.abspath(__file__))
+_WORKER = os.path.join(_HERE, "_tetwild_worker.py")
+_GMSH_WORKER = os.path.join(_HERE, "_gmsh_worker.py")
 
 
-def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, stop_energy, simplify, bg=None,
-                 opt_iter: int = 80, memory_limit: float | None = None):
+def _run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_limit: float | None) -> dict:
+    """Run a mesher worker script on ``arrays`` in a child process; its output arrays, or a
+    :class:`MeshError` saying why there are none (time limit, memory limit, crash)."""
     memory_limit = default_memory_limit() if memory_limit is None else float(memory_limit)
-    with tempfile.TemporaryDirectory(prefix="jaxweave-tetwild-") as tmp:
+    with tempfile.TemporaryDirectory(prefix=f"jaxweave-{name}-") as tmp:
         src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
-        extra = {} if bg is None else {"bg_points": bg[0], "bg_tets": bg[1], "bg_values": bg[2]}
-        np.savez(
-            src,
-            points=np.ascontiguousarray(points, dtype=np.float64),
-            triangles=np.ascontiguousarray(triangles, dtype=np.int32),
-            edge_length=edge_length,
-            epsilon=epsilon,
-            threads=threads,
-            stop_energy=stop_energy,
-            simplify=simplify,
-            opt_iter=opt_iter,
-            memory_limit=memory_limit,
-            **extra,
-        )
-        cmd = [sys.executable, _WORKER, src, dst]
+        np.savez(src, memory_limit=memory_limit, **arrays)
+        cmd = [sys.executable, worker, src, dst]
         try:
             # cwd: fTetWild drops debug files (__tracked_surface.stl, ...) where it runs.
             run = subprocess.run(cmd, capture_output=True, text=True, timeout=time_limit, cwd=tmp)
         except subprocess.TimeoutExpired as exc:
             raise MeshError(
-                f"tetwild: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)"
+                f"{name}: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)"
             ) from exc
         if run.returncode != 0 or not os.path.exists(dst):
             text = (run.stderr or "") + (run.stdout or "")
             if run.returncode == OUT_OF_MEMORY or any(word in text for word in _OUT_OF_MEMORY):
                 raise MeshError(
-                    f"tetwild: ran out of its memory limit of {memory_limit:.3g} GiB (raise memory_limit, or "
-                    f"coarsen the mesh: a larger envelope and size give fewer tets)"
+                    f"{name}: ran out of its memory limit of {memory_limit:.3g} GiB (raise memory_limit, or "
+                    f"coarsen the mesh: fewer surface triangles or a larger size give fewer tets)"
                 )
             tail = text.strip().splitlines()[-3:]
-            raise MeshError(f"tetwild: failed with exit status {run.returncode}: {' | '.join(tail)}")
-        out = np.load(dst)
-        return out["points"], out["tets"].astype(np.int64)
+            raise MeshError(f"{name}: failed with exit status {run.returncode}: {' | '.join(tail)}")
+        with np.load(dst) as out:
+            return dict(out)
+
+
+def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, stop_energy, simplify, bg=None,
+                 opt_iter: int = 80, memory_limit: float | None = None):
+    extra = {} if bg is None else {"bg_points": bg[0], "bg_tets": bg[1], "bg_values": bg[2]}
+    arrays = dict(
+        points=np.ascontiguousarray(points, dtype=np.float64),
+        triangles=np.ascontiguousarray(triangles, dtype=np.int32),
+        edge_length=edge_length,
+        epsilon=epsilon,
+        threads=threads,
+        stop_energy=stop_energy,
+        simplify=simplify,
+        opt_iter=opt_iter,
+        **extra,
+    )
+    out = _run_child(_WORKER, "tetwild", arrays, time_limit, memory_limit)
+    return out["points"], out["tets"].astype(np.int64)
 
 
 def _snap_to_box(points, tets, lo, hi, tol):
@@ -538,8 +551,10 @@ def tetrahedralize_box(
     surface=None,
     memory_limit: float | None = None,
     fit: str = "volume",
+    mesher: str = "tetwild",
 ) -> TetMesh:
-    """The labelled tetrahedral mesh of the RVE box (robust route, pytetwild).
+    """The labelled tetrahedral mesh of the RVE box (robust route, pytetwild; or, with
+    ``mesher="gmsh"``, the periodic route of :func:`tetrahedralize_surface`).
 
     Args:
         rve: the (contact-free) RVE.
@@ -578,6 +593,10 @@ def tetrahedralize_box(
             about h^2 / 8R per edge h); ``"none"`` where fTetWild left them (within the envelope
             of the inscribed tubes: the meshed yarns come out about 1-3% small). No move takes
             a tet below Eq. 6 quality 0.2 (or below its quality before, if lower).
+        mesher: ``"tetwild"`` (default, any input) or ``"gmsh"``: ``surface`` (required) is kept
+            node for node, so opposite box faces match and the same input gives the same mesh;
+            ``envelope``, ``stop_energy``, ``simplify``, ``sizing``, ``opt_iter`` and ``fit``
+            are fTetWild's and unused.
 
     Returns a :class:`TetMesh` (region labels, no fibre frames yet) with ``info`` holding the
     counts, the largest snap distance and the seconds spent per step.
@@ -597,6 +616,12 @@ def tetrahedralize_box(
         raise ValueError(f"memory_limit: must be a positive number of GiB, got {memory_limit}")
     if not np.isfinite(envelope) or not 0 < envelope < r_min:
         raise ValueError(f"envelope: must be in (0, smallest section radius {r_min:.4g}), got {envelope}")
+    if mesher not in MESHERS:
+        raise ValueError(f"mesher: must be one of {', '.join(MESHERS)}, got {mesher!r}")
+    if mesher == "gmsh":
+        if surface is None:
+            raise ValueError("mesher: 'gmsh' keeps a given conforming surface; pass surface= (the surface stage)")
+        return tetrahedralize_surface(surface, size, time_limit=time_limit, threads=threads, memory_limit=memory_limit)
     timings = {}
     t0 = time.perf_counter()
     if surface is not None:
@@ -662,6 +687,7 @@ def tetrahedralize_box(
         "envelope": envelope,
         "epsilon": epsilon,
         "x3_margin": None if rve.trimmed else float(rve.lo[2] - lo[2]),
+        "mesher": "tetwild",
         "input": "tubes" if surface is None else "surface stage",
         "input_triangles": int(len(soup_t)),
         "max_snap": moved,
@@ -671,6 +697,106 @@ def tetrahedralize_box(
         "timings_s": timings,
     }
     return TetMesh(points, tets, region.astype(np.int32), lo, hi, info=info)
+
+
+def _exact_index(rows: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """For each query row (float64 triple) the index of the bit-identical row of ``rows``, -1 if
+    none."""
+    view = lambda a: np.ascontiguousarray(a, dtype=np.float64).view(np.dtype((np.void, 24))).ravel()
+    keys = view(rows)
+    order = np.argsort(keys, kind="stable")
+    q = view(queries)
+    pos = np.clip(np.searchsorted(keys[order], q), 0, len(keys) - 1)
+    hit = keys[order][pos] == q
+    return np.where(hit, order[pos], -1)
+
+
+def tetrahedralize_surface(
+    surface,
+    size: float,
+    time_limit: float = 600.0,
+    threads: int = 1,
+    memory_limit: float | None = None,
+    optimize_thresholds=(0.3, 0.5),
+) -> TetMesh:
+    """The labelled tetrahedral mesh that keeps a conforming surface exactly (periodic route, gmsh).
+
+    ``surface`` is a :class:`jaxweave.mesh.surface.SurfaceMesh` (the surface stage's output: every
+    triangle once, with the regions on its two sides, periodic box faces). gmsh's HXT fills each
+    region without adding or moving a surface node, so the yarn/resin and yarn/yarn interfaces
+    are the surface's triangles, the region of every tet is the volume it fills (no inside test),
+    and the nodes of opposite box faces match as the surface's do.
+
+    Args:
+        size: largest tet edge away from the surfaces (near them gmsh grades from the surface
+            triangles).
+        time_limit: seconds before the mesher is stopped with a :class:`MeshError`.
+        threads: gmsh threads (default 1: the same surface then gives the same mesh).
+        memory_limit: GiB of address space of the mesher child (see :func:`tetrahedralize_box`).
+        jitter: the surface nodes off the box planes are moved by a fixed pseudo-random offset of
+            about ``jitter`` times the box diagonal for the Delaunay step only, and put back
+            after it. On the straight parts of a yarn the section rings are translates of each
+            other, so four surface nodes are often exactly coplanar; the Delaunay step then
+            makes zero-volume slivers between them that its optimiser does not remove.
+
+    Returns a :class:`TetMesh` whose ``info`` holds the counts and timings.
+    """
+    if not np.isfinite(size) or size <= 0:
+        raise ValueError(f"size: must be a positive finite edge length, got {size}")
+    thresholds = np.asarray(optimize_thresholds, dtype=float).ravel()
+    if len(thresholds) == 0 or not np.all(np.isfinite(thresholds) & (thresholds > 0) & (thresholds < 1)):
+        raise ValueError(f"optimize_thresholds: must be numbers in (0, 1), got {optimize_thresholds}")
+    try:
+        import gmsh  # noqa: F401  (imported here only to fail early with a clear message)
+    except ImportError as exc:
+        raise MeshError("gmsh: not installed; `pip install gmsh` (or jaxweave[gmsh]) for the periodic route") from exc
+    t0 = time.perf_counter()
+    lo, hi = np.asarray(surface.lo, dtype=float), np.asarray(surface.hi, dtype=float)
+    exact = np.asarray(surface.points, dtype=np.float64)
+    arrays = dict(
+        points=exact,
+        triangles=np.asarray(surface.triangles, dtype=np.int64),
+        side_a=np.asarray(surface.side_a, dtype=np.int64),
+        side_b=np.asarray(surface.side_b, dtype=np.int64),
+        size_max=float(size),
+        threads=int(threads or (os.cpu_count() or 1)),
+        optimize_thresholds=thresholds,
+        floor=0.2,
+    )
+    out = _run_child(_GMSH_WORKER, "gmsh", arrays, time_limit, memory_limit)
+    t1 = time.perf_counter()
+
+    points, tets, region = out["points"], out["tets"].astype(np.int64), out["region"].astype(np.int32)
+    used = np.unique(surface.triangles)
+    where = _exact_index(points, exact[used])
+    if np.any(where < 0):
+        raise MeshError(f"gmsh: {int(np.sum(where < 0))} surface nodes are missing from its mesh")
+    # Conformity: every surface triangle is a face of the tet mesh.
+    node = np.full(len(exact), -1)
+    node[used] = where
+    tri_keys = np.sort(node[surface.triangles], axis=1)
+    face_keys = np.unique(np.sort(tets[:, _FACES].reshape(-1, 3), axis=1), axis=0)
+    both = np.concatenate([face_keys, tri_keys])
+    _, first, counts = np.unique(both, axis=0, return_index=True, return_counts=True)
+    n_kept = int(np.sum((counts > 1) & (first < len(face_keys))))
+    if n_kept != len(tri_keys):
+        raise MeshError(f"gmsh: {len(tri_keys) - n_kept} surface triangles are not faces of its mesh")
+    neg = tet_volumes(points, tets) < 0
+    tets[neg] = tets[neg][:, [0, 1, 3, 2]]
+    info = {
+        "mesher": "gmsh",
+        "size": float(size),
+        "input": "surface stage",
+        "input_triangles": int(len(surface.triangles)),
+        "surface_nodes": int(len(used)),
+        "interior_nodes": int(len(points) - len(used)),
+        "optimize_thresholds": thresholds.tolist(),
+        "yarns_meshed_again": out["redone"].tolist(),
+        "threads": arrays["threads"],
+        "fit": "none",
+        "timings_s": {"gmsh": t1 - t0, "cleanup": time.perf_counter() - t1},
+    }
+    return TetMesh(points, tets, region, lo.copy(), hi.copy(), info=info)
 
 
 _CHUNK = 1 << 14

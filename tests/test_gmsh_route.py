@@ -1,0 +1,120 @@
+"""The periodic route (issue 5.2, issue 8.2): gmsh fills the surface stage's conforming surface
+without changing it, so the mesh keeps every surface triangle with the regions on its two sides,
+opposite box faces match node for node, and the same input gives the same files."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from jaxweave.io import write_mesh_dir
+from jaxweave.mesh import MeshError
+from jaxweave.mesh.periodic import node_partners
+from jaxweave.mesh.pipeline import mesh_rve
+from jaxweave.mesh.volume import _FACES, tetrahedralize_box, tetrahedralize_surface
+
+from .helpers import assert_valid_mesh
+
+pytest.importorskip("gmsh")
+
+# Coarse: the plain weave's surface at ns 2 (a quarter section in 4 segments).
+SURFACE = {"ns": 2, "levels": 1}
+
+
+@pytest.fixture(scope="module")
+def plain_surface(plain_contact_free):
+    from jaxweave.mesh.surface import build_surfaces
+
+    return build_surfaces(plain_contact_free.rve, **SURFACE)
+
+
+@pytest.fixture(scope="module")
+def gmsh_plain(plain_contact_free, plain_surface):
+    rve = plain_contact_free.rve
+    return [mesh_rve(rve, surface=plain_surface, mesher="gmsh", size=4 * rve.min_radius()) for _ in range(2)]
+
+
+def test_gmsh_mesh_is_valid_and_keeps_the_surface(gmsh_plain, plain_surface):
+    out = gmsh_plain[0]
+    # yarn volumes are the surface's, within its discretisation of the sections at ns 2
+    r = assert_valid_mesh(out, vf_rtol=0.03)
+    assert r["mesher"]["mesher"] == "gmsh"
+    m, s = out.mesh, plain_surface
+    np.testing.assert_array_equal(m.lo, s.lo)
+    np.testing.assert_array_equal(m.hi, s.hi)
+    # Each surface triangle is a face of the mesh, with the regions of its two sides as the
+    # tets on either side of it (found here from the coordinates, independently of the mesher).
+    index = {p.tobytes(): i for i, p in enumerate(m.points)}
+    node = np.array([index.get(p.tobytes(), -1) for p in s.points])
+    used = np.unique(s.triangles)
+    assert np.all(node[used] >= 0), "every surface node is a mesh node, bit for bit"
+    faces = np.sort(m.tets[:, _FACES].reshape(-1, 3), axis=1)
+    owner = np.repeat(m.region, 4)
+    sides = {}
+    for f, reg in zip(map(tuple, faces.tolist()), owner.tolist()):
+        sides.setdefault(f, []).append(reg)
+    for tri, a, b in zip(s.triangles, s.side_a, s.side_b):
+        got = sides[tuple(sorted(node[tri].tolist()))]
+        want = sorted(x for x in (int(a), int(b)) if x >= 0)
+        assert sorted(got) == want
+
+
+def test_gmsh_mesh_is_periodic_node_for_node(gmsh_plain):
+    out = gmsh_plain[0]
+    partners = node_partners(out.mesh)
+    assert out.report["periodic_node_partners"] == partners
+    for axis in ("x1", "x2"):
+        matched, total = partners[axis]
+        assert total > 100 and matched == total
+    # so each periodic equation ties a node to its partner alone, with weight 1
+    c = out.periodic
+    top = np.sort(c.weight, axis=1)[:, -1]
+    np.testing.assert_allclose(top, 1.0, atol=1e-9)
+
+
+def test_the_same_surface_gives_the_same_files(gmsh_plain, tmp_path):
+    a, b = gmsh_plain
+    np.testing.assert_array_equal(a.mesh.points, b.mesh.points)
+    np.testing.assert_array_equal(a.mesh.tets, b.mesh.tets)
+    dirs = []
+    for k, out in enumerate((a, b)):
+        d = tmp_path / f"run{k}"
+        report = {key: v for key, v in out.report.items() if key != "timings_s"}
+        report["mesher"] = {key: v for key, v in report["mesher"].items() if key != "timings_s"}
+        write_mesh_dir(str(d), out.mesh, out.quality, report, out.rve.n_yarns, out.periodic)
+        dirs.append(d)
+    names = sorted(os.listdir(dirs[0]))
+    assert names == ["report.json", "rve.inp", "rve.msh", "rve.vtu"]
+    for name in names:
+        assert (dirs[0] / name).read_bytes() == (dirs[1] / name).read_bytes(), name
+    assert json.loads((dirs[0] / "report.json").read_text())["n_tets"] == a.mesh.n_tets
+
+
+def test_gmsh_needs_a_surface_and_checks_its_options(plain_contact_free, plain_surface):
+    rve = plain_contact_free.rve
+    with pytest.raises(ValueError, match="mesher"):
+        tetrahedralize_box(rve, mesher="gmsh")
+    with pytest.raises(ValueError, match="mesher"):
+        tetrahedralize_box(rve, mesher="netgen")
+    with pytest.raises(ValueError, match="size"):
+        tetrahedralize_surface(plain_surface, size=-1.0)
+    with pytest.raises(ValueError, match="optimize_thresholds"):
+        tetrahedralize_surface(plain_surface, size=0.3, optimize_thresholds=(0.3, 1.5))
+
+
+def test_gmsh_on_an_open_surface_is_a_clear_error(plain_surface):
+    from dataclasses import replace
+
+    keep = np.ones(len(plain_surface.triangles), dtype=bool)
+    keep[np.where(plain_surface.side_a > 0)[0][:5]] = False  # five holes in a yarn surface
+    broken = replace(
+        plain_surface,
+        triangles=plain_surface.triangles[keep],
+        side_a=plain_surface.side_a[keep],
+        side_b=plain_surface.side_b[keep],
+        kind=plain_surface.kind[keep],
+        contact=plain_surface.contact[keep],
+    )
+    with pytest.raises(MeshError, match="gmsh"):
+        tetrahedralize_surface(broken, size=0.3, time_limit=120)
