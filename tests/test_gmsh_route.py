@@ -118,3 +118,18 @@ def test_gmsh_on_an_open_surface_is_a_clear_error(plain_surface):
     )
     with pytest.raises(MeshError, match="gmsh"):
         tetrahedralize_surface(broken, size=0.3, time_limit=120)
+
+
+@pytest.mark.slow
+def test_mesh_cli_with_gmsh(tmp_path, capsys):
+    from jaxweave.cli import main
+
+    out = tmp_path / "mesh"
+    argv = ["mesh", "plain", "--out", str(out), "--mesher", "gmsh", "--surface-ns", "2", "--size", "4", "--no-png"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "(gmsh)" in text and "face nodes with their partner" in text
+    report = json.loads((out / "report.json").read_text())
+    assert report["mesher"]["mesher"] == "gmsh" and report["surfaces"]["ns"] == 2
+    for matched, total in report["periodic_node_partners"].values():
+        assert matched == total > 0
