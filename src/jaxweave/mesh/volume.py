@@ -733,11 +733,13 @@ def tetrahedralize_surface(
         time_limit: seconds before the mesher is stopped with a :class:`MeshError`.
         threads: gmsh threads (default 1: the same surface then gives the same mesh).
         memory_limit: GiB of address space of the mesher child (see :func:`tetrahedralize_box`).
-        jitter: the surface nodes off the box planes are moved by a fixed pseudo-random offset of
-            about ``jitter`` times the box diagonal for the Delaunay step only, and put back
-            after it. On the straight parts of a yarn the section rings are translates of each
-            other, so four surface nodes are often exactly coplanar; the Delaunay step then
-            makes zero-volume slivers between them that its optimiser does not remove.
+        optimize_thresholds: gmsh's ``Mesh.OptimizeThreshold`` of each pass: its optimiser works
+            on the tets below it (in its own quality measure). The first pass meshes every
+            region; each later one meshes again the yarns still holding a tet below Eq. 6
+            quality 0.2. gmsh's default, 0.3, leaves a few zero-volume slivers inside straight
+            yarn parts, whose section rings are translates of each other, so that their surface
+            nodes are coplanar four by four; 0.5 removes them, at many times the run time
+            (hence only where needed).
 
     Returns a :class:`TetMesh` whose ``info`` holds the counts and timings.
     """
