@@ -2,12 +2,15 @@
 
     .venv/bin/python benchmarks/bench_mesh.py [PRESET | CONFIG.toml] [--envelope E ...] [--threads N]
         [--size H] [--offset D] [--opt-iter K] [--time-limit S] [--fit volume|surface|none]
+        [--mesher tetwild|gmsh] [--surface-ns NS] [--surface-levels L]
 
 For each envelope (as a fraction of the smallest section radius; it sets the tet count) the
 whole `mesh_weave` pipeline runs once: geometry, contact-free inflate, contacts, tetrahedra
 (fTetWild in a child process), fibre frames, checks and periodic equations. Peak memory is the
 largest resident set of this process and of the mesher child (getrusage). The geometry stages
 are compiled on the first pass; their times on later passes are the post-compile ones.
+With ``--mesher gmsh`` (the periodic route) the envelope is unused: one pass, the surface stage
+at ``--surface-ns`` / ``--surface-levels`` filled by gmsh.
 """
 
 from __future__ import annotations
@@ -35,7 +38,12 @@ def main(argv=None):
     ap.add_argument("--opt-iter", type=int, default=80, help="fTetWild optimisation passes at most")
     ap.add_argument("--time-limit", type=float, default=1800.0)
     ap.add_argument("--fit", default="volume", choices=("volume", "surface", "none"))
+    ap.add_argument("--mesher", default="tetwild", choices=("tetwild", "gmsh"))
+    ap.add_argument("--surface-ns", type=int, default=3)
+    ap.add_argument("--surface-levels", type=int, default=1)
     args = ap.parse_args(argv)
+    if args.mesher == "gmsh":
+        args.envelope, args.fit = args.envelope[:1], "none"
     weave = resolve(args.preset).weave
     rve = jw.build_rve(weave)
     r_min = min(min(float(g.yarns.section.a.min()), float(g.yarns.section.b.min())) for g in rve.groups)
@@ -45,6 +53,8 @@ def main(argv=None):
         extra = {} if args.size is None else {"size": args.size * r_min}
         if args.offset is not None:
             extra["offset"] = args.offset * r_min
+        if args.mesher == "gmsh":
+            extra.update(mesher="gmsh", surfaces={"ns": args.surface_ns, "levels": args.surface_levels})
         out = mesh_weave(weave, envelope=frac * r_min, threads=args.threads, opt_iter=args.opt_iter,
                          time_limit=args.time_limit, fit=args.fit, **extra)
         wall = time.perf_counter() - t0
@@ -52,7 +62,8 @@ def main(argv=None):
         own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
         stages = ", ".join(f"{k} {v:.1f}" for k, v in r["timings_s"].items())
-        print(f"envelope {frac:.3f} r: {r['n_tets']} tets, {r['n_points']} nodes, total {wall:.1f} s")
+        setting = "gmsh" if args.mesher == "gmsh" else f"envelope {frac:.3f} r"
+        print(f"{setting}: {r['n_tets']} tets, {r['n_points']} nodes, total {wall:.1f} s")
         print(f"  stages (s): {stages}")
         print(f"  peak RSS: this process {own:.0f} MiB, mesher child {child:.0f} MiB (largest so far)")
         q, vf = r["quality"], r["volume_fraction"]
@@ -63,6 +74,10 @@ def main(argv=None):
             flush=True,
         )
         m = r["mesher"]
+        if args.mesher == "gmsh":
+            print(f"  gmsh: {m['surface_nodes']} surface nodes, {m['interior_nodes']} interior; yarns meshed again "
+                  f"{m['yarns_meshed_again']}; face nodes with their partner {r['periodic_node_partners']}; "
+                  f"tets below q 0.2: {r['quality']['below_0.2']}", flush=True)
         if args.fit != "none":
             print(f"  fit {args.fit}: yarn volume error as fTetWild left it {m['yarn_volume_error_unfitted']:+.2%}, "
                   f"on the surfaces {m['yarn_volume_error_fitted']:+.2%}, final {m.get('yarn_volume_error', 0.0):+.2e}; "

@@ -150,10 +150,12 @@ def tet_quality(points, tets) -> np.ndarray:
 
 
 def quality_summary(q: np.ndarray, bins: int = 10) -> dict:
-    """Minimum, 1st percentile, median and a histogram over [0, 1] of the Eq. 6 quality."""
+    """Minimum, 1st percentile, median, the count below 0.2 (the goal of issue 5) and a histogram
+    over [0, 1] of the Eq. 6 quality."""
     counts, edges = np.histogram(q, bins=bins, range=(0.0, 1.0))
     return {
         "min": float(q.min()),
+        "below_0.2": int(np.sum(q < 0.2)),
         "p01": float(np.percentile(q, 1)),
         "median": float(np.median(q)),
         "histogram": {"edges": [round(float(e), 6) for e in edges], "counts": [int(c) for c in counts]},
