@@ -373,7 +373,8 @@ def cmd_mesh(args) -> int:
     if mesher.get("fit", "none") != "none":
         print(f"  fit       {mesher['fit']}: {mesher['fitted_vertices']} of {mesher['interface_vertices']} interface "
               f"vertices moved; yarn volume {mesher['yarn_volume_error_unfitted']:+.2%} as fTetWild left it")
-    print(f"  quality   min {q['min']:.3f}, 1st percentile {q['p01']:.3f}, median {q['median']:.3f} (Eq. 6)")
+    print(f"  quality   min {q['min']:.3f}, 1st percentile {q['p01']:.3f}, median {q['median']:.3f} (Eq. 6); "
+          f"{q['below_0.2']} tets below 0.2")
     partners = r["periodic_node_partners"]
     matched = ", ".join(f"{ax} {m} of {n}" for ax, (m, n) in partners.items())
     print(f"  periodic  {r['periodic_equations']} node equations; face nodes with their partner: {matched}")
