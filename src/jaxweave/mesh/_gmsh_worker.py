@@ -46,7 +46,8 @@ def main(argv: list[str]) -> int:
 
 
 def _quality(np, p):
-    """Eq. 6 quality (2 sqrt(6) r_in / h_max) of tets given as (M, 4, 3) corner coordinates."""
+    """Eq. 6 quality (2 sqrt(6) r_in / h_max) of tets given as (M, 4, 3) corner coordinates (as
+    jaxweave.mesh.volume.tet_quality, which this child cannot import without importing jax)."""
     d = p[:, 1:] - p[:, :1]
     vol = np.abs(np.einsum("ij,ij->i", np.cross(d[:, 0], d[:, 1]), d[:, 2])) / 6.0
     faces = [(1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)]
