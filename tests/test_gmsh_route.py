@@ -1,6 +1,10 @@
 """The periodic route (issue 5.2, issue 8.2): gmsh fills the surface stage's conforming surface
 without changing it, so the mesh keeps every surface triangle with the regions on its two sides,
-opposite box faces match node for node, and the same input gives the same files."""
+opposite box faces match node for node, and the same input gives the same files.
+
+The meshing tests are in the slow profile: their fixture (the plain weave made contact-free,
+its surface stage and two gmsh runs) takes about 75 s, which the 10-minute budget of the
+default profile does not leave; the option checks run in the default profile."""
 
 import json
 import os
@@ -35,6 +39,7 @@ def gmsh_plain(plain_contact_free, plain_surface):
     return [mesh_rve(rve, surface=plain_surface, mesher="gmsh", size=4 * rve.min_radius()) for _ in range(2)]
 
 
+@pytest.mark.slow
 def test_gmsh_mesh_is_valid_and_keeps_the_surface(gmsh_plain, plain_surface):
     out = gmsh_plain[0]
     # yarn volumes are the surface's, within its discretisation of the sections at ns 2
@@ -60,6 +65,7 @@ def test_gmsh_mesh_is_valid_and_keeps_the_surface(gmsh_plain, plain_surface):
         assert sorted(got) == want
 
 
+@pytest.mark.slow
 def test_gmsh_mesh_is_periodic_node_for_node(gmsh_plain):
     out = gmsh_plain[0]
     partners = node_partners(out.mesh)
@@ -73,6 +79,7 @@ def test_gmsh_mesh_is_periodic_node_for_node(gmsh_plain):
     np.testing.assert_allclose(top, 1.0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_the_same_surface_gives_the_same_files(gmsh_plain, tmp_path):
     a, b = gmsh_plain
     np.testing.assert_array_equal(a.mesh.points, b.mesh.points)
@@ -91,18 +98,22 @@ def test_the_same_surface_gives_the_same_files(gmsh_plain, tmp_path):
     assert json.loads((dirs[0] / "report.json").read_text())["n_tets"] == a.mesh.n_tets
 
 
-def test_gmsh_needs_a_surface_and_checks_its_options(plain_contact_free, plain_surface):
-    rve = plain_contact_free.rve
+def test_gmsh_needs_a_surface_and_checks_its_options():
+    import jaxweave as jw
+
+    rve = jw.build_rve(jw.preset("plain"))
     with pytest.raises(ValueError, match="mesher"):
         tetrahedralize_box(rve, mesher="gmsh")
     with pytest.raises(ValueError, match="mesher"):
         tetrahedralize_box(rve, mesher="netgen")
+    # the options are checked before the surface is looked at
     with pytest.raises(ValueError, match="size"):
-        tetrahedralize_surface(plain_surface, size=-1.0)
+        tetrahedralize_surface(None, size=-1.0)
     with pytest.raises(ValueError, match="optimize_thresholds"):
-        tetrahedralize_surface(plain_surface, size=0.3, optimize_thresholds=(0.3, 1.5))
+        tetrahedralize_surface(None, size=0.3, optimize_thresholds=(0.3, 1.5))
 
 
+@pytest.mark.slow
 def test_gmsh_on_an_open_surface_is_a_clear_error(plain_surface):
     from dataclasses import replace
 
