@@ -83,7 +83,7 @@ def _locate(tri2, queries, tol=1e-9):
 def node_partners(mesh: TetMesh, axes=(0, 1), tol: float = 1e-12) -> dict:
     """How many nodes of each low face (x_a = lo_a) have a node of the high face at their image
     ``x + L_a e_a`` within ``tol`` times the box diagonal: all of them for a node-matching
-    (periodic) mesh, few for fTetWild's. Returns ``{"x1": [matched, nodes], ...}``."""
+    (periodic) mesh, as the gmsh route gives. Returns ``{"x1": [matched, nodes], ...}``."""
     pts, lo, hi = mesh.points, mesh.lo, mesh.hi
     on_box = np.zeros(len(pts), dtype=bool)
     on_box[boundary_faces(mesh.tets).ravel()] = True
