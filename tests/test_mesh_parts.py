@@ -12,7 +12,7 @@ import jaxweave as jw
 from jaxweave.io import read_inp, write_inp, write_mesh_dir
 from jaxweave.mesh import MeshError, TetMesh, check_mesh, tet_quality, tet_volumes
 from jaxweave.mesh.material import angle_ranges, fibre_frames
-from jaxweave.mesh.periodic import periodic_constraints
+from jaxweave.mesh.periodic import node_partners, periodic_constraints
 
 # Kuhn subdivision of the unit cube into 6 positive tets (shared diagonal 0-7): conforming.
 _KUHN = np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]])
@@ -136,6 +136,14 @@ def test_conserve_volume_reaches_the_target_volume():
     on_plane = (m.points == m.lo) | (m.points == m.hi)
     assert np.all(moved[on_plane] == m.points[on_plane]), "box-plane vertices stay on their planes"
     assert info["volume_offset_max"] > 0
+
+
+def test_node_partners_count_the_matching_face_nodes():
+    n = (4, 3, 2)
+    assert node_partners(box_mesh(n)) == {"x1": [12, 12], "x2": [15, 15]}  # (n2+1)(n3+1), (n1+1)(n3+1)
+    # jitter moves the nodes inside the high faces (off their edges): only the edge nodes match,
+    # 2 (n2 + n3) of the x1 face and 2 (n1 + n3) of the x2 face
+    assert node_partners(box_mesh(n, jitter=0.3)) == {"x1": [10, 12], "x2": [12, 15]}
 
 
 @pytest.mark.parametrize("jitter", [0.0, 0.35])

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .volume import MeshError, TetMesh, _plane_of_faces, boundary_faces
+from .volume import MeshError, TetMesh, _plane_of_faces, _row_index, boundary_faces
 
 __all__ = ["PeriodicConstraints", "node_partners", "periodic_constraints"]
 
@@ -94,14 +94,14 @@ def node_partners(mesh: TetMesh, axes=(0, 1), tol: float = 1e-12) -> dict:
         high = pts[on_box & (pts[:, a] == hi[a])]
         image = low.copy()
         image[:, a] = hi[a]
-        # nearest high node by sorting on a grid 100 tolerances wide, then an exact distance test
-        cell = 100.0 * tol * scale
-        keys = {tuple(k): i for i, k in enumerate(np.round(high / cell).astype(np.int64).tolist())}
         matched = 0
-        for p, k in zip(image, np.round(image / cell).astype(np.int64).tolist()):
-            j = keys.get(tuple(k))
-            matched += j is not None and float(np.linalg.norm(high[j] - p)) <= tol * scale
-        out[f"x{a + 1}"] = [int(matched), int(len(low))]
+        if len(low) and len(high):
+            # the high node in the same cell of a grid 100 tolerances wide, then the exact distance
+            cell = 100.0 * tol * scale
+            j = _row_index(np.round(high / cell).astype(np.int64), np.round(image / cell).astype(np.int64))
+            close = np.linalg.norm(high[np.maximum(j, 0)] - image, axis=1) <= tol * scale
+            matched = int(np.sum((j >= 0) & close))
+        out[f"x{a + 1}"] = [matched, int(len(low))]
     return out
 
 

@@ -701,13 +701,13 @@ def tetrahedralize_box(
     return TetMesh(points, tets, region.astype(np.int32), lo, hi, info=info)
 
 
-def _exact_index(rows: np.ndarray, queries: np.ndarray) -> np.ndarray:
-    """For each query row (float64 triple) the index of the bit-identical row of ``rows``, -1 if
-    none."""
-    view = lambda a: np.ascontiguousarray(a, dtype=np.float64).view(np.dtype((np.void, 24))).ravel()
+def _row_index(rows: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """For each query row the index of the bit-identical row of ``rows`` (both (n, 3) of one
+    8-byte dtype: float64 coordinates, or int64 grid keys), -1 if none."""
+    view = lambda a: np.ascontiguousarray(a).view(np.dtype((np.void, 24))).ravel()
     keys = view(rows)
     order = np.argsort(keys, kind="stable")
-    q = view(queries)
+    q = view(queries.astype(rows.dtype))
     pos = np.clip(np.searchsorted(keys[order], q), 0, len(keys) - 1)
     hit = keys[order][pos] == q
     return np.where(hit, order[pos], -1)
@@ -772,7 +772,7 @@ def tetrahedralize_surface(
 
     points, tets, region = out["points"], out["tets"].astype(np.int64), out["region"].astype(np.int32)
     used = np.unique(surface.triangles)
-    where = _exact_index(points, exact[used])
+    where = _row_index(points, exact[used])
     if np.any(where < 0):
         raise MeshError(f"gmsh: {int(np.sum(where < 0))} surface nodes are missing from its mesh")
     # Conformity: every surface triangle is a face of the tet mesh.
