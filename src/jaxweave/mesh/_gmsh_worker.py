@@ -1,5 +1,5 @@
 """Fills a conforming surface with tetrahedra through gmsh, in a child process:
-``python .../_gmsh_worker.py IN OUT``.
+``python .../_gmsh_worker.py IN OUT PARENT_PID``.
 
 IN is an ``.npz`` with ``points`` (N, 3), ``triangles`` (T, 3), ``side_a``/``side_b`` (T,) (the
 regions on either side of each triangle, -1 outside), ``size_max``, ``threads``,
@@ -15,29 +15,25 @@ like ``_tetwild_worker``, so that the child does not import jax; a crash or a ha
 
 from __future__ import annotations
 
-import resource
 import sys
 
-OUT_OF_MEMORY = 3
+import _mesher_child as child
+
 # gmsh could not fill a volume (it logs why: an open or self-intersecting surface, usually).
-FAILED = 4
+FAILED = child.FAILED
 
 
 def main(argv: list[str]) -> int:
+    src, dst = child.start(argv)
     import gmsh
     import numpy as np
 
-    src, dst = argv
-    data = np.load(src)
-    if "memory_limit" in data:
-        limit = int(float(data["memory_limit"]) * 2**30)
-        resource.setrlimit(resource.RLIMIT_AS, (limit, resource.getrlimit(resource.RLIMIT_AS)[1]))
+    data = child.load_input(np, src)
     gmsh.initialize(["-noenv"], readConfigFiles=False)
     try:
         return _mesh(gmsh, np, data, dst)
     except MemoryError:
-        print("MemoryError: the mesher ran out of its memory limit", file=sys.stderr)
-        return OUT_OF_MEMORY
+        return child.out_of_memory()
     except Exception as exc:  # gmsh raises a bare Exception carrying its last error
         print(f"gmsh: {exc}", file=sys.stderr)
         return FAILED

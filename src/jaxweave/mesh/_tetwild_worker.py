@@ -1,34 +1,30 @@
-"""Runs fTetWild (pytetwild) in a child process: ``python .../_tetwild_worker.py IN OUT``.
+"""Runs fTetWild (pytetwild) in a child process: ``python .../_tetwild_worker.py IN OUT PARENT_PID``.
 
 fTetWild is C++ that cannot be interrupted from Python; in a child process a run past its time
 limit can be killed, and a crash becomes an error message instead of taking the caller down.
 IN is an ``.npz`` with ``points``, ``triangles`` and the options; OUT receives ``points`` and
-``tets``. Run as a file, not as a module of the package, so that the child does not import jax.
+``tets``. Run as a file, not as a module of the package, so that the child does not import jax
+(``_mesher_child`` holds what both workers share: the tie to the parent, the memory limit).
 With ``memory_limit`` (GiB) in IN, the child caps its address space once its imports are done;
 an allocation past it ends the run with exit status 3 and ``MemoryError`` on stderr."""
 
 from __future__ import annotations
 
-import resource
 import sys
 
-OUT_OF_MEMORY = 3
+import _mesher_child as child
 
 
 def main(argv: list[str]) -> int:
+    src, dst = child.start(argv)
     import numpy as np
     import pytetwild
 
-    src, dst = argv
-    data = np.load(src)
-    if "memory_limit" in data:
-        limit = int(float(data["memory_limit"]) * 2**30)
-        resource.setrlimit(resource.RLIMIT_AS, (limit, resource.getrlimit(resource.RLIMIT_AS)[1]))
+    data = child.load_input(np, src)
     try:
         return _mesh(np, pytetwild, data, dst)
     except MemoryError:
-        print("MemoryError: the mesher ran out of its memory limit", file=sys.stderr)
-        return OUT_OF_MEMORY
+        return child.out_of_memory()
 
 
 def _mesh(np, pytetwild, data, dst) -> int:

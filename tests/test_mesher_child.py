@@ -1,0 +1,104 @@
+"""A mesher child never outlives the jaxweave process that started it (volume._run_child).
+
+The mesher is replaced by a sleeping worker that starts like the real ones (``_mesher_child``:
+tie to the parent, load IN under the memory limit) and writes its pid and working folder, so
+that the tests can kill the parent mid-run and look for the child afterwards."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+import jaxweave.mesh.volume as volume
+
+SLEEPER = """
+import os, sys, time
+sys.path.insert(0, {here!r})
+import _mesher_child as child
+src, dst = child.start(sys.argv[1:])
+import numpy as np
+child.load_input(np, src)
+with open({report!r} + ".tmp", "w") as f:
+    f.write(f"{{os.getpid()}} {{os.getcwd()}}")
+os.replace({report!r} + ".tmp", {report!r})
+time.sleep(120)
+"""
+
+PARENT = """
+import sys
+sys.path.insert(0, {src!r})
+from jaxweave.mesh.volume import _run_child
+_run_child({worker!r}, "sleeper", {{"x": 1.0}}, 120.0, None)
+"""
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie that nobody reaped yet counts as dead)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _start_parent(tmp_path):
+    report = str(tmp_path / "child.txt")
+    worker = tmp_path / "sleeper.py"
+    worker.write_text(SLEEPER.format(here=os.path.dirname(volume.__file__), report=report))
+    src = os.path.dirname(os.path.dirname(os.path.dirname(volume.__file__)))
+    parent = subprocess.Popen([sys.executable, "-c", PARENT.format(src=src, worker=str(worker))],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not os.path.exists(report):
+        if parent.poll() is not None or time.monotonic() > deadline:
+            parent.kill()
+            pytest.fail(f"the sleeping child did not start: {parent.communicate()[1][-2000:]}")
+        time.sleep(0.05)
+    with open(report) as f:
+        pid, cwd = f.read().split(" ", 1)
+    return parent, int(pid), cwd
+
+
+def _gone(pid: int, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return not _alive(pid)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigterm_to_the_parent_kills_the_child_and_removes_its_folder(tmp_path):
+    parent, child, cwd = _start_parent(tmp_path)
+    assert _alive(child) and os.path.isdir(cwd)
+    parent.send_signal(signal.SIGTERM)
+    parent.communicate(timeout=30)
+    assert parent.returncode == 128 + signal.SIGTERM
+    assert _gone(child), "the mesher child outlived its parent"
+    assert not os.path.exists(cwd), "the child's temporary folder was left behind"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG) is Linux-only")
+def test_sigkill_to_the_parent_still_ends_the_child(tmp_path):
+    parent, child, cwd = _start_parent(tmp_path)
+    parent.kill()
+    parent.communicate(timeout=30)
+    assert _gone(child), "the mesher child outlived its SIGKILLed parent"
+    shutil.rmtree(cwd)  # nobody was left to remove it
+
+
+def test_time_limit_kills_the_child_group(tmp_path):
+    report = str(tmp_path / "child.txt")
+    worker = tmp_path / "sleeper.py"
+    worker.write_text(SLEEPER.format(here=os.path.dirname(volume.__file__), report=report))
+    with pytest.raises(volume.MeshError, match="sleeper: ran past its time limit of 3 s"):
+        volume._run_child(str(worker), "sleeper", {"x": 1.0}, 3.0, None)
+    with open(report) as f:
+        child, cwd = f.read().split(" ", 1)
+    assert _gone(int(child))
+    assert not os.path.exists(cwd)
