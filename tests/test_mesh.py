@@ -140,6 +140,29 @@ def test_killed_run_leaves_the_output_folder_as_it_was(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     assert os.listdir(out) == ["notes.txt"] and (out / "notes.txt").read_text() == "kept"
     assert os.listdir(tmp_path) == ["mesh"]
+    # The fTetWild child (its own process group, its parent's pid last on its command line) dies
+    # with its parent: the kernel kills it (PR_SET_PDEATHSIG).
+    deadline = time.monotonic() + 10
+    while _mesher_children_of(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _mesher_children_of(proc.pid), "the fTetWild child outlived its killed parent"
+
+
+def _mesher_children_of(parent: int) -> list[int]:
+    """Running mesher workers started by ``parent`` (found by their command lines in /proc)."""
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+            with open(f"/proc/{pid}/stat") as f:
+                state = f.read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        argv = [a.decode(errors="replace") for a in argv if a]
+        if state != "Z" and any(a.endswith("_worker.py") for a in argv) and argv[-1] == str(parent):
+            found.append(int(pid))
+    return found
 
 
 @pytest.mark.parametrize(
