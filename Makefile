@@ -5,12 +5,11 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out/demo
 PRESET ?= layer-to-layer-32
-# The demo's tetrahedral mesh: the same interlock, at the settings that mesh it in about 6.5
-# minutes on 2 cores (171k tets, q min 0.200, yarn volume fraction exact; docs/mesh.md): size 4 r,
-# envelope 0.4 r, detection offset 0.015 (0.3 r of layer-to-layer-32), 20 optimisation passes.
-# A quick look at a small weave: `make demo MESH_PRESET=plain MESH_OPTS="--size 4 --envelope 0.1"`.
+# The demo's tetrahedral mesh: the same interlock at the mesher's defaults (size 4 r, envelope
+# 0.4 r, contact gaps 0.3 r, 20 optimisation passes): about 6.5 minutes on 2 cores, 171k tets,
+# q min 0.200, yarn volume fraction exact (docs/mesh.md). A quicker look: `make demo MESH_PRESET=plain`.
 MESH_PRESET ?= $(PRESET)
-MESH_OPTS ?= --size 4 --envelope 0.4 --offset 0.015 --opt-iter 20
+MESH_OPTS ?=
 
 .PHONY: demo test test-all bench lint docs clean
 

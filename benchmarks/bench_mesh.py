@@ -26,16 +26,19 @@ jax.config.update("jax_enable_x64", True)
 import jaxweave as jw
 from jaxweave.config import resolve
 from jaxweave.mesh.pipeline import mesh_weave
+from jaxweave.mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("preset", nargs="?", default="layer-to-layer-32")
-    ap.add_argument("--envelope", type=float, nargs="+", default=[0.08, 0.04], help="fractions of the smallest radius")
+    ap.add_argument("--envelope", type=float, nargs="+", default=[DEFAULT_ENVELOPE],
+                    help="fractions of the smallest radius (default: the mesher's)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--size", type=float, default=None, help="mesh size in smallest radii (default: the mesher's)")
-    ap.add_argument("--offset", type=float, default=None, help="inflate offset in smallest radii (default: inflate's)")
-    ap.add_argument("--opt-iter", type=int, default=80, help="fTetWild optimisation passes at most")
+    ap.add_argument("--offset", type=float, default=None,
+                    help="inflate offset in smallest radii (default: mesh_weave's, tied to the envelope)")
+    ap.add_argument("--opt-iter", type=int, default=DEFAULT_OPT_ITER, help="fTetWild optimisation passes at most")
     ap.add_argument("--time-limit", type=float, default=1800.0)
     ap.add_argument("--fit", default="volume", choices=("volume", "surface", "none"))
     ap.add_argument("--mesher", default="tetwild", choices=("tetwild", "gmsh"))

@@ -5,6 +5,7 @@ import pytest
 import jaxweave as jw
 from jaxweave.cli import main
 from jaxweave.config import dump_config, load_config, parse_config
+from jaxweave.mesh.volume import DEFAULT_ENVELOPE
 
 GOOD = """
 [weave]
@@ -50,7 +51,7 @@ def test_preset_with_overrides(tmp_path):
         expect = 0.08 if f_ == "binder" else base.weft_height[i]
         assert w.weft_height[i] == expect
     assert (w.coding == base.coding).all() and cfg.path == "spline" and cfg.master == "warp"
-    assert cfg.mesh["size"] == 3.0 and cfg.mesh["bins"] == 4 and cfg.mesh["envelope"] == 0.04
+    assert cfg.mesh["size"] == 3.0 and cfg.mesh["bins"] == 4 and cfg.mesh["envelope"] == DEFAULT_ENVELOPE  # unset
     assert w.profiles == {"binder": {"u": (0.0, 0.25, 0.5, 0.75), "width": (1.0,) * 4, "height": (1.0, 0.8, 1.0, 0.8)}}
     assert cfg.output["formats"] == ("vtu", "inp")
     assert jw.build_rve(w, path="spline").min_radius() == pytest.approx(0.08 * 0.8 / 2, rel=1e-12)

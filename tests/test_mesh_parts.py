@@ -358,3 +358,29 @@ def test_atomic_files_get_the_usual_permissions(tmp_path):
     finally:
         os.umask(old)
     assert (os.stat(tmp_path / "a.txt").st_mode & 0o777) == 0o644
+
+
+def test_mesh_weave_ties_the_contact_gaps_to_the_envelope(monkeypatch):
+    """For fTetWild the contact-free geometry is made with gaps of MESH_OFFSET x the envelope
+    (fTetWild did not finish layer-to-layer-32 with gaps 20 times thinner than its envelope);
+    an offset given, or the gmsh route, is left alone. Stopped right at the inflate call."""
+    import jaxweave.inflate
+    from jaxweave.mesh.pipeline import mesh_weave
+    from jaxweave.mesh.volume import DEFAULT_ENVELOPE, MESH_OFFSET
+
+    seen = []
+
+    def stop(rve, offset=None, master=None):
+        seen.append(offset)
+        raise RuntimeError("stopped at the inflate")
+
+    monkeypatch.setattr(jaxweave.inflate, "inflate_until_contact", stop)
+    w = jw.preset("plain")
+    r = jw.build_rve(w).min_radius()
+    for kwargs in ({}, {"envelope": 0.01}, {"offset": 0.002}, {"mesher": "gmsh"}):
+        with pytest.raises(RuntimeError, match="stopped at the inflate"):
+            mesh_weave(w, **kwargs)
+    assert seen[0] == pytest.approx(MESH_OFFSET * DEFAULT_ENVELOPE * r, rel=1e-12)
+    assert seen[1:] == [pytest.approx(MESH_OFFSET * 0.01, rel=1e-12), 0.002, None]
+    with pytest.raises(ValueError, match="envelope: must be a positive length"):
+        mesh_weave(w, envelope=-1.0)

@@ -44,6 +44,7 @@ import numpy as np
 
 from . import properties as props
 from .export import atomic_path
+from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_SIZE
 from .rve import WeaveParams, build_rve, default_params, weft_warp_clearance
 from .weave import Weave, preset
 
@@ -301,8 +302,10 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--mesh", type=int, default=0, help="also mesh the first MESH valid samples")
     ap.add_argument("--workers", type=int, default=2, help="local meshing processes")
     ap.add_argument("--scheduler", help="mesh on this dask.distributed scheduler (tcp://host:port)")
-    ap.add_argument("--size", type=float, default=4.0, help="mesh size in smallest radii (default 4)")
-    ap.add_argument("--envelope", type=float, default=0.1, help="fTetWild envelope in smallest radii (default 0.1)")
+    ap.add_argument("--size", type=float, default=DEFAULT_SIZE,
+                    help=f"mesh size in smallest radii (default {DEFAULT_SIZE:g})")
+    ap.add_argument("--envelope", type=float, default=DEFAULT_ENVELOPE,
+                    help=f"fTetWild envelope in smallest radii (default {DEFAULT_ENVELOPE:g})")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
 
 

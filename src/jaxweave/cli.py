@@ -387,6 +387,7 @@ def cmd_import_texgen(args) -> int:
     _enable_x64()
     from .contact import detect_contacts
     from .export import write_yarns_vtu
+    from .mesh.volume import MESH_OFFSET
     from .properties import yarn_volume_fraction
     from .texgen import read_texgen
 
@@ -397,7 +398,9 @@ def cmd_import_texgen(args) -> int:
     progress("contacts of the TexGen geometry")
     nominal = detect_contacts(rve)
     progress("contact-free geometry")
-    res, depth, _ = _contact_free(rve, None, None, args.samples)
+    # Meshing: contact gaps tied to fTetWild's envelope, as `jaxweave mesh` ties them.
+    offset = MESH_OFFSET * args.envelope * rve.min_radius() if args.mesh else None
+    res, depth, _ = _contact_free(rve, offset, None, args.samples)
     info = {
         "model": os.path.abspath(args.model),
         "textile": model.name,
@@ -447,6 +450,8 @@ def cmd_batch(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, DEFAULT_SIZE, MESH_OFFSET
+
     parser = argparse.ArgumentParser(prog="jaxweave", description="Differentiable geometry of 3D woven composites.")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("presets", help="list the preset weaves")
@@ -492,12 +497,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("preset", help=spec_help)
     p.add_argument("--out", metavar="DIR", required=True, help="write DIR/rve.vtu, rve.msh, rve.inp, report.json")
     p.add_argument("--path", choices=("offset", "spline"), default=None, help="weft paths (as for geometry)")
-    p.add_argument("--offset", type=float, default=None, help="detection offset (default 2%% of the smallest radius)")
+    p.add_argument("--offset", type=float, default=None,
+                   help=f"detection offset, the resin gap at contacts (default {MESH_OFFSET:g} x the envelope; with "
+                        "--mesher gmsh 2%% of the smallest radius)")
     p.add_argument("--master", choices=("warp", "weft", "binder"), default=None, help="family kept at nominal size")
     p.add_argument("--size", type=float, default=None,
-                   help="target tet edge length away from the surfaces, in smallest section radii (default 2)")
+                   help="target tet edge length away from the surfaces, in smallest section radii "
+                        f"(default {DEFAULT_SIZE:g})")
     p.add_argument("--envelope", type=float, default=None,
-                   help="how far interfaces may stray from the surfaces, in smallest section radii (default 0.04)")
+                   help="how far interfaces may stray from the surfaces, in smallest section radii "
+                        f"(default {DEFAULT_ENVELOPE:g})")
     p.add_argument("--bins", type=int, default=None, help="material bins by fibre angle (2.5; default 8)")
     p.add_argument("--threads", type=int, default=None, help="mesher threads (default 1; 0 all cores)")
     p.add_argument("--time-limit", type=float, default=None,
@@ -505,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--memory-limit", type=float, default=None,
                    help="GiB the mesher may take before it is stopped (default 80%% of the physical memory)")
     p.add_argument("--opt-iter", type=int, default=None,
-                   help="fTetWild optimisation passes at most (default 80; fewer bound the run time)")
+                   help=f"fTetWild optimisation passes at most (default {DEFAULT_OPT_ITER}; fewer bound the run time)")
     p.add_argument("--fit", choices=("volume", "surface", "none"), default=None,
                    help="interface vertices: onto the yarn surfaces with each yarn's volume kept (volume, the "
                    "default), onto the surfaces only (surface), or as fTetWild left them (none)")
@@ -532,8 +541,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-png", action="store_true", help="skip DIR/yarns.png (3D, contacts highlighted)")
     p.add_argument("--samples", type=int, default=4000, help="random surface samples per yarn for the check")
     p.add_argument("--mesh", action="store_true", help="also mesh it into DIR/mesh/ (the output contract)")
-    p.add_argument("--size", type=float, default=2.0, help="mesh size in smallest section radii")
-    p.add_argument("--envelope", type=float, default=0.04, help="fTetWild envelope in smallest section radii")
+    p.add_argument("--size", type=float, default=DEFAULT_SIZE, help="mesh size in smallest section radii")
+    p.add_argument("--envelope", type=float, default=DEFAULT_ENVELOPE,
+                   help="fTetWild envelope in smallest section radii")
     p.add_argument("--threads", type=int, default=1, help="mesher threads (0 all cores)")
     p.add_argument("--time-limit", type=float, default=1800.0, help="seconds before the mesher is stopped")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -40,17 +40,17 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     # trim_x3 = [-0.1, 1.0]
 
     [contact]
-    # offset = 0.001               # default: 2% of the smallest radius
+    # offset = 0.001               # default: 2% of the smallest radius (mesh, fTetWild: 0.75 x envelope)
     # master = "warp"
 
     [mesh]
-    size = 2.0                     # in smallest section radii
-    envelope = 0.04                # in smallest section radii
+    size = 4.0                     # in smallest section radii
+    envelope = 0.4                 # in smallest section radii
     bins = 8
     threads = 1
     time_limit = 1800.0
     periodic = true
-    opt_iter = 80                  # fTetWild optimisation passes at most
+    opt_iter = 20                  # fTetWild optimisation passes at most
     fit = "volume"                 # interface vertices onto the yarn surfaces, yarn volumes kept
     mesher = "tetwild"             # "gmsh": the surface stage kept node for node (periodic)
     from_surfaces = false          # true: mesh the conforming surface stage instead of the tubes
@@ -80,6 +80,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, DEFAULT_SIZE
 from .weave import Weave, format_code, parse_code, preset, preset_names
 
 __all__ = ["Config", "Key", "SCHEMA", "load_config", "parse_config", "dump_config", "resolve"]
@@ -196,18 +197,19 @@ SCHEMA = (
     Key("rve.trim_x3", "`[z_lo, z_hi]`", "trim planes normal to x3 (2.3, Fig. 23)", shown_default="none",
         check=_trim),
     Key("contact.offset", "number >= 0", "detection offset of the contact-free geometry (2.2)",
-        shown_default="2% of the smallest radius", check=_num(closed=True)),
+        shown_default="2% of the smallest radius; `jaxweave mesh` with fTetWild: 0.75 x the envelope",
+        check=_num(closed=True)),
     Key("contact.master", '`"warp"`, `"weft"` or `"binder"`', "family kept at nominal size where yarns meet "
         "(Fig. 33)", shown_default="none (balanced)", check=_choice("warp", "weft", "binder")),
-    Key("mesh.size", "number > 0", "tet edge length away from surfaces, in smallest section radii", 2.0,
+    Key("mesh.size", "number > 0", "tet edge length away from surfaces, in smallest section radii", DEFAULT_SIZE,
         check=_num()),
-    Key("mesh.envelope", "number in (0, 1)", "fTetWild envelope, in smallest section radii", 0.04,
+    Key("mesh.envelope", "number in (0, 1)", "fTetWild envelope, in smallest section radii", DEFAULT_ENVELOPE,
         check=_num(high=1.0)),
     Key("mesh.bins", "integer > 0", "material bins by fibre angle (2.5)", 8, check=_num(integer=True)),
     Key("mesh.threads", "integer >= 0", "mesher threads (0: all cores)", 1, check=_num(closed=True, integer=True)),
     Key("mesh.time_limit", "number > 0", "seconds before the mesher is stopped", 1800.0, check=_num()),
     Key("mesh.periodic", "boolean", "write the periodic `*EQUATION`s into rve.inp", True, check=_boolean),
-    Key("mesh.opt_iter", "integer >= 0", "fTetWild optimisation passes at most", 80,
+    Key("mesh.opt_iter", "integer >= 0", "fTetWild optimisation passes at most", DEFAULT_OPT_ITER,
         check=_num(closed=True, integer=True)),
     Key("mesh.memory_limit", "number > 0", "GiB of address space for the mesher; past it the run stops with an "
         "error naming the limit", shown_default="80% of the physical memory", check=_num()),

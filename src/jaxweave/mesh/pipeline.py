@@ -9,7 +9,15 @@ import numpy as np
 
 from .material import fibre_frames
 from .periodic import PeriodicConstraints, node_partners, periodic_constraints
-from .volume import TetMesh, _geometric_volumes, check_mesh, quality_summary, tetrahedralize_box
+from .volume import (
+    DEFAULT_ENVELOPE,
+    MESH_OFFSET,
+    TetMesh,
+    _geometric_volumes,
+    check_mesh,
+    quality_summary,
+    tetrahedralize_box,
+)
 
 __all__ = ["MeshResult", "mesh_rve", "mesh_weave"]
 
@@ -90,6 +98,12 @@ def mesh_weave(
     """Build the RVE of ``weave``, make it contact-free (2.6), mesh it; the report also holds the
     contact counts, the contact-free penetration check and the geometry stage timings.
 
+    ``offset`` is the detection offset of the contact-free geometry (2.2), the resin gap left at
+    each contact. Default: for fTetWild (``mesher="tetwild"``, the default) :data:`MESH_OFFSET`
+    (0.75) times the envelope, since a gap much thinner than the envelope is what fTetWild
+    cannot resolve in reasonable time; for gmsh the contact-free default (2% of the smallest
+    radius).
+
     ``surfaces`` (options of :func:`jaxweave.mesh.surface.build_surfaces`, e.g. ``{"ns": 3,
     "levels": 1}``) meshes the surface stage's conforming surface, shared contact interfaces
     included, instead of the sampled tubes; ``{}`` takes its defaults. ``mesher="gmsh"`` (the
@@ -101,6 +115,11 @@ def mesh_weave(
     t0 = time.perf_counter()
     progress("geometry")
     rve = build_rve(weave, params, path=path, trim_x3=trim_x3)
+    if offset is None and mesh_options.get("mesher", "tetwild") == "tetwild":
+        envelope = mesh_options.get("envelope")
+        if envelope is not None and not (np.isfinite(envelope) and envelope > 0):
+            raise ValueError(f"envelope: must be a positive length, got {envelope}")
+        offset = MESH_OFFSET * (DEFAULT_ENVELOPE * rve.min_radius() if envelope is None else float(envelope))
     t1 = time.perf_counter()
     progress("contact-free geometry")
     res = inflate_until_contact(rve, offset=offset, master=master)

@@ -43,7 +43,11 @@ from ._mesher_child import OUT_OF_MEMORY
 
 __all__ = [
     "ALPHA",
+    "DEFAULT_ENVELOPE",
+    "DEFAULT_OPT_ITER",
+    "DEFAULT_SIZE",
     "FIT_MODES",
+    "MESH_OFFSET",
     "MESHERS",
     "MeshError",
     "TetMesh",
@@ -61,6 +65,18 @@ FIT_MODES = ("volume", "surface", "none")
 
 #: The volume meshers: fTetWild (robust, any input) and gmsh (keeps a conforming surface).
 MESHERS = ("tetwild", "gmsh")
+
+#: The robust route's defaults, size and envelope in smallest section radii: about the density of
+#: the paper's example (90 yarns, 280k tets) and settings that mesh every preset, layer-to-layer-32
+#: included (171k tets in 6.5 minutes on 2 cores), with q >= 0.2 (docs/mesh.md). Finer sizes and
+#: envelopes are options; at 2 r and 0.04 r fTetWild did not finish layer-to-layer-32 in 18 minutes.
+DEFAULT_SIZE = 4.0
+DEFAULT_ENVELOPE = 0.4
+DEFAULT_OPT_ITER = 20
+#: The detection offset of the contact-free geometry that the robust route meshes, as a fraction
+#: of the envelope (the paper ties the offset to the mesh size, 2.2): a resin gap at a contact much
+#: thinner than fTetWild's envelope is what kept it from finishing.
+MESH_OFFSET = 0.75
 
 #: Eq. 6: q = ALPHA * r_in / h_max is 1 for the regular tetrahedron.
 ALPHA = 2.0 * np.sqrt(6.0)
@@ -592,7 +608,7 @@ def tetrahedralize_box(
     stop_energy: float = 10.0,
     simplify: bool = False,
     sizing=None,
-    opt_iter: int = 80,
+    opt_iter: int = DEFAULT_OPT_ITER,
     surface=None,
     memory_limit: float | None = None,
     fit: str = "volume",
@@ -603,11 +619,13 @@ def tetrahedralize_box(
 
     Args:
         rve: the (contact-free) RVE.
-        size: target tet edge length away from the surfaces (default: twice the smallest
-            section radius; near the surfaces the envelope sets the size).
+        size: target tet edge length away from the surfaces (default :data:`DEFAULT_SIZE`, 4,
+            times the smallest section radius; near the surfaces the envelope sets the size).
         envelope: fTetWild's envelope (a length): the mesh interfaces stay within this distance
-            of the input surfaces (default 4% of the smallest section radius). The yarn volume
-            the mesh loses to the envelope, and the tet count, grow as it shrinks.
+            of the input surfaces (default :data:`DEFAULT_ENVELOPE`, 0.4, times the smallest
+            section radius). The tet count grows as it shrinks; the yarn volume it costs is given
+            back by ``fit="volume"``. The contact gaps of the RVE should not be much thinner
+            (:func:`jaxweave.mesh.pipeline.mesh_weave` ties them to it: :data:`MESH_OFFSET`).
         x3_margin: resin layer above and below the yarns when the box is not trimmed in x3
             (default half the mesh size: a thinner layer over yarns that run along the box
             faces, as the binders and outer wefts of interlocks do, forces tets as thin as the
@@ -620,7 +638,8 @@ def tetrahedralize_box(
         simplify: let fTetWild simplify the input surfaces first (faster, but it cuts corners
             of the convex yarn sections inside its envelope: about 1% of the yarn volume).
         sizing: optional background sizing field ``(points, tets, edge lengths)``.
-        opt_iter: fTetWild's optimisation passes at most (its default 80); fewer passes bound
+        opt_iter: fTetWild's optimisation passes at most (default :data:`DEFAULT_OPT_ITER`, 20;
+            fTetWild's own is 80); fewer passes bound
             the run time where the energy target is not reached (close contacts), and the
             boundary mending here takes the worst tets from there.
         surface: a :class:`jaxweave.mesh.surface.SurfaceMesh` of the RVE to mesh instead of the
@@ -649,12 +668,12 @@ def tetrahedralize_box(
     lo = np.asarray(rve.lo, dtype=float).copy()
     hi = np.asarray(rve.hi, dtype=float).copy()
     r_min = rve.min_radius()
-    size = 2.0 * r_min if size is None else float(size)
+    size = DEFAULT_SIZE * r_min if size is None else float(size)
     if not np.isfinite(size) or size <= 0:
         raise ValueError(f"size: must be a positive finite edge length, got {size}")
     if int(opt_iter) != opt_iter or opt_iter < 0:
         raise ValueError(f"opt_iter: must be an integer >= 0, got {opt_iter}")
-    envelope = 0.04 * r_min if envelope is None else float(envelope)
+    envelope = DEFAULT_ENVELOPE * r_min if envelope is None else float(envelope)
     if fit not in FIT_MODES:
         raise ValueError(f"fit: must be one of {', '.join(FIT_MODES)}, got {fit!r}")
     if memory_limit is not None and not (np.isfinite(memory_limit) and memory_limit > 0):
