@@ -1,0 +1,71 @@
+"""Where inflate-until-contact spends its time, and how much work it does (compile apart).
+
+The plain n x n weaves of ``bench_inflate.py``; the second call is timed per compiled stage
+(the near-station/near-ray counts, the stop rule per pair batch, the node scales), and the
+work is counted from the stop rule's own counters: near spine stations, near rays (the rays
+whose box meets the neighbour), rays that meet it at a probe level, and the buffer slots that
+the compiled calls evaluate (pairs x buffer sizes: what the meeting function is evaluated on,
+three probe levels per near slot, about ten evaluations per meeting slot).
+Run: ``python benchmarks/profile_inflate.py [N ...]`` (N total yarn counts; default 32)."""
+
+import functools
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import jaxweave as jw  # noqa: E402
+import jaxweave.inflate as inf  # noqa: E402
+from bench_inflate import plain  # noqa: E402
+
+
+def main(sizes):
+    stages = {"near_counts": "_batch_near_counts", "stop_rule": "_batch_scales", "node_scales": "_node_scales"}
+    originals = {name: getattr(inf, attr) for name, attr in stages.items()}
+    seconds, calls = {}, []
+
+    def timed(name, fn):
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            t = time.perf_counter()
+            out = jax.block_until_ready(fn(*args, **kwargs))
+            seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t
+            if name == "stop_rule":
+                calls.append((args[3][4], [np.asarray(c) for c in out[3]], len(args[2])))
+            return out
+
+        return run
+
+    for name, attr in stages.items():
+        setattr(inf, attr, timed(name, originals[name]))
+    try:
+        for total in sizes:
+            n = max(2, total // 2 + (total // 2) % 2)
+            rve = jw.build_rve(plain(n), path="spline")
+            inf.inflate_until_contact(rve)  # compiles
+            seconds.clear()
+            calls.clear()
+            t0 = time.perf_counter()
+            res = jax.block_until_ready(inf.inflate_until_contact(rve))
+            wall = time.perf_counter() - t0
+            counts = [sum(int(c[1][i].sum()) for c in calls) for i in range(3)]
+            near_slots = sum(c[2] * c[0][1] for c in calls)
+            hit_slots = sum(c[2] * c[0][2] for c in calls)
+            print(f"{rve.n_yarns} yarns, {len(res.pairs)} candidate pairs: {wall:.2f} s timed; "
+                  + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
+            print(f"  near stations {counts[0]:,}, near rays {counts[1]:,}, meeting rays {counts[2]:,}; "
+                  f"buffer slots: near {near_slots:,}, meeting {hit_slots:,} in {len(calls)} calls")
+            evaluations = 3 * near_slots + 10 * hit_slots
+            print(f"  about {evaluations:,} meeting-function evaluations: "
+                  f"{1e6 * seconds['stop_rule'] / evaluations:.2f} us each")
+    finally:
+        for name, attr in stages.items():
+            setattr(inf, attr, originals[name])
+
+
+if __name__ == "__main__":
+    main([int(x) for x in sys.argv[1:]] or [32])
