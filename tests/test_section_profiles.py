@@ -97,6 +97,7 @@ def test_min_radius_counts_the_profiles(profiled):
     assert rve.min_radius() == pytest.approx(expect, rel=1e-12)
 
 
+@pytest.mark.slow  # 76 s in the default profile; moved out to keep CI under 10 minutes (9:28 on 2026-12-13)
 def test_the_surface_stage_closes_around_profiles():
     """The surface stage on varying sections: every region closed and outward (check_surface),
     and each yarn's enclosed volume against the core's in the same box. (The seam triangles of a
