@@ -45,3 +45,12 @@ def assert_valid_mesh(out, vf_rtol):
     np.testing.assert_allclose(m.fibre_direction[warp], np.broadcast_to([1.0, 0.0, 0.0], (warp.sum(), 3)), atol=1e-6)
     assert set(np.unique(m.region)) == set(range(out.rve.n_yarns + 1)), "every yarn and the resin get tets"
     return r
+
+
+def process_running(pid: int) -> bool:
+    """Whether process ``pid`` runs (Linux /proc; a zombie nobody reaped yet counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False

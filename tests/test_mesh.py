@@ -19,6 +19,7 @@ from jaxweave.mesh import MeshError, tetrahedralize_box
 from jaxweave.mesh.pipeline import mesh_rve, mesh_weave
 
 from .helpers import assert_valid_mesh as _assert_valid
+from .helpers import process_running
 
 # Coarse enough for the default profile (about 30 s of meshing on 2 cores).
 COARSE = {"size": 0.4, "envelope": 0.012, "n_u": 48, "n_v": 24, "threads": 2}
@@ -154,13 +155,10 @@ def _mesher_children_of(parent: int) -> list[int]:
     for pid in filter(str.isdigit, os.listdir("/proc")):
         try:
             with open(f"/proc/{pid}/cmdline", "rb") as f:
-                argv = f.read().split(b"\0")
-            with open(f"/proc/{pid}/stat") as f:
-                state = f.read().rsplit(")", 1)[1].split()[0]
+                argv = [a.decode(errors="replace") for a in f.read().split(b"\0") if a]
         except OSError:
             continue
-        argv = [a.decode(errors="replace") for a in argv if a]
-        if state != "Z" and any(a.endswith("_worker.py") for a in argv) and argv[-1] == str(parent):
+        if any(a.endswith("_worker.py") for a in argv) and argv[-1] == str(parent) and process_running(int(pid)):
             found.append(int(pid))
     return found
 

@@ -382,5 +382,6 @@ def test_mesh_weave_ties_the_contact_gaps_to_the_envelope(monkeypatch):
             mesh_weave(w, **kwargs)
     assert seen[0] == pytest.approx(MESH_OFFSET * DEFAULT_ENVELOPE * r, rel=1e-12)
     assert seen[1:] == [pytest.approx(MESH_OFFSET * 0.01, rel=1e-12), 0.002, None]
-    with pytest.raises(ValueError, match="envelope: must be a positive length"):
+    with pytest.raises(ValueError, match=r"envelope: must be in \(0, smallest section radius"):
         mesh_weave(w, envelope=-1.0)
+    assert len(seen) == 4  # refused before the inflate

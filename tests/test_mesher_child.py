@@ -17,6 +17,8 @@ import pytest
 
 import jaxweave.mesh.volume as volume
 
+from .helpers import process_running as _alive
+
 SLEEPER = """
 import os, sys, time
 sys.path.insert(0, {here!r})
@@ -36,15 +38,6 @@ sys.path.insert(0, {src!r})
 from jaxweave.mesh.volume import _run_child
 _run_child({worker!r}, "sleeper", {{"x": 1.0}}, 120.0, None)
 """
-
-
-def _alive(pid: int) -> bool:
-    """Running (a zombie that nobody reaped yet counts as dead)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 def _start_parent(tmp_path):

@@ -387,7 +387,7 @@ def cmd_import_texgen(args) -> int:
     _enable_x64()
     from .contact import detect_contacts
     from .export import write_yarns_vtu
-    from .mesh.volume import MESH_OFFSET
+    from .mesh.volume import MESH_OFFSET, _envelope_length
     from .properties import yarn_volume_fraction
     from .texgen import read_texgen
 
@@ -399,7 +399,8 @@ def cmd_import_texgen(args) -> int:
     nominal = detect_contacts(rve)
     progress("contact-free geometry")
     # Meshing: contact gaps tied to fTetWild's envelope, as `jaxweave mesh` ties them.
-    offset = MESH_OFFSET * args.envelope * rve.min_radius() if args.mesh else None
+    r_min = rve.min_radius()
+    offset = MESH_OFFSET * _envelope_length(args.envelope * r_min, r_min) if args.mesh else None
     res, depth, _ = _contact_free(rve, offset, None, args.samples)
     info = {
         "model": os.path.abspath(args.model),
@@ -422,7 +423,6 @@ def cmd_import_texgen(args) -> int:
         from .io import write_mesh_dir
         from .mesh.pipeline import mesh_rve
 
-        r_min = rve.min_radius()
         out = mesh_rve(res.rve, progress=progress, size=args.size * r_min, envelope=args.envelope * r_min,
                        threads=args.threads, time_limit=args.time_limit)
         progress("writing files")

@@ -10,9 +10,9 @@ import numpy as np
 from .material import fibre_frames
 from .periodic import PeriodicConstraints, node_partners, periodic_constraints
 from .volume import (
-    DEFAULT_ENVELOPE,
     MESH_OFFSET,
     TetMesh,
+    _envelope_length,
     _geometric_volumes,
     check_mesh,
     quality_summary,
@@ -116,10 +116,7 @@ def mesh_weave(
     progress("geometry")
     rve = build_rve(weave, params, path=path, trim_x3=trim_x3)
     if offset is None and mesh_options.get("mesher", "tetwild") == "tetwild":
-        envelope = mesh_options.get("envelope")
-        if envelope is not None and not (np.isfinite(envelope) and envelope > 0):
-            raise ValueError(f"envelope: must be a positive length, got {envelope}")
-        offset = MESH_OFFSET * (DEFAULT_ENVELOPE * rve.min_radius() if envelope is None else float(envelope))
+        offset = MESH_OFFSET * _envelope_length(mesh_options.get("envelope"), rve.min_radius())
     t1 = time.perf_counter()
     progress("contact-free geometry")
     res = inflate_until_contact(rve, offset=offset, master=master)

@@ -298,6 +298,15 @@ _WORKER = os.path.join(_HERE, "_tetwild_worker.py")
 _GMSH_WORKER = os.path.join(_HERE, "_gmsh_worker.py")
 
 
+def _envelope_length(envelope: float | None, r_min: float) -> float:
+    """fTetWild's envelope as a length (``None``: :data:`DEFAULT_ENVELOPE` times ``r_min``), checked
+    to lie in (0, r_min); also what :data:`MESH_OFFSET` scales for the contact gaps."""
+    envelope = DEFAULT_ENVELOPE * r_min if envelope is None else float(envelope)
+    if not np.isfinite(envelope) or not 0 < envelope < r_min:
+        raise ValueError(f"envelope: must be in (0, smallest section radius {r_min:.4g}), got {envelope}")
+    return envelope
+
+
 def _run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_limit: float | None) -> dict:
     """Run a mesher worker script on ``arrays`` in a child process; its output arrays, or a
     :class:`MeshError` saying why there are none (time limit, memory limit, crash).
@@ -673,13 +682,11 @@ def tetrahedralize_box(
         raise ValueError(f"size: must be a positive finite edge length, got {size}")
     if int(opt_iter) != opt_iter or opt_iter < 0:
         raise ValueError(f"opt_iter: must be an integer >= 0, got {opt_iter}")
-    envelope = DEFAULT_ENVELOPE * r_min if envelope is None else float(envelope)
+    envelope = _envelope_length(envelope, r_min)
     if fit not in FIT_MODES:
         raise ValueError(f"fit: must be one of {', '.join(FIT_MODES)}, got {fit!r}")
     if memory_limit is not None and not (np.isfinite(memory_limit) and memory_limit > 0):
         raise ValueError(f"memory_limit: must be a positive number of GiB, got {memory_limit}")
-    if not np.isfinite(envelope) or not 0 < envelope < r_min:
-        raise ValueError(f"envelope: must be in (0, smallest section radius {r_min:.4g}), got {envelope}")
     if mesher not in MESHERS:
         raise ValueError(f"mesher: must be one of {', '.join(MESHERS)}, got {mesher!r}")
     if mesher == "gmsh":
