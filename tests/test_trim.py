@@ -7,7 +7,7 @@ import pytest
 
 import jaxweave as jw
 from jaxweave import properties as props
-from jaxweave.section import constant_section
+from jaxweave.section import EllipseSection, constant_section
 
 from .helpers import assert_close_rel, central_difference
 
@@ -51,3 +51,47 @@ def test_trimmed_volume_fraction_gradient():
 def test_bad_trim():
     with pytest.raises(ValueError, match="trim_x3"):
         jw.build_rve(jw.preset("plain"), trim_x3=(0.2, 0.1))
+
+
+def _crimped(section):
+    pts = jnp.array([[0.0, 0.0, 0.1], [0.5, 0.0, 0.0], [1.0, 0.0, -0.1], [1.5, 0.0, 0.0]])
+    return jw.Yarn(jw.spline_spine(pts, jnp.array([2.0, 0.0, 0.0]), jnp.array([0.0, -1.0, 0.0])), section)
+
+
+def test_deformed_section_trimmed_like_the_ellipse():
+    """A scale field of ones is the ellipse: the deformed path (clipped contour polygon and
+    lenses, its first moment in the curvature correction) against the ellipse's closed form, on a
+    crimped yarn with radii varying along it, and d volume / d plane height against both."""
+    st, a, b = jnp.array([0.0, 0.5]), jnp.array([0.4, 0.35]), jnp.array([0.1, 0.12])
+    ellipse = _crimped(EllipseSection(st, a, b))
+    ones = _crimped(EllipseSection(st, a, b, st, jnp.ones((2, 36))))
+    for z_range in [(-0.05, 0.08), (0.0, 0.3), (-1.0, 1.0)]:
+        assert_close_rel(ones.volume(z_range=z_range), ellipse.volume(z_range=z_range), 1e-7, what=f"{z_range}")
+    f = lambda z: ones.volume(z_range=(-0.05, z))  # noqa: E731
+    grad = jax.grad(f)(0.08)
+    assert_close_rel(grad, central_difference(f, 0.08, 1e-6), 1e-6, what="d volume / d z")
+    assert_close_rel(grad, jax.grad(lambda z: ellipse.volume(z_range=(-0.05, z)))(0.08), 1e-4, what="vs ellipse")
+
+
+def test_trimmed_power_ellipse_against_a_pixel_count():
+    """TexGen's power ellipse (a scale field) on a straight yarn cut by a slab, against counting
+    the pixels of a fine grid inside the contour (Eq. 5 measure) and between the planes."""
+    from jaxweave.texgen import power_ellipse_scale
+
+    a, b, length = 0.4, 0.1, 2.0
+    scale = jnp.asarray(power_ellipse_scale(2 * a, 2 * b, 0.5, 0.0, 72))[None, :]
+    sec = EllipseSection(jnp.zeros(1), jnp.array([a]), jnp.array([b]), jnp.zeros(1), scale)
+    y = jw.Yarn(jw.straight_spine(jnp.zeros(3), jnp.array([length, 0.0, 0.0]), jnp.array([0.0, -1.0, 0.0])), sec)
+    full = float(y.volume())
+    assert abs(float(y.volume(z_range=(0.0, 1.0))) - full / 2) < 1e-12 * full
+    assert abs(float(y.volume(z_range=(-1.0, 1.0))) - full) < 1e-12 * full
+    n = 2000
+    xs = (np.arange(n) + 0.5) / n * 2.2 * a - 1.1 * a
+    zs = (np.arange(n // 2) + 0.5) / (n // 2) * 2.2 * b - 1.1 * b
+    xx, zz = (jnp.asarray(c) for c in np.meshgrid(xs, zs))
+    pixel = (2.2 * a / n) * (2.2 * b / (n // 2))
+    inside = np.asarray(sec.measure(0.0, xx, zz) <= 1.0)
+    assert abs(inside.sum() * pixel * length - full) < 2e-4 * full  # the pixel count itself
+    z_lo, z_hi = -0.3 * b, 0.6 * b
+    slab = inside & (np.asarray(zz) >= z_lo) & (np.asarray(zz) <= z_hi)
+    assert_close_rel(y.volume(z_range=(z_lo, z_hi)), slab.sum() * pixel * length, 5e-4, what="slab")

@@ -38,14 +38,14 @@ def periodic_linear(u, stations, values):
     Args:
         u: parameters, any shape (any real value; wrapped into [0, 1)).
         stations: sorted station parameters in [0, 1), shape (n,).
-        values: values at the stations, shape (n,).
+        values: values at the stations, shape (n,), or (n, ...) rows for a scalar ``u``.
 
     Returns:
-        values interpolated at ``u`` (same shape as ``u``); constant when ``n == 1``.
+        values interpolated at ``u`` (same shape as ``u``, or a row); constant when ``n == 1``.
     """
     n = stations.shape[0]
     if n == 1:
-        return jnp.broadcast_to(values[0], jnp.shape(u)).astype(values.dtype)
+        return jnp.broadcast_to(values[0], jnp.shape(u) + values.shape[1:]).astype(values.dtype)
     uw = u - jnp.floor(u)
     # Extend by one period on each side so every u has a bracketing pair.
     s_ext = jnp.concatenate([stations[-1:] - 1.0, stations, stations[:1] + 1.0])

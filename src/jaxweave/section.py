@@ -61,10 +61,14 @@ class EllipseSection(eqx.Module):
         """``r(u, theta)``: bilinear, periodic in ``u`` (period 1) and ``theta`` (period 2 pi)."""
         if not self.deformed:
             return jnp.ones_like(jnp.asarray(theta, dtype=float))
-        col = jax.vmap(lambda values: periodic_linear(u, self.scale_stations, values), in_axes=1)(self.scale)
+        col = periodic_linear(u, self.scale_stations, self.scale)  # the field's row at u, (n_theta,)
+        # Uniform angles: the bracketing pair by index, no search.
         n_t = self.scale.shape[-1]
-        grid = jnp.arange(n_t) / n_t
-        return periodic_linear(theta / (2 * jnp.pi), grid, col)
+        x = jnp.asarray(theta, dtype=float) * (n_t / (2 * jnp.pi))
+        x = x - n_t * jnp.floor(x / n_t)
+        j = jnp.clip(jnp.floor(x).astype(int), 0, n_t - 1)
+        w = x - j
+        return col[j] * (1.0 - w) + col[(j + 1) % n_t] * w
 
     def area(self, u):
         """Section area: ``a b / 2`` times the integral of ``r^2`` over theta (exact for ``r``
@@ -72,10 +76,42 @@ class EllipseSection(eqx.Module):
         a, b = self.radii(u)
         if not self.deformed:
             return jnp.pi * a * b
-        col = jax.vmap(lambda values: periodic_linear(u, self.scale_stations, values), in_axes=1)(self.scale)
+        col = periodic_linear(u, self.scale_stations, self.scale)
         nxt = jnp.roll(col, -1)
         d_theta = 2 * jnp.pi / col.shape[0]
         return 0.5 * a * b * jnp.sum(d_theta * (col * col + col * nxt + nxt * nxt) / 3)
+
+    def part_between(self, u, g, dz_lo, dz_hi, refine: int = 8):
+        """The part of the deformed section at ``u`` where ``dz_lo <= g . (x, y) <= dz_hi``, in
+        unit-disk coordinates ``(x, y) = (xi1 / a, xi3 / b)``, where the contour is the polar curve
+        ``rho = r(theta)``: ``(area, first moment (2,))``.
+
+        The contour is the polygon through ``refine * n_theta`` of its points plus, per edge, the
+        thin lens between the chord and the curve (its exact area, centred on the arc's
+        midpoint). The whole section minus the parts beyond each plane: the polygon parts are
+        clipped exactly, a lens counts with the fraction of its chord beyond the plane. Exact for
+        the whole section and for nothing, continuous (and differentiable) in between."""
+        p, q, lens, centre = self._contour_pieces(u, refine)
+        tri = 0.5 * _cross(p, q)
+        whole = jnp.sum(tri + lens), jnp.sum(tri[:, None] * (p + q), axis=0) / 3 + jnp.sum(lens[:, None] * centre, 0)
+        hi_a, hi_m = _beyond(p, q, lens, centre, g, dz_hi, whole)
+        lo_a, lo_m = _beyond(p, q, lens, centre, -g, -dz_lo, whole)
+        return whole[0] - hi_a - lo_a, whole[1] - hi_m - lo_m
+
+    def _contour_pieces(self, u, refine: int):
+        """The contour's polygon edges ``p -> q`` (unit-disk coordinates), the area between each
+        chord and the curve (exact for ``r`` linear in theta) and the arc midpoints."""
+        n = refine * self.scale.shape[-1]
+        d_theta = 2 * np.pi / n
+        th = jnp.asarray(d_theta * np.arange(n))
+        r = self.scale_at(u, th)
+        r1 = jnp.roll(r, -1)
+        p = r[:, None] * jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1)
+        q = jnp.roll(p, -1, axis=0)
+        lens = d_theta * (r * r + r * r1 + r1 * r1) / 6 - 0.5 * _cross(p, q)
+        mid = th + d_theta / 2
+        centre = ((r + r1) / 2)[:, None] * jnp.stack([jnp.cos(mid), jnp.sin(mid)], axis=-1)
+        return p, q, lens, centre
 
     def measure(self, u, x1, x3):
         """Eq. 5 as a ratio: ``|PM| / |EM|`` with ``E`` the radial projection on the contour;
@@ -86,13 +122,16 @@ class EllipseSection(eqx.Module):
             return rho
         return rho / self.scale_at(u, jnp.arctan2(x3 / b, x1 / a))
 
-    def signed_distance(self, u, x1, x3, refine: int = 8):
+    def signed_distance(self, u, x1, x3, refine: int | None = None):
         """Shortest distance from ``(x1, x3)`` to the section contour in its plane, negative
         inside: closed form for the ellipse, the nearest of ``refine * n_theta`` polyline
-        segments of the deformed contour otherwise."""
+        segments of the deformed contour otherwise (default: at least 192 segments, 8 per
+        interval of a 24-angle field, 3 of a 72-angle one)."""
         a, b = self.radii(u)
         if not self.deformed:
             return ellipse_signed_distance(x1, x3, a, b)
+        if refine is None:
+            refine = max(1, -(-192 // self.scale.shape[-1]))
         n = refine * self.scale.shape[-1]
         th = 2 * jnp.pi * jnp.arange(n) / n
         r = self.scale_at(u, th)
@@ -160,3 +199,31 @@ def ellipse_signed_distance(x, y, a, b, n_iter: int = 40):
     arg = jnp.where(on_axis & (arg > 0), arg, 1.0)  # double where: finite gradients off the axis
     d = jnp.where(on_axis, b * jnp.sqrt(arg), d)
     return jnp.where(inside, -d, d)
+
+
+def _cross(p, q):
+    return p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0]
+
+
+def _beyond(p, q, lens, centre, g, c, whole):
+    """Area and first moment of the part of the contour pieces where ``g . x >= c``: the polygon
+    clipped exactly (shoelace about a point of the line, so the cut itself adds nothing) and each
+    lens by the fraction of its chord beyond the line. ``g = 0``: all of it (``c <= 0``) or none."""
+    gn = safe_norm(g)
+    ok = gn > 0
+    n = g / jnp.where(ok, gn, 1.0)
+    p0 = (c / jnp.where(ok, gn, 1.0)) * n
+    hp, hq = (p - p0) @ n, (q - p0) @ n
+    in_p, in_q = hp >= 0, hq >= 0
+    cut = in_p != in_q
+    t = jnp.where(cut, hp / jnp.where(cut, hp - hq, 1.0), 0.0)
+    x = p + t[:, None] * (q - p)
+    a = jnp.where(in_p[:, None], p, x) - p0
+    b = jnp.where(in_q[:, None], q, x) - p0
+    cr = jnp.where(in_p | in_q, _cross(a, b), 0.0)
+    area_poly = 0.5 * jnp.sum(cr)
+    frac = jnp.where(in_p & in_q, 1.0, jnp.where(in_p, t, jnp.where(in_q, 1.0 - t, 0.0)))
+    area = area_poly + jnp.sum(frac * lens)
+    moment = jnp.sum(cr[:, None] * (a + b), axis=0) / 6 + area_poly * p0 + jnp.sum((frac * lens)[:, None] * centre, 0)
+    all_or_none = (c <= 0).astype(area.dtype)
+    return jnp.where(ok, area, all_or_none * whole[0]), jnp.where(ok, moment, all_or_none * whole[1])

@@ -39,17 +39,14 @@ class Yarn(eqx.Module):
         not overlap, i.e. curvature radius > section size). Trimmed, the integrand is the area of
         the section between the planes minus the curvature vector dotted with that part's first
         moment: the volume element of a swept section is ``(1 - kappa . xi) dA ds``, whose
-        correction vanishes for a whole (symmetric) ellipse."""
+        correction vanishes for a whole (symmetric) ellipse. A deformed section's part between the
+        planes comes from :meth:`EllipseSection.part_between` (its first moment included, so that
+        the trimmed volume of an asymmetric contour carries the correction the untrimmed one
+        leaves out)."""
         if z_range is None:
             speed = lambda u: jnp.linalg.norm(self.spine.derivative(u))  # noqa: E731
-            # The area is piecewise smooth between the section stations and, for a deformed
-            # section, between the scale field's stations too: both are breakpoints.
-            breaks = self.section.stations
-            if self.section.deformed:
-                breaks = jnp.concatenate([breaks, self.section.scale_stations])
-            return integrate_over_period(self.spine, lambda u: self.section.area(u) * speed(u), n_gauss, breaks)
-        if self.section.deformed:
-            raise ValueError("volume: trimmed volumes of deformed sections (scale fields) are not supported yet")
+            return integrate_over_period(self.spine, lambda u: self.section.area(u) * speed(u), n_gauss,
+                                         self._breaks())
         z_lo, z_hi = z_range
 
         def integrand(u):
@@ -63,6 +60,10 @@ class Yarn(eqx.Module):
             mz = self.spine.evaluate(u)[2]
             # In the unit disk (x, y) = (xi1 / a, xi3 / b): x3 - mz = g . (x, y).
             g = jnp.stack([a * e1[2], b * e3[2]])
+            if self.section.deformed:
+                area_n, mom = self.section.part_between(u, g, z_lo - mz, z_hi - mz)
+                m1, m3 = a * b * a * mom[0], a * b * b * mom[1]
+                return (a * b * area_n - jnp.dot(kappa, e1) * m1 - jnp.dot(kappa, e3) * m3) * speed
             gn = safe_norm(g)
             w = g / jnp.where(gn > 0, gn, 1.0)
             gn_safe = jnp.where(gn > 0, gn, 1.0)
@@ -77,7 +78,14 @@ class Yarn(eqx.Module):
             m1, m3 = a * b * a * w[0] * moment_n, a * b * b * w[1] * moment_n
             return (a * b * area_n - jnp.dot(kappa, e1) * m1 - jnp.dot(kappa, e3) * m3) * speed
 
-        return integrate_over_period(self.spine, integrand, n_gauss, self.section.stations)
+        return integrate_over_period(self.spine, integrand, n_gauss, self._breaks())
+
+    def _breaks(self):
+        """The section's area is piecewise smooth between its stations and, for a deformed
+        section, between the scale field's stations too: both are quadrature breakpoints."""
+        if self.section.deformed:
+            return jnp.concatenate([self.section.stations, self.section.scale_stations])
+        return self.section.stations
 
 
 def _sqrt_1m(d):
