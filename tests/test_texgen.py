@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxweave as jw
-from jaxweave.properties import yarn_volumes
+from jaxweave.properties import yarn_volume_fraction, yarn_volumes
 from jaxweave.texgen import power_ellipse_scale, read_texgen
 
 
@@ -121,6 +121,51 @@ def test_imported_model_is_made_contact_free(tmp_path):
     res = jw.inflate_until_contact(rve)
     depth, _ = jw.surface_penetration(res.rve, res.pairs, n_samples=1500)
     assert depth.max() <= 1e-6 * rve.min_radius()
+
+
+DATA = Path(__file__).parent / "data" / "texgen"
+
+
+def test_two_master_nodes_per_period_make_a_straight_yarn(tmp_path):
+    """TexGen writes an orthogonal weave's straight warps with two master nodes per period."""
+    nodes = [(0.0, 0.5, 0.2), (1.0, 0.5, 0.2), (2.0, 0.5, 0.2)]
+    secs = [("ellipse", 0.8, 0.2), ("ellipse", 0.6, 0.2), ("ellipse", 0.8, 0.2)]
+    spec = {"nodes": nodes, "repeats": [(2.0, 0, 0), (0, 1.0, 0)], "node_sections": secs}
+    path = write_tg3(tmp_path / "s.tg3", [spec])
+    yarn = read_texgen(path).rve.yarn(0)
+    pts = np.asarray(jax.vmap(yarn.spine.evaluate)(jnp.array([0.0, 0.25, 0.5])))
+    np.testing.assert_allclose(pts, [[0, 0.5, 0.2], [0.5, 0.5, 0.2], [1.0, 0.5, 0.2]], atol=1e-12)
+    a = np.asarray(jax.vmap(lambda u: yarn.section.radii(u)[0])(jnp.array([0.0, 0.25, 0.5])))
+    np.testing.assert_allclose(a, [0.4, 0.35, 0.3], atol=1e-12)  # node sections at u = 0 and 1/2
+    bent = [(0.0, 0.5, 0.2), (1.0, 0.5, 0.3), (2.0, 0.5, 0.2)]
+    with pytest.raises(ValueError, match=r"Yarn\[0\]: two master nodes per period off one straight line"):
+        read_texgen(write_tg3(tmp_path / "b.tg3", [{"nodes": bent, "repeats": [(2.0, 0, 0)], "section": secs[0]}]))
+
+
+def test_a_model_written_by_texgen():
+    """A .tg3 that TexGen itself wrote (pytexgen 1.2.1 through benchmarks/texgen_side.py: its
+    CTextileOrthogonal, power-ellipse sections, straight warps of two nodes per period, binders
+    reaching past the domain in x3), read as it is: its yarn volume fraction in the domain
+    (trimmed volumes of deformed sections) within 1% of TexGen's GetDomainVolumeFraction, 0.45716."""
+    rve = read_texgen(str(DATA / "orthogonal.tg3")).rve
+    assert rve.n_yarns == 16 and rve.trimmed
+    err = abs(float(yarn_volume_fraction(rve)) - 0.45716) / 0.45716
+    assert err < 0.01, err
+
+
+@pytest.mark.slow
+def test_a_texgen_model_is_made_contact_free():
+    """The same TexGen model: the deepest interference agrees with TexGen's own check
+    (DetectInterference: 0.015857), and inflate until contact removes it (the power ellipses kept
+    as the nominal shape)."""
+    from jaxweave.contact import interference
+
+    rve = read_texgen(str(DATA / "orthogonal.tg3")).rve
+    assert abs(interference(rve)["max_depth"] - 0.015857) < 0.05 * 0.015857
+    res = jw.inflate_until_contact(rve)
+    depth, _ = jw.surface_penetration(res.rve, res.pairs, n_samples=4000)
+    assert depth.max() <= 1e-6 * rve.min_radius()
+    assert float(yarn_volume_fraction(res.rve)) > 0.97 * float(yarn_volume_fraction(rve))
 
 
 def test_power_ellipse_scale_is_one_for_an_ellipse():

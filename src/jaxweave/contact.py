@@ -27,7 +27,7 @@ import numpy as np
 from . import projection as _proj
 from .rve import RVE, pair_chunks
 
-__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "detect_contacts", "CONTACT_TYPES"]
+__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "detect_contacts", "interference", "CONTACT_TYPES"]
 
 CONTACT_TYPES = ("weaving", "intermediate", "lateral", "longitudinal")
 
@@ -141,6 +141,21 @@ def pair_distances(rve: RVE, pairs: np.ndarray, n_u: int = 96, n_v: int = 32, sa
         dist[rows] = np.asarray(d)[: len(rows)]
         area[rows] = np.asarray(a)[: len(rows)]
     return dist, area
+
+
+def interference(rve: RVE, n_u: int = 96, n_v: int = 32) -> dict:
+    """TexGen's interference check, on jaxweave's geometry: the surface points of each yarn (an
+    ``n_u x n_v`` grid in (u, v) over its period) that lie inside another yarn (Eq. 5 signed
+    distance < 0 to a candidate neighbour, periodic images included), and the deepest of them.
+    Returns ``{"points": count, "of": points tested, "max_depth": depth}``."""
+    pairs = candidate_pairs(rve)
+    if len(pairs) == 0:
+        return {"points": 0, "of": rve.n_yarns * n_u * n_v, "max_depth": 0.0}
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    d, _ = pair_distances(rve, both, n_u, n_v)  # row i: yarn both[i, 0]'s samples against yarn both[i, 1]
+    inside = np.zeros((rve.n_yarns, n_u * n_v), dtype=bool)
+    np.logical_or.at(inside, both[:, 0], d < 0)
+    return {"points": int(inside.sum()), "of": int(inside.size), "max_depth": float(max(0.0, -d.min()))}
 
 
 @dataclass

@@ -103,7 +103,8 @@ def _rays(yarn, n_u, n_theta, refine: int = 1):
     def one(ui):
         e1, _, e3 = yarn.spine.frame(ui)
         a, b = yarn.section.radii(ui)
-        d = a * jnp.cos(th)[:, None] * e1 + b * jnp.sin(th)[:, None] * e3
+        r0 = yarn.section.scale_at(ui, th)  # a nominal section deformed already (TexGen's power ellipses)
+        d = r0[:, None] * (a * jnp.cos(th)[:, None] * e1 + b * jnp.sin(th)[:, None] * e3)
         return jnp.broadcast_to(yarn.spine.evaluate(ui), d.shape), d
 
     return jax.vmap(one)(u)
@@ -134,11 +135,10 @@ def _corner_min(lam, refine: int):
 
 
 def _enlarged(yarns, offset):
-    """The nominal (undeformed) sections of ``yarns`` grown by ``offset`` in both radii."""
-    sec = yarns.section
-    n = sec.a.shape[0]
-    nominal = EllipseSection(sec.stations, sec.a + offset, sec.b + offset, jnp.zeros((n, 1)), jnp.ones((n, 1, 1)))
-    return eqx.tree_at(lambda y: y.section, yarns, nominal)
+    """The nominal sections of ``yarns`` grown by ``offset`` in both radii (a nominal scale
+    field, if any, kept)."""
+    return eqx.tree_at(lambda y: (y.section.a, y.section.b), yarns,
+                       (yarns.section.a + offset, yarns.section.b + offset))
 
 
 def _meet_function(dst, ref, axis, period, master_dst):
@@ -487,13 +487,37 @@ def _pair_chunks(n_rows: int, per_call: int):
         yield np.arange(start, start + per_call).clip(max=n_rows - 1), min(per_call, n_rows - start)
 
 
-def _deformed_rve(rve: RVE, grid: NodeGrid, scales) -> RVE:
+def _nominal_field(yarns, n_u: int, n_theta: int, refine: int = 1):
+    """The nominal scale field (a section deformed already, e.g. TexGen's power ellipse) on the
+    node grid refined ``refine`` times, shape (n, n_u R * n_t R) in the rays' order; ``None``
+    for elliptic sections."""
+    if not yarns.section.deformed:
+        return None
+    u = jnp.arange(n_u * refine) / (n_u * refine)
+    th = 2 * jnp.pi * jnp.arange(n_theta * refine) / (n_theta * refine)
+    field = jax.vmap(lambda y: jax.vmap(lambda ui: y.section.scale_at(ui, th))(u))(yarns)
+    return field.reshape(field.shape[0], -1)
+
+
+def _node_fields(rve: RVE, grid: NodeGrid, fine, refine: int):
+    """Per group, the node fields of the deformed sections from the limits on the refined grid
+    (factors on the nominal section): the limits times the nominal field, then the conforming
+    step (:func:`_node_scales`) on that product, which is what the surface interpolates."""
+    out = []
+    for gi, (g, limit) in enumerate(zip(rve.groups, fine)):
+        nominal = _nominal_field(g.yarns, grid.n_u[gi], grid.n_theta, refine)
+        out.append(_node_scales(limit if nominal is None else limit * nominal, grid.n_u[gi], grid.n_theta, refine))
+    return out
+
+
+def _deformed_rve(rve: RVE, grid: NodeGrid, fields) -> RVE:
+    """The RVE with every section's scale field replaced by ``fields`` on the node grid."""
     groups = []
     for gi, g in enumerate(rve.groups):
         n_u = grid.n_u[gi]
         sec = g.yarns.section
         stations = jnp.broadcast_to(jnp.arange(n_u) / n_u, (g.n, n_u))
-        new = EllipseSection(sec.stations, sec.a, sec.b, stations, scales[gi].reshape(g.n, n_u, grid.n_theta))
+        new = EllipseSection(sec.stations, sec.a, sec.b, stations, fields[gi].reshape(g.n, n_u, grid.n_theta))
         groups.append(eqx.tree_at(lambda gg: gg.yarns.section, g, new))
     return RVE(rve.lo, rve.hi, tuple(groups), trimmed=rve.trimmed)
 
@@ -518,7 +542,9 @@ def inflate_until_contact(
     """Shrink, then inflate until contact (2.6): the contact-free RVE with its scale fields.
 
     Args:
-        rve: the nominal RVE (undeformed sections), e.g. from :func:`jaxweave.build_rve`.
+        rve: the nominal RVE, e.g. from :func:`jaxweave.build_rve`; its sections may carry a
+            scale field already (TexGen's power ellipses, :mod:`jaxweave.texgen`): the factors
+            found multiply it, on a node grid with at least its number of angles.
         offset: detection offset (2.2): neighbours are enlarged by this distance, which leaves a
             resin gap of about that size at every contact. Default 2% of the smallest radius.
         increment: growth step of the common scale factor (the paper's 10%).
@@ -530,21 +556,22 @@ def inflate_until_contact(
         refine: the conforming pass checks the bilinear field at ``refine x refine`` samples per
             grid cell against the stop rule (1 turns it off).
     """
-    if rve.groups[0].yarns.section.deformed:
-        raise ValueError("inflate_until_contact: expects the nominal RVE (undeformed sections)")
     if master is not None and master not in FAMILIES:
         raise ValueError(f"master: expected one of {sorted(FAMILIES)} or None, got {master!r}")
     offset = _default_offset(rve) if offset is None else float(offset)
     if not offset >= 0:
         raise ValueError(f"offset: must be >= 0, got {offset}")
     levels = _levels(increment, min_shrink)
+    # A nominal scale field keeps its angular resolution (TexGen's power ellipses: 72 angles).
+    n_theta = max([n_theta] + [g.yarns.section.scale.shape[-1] for g in rve.groups if g.yarns.section.deformed])
     grid = node_grid(rve, n_theta, cell)
     cand, ordered = _ordered_pairs(rve, offset, pairs)
     n_yarns = rve.n_yarns
     if len(cand) == 0:
         ones = [jnp.ones((g.n, grid.n_u[gi] * grid.n_theta)) for gi, g in enumerate(rve.groups)]
         return InflateResult(
-            _deformed_rve(rve, grid, ones), 1.0, grid, cand, np.zeros(n_yarns, int), np.ones(n_yarns), offset
+            _deformed_rve(rve, grid, _node_fields(rve, grid, ones, 1)), 1.0, grid, cand, np.zeros(n_yarns, int),
+            np.ones(n_yarns), offset
         )
     modes = _pair_modes(rve, ordered, master)
 
@@ -572,12 +599,14 @@ def inflate_until_contact(
     # Conforming step: wherever the bilinear field between nodes reaches past the limit of a
     # refined sample (at the edge of a contact, where the limit has a kink), the nodes that carry
     # that sample shrink by the factor that brings it back.
-    scales = [_node_scales(fi, grid.n_u[gi], grid.n_theta, refine) for gi, fi in enumerate(fine)]
-    out = _deformed_rve(rve, grid, scales)
+    fields = _node_fields(rve, grid, fine, refine)
+    out = _deformed_rve(rve, grid, fields)
     contact_nodes = np.zeros(n_yarns, dtype=np.int64)
     min_scale = np.ones(n_yarns)
     for gi, g in enumerate(rve.groups):
-        s = np.asarray(scales[gi])
+        nominal = _nominal_field(g.yarns, grid.n_u[gi], grid.n_theta)
+        s = np.asarray(fields[gi] if nominal is None else fields[gi] / nominal)  # the factors found
+        s = np.where(s > 1.0 - 1e-12, 1.0, s)  # untouched (the division's rounding aside)
         contact_nodes[list(g.index)] = (s < 1.0).sum(axis=1)
         min_scale[list(g.index)] = s.min(axis=1)
     return InflateResult(out, threshold, grid, cand, contact_nodes, min_scale, offset)
@@ -675,8 +704,7 @@ def smooth_contact_free(
         )(src, big, ref, jnp.asarray(modes[rows]))
         per_pair.append((rows, vals))
     fine = _assemble(rve, grid, ordered, per_pair, refine)
-    scales = [_node_scales(fi, grid.n_u[gi], grid.n_theta, refine) for gi, fi in enumerate(fine)]
-    return _deformed_rve(rve, grid, scales)
+    return _deformed_rve(rve, grid, _node_fields(rve, grid, fine, refine))
 
 
 def contact_area(rve: RVE, eps: float = 0.01):

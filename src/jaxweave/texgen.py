@@ -211,7 +211,15 @@ def _spine(rec: dict):
     if len(pts) == 1:
         return straight_spine(pts[0], period, WIDTH_AXIS[axis], axis=axis)
     if len(pts) == 2:
-        raise ValueError("needs one master node (straight) or at least three per period")
+        # Two nodes per period (TexGen's straight warps of an orthogonal weave): straight when the
+        # second lies on the axis through the first; the node sections then sit at the second's
+        # fraction of the period.
+        step = pts[1] - pts[0]
+        if np.linalg.norm(np.delete(step, axis)) > 1e-9 * abs(period[axis]):
+            raise ValueError("two master nodes per period off one straight line: give one (straight) or at "
+                             "least three per period")
+        rec["stations"] = np.array([0.0, step[axis] / period[axis]])
+        return straight_spine(pts[0], period, WIDTH_AXIS[axis], axis=axis)
     return spline_spine(pts, period, WIDTH_AXIS[axis], axis=axis, monotone=_monotone(rec))
 
 
@@ -321,7 +329,7 @@ def _yarn(rec: dict) -> Yarn:
         stations = jnp.zeros(1)
     else:
         # Node sections sit at the master nodes: their spine parameters.
-        stations = jnp.asarray(rec["spine"].knots[:-1], float)
+        stations = jnp.asarray(rec["stations"] if "stations" in rec else rec["spine"].knots[:-1], float)
     if not _deformed(rec):
         return Yarn(rec["spine"], EllipseSection(stations, a, b))
     n_theta = next(len(s[2]) for s in secs if s[2] is not None)
