@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,17 +27,30 @@ def _matplotlib():
     return plt
 
 
-def _yarn_samples(rve: RVE, n_u: int = 200, n_sec: int = 12, n_v: int = 48):
-    """Per yarn: family, spine points over one period, and section rings at n_sec stations."""
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _group_samples(yarns, n_u: int, n_sec: int, n_v: int):
+    """A group's spine points (n, n_u, 3) and section rings (n, n_sec, n_v, 3): one compiled
+    call per group structure."""
     u = jnp.linspace(0.0, 1.0, n_u)
     us = jnp.linspace(0.0, 1.0, n_sec, endpoint=False)
     v = jnp.linspace(0.0, 1.0, n_v)
+    spine_pts = jax.vmap(lambda y: jax.vmap(y.spine.evaluate)(u))(yarns)
+    rings = jax.vmap(lambda y: jax.vmap(lambda uu: jax.vmap(lambda vv: y.surface(uu, vv))(v))(us))(yarns)
+    return spine_pts, rings
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _path_band(yarn, n: int):
+    """A yarn's spine points, normals e3 and half-heights b at ``n`` parameters."""
+    u = jnp.linspace(0.0, 1.0, n)
+    return jax.vmap(yarn.spine.evaluate)(u), jax.vmap(lambda uu: yarn.spine.frame(uu)[2])(u), yarn.section.radii(u)[1]
+
+
+def _yarn_samples(rve: RVE, n_u: int = 200, n_sec: int = 12, n_v: int = 48):
+    """Per yarn: family, spine points over one period, and section rings at n_sec stations."""
     out = []
     for g in rve.groups:
-        spine_pts = np.asarray(jax.vmap(lambda y: jax.vmap(y.spine.evaluate)(u))(g.yarns))
-        rings = np.asarray(
-            jax.vmap(lambda y: jax.vmap(lambda uu: jax.vmap(lambda vv: y.surface(uu, vv))(v))(us))(g.yarns)
-        )
+        spine_pts, rings = (np.asarray(x) for x in _group_samples(g.yarns, n_u, n_sec, n_v))
         for i, k in enumerate(g.index):
             out.append((k, g.family[i], spine_pts[i], rings[i]))
     return sorted(out, key=lambda t: t[0])
@@ -76,11 +91,7 @@ def render_rve(rve: RVE, path: str, title: str = "", dpi: int = 110) -> str:
     for k, f, sp, _ in samples:
         if f == 1 or abs(sp[0, 0] - x1) > 1e-9:
             continue
-        y = rve.yarn(k)
-        u = jnp.linspace(0, 1, 400)
-        m = np.asarray(jax.vmap(y.spine.evaluate)(u))
-        e3 = np.asarray(jax.vmap(lambda uu: y.spine.frame(uu)[2])(u))
-        b = np.asarray(y.section.radii(u)[1])
+        m, e3, b = (np.asarray(x) for x in _path_band(rve.yarn(k), 400))
         col = FAMILY_COLOURS[f]
         ax.plot(m[:, 1], m[:, 2], color=col, lw=1.0)
         ax.fill(
