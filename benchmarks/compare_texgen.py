@@ -1,0 +1,221 @@
+"""jaxweave side by side with TexGen (issue 8): the same weaves, in one run.
+
+    .venv/bin/python benchmarks/compare_texgen.py [--texgen-python PY] [--weaves A,B] [--out DIR]
+        [--tetgen-timeout S] [--mesh-timeout S] [--no-mesh]
+
+TexGen runs in child processes (``benchmarks/texgen_side.py``) under a Python that has the
+``pytexgen`` wheel: ``--texgen-python``, else ``$JAXWEAVE_TEXGEN_PYTHON``, else this Python if it
+imports ``pytexgen``. pytexgen is not a dependency of jaxweave (GPL, and it pins numpy below 2.1
+on Python 3.11): a separate virtual environment is the usual way (``python -m venv /tmp/tgv &&
+/tmp/tgv/bin/pip install pytexgen``). Without one the script says so and stops (exit 0).
+
+Per weave (TexGen's own textile class, ``texgen_side.WEAVES``):
+  TexGen: build (the textile and its yarn surface mesh), its interference check
+  (``DetectInterference``: surface nodes inside another yarn, deepest), its domain volume
+  fraction, and its TetGen route (``CTetgenMesh``, in its own child process with a timeout: it can
+  crash or hang), the mesh read back and measured with jaxweave's Eq. 6 quality.
+  jaxweave, on the .tg3 TexGen wrote (the same master nodes and sections): read, the
+  interference check on the geometry as read (``jaxweave.contact.interference``: a 96 x 32
+  surface grid per yarn, Eq. 5 distances to every candidate neighbour), inflate until contact (2.6) and the check of its result by
+  random sampling, and ``jaxweave import-texgen --mesh`` (fTetWild on one thread) in a child
+  process with a timeout.
+Results: a table on stdout and ``DIR/compare_texgen.json``; ``docs/benchmarks.md`` quotes them.
+"""
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SIDE = os.path.join(HERE, "texgen_side.py")
+WEAVES = ("layer-to-layer-32", "orthogonal", "angle-interlock")
+
+
+def texgen_python(given: str | None) -> str | None:
+    """The first of ``given``, ``$JAXWEAVE_TEXGEN_PYTHON`` and this Python that imports pytexgen."""
+    for py in (given, os.environ.get("JAXWEAVE_TEXGEN_PYTHON"), sys.executable):
+        if py and subprocess.run([py, "-c", "import pytexgen"], capture_output=True).returncode == 0:
+            return py
+    return None
+
+
+def child(cmd: list, timeout: float) -> tuple[dict | None, str, float]:
+    """Run ``cmd``; ``(its JSON line or None, status, seconds)``: status is ``ok``, ``timed out
+    after N s``, ``crashed (signal N)`` or ``failed (exit N)``."""
+    t = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None, f"timed out after {timeout:.0f} s", time.perf_counter() - t
+    wall = time.perf_counter() - t
+    if proc.returncode < 0:
+        return None, f"crashed (signal {-proc.returncode})", wall
+    if proc.returncode != 0:
+        return None, f"failed (exit {proc.returncode}): {proc.stderr.strip().splitlines()[-1:]}", wall
+    line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("{")), None)
+    return (json.loads(line) if line else None), "ok", wall
+
+
+def timed(fn, *args, **kw):
+    t = time.perf_counter()
+    out = fn(*args, **kw)
+    return out, time.perf_counter() - t
+
+
+def jaxweave_side(tg3: str, out_dir: str, mesh_timeout: float | None) -> dict:
+    from jaxweave.contact import interference
+    from jaxweave.inflate import inflate_until_contact, surface_penetration
+    from jaxweave.properties import yarn_volume_fraction
+    from jaxweave.texgen import read_texgen
+
+    model, read_s = timed(read_texgen, tg3)
+    rve = model.rve
+    vf, vf_first_s = timed(lambda: float(yarn_volume_fraction(rve)))
+    _, vf_s = timed(lambda: float(yarn_volume_fraction(rve)))
+    first, check_first_s = timed(interference, rve)
+    again, check_s = timed(interference, rve)
+    assert first == again
+    res, inflate_s = timed(inflate_until_contact, rve)
+    depth, _ = surface_penetration(res.rve, res.pairs, n_samples=20000)
+    out = {
+        "n_yarns": rve.n_yarns, "read_s": read_s, "yarn_volume_fraction": vf, "volume_fraction_s": vf_s,
+        "volume_fraction_first_s": vf_first_s, "interference": first, "interference_s": check_s,
+        "interference_first_s": check_first_s, "inflate_s": inflate_s,
+        "contact_free_max_penetration": float(depth.max()) if len(depth) else 0.0,
+        "contact_free_yarn_volume_fraction": float(yarn_volume_fraction(res.rve)),
+        "min_radius": float(rve.min_radius()),
+    }
+    if mesh_timeout:
+        exe = os.path.join(os.path.dirname(sys.executable), "jaxweave")
+        folder = os.path.join(out_dir, os.path.splitext(os.path.basename(tg3))[0] + "_jaxweave")
+        cmd = [exe, "import-texgen", tg3, "--out", folder, "--mesh", "--json", "--no-png", "--threads", "1",
+               "--time-limit", str(mesh_timeout)]
+        info, status, wall = child(cmd, mesh_timeout + 600)
+        out["mesh"] = {"status": status, "wall_s": wall}
+        if info and "mesh" in info:
+            q = info["mesh"]["quality"]
+            out["mesh"].update(n_tets=info["mesh"]["n_tets"], q_min=q["min"], q_p01=q["p01"],
+                               below_02=q["below_0.2"], folder=folder)
+    return out
+
+
+def read_texgen_tets(path: str) -> dict:
+    """TexGen's TetGen output (VTU) measured as jaxweave measures its own meshes."""
+    import meshio
+
+    from jaxweave.mesh.volume import tet_quality, tet_volumes
+
+    m = meshio.read(path)
+    tets = np.concatenate([c.data for c in m.cells if c.type == "tetra"])
+    vol = tet_volumes(m.points, tets)
+    q = tet_quality(m.points, tets)
+    return {"n_tets": int(len(tets)), "q_min": float(q.min()), "q_p01": float(np.percentile(q, 1)),
+            "below_02": int(np.sum(q < 0.2)), "flat": int(np.sum(np.abs(vol) < 1e-12 * np.abs(vol).max()))}
+
+
+def texgen_side(py: str, weave: str, out_dir: str, tetgen_timeout: float | None, seed: float) -> dict:
+    info, status, wall = child([py, SIDE, "build", weave, out_dir], 1800)
+    if info is None:
+        return {"status": status, "wall_s": wall}
+    info["status"] = status
+    if tetgen_timeout:
+        tet, status, wall = child([py, SIDE, "tetgen", weave, out_dir, repr(seed)], tetgen_timeout)
+        info["tetgen"] = {"status": status, "wall_s": wall}
+        if tet is not None:
+            info["tetgen"].update(tet)
+            if tet.get("vtu"):
+                info["tetgen"].update(read_texgen_tets(tet["vtu"]))
+            else:
+                info["tetgen"]["status"] = "no mesh written (TexGen: TetGen failed)"
+    return info
+
+
+def _fmt_mesh(m: dict | None) -> str:
+    if not m:
+        return "not run"
+    if "n_tets" not in m:
+        return f"{m['status']} ({m['wall_s']:.0f} s)"
+    return f"{m['n_tets']:,} tets, q min {m['q_min']:.3f}, {m['below_02']} below 0.2 ({m['wall_s']:.0f} s)"
+
+
+def table(results: dict) -> str:
+    rows = ["| | " + " | ".join(results) + " |", "| --- |" + " --- |" * len(results)]
+
+    def row(name, fn):
+        cells = []
+        for r in results.values():
+            try:
+                cells.append(fn(r["texgen"], r["jaxweave"]))
+            except (KeyError, TypeError):
+                cells.append("-")
+        rows.append(f"| {name} | " + " | ".join(cells) + " |")
+
+    row("yarns", lambda t, j: f"{t['n_yarns']} / {j['n_yarns']}")
+    row("TexGen build (textile + yarn surfaces)", lambda t, j: f"{t['build_s']:.2f} s")
+    row("jaxweave read of TexGen's .tg3", lambda t, j: f"{j['read_s']:.2f} s")
+    row("yarn volume fraction: TexGen / jaxweave as read", lambda t, j:
+        f"{t['yarn_volume_fraction']:.4f} / {j['yarn_volume_fraction']:.4f}")
+    row("volume fraction time: TexGen / jaxweave (warm)", lambda t, j:
+        f"{t['volume_fraction_s']:.2f} s / {1e3 * j['volume_fraction_s']:.1f} ms")
+    row("TexGen interference: points, deepest", lambda t, j:
+        f"{t['interference_points']:,} of {t['surface_nodes']:,} nodes, {t['max_depth']:.4f}")
+    row("jaxweave on the same geometry: points, deepest", lambda t, j:
+        f"{j['interference']['points']:,} of {j['interference']['of']:,}, {j['interference']['max_depth']:.4f}")
+    row("interference check time: TexGen / jaxweave warm (first)", lambda t, j:
+        f"{t['interference_s']:.2f} s / {j['interference_s']:.2f} s ({j['interference_first_s']:.1f} s)")
+    row("jaxweave contact-free: inflate time, deepest left", lambda t, j:
+        f"{j['inflate_s']:.1f} s, {j['contact_free_max_penetration']:.1e}")
+    row("jaxweave contact-free yarn volume fraction", lambda t, j: f"{j['contact_free_yarn_volume_fraction']:.4f}")
+    row("TexGen TetGen route", lambda t, j: _fmt_mesh(t.get("tetgen")))
+    row("jaxweave import-texgen --mesh", lambda t, j: _fmt_mesh(j.get("mesh")))
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--texgen-python", help="a Python with pytexgen installed")
+    ap.add_argument("--weaves", default=",".join(WEAVES), help=f"comma-separated, of {', '.join(WEAVES)}")
+    ap.add_argument("--out", default="out/compare_texgen", help="working folder (default out/compare_texgen)")
+    ap.add_argument("--tetgen-timeout", type=float, default=1800.0, help="seconds for TexGen's TetGen route")
+    ap.add_argument("--mesh-timeout", type=float, default=1800.0, help="seconds for jaxweave's mesher")
+    ap.add_argument("--seed", type=float, default=0.2, help="TexGen's mesh seed (default 0.2: jaxweave's size 4 r)")
+    ap.add_argument("--no-mesh", action="store_true", help="skip both tetrahedral routes")
+    args = ap.parse_args(argv)
+    py = texgen_python(args.texgen_python)
+    if py is None:
+        print("compare_texgen: no Python with pytexgen found (--texgen-python, $JAXWEAVE_TEXGEN_PYTHON); skipped")
+        return 0
+    weaves = [w.strip() for w in args.weaves.split(",") if w.strip()]
+    unknown = [w for w in weaves if w not in WEAVES]
+    if unknown:
+        raise SystemExit(f"--weaves: unknown {unknown}; choose from {', '.join(WEAVES)}")
+    os.makedirs(args.out, exist_ok=True)
+    results = {}
+    for weave in weaves:
+        print(f"{weave}: TexGen", file=sys.stderr, flush=True)
+        tg = texgen_side(py, weave, args.out, None if args.no_mesh else args.tetgen_timeout, args.seed)
+        print(f"{weave}: jaxweave", file=sys.stderr, flush=True)
+        jw = jaxweave_side(tg["tg3"], args.out, None if args.no_mesh else args.mesh_timeout) if "tg3" in tg else {}
+        results[weave] = {"texgen": tg, "jaxweave": jw}
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, jax {jax.__version__}"
+    summary = {"machine": machine, "command": " ".join([os.path.relpath(__file__)] + (argv or sys.argv[1:])),
+               "results": results}
+    with open(os.path.join(args.out, "compare_texgen.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    print(f"machine: {machine}; TexGen (pytexgen) {next(iter(results.values()))['texgen'].get('texgen', '?')}")
+    print(table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
