@@ -1,5 +1,12 @@
-import jax
-import pytest
+import os
+
+# The suite is bound by XLA compiles of small cases: LLVM's optimisation level 0 compiles them
+# about a quarter faster (`jaxweave show plain`: 33 s -> 25 s); the benchmarks run at the default
+# level. Child processes (the CLI tests) inherit it; a user's own XLA_FLAGS win.
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -22,3 +29,15 @@ def plain_contact_free():
     from jaxweave.inflate import inflate_until_contact
 
     return inflate_until_contact(jw.build_rve(jw.preset("plain")))
+
+
+# The heaviest test files first (measured with --durations, 2026-12-13): pytest-xdist's loadfile
+# hands whole files to its two workers in collection order, so the long ones start at once and the
+# short ones fill in behind them, instead of a long file starting last and running alone.
+_HEAVY_FIRST = ("test_presets.py", "test_gradients.py", "test_surface.py", "test_cli.py", "test_mesh.py",
+                "test_fuzz.py", "test_contact.py", "test_section_profiles.py", "test_studies.py", "test_weave.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file's own order kept

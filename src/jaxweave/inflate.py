@@ -710,7 +710,9 @@ def smooth_contact_free(
 def contact_area(rve: RVE, eps: float = 0.01):
     """Smooth estimate of the deformed (contact) surface area of every yarn of a deformed RVE:
     the integral over the surface of ``1 - exp(-((1 - r) / eps)^2)``, ``r`` the scale field, on
-    the scale-field nodes (0 for an undeformed RVE). Differentiable; shape (n_yarns,)."""
+    the scale-field nodes (0 for an undeformed RVE). Differentiable; shape (n_yarns,). The
+    nominal shape is the ellipse: a nominal scale field (an imported power ellipse) counts as
+    deformation here."""
 
     def group(g):
         sec = g.yarns.section
