@@ -5,7 +5,6 @@ failed run never leaves a half-written file behind."""
 
 from __future__ import annotations
 
-import functools
 import os
 import tempfile
 
@@ -45,7 +44,6 @@ class atomic_path:
 
 
 @jax.jit(static_argnums=(1, 2))
-@functools.partial(jax.jit, static_argnums=(1, 2, 3))
 def _tube_points(rve: RVE, n_u: int, n_v: int, u_range=(0.0, 1.0)):
     u = u_range[0] + (u_range[1] - u_range[0]) * jnp.arange(n_u + 1) / n_u
     v = jnp.arange(n_v) / n_v
