@@ -234,3 +234,32 @@ def test_plain_meshes_from_the_conforming_surface(plain_contact_free):
 
 def test_mesh_error_is_a_runtime_error():
     assert issubclass(MeshError, RuntimeError)
+
+
+def _without_timings(x):
+    """A report with its clock readings (``timings_s``, ``*_s`` seconds) taken out."""
+    if isinstance(x, dict):
+        return {k: _without_timings(v) for k, v in x.items() if k != "timings_s" and not k.endswith("_s")}
+    if isinstance(x, list):
+        return [_without_timings(v) for v in x]
+    return x
+
+
+@pytest.mark.slow
+def test_the_same_config_gives_byte_identical_files(tmp_path, capsys):
+    """Issue 8, determinism: two runs of `jaxweave mesh` (fTetWild, one thread, its seeds pinned
+    by jaxweave.mesh.seed) write byte-identical rve.vtu, rve.inp and rve.msh, and report.json
+    equal but for the clock readings."""
+    from jaxweave.cli import main
+    from jaxweave.mesh.seed import seed_library
+
+    if seed_library() is None:
+        pytest.skip("no C++ compiler to build the seed library")
+    for run in ("a", "b"):
+        assert main(["mesh", "plain", "--out", str(tmp_path / run), "--quiet", "--no-png", "--threads", "1"]) == 0
+    capsys.readouterr()
+    for name in ("rve.vtu", "rve.inp", "rve.msh"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    reports = [json.loads((tmp_path / run / "report.json").read_text()) for run in ("a", "b")]
+    assert reports[0]["mesher"]["deterministic"] is True
+    assert _without_timings(reports[0]) == _without_timings(reports[1])

@@ -307,7 +307,8 @@ def _envelope_length(envelope: float | None, r_min: float) -> float:
     return envelope
 
 
-def _run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_limit: float | None) -> dict:
+def _run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_limit: float | None,
+               env: dict | None = None) -> dict:
     """Run a mesher worker script on ``arrays`` in a child process; its output arrays, or a
     :class:`MeshError` saying why there are none (time limit, memory limit, crash).
 
@@ -315,7 +316,8 @@ def _run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_l
     any exception here (KeyboardInterrupt included) and on SIGTERM to this process (turned into
     ``SystemExit`` while the child runs, when called from the main thread with SIGTERM at its
     default) the group is killed and the temporary folder removed; if this process is killed
-    outright, the child's tie to its parent (``_mesher_child.die_with_parent``) ends it."""
+    outright, the child's tie to its parent (``_mesher_child.die_with_parent``) ends it. ``env``:
+    the child's environment (default this process's)."""
     memory_limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     with tempfile.TemporaryDirectory(prefix=f"jaxweave-{name}-") as tmp, _sigterm_as_exit():
         src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
@@ -323,7 +325,7 @@ def _run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_l
         cmd = [sys.executable, worker, src, dst, str(os.getpid())]
         # cwd: fTetWild drops debug files (__tracked_surface.stl, ...) where it runs.
         with subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True, env=env
         ) as proc:
             try:
                 stdout, stderr = proc.communicate(timeout=time_limit)
@@ -389,8 +391,11 @@ def _run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, s
         opt_iter=opt_iter,
         **extra,
     )
-    out = _run_child(_WORKER, "tetwild", arrays, time_limit, memory_limit)
-    return out["points"], out["tets"].astype(np.int64)
+    from .seed import seeded_env
+
+    env, pinned = seeded_env()  # fTetWild's random seeds fixed (jaxweave.mesh.seed)
+    out = _run_child(_WORKER, "tetwild", arrays, time_limit, memory_limit, env=env)
+    return out["points"], out["tets"].astype(np.int64), pinned
 
 
 def _snap_to_box(points, tets, lo, hi, tol):
@@ -641,8 +646,8 @@ def tetrahedralize_box(
             layer over all of it); a trimmed box is used as it is.
         n_u, n_v: tube samples per period along the spine and around the section.
         time_limit: seconds before the mesher is stopped with a :class:`MeshError`.
-        threads: fTetWild threads (default 1: fTetWild is deterministic only on one thread;
-            0 takes all cores).
+        threads: fTetWild threads (default 1: with its seeds pinned, :mod:`jaxweave.mesh.seed`,
+            fTetWild is deterministic on one thread; 0 takes all cores).
         stop_energy: fTetWild stops optimising when the AMIPS energy of every tet is below it.
         simplify: let fTetWild simplify the input surfaces first (faster, but it cuts corners
             of the convex yarn sections inside its envelope: about 1% of the yarn volume).
@@ -715,7 +720,7 @@ def tetrahedralize_box(
     threads = threads or (os.cpu_count() or 1)
     diag = float(np.linalg.norm(soup_p.max(axis=0) - soup_p.min(axis=0)))
     epsilon = envelope / diag
-    points, tets = _run_tetwild(
+    points, tets, pinned = _run_tetwild(
         soup_p, soup_t, size, epsilon, time_limit, threads, stop_energy, simplify, sizing, int(opt_iter), memory_limit
     )
     timings["tetwild"] = time.perf_counter() - t0
@@ -759,6 +764,10 @@ def tetrahedralize_box(
         "epsilon": epsilon,
         "x3_margin": None if rve.trimmed else float(rve.lo[2] - lo[2]),
         "mesher": "tetwild",
+        "threads": threads,
+        # Reproducible: fTetWild's seeds pinned (a C++ compiler was found) and one thread.
+        "seeds": "pinned" if pinned else "random (no C++ compiler for jaxweave.mesh.seed)",
+        "deterministic": bool(pinned and threads == 1),
         "input": "tubes" if surface is None else "surface stage",
         "input_triangles": int(len(soup_t)),
         "max_snap": moved,
