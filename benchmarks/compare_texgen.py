@@ -62,8 +62,8 @@ def child(cmd: list, timeout: float) -> tuple[dict | None, str, float]:
         return None, f"crashed (signal {-proc.returncode})", wall
     if proc.returncode != 0:
         return None, f"failed (exit {proc.returncode}): {proc.stderr.strip().splitlines()[-1:]}", wall
-    line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("{")), None)
-    return (json.loads(line) if line else None), "ok", wall
+    start = proc.stdout.find("{")  # the JSON object (one line or indented), after any chatter
+    return (json.JSONDecoder().raw_decode(proc.stdout[start:])[0] if start >= 0 else None), "ok", wall
 
 
 def timed(fn, *args, **kw):
@@ -181,6 +181,15 @@ def table(results: dict) -> str:
     return "\n".join(rows)
 
 
+def _save(args, argv, results) -> str:
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, jax {jax.__version__}"
+    summary = {"machine": machine, "command": " ".join([os.path.relpath(__file__)] + (argv or sys.argv[1:])),
+               "finished": time.strftime("%Y-%m-%d %H:%M:%S"), "results": results}
+    with open(os.path.join(args.out, "compare_texgen.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    return machine
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--texgen-python", help="a Python with pytexgen installed")
@@ -190,6 +199,7 @@ def main(argv=None) -> int:
     ap.add_argument("--mesh-timeout", type=float, default=1800.0, help="seconds for jaxweave's mesher")
     ap.add_argument("--seed", type=float, default=0.2, help="TexGen's mesh seed (default 0.2: jaxweave's size 4 r)")
     ap.add_argument("--no-mesh", action="store_true", help="skip both tetrahedral routes")
+    ap.add_argument("--no-jaxweave-mesh", action="store_true", help="skip jaxweave's tetrahedral route only")
     args = ap.parse_args(argv)
     py = texgen_python(args.texgen_python)
     if py is None:
@@ -205,13 +215,11 @@ def main(argv=None) -> int:
         print(f"{weave}: TexGen", file=sys.stderr, flush=True)
         tg = texgen_side(py, weave, args.out, None if args.no_mesh else args.tetgen_timeout, args.seed)
         print(f"{weave}: jaxweave", file=sys.stderr, flush=True)
-        jw = jaxweave_side(tg["tg3"], args.out, None if args.no_mesh else args.mesh_timeout) if "tg3" in tg else {}
+        mesh_timeout = None if args.no_mesh or args.no_jaxweave_mesh else args.mesh_timeout
+        jw = jaxweave_side(tg["tg3"], args.out, mesh_timeout) if "tg3" in tg else {}
         results[weave] = {"texgen": tg, "jaxweave": jw}
-    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, jax {jax.__version__}"
-    summary = {"machine": machine, "command": " ".join([os.path.relpath(__file__)] + (argv or sys.argv[1:])),
-               "results": results}
-    with open(os.path.join(args.out, "compare_texgen.json"), "w") as fh:
-        json.dump(summary, fh, indent=2)
+        _save(args, argv, results)  # after every weave: a later failure loses nothing
+    machine = _save(args, argv, results)
     print(f"machine: {machine}; TexGen (pytexgen) {next(iter(results.values()))['texgen'].get('texgen', '?')}")
     print(table(results))
     return 0
