@@ -34,6 +34,7 @@ MODULES = (
     ("jaxweave.mesh.quadtree", "the multi-quadtree forests of the surface stage (2:1 balanced)"),
     ("jaxweave.mesh.surface", "surface meshes in parameter space (2.3-2.4.1)"),
     ("jaxweave.mesh.volume", "the tetrahedral mesh (fTetWild), quality (Eq. 6)"),
+    ("jaxweave.mesh.seed", "fTetWild's random seeds pinned in the mesher child (determinism)"),
     ("jaxweave.mesh.material", "fibre directions and material bins (2.5)"),
     ("jaxweave.mesh.periodic", "periodic constraints between opposite faces"),
     ("jaxweave.io", "mesh files: VTU, Gmsh, Abaqus, the output folder"),
