@@ -227,3 +227,20 @@ def test_import_texgen_cli(tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["n_yarns"] == 4 and info["contact_free"]["max_penetration"] <= 1e-6
     assert (tmp_path / "o" / "yarns.vtu").exists() and (tmp_path / "o" / "geometry.json").exists()
+
+
+def test_import_texgen_refuses_to_mesh_overlapping_yarns(tmp_path, monkeypatch, capsys):
+    """Never a wrong mesh silently: when the contact-free check still finds penetration, the
+    import stops before meshing (exit 1), naming the depth left, and writes no mesh."""
+    from types import SimpleNamespace
+
+    from jaxweave import cli
+
+    def still_overlapping(rve, offset, master, samples):
+        return SimpleNamespace(rve=rve, to_dict=dict), np.array([0.01]), np.array([-0.01])
+
+    monkeypatch.setattr(cli, "_contact_free", still_overlapping)
+    path = write_tg3(tmp_path / "p.tg3", _plain_model())
+    assert cli.main(["import-texgen", path, "--out", str(tmp_path / "o"), "--mesh", "--no-png", "--quiet"]) == 1
+    assert "0.01 of penetration left" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "mesh").exists()

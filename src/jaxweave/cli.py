@@ -422,7 +422,12 @@ def cmd_import_texgen(args) -> int:
     if args.mesh:
         from .io import write_mesh_dir
         from .mesh.pipeline import mesh_rve
+        from .mesh.volume import MeshError
 
+        left = info["contact_free"]["max_penetration"]
+        if left > 1e-6 * r_min:  # a mesh of overlapping yarns would be wrong: say so, write none
+            raise MeshError(f"contact-free check: {left:.3g} of penetration left after inflate until contact "
+                            f"(tolerance {1e-6 * r_min:.3g}); not meshing this model (yarns.vtu shows the surfaces)")
         out = mesh_rve(res.rve, progress=progress, size=args.size * r_min, envelope=args.envelope * r_min,
                        threads=args.threads, time_limit=args.time_limit)
         progress("writing files")
