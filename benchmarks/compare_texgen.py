@@ -19,7 +19,8 @@ Per weave (TexGen's own textile class, ``texgen_side.WEAVES``):
   surface grid per yarn, Eq. 5 distances to every candidate neighbour), inflate until contact (2.6) and the check of its result by
   random sampling, and ``jaxweave import-texgen --mesh`` (fTetWild on one thread) in a child
   process with a timeout.
-Results: a table on stdout and ``DIR/compare_texgen.json``; ``docs/benchmarks.md`` quotes them.
+Results: a table on stdout and ``DIR/compare_texgen.json`` (the 2026-12-14 run:
+``benchmarks/results/compare_texgen_*.json``); ``docs/benchmarks.md`` quotes them.
 """
 
 import argparse
