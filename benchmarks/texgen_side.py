@@ -40,8 +40,13 @@ def _quiet():
     return cm()
 
 
-def _presets_sizes(w):
-    """jaxweave's preset sizes: yarns 0.8 wide (0.2 high, given to the class), binders 0.4 x 0.1."""
+def _stacks(w, *layers):
+    """Warp and binder stacks alternating (set before the layers, which use the ratio), the
+    layers, and jaxweave's preset sizes: yarns 0.8 wide (0.2 high, given to the class), binders
+    0.4 x 0.1."""
+    w.SetWarpRatio(1)
+    w.SetBinderRatio(1)
+    w.SetupLayers(*layers)
     w.SetWarpYarnWidths(0.8)
     w.SetYYarnWidths(0.8)
     w.SetBinderYarnWidths(0.4)
@@ -52,10 +57,7 @@ def _layer_to_layer_32(tg):
     """8 stacks along x (warp, binder alternately: 3 warp layers between 4 weft layers), 4 wefts;
     each binder walks 0, 1, 2, 1 layers down, neighbouring binders half a period apart."""
     w = tg.CTextileLayerToLayer(8, 4, 1.0, 1.0, 0.2, 0.2, 1)
-    w.SetWarpRatio(1)  # warp and binder stacks alternate
-    w.SetBinderRatio(1)
-    w.SetupLayers(3, 4, 1)
-    _presets_sizes(w)
+    _stacks(w, 3, 4, 1)
     walk = ([0, 1, 2, 1], [2, 1, 0, 1])
     for b, y in enumerate(range(1, 8, 2)):
         for x in range(4):
@@ -67,10 +69,7 @@ def _orthogonal(tg):
     """4 stacks along x (warp, binder alternately), 2 wefts per layer; the binders pass over the
     top at one weft column and under the bottom at the other, neighbours in opposition."""
     w = tg.CTextileOrthogonal(4, 2, 1.0, 1.0, 0.2, 0.2, False)
-    w.SetWarpRatio(1)  # warp and binder stacks alternate
-    w.SetBinderRatio(1)
-    w.SetupLayers(3, 4)
-    _presets_sizes(w)
+    _stacks(w, 3, 4)
     w.SwapBinderPosition(1, 1)
     w.SwapBinderPosition(0, 3)
     return w
@@ -80,10 +79,7 @@ def _angle_interlock(tg):
     """4 stacks along x (2 warp layers, binder alternately), 6 wefts per layer in 3 layers; the
     binders cross the thickness diagonally, neighbours half a period apart."""
     w = tg.CTextileAngleInterlock(4, 6, 1.0, 1.0, 0.2, 0.2)
-    w.SetWarpRatio(1)  # warp and binder stacks alternate
-    w.SetBinderRatio(1)
-    w.SetupLayers(2, 3)
-    _presets_sizes(w)
+    _stacks(w, 2, 3)
     w.SetBinderYarnPositions(0, 1)
     w.SetBinderYarnPositions(3, 3)
     return w
