@@ -144,3 +144,22 @@ def test_mesh_cli_with_gmsh(tmp_path, capsys):
     assert report["mesher"]["mesher"] == "gmsh" and report["surfaces"]["ns"] == 2
     for matched, total in report["periodic_node_partners"].values():
         assert matched == total > 0
+
+
+@pytest.mark.slow
+def test_gmsh_meshes_a_box_trimmed_in_x3():
+    # The trim planes cut the plain weave through its crossings: the resin and the yarns come
+    # out in several pieces each (one gmsh volume per piece), the contacts are interfaces that
+    # reach the planes; the x1 and x2 faces still match node for node.
+    import jaxweave as jw
+    from jaxweave.inflate import inflate_until_contact
+    from jaxweave.mesh.surface import build_surfaces
+
+    rve = inflate_until_contact(jw.build_rve(jw.preset("plain"), trim_x3=(-0.05, 0.05))).rve
+    surface = build_surfaces(rve, **SURFACE)
+    assert surface.info["interfaces"]["skipped"] == 0
+    out = mesh_rve(rve, surface=surface, mesher="gmsh", size=4 * rve.min_radius())
+    assert_valid_mesh(out, vf_rtol=0.03)
+    assert (out.mesh.lo[2], out.mesh.hi[2]) == (float(rve.lo[2]), float(rve.hi[2]))  # the trim planes
+    for matched, total in node_partners(out.mesh).values():
+        assert total > 50 and matched == total

@@ -4,11 +4,13 @@
 IN is an ``.npz`` with ``points`` (N, 3), ``triangles`` (T, 3), ``side_a``/``side_b`` (T,) (the
 regions on either side of each triangle, -1 outside), ``size_max``, ``threads``,
 ``optimize_thresholds``, ``floor`` and optionally ``memory_limit`` (GiB). Every (side_a, side_b)
-pair becomes one discrete gmsh surface carrying its triangles as given; every region >= 0 one
-volume bounded by the surfaces that name it. gmsh's HXT Delaunay (``Mesh.Algorithm3D = 10``)
-fills the volumes without touching the surface mesh; its optimiser (on the tets below the first
-of ``optimize_thresholds``, in its own measure) and its vertex relocation then improve the tets,
-and the yarns left with a tet below ``floor`` (Eq. 6) are meshed again with the next threshold.
+pair becomes discrete gmsh surfaces carrying its triangles as given (one per connected piece);
+every region >= 0 one volume per connected piece (shell) of the surfaces that name it, with the
+shells inside it as holes (a box trimmed in x3 cuts the resin and the yarns into pieces).
+gmsh's HXT Delaunay (``Mesh.Algorithm3D = 10``) fills the volumes without touching the surface
+mesh; its optimiser (on the tets below the first of ``optimize_thresholds``, in its own measure)
+and its vertex relocation then improve the tets, and the yarns left with a tet below ``floor`` (Eq.
+6) are meshed again with the next threshold.
 OUT receives ``points``, ``tets`` and ``region`` (per tet). gmsh renumbers nodes, so the caller
 maps the surface nodes back by their coordinates, which gmsh keeps bit for bit. Run as a file,
 like ``_tetwild_worker``, so that the child does not import jax; a crash or a hang in C++ stays in the child."""
@@ -53,21 +55,67 @@ def _quality(np, p):
     return 2.0 * np.sqrt(6.0) * (3.0 * vol / area) / h
 
 
-def _volume_tets(gmsh, np, regions):
-    """Nodes and, per region, its tets as indices into the nodes."""
+def _volume_tets(gmsh, np, volumes):
+    """Nodes and, per region, its tets as indices into the nodes (``volumes``: region -> its gmsh
+    volume tags)."""
     node_tags, coords, _ = gmsh.model.mesh.getNodes()
     index = np.zeros(int(node_tags.max()) + 1, dtype=np.int64)
     index[node_tags] = np.arange(len(node_tags))
     tets = {}
-    for r in regions:
-        types, _, nodes = gmsh.model.mesh.getElements(3, r + 1)
+    for r, tags in volumes.items():
         got = []
-        for etype, en in zip(types, nodes):
-            if etype != 4:  # 4-node tetrahedra only
-                raise RuntimeError(f"volume of region {r}: unexpected element type {etype}")
-            got.append(index[np.asarray(en, dtype=np.int64).reshape(-1, 4)])
+        for tag in tags:
+            types, _, nodes = gmsh.model.mesh.getElements(3, tag)
+            for etype, en in zip(types, nodes):
+                if etype != 4:  # 4-node tetrahedra only
+                    raise RuntimeError(f"volume of region {r}: unexpected element type {etype}")
+                got.append(index[np.asarray(en, dtype=np.int64).reshape(-1, 4)])
         tets[r] = np.concatenate(got) if got else np.zeros((0, 4), dtype=np.int64)
     return coords.reshape(-1, 3), tets
+
+
+def _pieces(np, tris, groups):
+    """Connected pieces (through shared edges) of triangle sets: ``groups`` gives a label per
+    triangle, and only triangles of the same label connect. Returns a piece index per triangle,
+    numbered in the order of the pieces' first triangles. (Plain NumPy: importing scipy here
+    changes how gmsh orders its output from run to run.)"""
+    n = len(tris)
+    e = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(n), 3)
+    key = np.stack([groups[owner], e[:, 0], e[:, 1]], axis=1)
+    order = np.lexsort(key.T[::-1])
+    same = np.all(key[order][1:] == key[order][:-1], axis=1)
+    a, b = owner[order][:-1][same], owner[order][1:][same]
+    label = np.arange(n)
+    while True:  # smallest label over each edge, then pointer jumping, until nothing changes
+        before = label.copy()
+        low = np.minimum(label[a], label[b])
+        np.minimum.at(label, a, low)
+        np.minimum.at(label, b, low)
+        while True:
+            nxt = label[label]
+            if np.array_equal(nxt, label):
+                break
+            label = nxt
+        if np.array_equal(label, before):
+            break
+    return np.unique(label, return_inverse=True)[1].ravel()
+
+
+def _shells(np, points, tris, side_a, side_b, r):
+    """Region ``r``'s boundary as shells: ``(triangle mask, signed volume)`` per connected
+    piece, the volume positive for an outer shell and negative for a hole."""
+    mine = (side_a == r) | (side_b == r)
+    t = np.where((side_b == r)[mine][:, None], tris[mine][:, ::-1], tris[mine])  # normals out of r
+    piece = _pieces(np, t, np.zeros(len(t), dtype=np.int64))
+    p = points[t]
+    vol = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])) / 6.0
+    out = []
+    for k in range(piece.max() + 1):
+        mask = np.zeros(len(tris), dtype=bool)
+        mask[np.nonzero(mine)[0][piece == k]] = True
+        out.append((mask, float(vol[piece == k].sum())))
+    return out
 
 
 def _mesh(gmsh, np, data, dst) -> int:
@@ -80,23 +128,35 @@ def _mesh(gmsh, np, data, dst) -> int:
     gmsh.option.setNumber("Mesh.Optimize", 1)
     gmsh.model.add("rve")
 
-    pairs = sorted(set(zip(side_a.tolist(), side_b.tolist())))
+    # One discrete surface per (side_a, side_b) pair; where a region's boundary comes in several
+    # shells, one per connected piece of each pair's triangles (gmsh then meshes a little
+    # differently from run to run: the one-surface-per-pair layout is kept where it serves).
+    pairs, pair_of = np.unique(np.stack([side_a, side_b], axis=1), axis=0, return_inverse=True)
+    pair_of = pair_of.ravel()
+    regions = sorted({int(r) for r in pairs.ravel() if r >= 0})
+    shells = {r: _shells(np, points, tris, side_a, side_b, r) for r in regions}
+    piece = pair_of if all(len(v) == 1 for v in shells.values()) else _pieces(np, tris, pair_of)
     tags = np.arange(1, len(points) + 1)
     placed = np.zeros(len(points), dtype=bool)
-    surface_of = {}
-    for tag, (a, b) in enumerate(pairs, start=1):
-        sel = tris[(side_a == a) & (side_b == b)]
-        gmsh.model.addDiscreteEntity(2, tag)
+    for k in range(piece.max() + 1):
+        sel = tris[piece == k]
+        gmsh.model.addDiscreteEntity(2, k + 1)
         nodes = np.unique(sel)
         new = nodes[~placed[nodes]]
         placed[new] = True
-        gmsh.model.mesh.addNodes(2, tag, tags[new].tolist(), points[new].ravel().tolist())
-        gmsh.model.mesh.addElementsByType(tag, 2, [], tags[sel].ravel().tolist())
-        surface_of[(a, b)] = tag
-    regions = sorted({r for pair in pairs for r in pair if r >= 0})
+        gmsh.model.mesh.addNodes(2, k + 1, tags[new].tolist(), points[new].ravel().tolist())
+        gmsh.model.mesh.addElementsByType(k + 1, 2, [], tags[sel].ravel().tolist())
+    volumes = {}
     for r in regions:
-        loop = gmsh.model.geo.addSurfaceLoop([t for pair, t in surface_of.items() if r in pair])
-        gmsh.model.geo.addVolume([loop], r + 1)
+        outer = [m for m, v in shells[r] if v > 0]
+        holes = [m for m, v in shells[r] if v <= 0]
+        if holes and len(outer) != 1:
+            print(f"gmsh: region {r} has {len(outer)} pieces and {len(holes)} holes", file=sys.stderr)
+            return FAILED
+        volumes[r] = []
+        for m in outer:
+            loops = [gmsh.model.geo.addSurfaceLoop((np.unique(piece[mm]) + 1).tolist()) for mm in [m] + holes]
+            volumes[r].append(gmsh.model.geo.addVolume(loops))
     gmsh.model.geo.synchronize()
 
     # gmsh's default threshold first (fast); then the yarns that still hold tets below the
@@ -108,12 +168,12 @@ def _mesh(gmsh, np, data, dst) -> int:
         gmsh.option.setNumber("Mesh.OptimizeThreshold", threshold)
         gmsh.model.mesh.generate(3)
         gmsh.model.mesh.optimize("Relocate3D")
-        coords, tets = _volume_tets(gmsh, np, regions)
+        coords, tets = _volume_tets(gmsh, np, volumes)
         poor = [r for r in regions if r > 0 and len(tets[r]) and _quality(np, coords[tets[r]]).min() < floor]
         if not poor or i == len(thresholds) - 1:
             break
         redone.append(poor)
-        gmsh.model.mesh.clear([(3, r + 1) for r in poor])
+        gmsh.model.mesh.clear([(3, tag) for r in poor for tag in volumes[r]])
         gmsh.option.setNumber("Mesh.MeshOnlyEmpty", 1)
     missing = [r for r in regions if len(tets[r]) == 0]
     if missing:
