@@ -190,10 +190,84 @@ def test_surface_bad_input(plain_contact_free):
     with pytest.raises(ValueError, match="shift"):
         build_surfaces(rve, shift="middle")
     trimmed = jw.build_rve(jw.preset("plain"), trim_x3=(-0.05, 0.05))
-    with pytest.raises(SurfaceError, match="trimmed in x3"):
-        build_surfaces(trimmed)
+    with pytest.raises(ValueError, match="x3_margin: the box is trimmed"):
+        build_surfaces(trimmed, x3_margin=0.1)
     with pytest.raises(ValueError, match="points"):
         SurfaceMesh(np.zeros((3, 2)), np.zeros((1, 3), int), np.zeros(1), np.zeros(1), np.zeros(1), 0, 1)
+
+
+@pytest.mark.slow
+def _face_caps_against_sampling(rve, s, a: int, value: float, n: int = 400):
+    """Per yarn, the cap area on the box face x_a = value and the area of the face inside that
+    yarn by the core's inside test on an n x n grid of the face (independent of the surface)."""
+    from jaxweave.mesh.volume import label_points
+
+    b, c = (a + 1) % 3, (a + 2) % 3
+    p, t = s.points, s.triangles
+    on = np.all(p[t][:, :, a] == value, axis=1) & (s.kind == 1)
+    caps = np.bincount(s.side_a[on], weights=triangle_areas(p, t[on]), minlength=rve.n_yarns + 1)[1:]
+    gb = s.lo[b] + (np.arange(n) + 0.5) / n * (s.hi[b] - s.lo[b])
+    gc = s.lo[c] + (np.arange(n) + 0.5) / n * (s.hi[c] - s.lo[c])
+    q = np.zeros((n * n, 3))
+    q[:, a] = value
+    q[:, b], q[:, c] = np.repeat(gb, n), np.tile(gc, n)
+    cell = (s.hi[b] - s.lo[b]) * (s.hi[c] - s.lo[c]) / n**2
+    sampled = np.bincount(label_points(rve, q), minlength=rve.n_yarns + 1)[1:] * cell
+    return caps, sampled
+
+
+@pytest.fixture(scope="module")
+def plain_trimmed():
+    """The plain weave trimmed in x3 through its crossings (Figs. 23-25), made contact-free."""
+    from jaxweave.inflate import inflate_until_contact
+
+    rve = inflate_until_contact(jw.build_rve(jw.preset("plain"), trim_x3=(-0.05, 0.05))).rve
+    return rve, build_surfaces(rve)
+
+
+def test_x3_trimmed_surface_is_closed_with_caps_on_the_trim_planes(plain_trimmed):
+    rve, s = plain_trimmed
+    check_surface(s)  # closed, oriented, x1 and x2 faces periodic, volumes sum to the box
+    np.testing.assert_array_equal(s.lo[2:], np.asarray(rve.lo)[2:])  # the trim planes are the box
+    np.testing.assert_array_equal(s.hi[2:], np.asarray(rve.hi)[2:])
+    core = np.asarray(yarn_volumes(rve))  # the core's volumes between the trim planes
+    assert np.max(np.abs(s.region_volumes()[1:] / core - 1)) <= 0.005
+    # Every yarn is cut by both planes: its caps there cover the face area inside it, as the
+    # core's inside test samples it.
+    for value in (s.lo[2], s.hi[2]):
+        caps, sampled = _face_caps_against_sampling(rve, s, 2, value)
+        assert np.all(sampled > 0)
+        np.testing.assert_allclose(caps, sampled, rtol=0.02)
+    # The yarn boundaries cross the box edges (a warp cut by x3 = hi ends on the x1 faces):
+    # the cap loops of the x1 faces are open there and go on on the x3 faces.
+    p, t = s.points, s.triangles
+    caps = t[s.kind == 1]
+    on_edge = (np.isin(p[:, 0], (s.lo[0], s.hi[0])) & np.isin(p[:, 2], (s.lo[2], s.hi[2])))
+    assert on_edge[caps].any()
+    assert len(find_intersections(s.points, s.triangles)) == 0
+    assert s.angles()[s.kind != STRIP].min() >= 2.0
+    # The planes cut through every crossing: each contact is a shared interface that reaches
+    # the trim planes, the master's and the slave's caps meeting along it.
+    assert s.info["interfaces"] == {"conforming": 8, "skipped": 0}
+    iface = (s.kind == 0) & (s.side_b > 0)
+    assert np.isin(p[t[iface]][:, :, 2], (s.lo[2], s.hi[2])).any()
+    on_top = np.all(p[t][:, :, 2] == s.hi[2], axis=1) & (s.kind == 1)
+    top_vertices = [set(t[on_top & (s.side_a == k)].ravel()) for k in range(1, 5)]
+    assert top_vertices[0] & top_vertices[2], "warp 1 and weft 1 caps share the interface's edge"
+
+
+def test_box_planes_may_cut_yarns_along_their_length(plain_contact_free):
+    # The RVE's own box (no translation): its x1 and x2 planes run through the yarns lengthwise
+    # (the iso-v cuts of Fig. 22) and its vertical edges through a yarn.
+    rve = plain_contact_free.rve
+    s = build_surfaces(rve, shift=None)
+    check_surface(s)
+    core = np.asarray(yarn_volumes(rve))
+    assert np.max(np.abs(s.region_volumes()[1:] / core - 1)) <= 0.005
+    for a in (0, 1):
+        caps, sampled = _face_caps_against_sampling(rve, s, a, s.lo[a])
+        np.testing.assert_allclose(caps, sampled, rtol=0.02, atol=2e-3 * sampled.max())
+    assert len(find_intersections(s.points, s.triangles)) == 0
 
 
 @pytest.mark.slow
@@ -244,10 +318,11 @@ def test_contour_smoothing_fills_notches_and_keeps_the_patch():
     assert {0, 2} <= set(grown.tolist()), "no patch triangle (hence no contour node) is removed"
 
 
-def test_box_shift_puts_every_plane_in_a_gap_and_refuses_covered_periods():
+def test_box_shift_puts_every_plane_in_a_gap_or_through_a_centre_line():
     """box_shift moves each periodic plane into the widest gap between the yarns that run
-    parallel to it (no yarn cut along its length); yarns that cover every position, or one that
-    spans the whole period, are refused with a SurfaceError that says which axis."""
+    parallel to it (no yarn cut along its length); where they cover every position, through the
+    centre line of one of them; a yarn that spans the whole period is refused with a
+    SurfaceError that says which axis."""
     import equinox as eqx
 
     rve = jw.build_rve(jw.preset("twill"))
@@ -271,8 +346,10 @@ def test_box_shift_puts_every_plane_in_a_gap_and_refuses_covered_periods():
         warp = eqx.tree_at(lambda g: g.yarns.section, warp, sec)
         return eqx.tree_at(lambda r_: r_.groups, rve, (warp, *rve.groups[1:]))
 
-    with pytest.raises(SurfaceError, match="cover every x2 position"):
-        box_shift(scaled(1.6))  # warp 0.7 wide at spacing 1: 1.12 wide, overlapping neighbours
+    covered = scaled(1.6)  # warp 0.7 wide at spacing 1: 1.12 wide, overlapping neighbours
+    plane = (lo[1] + box_shift(covered)[1] - lo[1]) % L[1]
+    centres = np.asarray(covered.groups[0].yarns.spine.points)[:, :, 1].mean(axis=1)
+    assert np.min(np.abs((centres - lo[1]) % L[1] - plane)) < 1e-12
     with pytest.raises(SurfaceError, match="spans the whole period along x2"):
         box_shift(scaled(6.0))  # 4.2 wide in a period of 4
 

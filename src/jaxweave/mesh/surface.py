@@ -11,24 +11,29 @@ For every yarn:
    corners or its centre lies inside or in contact with another yarn, tested on the offset geometry
    (sections grown by ``offset``, 2.2), or lies within ``band`` cell sizes of an RVE plane
    (Fig. 16). The forest is then 2:1 balanced and triangulated without hanging nodes.
-3. **Trimming** (Fig. 22). The period's mesh is repeated along the spine (the spine is periodic,
-   so the copies are exact translations) and, where the yarn reaches a transverse face, shifted
-   by the transverse period; every copy is clipped by the four planes normal to x1 and x2.
-   Clipping is done on the triangles (the cut points lie exactly on the plane), which handles
-   cuts that are not iso-u lines; vertices within ``snap`` finest cell sizes of a plane are moved
-   onto it first, so no sliver is cut off.
-4. **Box faces** (2.4.2, Fig. 27). Each box face is triangulated (Shewchuk's Triangle, through the
-   ``triangle`` package) with the trimmed yarns' boundary loops as constraints, graded from the
-   loops outwards; the triangles inside a loop are that yarn piece's cap. The faces x1 = hi and
-   x2 = hi are copies of x1 = lo and x2 = lo moved by the period, so the assembled surface is
-   periodic.
+3. **Trimming** (Figs. 22-25). The period's mesh is repeated along the spine (the spine is
+   periodic, so the copies are exact translations) and, where the yarn reaches a transverse
+   face, shifted by the transverse period; every copy is clipped by the four planes normal to x1
+   and x2, and by the two normal to x3 when the RVE is trimmed in x3 (``build_rve(...,
+   trim_x3=...)``). Clipping is done on the triangles (the cut points lie exactly on the plane),
+   which handles cuts that are not iso-u lines, cuts along a yarn's length (the iso-v cuts) and
+   pieces cut off by the x3 planes alike; vertices within ``snap`` finest cell sizes of a plane
+   are moved onto it first, so no sliver is cut off.
+4. **Box faces** (2.4.2, Figs. 27-28). Each box face is triangulated (Shewchuk's Triangle,
+   through the ``triangle`` package) with the trimmed yarns' boundaries on it as constraints,
+   graded from them outwards: closed loops, and open chains where a yarn crosses a box edge (its
+   boundary goes on in the neighbouring face; both faces of the edge put the same points on
+   it). The triangles on the yarn's side of its boundary are that yarn piece's cap. The faces
+   x1 = hi and x2 = hi are copies of x1 = lo and x2 = lo moved by the period, so the assembled
+   surface is periodic.
+5. **Conforming interfaces** (Figs. 19-20): each contact becomes one set of triangles shared by
+   the two yarns (:func:`_conform_contacts`).
 
 The result is one :class:`SurfaceMesh`: every triangle once, with the regions on its two sides
 (``side_a`` -> ``side_b`` along its normal; 0 resin, k yarn k, -1 outside the box).
 
-Not yet here (issue 4): smoothing of the contact contours (Fig. 19), the master/slave
-conforming interfaces (Fig. 20), trimming in x3 (Figs. 23-25). Contact-free input (from
-:func:`jaxweave.inflate_until_contact`) leaves a resin gap at every contact instead.
+Not yet here (issue 4): a contact that reaches a box plane keeps its resin gap instead of
+becoming a shared interface.
 """
 
 from __future__ import annotations
@@ -166,16 +171,19 @@ def box_shift(rve: RVE) -> np.ndarray:
     """A translation of the periodic box in x1 and x2 after which no box plane cuts a yarn along
     its length: each plane is put in the middle of the widest gap between the transverse extents
     of the yarns running parallel to it. (The cell stays a valid RVE: any translate of a period
-    is one.) Raises :class:`SurfaceError` when the yarns leave no gap."""
+    is one.) Where the yarns leave no gap, the plane goes through the centre line of the first of
+    them instead (a lengthwise cut, square to the yarn's surface). Raises :class:`SurfaceError`
+    when a yarn spans the whole period."""
     lo, hi = np.asarray(rve.lo, dtype=float), np.asarray(rve.hi, dtype=float)
     L = hi - lo
     shift = np.zeros(3)
     for ax in (0, 1):
-        spans = []
+        spans, centres = [], []
         for g in rve.groups:
             if g.transverse_axis != ax:
                 continue
             pts = np.asarray(g.yarns.spine.points)[:, :, ax]
+            centres += list(pts.mean(axis=1))
             sec = g.yarns.section
             r = np.maximum(np.asarray(sec.a).max(axis=1), np.asarray(sec.b).max(axis=1))
             r = r * np.asarray(sec.scale).max(axis=(1, 2))
@@ -195,12 +203,7 @@ def box_shift(rve: RVE) -> np.ndarray:
         gaps = [(merged[i + 1][0] - merged[i][1], merged[i][1]) for i in range(len(merged) - 1)]
         gaps.append((merged[0][0] + L[ax] - merged[-1][1], merged[-1][1]))
         width, start = max(gaps)
-        if width <= 0:
-            raise SurfaceError(
-                f"surfaces: the yarns running along x{2 - ax} cover every x{ax + 1} position:"
-                " no box plane avoids cutting one along its length (not supported yet)"
-            )
-        shift[ax] = (start + width / 2) % L[ax]
+        shift[ax] = (centres[0] - lo[ax]) % L[ax] if width <= 0 else (start + width / 2) % L[ax]
     return shift
 
 
@@ -317,24 +320,38 @@ def _torus_mesh(yarn, forest: Forest):
 
 
 # -- 3: repeating and trimming --------------------------------------------------------------------
-def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float):
+def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float, pinned=None):
     """Keep the part of the triangle mesh on one side of the plane ``x[axis] = value``.
 
     Cut points are placed on the triangle edges, exactly on the plane, once per edge (shared by
-    the two triangles of that edge), so the result stays conforming. Returns new arrays."""
+    the two triangles of that edge), so the result stays conforming. Vertices within ``snap`` of
+    the plane move onto it first, except the ``pinned`` ones (on a box plane already): on the
+    plane they would lie on a box edge, so they move away from it to ``snap`` instead, each on
+    its side (in the plane they are on), and no sliver is cut next to them either. Returns new
+    arrays."""
     points = points.copy()
-    d = (value - points[:, axis]) if keep_below else (points[:, axis] - value)
+    sign = 1.0 if keep_below else -1.0
+    d = sign * (value - points[:, axis])
+    if pinned is not None:
+        push = pinned & (np.abs(d) < snap)
+        d[push] = np.where(d[push] > 0, snap, -snap)
+        points[push, axis] = value - sign * d[push]
     on = np.abs(d) < snap
     # Never snap all three vertices of a triangle: it would lie in the plane (over the cap), and
     # where the surface grazes the plane the two sides would disagree on it. In each such
     # triangle the vertex farthest from the plane stays (|d| is symmetric between the lo and hi
-    # copies, so both faces make the same choice).
+    # copies, so both faces make the same choice). Nor snap where the surface would only touch
+    # the plane (:func:`_grazing`): those vertices stay where they are too.
     while True:
         full = on[tris].all(axis=1)
-        if not full.any():
+        if full.any():
+            tt = tris[full]
+            on[tt[np.arange(len(tt)), np.abs(d[tt]).argmax(axis=1)]] = False
+            continue
+        touch = _grazing(tris, np.where(on, 0.0, d), on)
+        if not touch.any():
             break
-        tt = tris[full]
-        on[tt[np.arange(len(tt)), np.abs(d[tt]).argmax(axis=1)]] = False
+        on[touch] = False
     points[on, axis] = value
     d[on] = 0.0
     dt = d[tris]
@@ -370,6 +387,30 @@ def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float):
     return points, tris
 
 
+def _grazing(tris, d, on):
+    """The snapped vertices (``on``, at ``d = 0``) where the clipped surface would touch the plane
+    without crossing it: a vertex whose neighbours all lie on one side, and, of an edge in the
+    plane whose two triangles lie on one side, the endpoint of larger index. The rule does not
+    depend on which side is kept, so the two copies of a yarn at opposite box faces agree."""
+    n = len(d)
+    e = _directed_edges(tris)
+    pos = np.zeros(n, dtype=bool)
+    neg = np.zeros(n, dtype=bool)
+    np.logical_or.at(pos, e[:, 0], d[e[:, 1]] > 0)
+    np.logical_or.at(neg, e[:, 0], d[e[:, 1]] < 0)
+    bad = on & ~(pos & neg)
+    both = on[e[:, 0]] & on[e[:, 1]]
+    if both.any():
+        opp = np.concatenate([tris[:, 2], tris[:, 0], tris[:, 1]])[both]
+        key = np.minimum(e[both, 0], e[both, 1]) * n + np.maximum(e[both, 0], e[both, 1])
+        order = np.argsort(key, kind="stable")
+        key, side = key[order], np.sign(d[opp[order]])
+        pair = key[1:] == key[:-1]
+        same = pair & (side[1:] == side[:-1])
+        bad[key[1:][same] % n] = True
+    return bad
+
+
 def _split_quads(points, quad):
     """Two triangles per quad (a, b, c, d), along the diagonal that gives the larger smallest angle."""
     if not len(quad):
@@ -390,8 +431,9 @@ def _compact(points, tris):
 
 def _trimmed_yarn(rve: RVE, k: int, yf: YarnForest, snap: float, lo, hi):
     """The yarn's surface inside the box: copies along the spine and across the transverse period,
-    clipped by the four planes normal to x1 and x2. Returns ``(points, triangles)`` oriented
-    outwards, or empty arrays when no part of the yarn is in the box."""
+    clipped by the four planes normal to x1 and x2, and by the two normal to x3 when the RVE is
+    trimmed in x3. Returns ``(points, triangles)`` oriented outwards, or empty arrays when no part
+    of the yarn is in the box."""
     yarn = rve.yarn(k)
     L = hi - lo
     pts0, idx, period_of = _torus_mesh(yarn, yf.forest)
@@ -419,9 +461,14 @@ def _trimmed_yarn(rve: RVE, k: int, yf: YarnForest, snap: float, lo, hi):
         p = tiled.copy()
         p[:, trans] += m * L[trans]
         t = tris
-        for ax in (0, 1):
-            p, t = _clip(p, t, ax, lo[ax], False, snap)
-            p, t = _clip(p, t, ax, hi[ax], True, snap)
+        done = []
+        for ax in (0, 1, 2) if rve.trimmed else (0, 1):
+            for value, below in ((lo[ax], False), (hi[ax], True)):
+                pinned = np.zeros(len(p), dtype=bool)
+                for a_ in done:
+                    pinned |= (p[:, a_] == lo[a_]) | (p[:, a_] == hi[a_])
+                p, t = _clip(p, t, ax, value, below, snap, pinned)
+            done.append(ax)
         if len(t):
             copies.append(_compact(p, t))
     if not copies:
@@ -455,27 +502,29 @@ def _edge_points(lo, hi, h):
     return [np.linspace(lo[a], hi[a], max(2, int(np.ceil((hi[a] - lo[a]) / h)) + 1)) for a in range(3)]
 
 
-def _inside_loops(q, loops_2d):
-    """Index of the loop containing each 2D point (even-odd rule), -1 for none; ``loops_2d`` a
-    list of (m, 2) closed polygons."""
-    out = np.full(len(q), -1, dtype=np.int64)
-    for li, poly in enumerate(loops_2d):
-        x0, y0 = poly[:, 0], poly[:, 1]
-        x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
-        qx, qy = q[:, 0][:, None], q[:, 1][:, None]
-        crosses = ((y0 > qy) != (y1 > qy)) & (qx < x0 + (qy - y0) * (x1 - x0) / np.where(y1 != y0, y1 - y0, 1.0))
-        out[np.sum(crosses, axis=1) % 2 == 1] = li
-    return out
-
-
-def _loops(edges):
-    """Split directed boundary edges into closed loops (lists of vertex ids)."""
+def _face_paths(edges):
+    """The yarn boundary edges lying in one box face (directed, as in the yarns' outward
+    triangles) as paths: ``[(vertex ids, closed)]``. A closed path is a loop inside the face;
+    an open one (a chain) starts and ends on the face's border, where the yarn crosses a box
+    edge and its boundary goes on in the neighbouring face."""
     nxt = {}
     for a, b in edges:
+        a, b = int(a), int(b)
         if a in nxt:
-            raise SurfaceError("surfaces: a trimmed yarn's boundary is not a set of simple loops")
-        nxt[int(a)] = int(b)
-    loops, seen = [], set()
+            raise SurfaceError("surfaces: a trimmed yarn's boundary is not a set of simple curves")
+        nxt[a] = b
+    entered = set(nxt.values())
+    if len(entered) != len(nxt):
+        raise SurfaceError("surfaces: a trimmed yarn's boundary is not a set of simple curves")
+    paths, seen = [], set()
+    for start in nxt:
+        if start in entered:
+            continue
+        path = [start]
+        while path[-1] in nxt:
+            path.append(nxt[path[-1]])
+        seen.update(path)
+        paths.append((np.array(path), False))
     for start in nxt:
         if start in seen:
             continue
@@ -483,47 +532,113 @@ def _loops(edges):
         while v not in seen:
             seen.add(v)
             loop.append(v)
-            if v not in nxt:
-                raise SurfaceError("surfaces: a trimmed yarn's boundary loop is open")
             v = nxt[v]
-        if v != start:
-            raise SurfaceError("surfaces: a trimmed yarn's boundary loops cross")
-        loops.append(np.array(loop))
-    return loops
+        paths.append((np.array(loop), True))
+    return paths
 
 
-def _face_mesh(plane_2d, loops, corners, h_far, quality: float):
-    """Triangulate one box face: its boundary points (the discretised box edges, in order) and the
-    yarn loops as constraints. Returns (vertices (V, 2), triangles (T, 3), loop index per
-    triangle); the first vertices are the boundary points, then the loop vertices in order."""
+def _face_border(points, a: int, value: float, lo, hi, edge_pts, ends, gap: float = 0.3):
+    """The border of the box face ``x_a = value``, counter-clockwise in ``(x_b, x_c)``: its 2D
+    points, and per point the yarn vertex it is (-1 for a point of the box edges'
+    discretisation). ``ends`` are the yarn vertices on the border (the ends of the face's chains,
+    where a yarn crosses a box edge): they go in, and the edge points closer than ``gap`` edge
+    steps to one of them go out (the same rule on both faces of a box edge, so they share it).
+    Also returns, per box edge of the border, ``(key, positions of the yarn vertices on it)``."""
+    b, c = (a + 1) % 3, (a + 2) % 3
+    ends = np.asarray(ends, dtype=np.int64)
+    pe = points[ends]
+    on_side = [pe[:, c] == lo[c], pe[:, b] == hi[b], pe[:, c] == hi[c], pe[:, b] == lo[b]]
+    if len(ends) and not np.all(np.sum(on_side, axis=0) == 1):
+        raise SurfaceError(
+            f"surfaces: a yarn's boundary on the face x{a + 1} = {value:g} ends inside the face or at a box"
+            " corner: move the box (shift) or the trim planes"
+        )
+    xy, who, keys = [], [], []
+    sides = ((c, lo[c], b, False), (b, hi[b], c, False), (c, hi[c], b, True), (b, lo[b], c, True))
+    for (fixed, fval, run, desc), on in zip(sides, on_side):
+        base = edge_pts[run]
+        ins = ends[on]
+        t_ins = points[ins, run]
+        keep = np.ones(len(base), dtype=bool)
+        if len(ins):
+            step = (base[-1] - base[0]) / (len(base) - 1)
+            keep = np.abs(base[:, None] - t_ins[None, :]).min(axis=1) > gap * step
+            keep[[0, -1]] = True
+        t = np.concatenate([base[keep], t_ins])
+        ids = np.concatenate([np.full(int(keep.sum()), -1), ins])
+        order = np.argsort(t, kind="stable")
+        if desc:
+            order = order[::-1]
+        t, ids = t[order][:-1], ids[order][:-1]  # the side's end corner starts the next side
+        q = np.zeros((len(t), 3))
+        q[:, a], q[:, fixed], q[:, run] = value, fval, t
+        xy.append(q[:, [b, c]])
+        who.append(ids)
+        keys.append((frozenset({(a, float(value)), (fixed, float(fval))}), tuple(np.sort(t_ins).tolist())))
+    return np.concatenate(xy), np.concatenate(who), keys
+
+
+def _face_mesh(points, a: int, border_xy, border_ids, paths, owners, inside_left: bool, h_far, quality: float):
+    """Triangulate one box face (Triangle): its border and the yarns' paths on it as
+    constraints, no point added on them, graded from the paths outwards. Each triangle gets the
+    region it bounds: yarn ``k + 1`` inside a path of ``owners = k``, 0 (resin) elsewhere, found
+    by filling the triangles between constraints from the side of each path edge where the yarn
+    is (left of its direction when ``inside_left``).
+
+    Returns ``(vertices (V, 2), triangles (T, 3), region (T,), vertex map)``: the vertex map
+    gives, per vertex, the yarn vertex id it is or -1 (the border's own points first, then the
+    paths' vertices, then Triangle's inner points)."""
     import triangle
 
-    nb = len(corners)
-    verts = [corners]
-    segs = [np.stack([np.arange(nb), (np.arange(nb) + 1) % nb], axis=1)]
-    off = nb
-    for lp in loops:
-        m = len(lp)
-        verts.append(plane_2d[lp])
-        segs.append(off + np.stack([np.arange(m), (np.arange(m) + 1) % m], axis=1))
-        off += m
+    b, c = (a + 1) % 3, (a + 2) % 3
+    # A vertex may be on two yarns' paths (the edge of an interface that reaches the face).
+    path_ids = np.unique(np.concatenate([ids for ids, _ in paths])) if paths else np.zeros(0, dtype=np.int64)
+    new = border_ids < 0
+    n_new = int(new.sum())
+    pos = dict(zip(path_ids.tolist(), range(n_new, n_new + len(path_ids))))
+    border = np.cumsum(new) - 1
+    border[~new] = [pos[int(v)] for v in border_ids[~new]]
+    segs = [np.stack([border, np.roll(border, -1)], axis=1)]
+    heads, tails, owner = [], [], []
+    for (ids, closed), k in zip(paths, owners):
+        loc = np.array([pos[int(v)] for v in ids])
+        nxt = np.roll(loc, -1) if closed else loc[1:]
+        heads.append(loc[: len(nxt)])
+        tails.append(nxt)
+        owner.append(np.full(len(nxt), k))
+    verts = np.concatenate([border_xy[new], points[path_ids][:, [b, c]]])
+    if heads:
+        heads, tails, owner = np.concatenate(heads), np.concatenate(tails), np.concatenate(owner)
+        segs.append(np.stack([heads, tails], axis=1))
+    else:
+        heads = tails = owner = np.zeros(0, dtype=np.int64)
+    seg = np.concatenate(segs)
+    seg = np.unique(np.sort(seg, axis=1), axis=0)
     area = np.sqrt(3) / 4 * h_far**2
-    out = triangle.triangulate(
-        {"vertices": np.concatenate(verts), "segments": np.concatenate(segs)}, f"pq{quality}Ya{area:.17g}Q"
-    )
+    out = triangle.triangulate({"vertices": verts, "segments": seg}, f"pq{quality}YYa{area:.17g}Q")
     v, t = out["vertices"], out["triangles"].astype(np.int64)
-    which = _inside_loops(v[t].mean(axis=1), [plane_2d[lp] for lp in loops])
-    return v, t, which
-
-
-def _rectangle_boundary(b_pts, c_pts):
-    """Counter-clockwise boundary of the rectangle b_pts x c_pts, without repeats."""
-    b0, b1, c0, c1 = b_pts[0], b_pts[-1], c_pts[0], c_pts[-1]
-    bottom = np.stack([b_pts[:-1], np.full(len(b_pts) - 1, c0)], axis=1)
-    right = np.stack([np.full(len(c_pts) - 1, b1), c_pts[:-1]], axis=1)
-    top = np.stack([b_pts[::-1][:-1], np.full(len(b_pts) - 1, c1)], axis=1)
-    left = np.stack([np.full(len(c_pts) - 1, b0), c_pts[::-1][:-1]], axis=1)
-    return np.concatenate([bottom, right, top, left])
+    if len(v) < len(verts) or not np.array_equal(v[: len(verts)], verts):
+        raise SurfaceError(f"surfaces: the face x{a + 1} could not be triangulated with the yarn boundaries kept")
+    # Regions: the triangles connected through edges that are not constraints form components;
+    # a component on the yarn's side of one of its boundary edges is that yarn's cap.
+    nv = len(v)
+    e = _directed_edges(t)
+    key = e[:, 0] * nv + e[:, 1]
+    barrier = np.isin(key, np.concatenate([seg[:, 0] * nv + seg[:, 1], seg[:, 1] * nv + seg[:, 0]]))
+    comp = _components(t, open_edges=~barrier)
+    region = np.zeros(comp.max() + 1, dtype=np.int64)
+    if len(heads):
+        order = np.argsort(key)
+        tri_of = np.tile(np.arange(len(t)), 3)[order]
+        left = tri_of[np.searchsorted(key[order], heads * nv + tails)]
+        right = tri_of[np.searchsorted(key[order], tails * nv + heads)]
+        inside, outside = (left, right) if inside_left else (right, left)
+        region[comp[inside]] = owner + 1
+        if np.any(region[comp[inside]] != owner + 1) or np.any(region[comp[outside]] == owner + 1):
+            raise SurfaceError(f"surfaces: the yarn caps on the face x{a + 1} overlap")
+    vmap = np.full(nv, -1, dtype=np.int64)
+    vmap[n_new : n_new + len(path_ids)] = path_ids
+    return v, t, region[comp], vmap
 
 
 def build_surfaces(
@@ -549,19 +664,20 @@ def build_surfaces(
         shift: translation of the periodic box in x1, x2: ``"auto"`` (:func:`box_shift`, so that
             no yarn is cut along its length), ``None`` for the RVE's own box, or a 3-vector.
         x3_margin: resin layer added above and below the yarns (the RVE's x3 faces touch them);
-            default the coarse cell size t_max.
+            default the coarse cell size t_max. A box trimmed in x3 (``build_rve(...,
+            trim_x3=...)``) is used as it is: its x3 planes cut the yarns (Figs. 23-25).
         conforming: make every contact a shared interface (Fig. 20, :func:`_conform_contacts`);
             ``False`` leaves the resin gap of the contact-free input at every contact.
     """
-    if rve.trimmed:
-        raise SurfaceError("surfaces: boxes trimmed in x3 are not supported yet (the yarns must fit between x3 faces)")
+    if rve.trimmed and x3_margin not in (None, 0.0):
+        raise ValueError(f"surfaces: x3_margin: the box is trimmed in x3 and used as it is, got {x3_margin}")
     t0 = time.perf_counter()
     if isinstance(shift, str):
         if shift != "auto":
             raise ValueError(f"surfaces: shift must be 'auto', None or a 3-vector, got {shift!r}")
         shift = box_shift(rve)
     if x3_margin is None:
-        x3_margin = float(_coarse_sizes(rve, ns).min())
+        x3_margin = 0.0 if rve.trimmed else float(_coarse_sizes(rve, ns).min())
     if not np.isfinite(x3_margin) or x3_margin < 0:
         raise ValueError(f"surfaces: x3_margin must be a finite length >= 0, got {x3_margin}")
     lo, hi = _box(rve, shift, x3_margin)
@@ -572,20 +688,10 @@ def build_surfaces(
 
     pts, tris, side_a, side_b, kind, contact = [], [], [], [], [], []
     off = 0
-    loops_by_face = {(a, s): [] for a in (0, 1) for s in (0, 1)}
     for yf in forests:
         p, t = _trimmed_yarn(rve, yf.index, yf, snap * yf.h_min, lo, hi)
         if not len(t):
             continue
-        for e0, e1 in _boundary_edges(t):
-            pa, pb = p[e0], p[e1]
-            faces = [(a, s) for a in (0, 1) for s, v in ((0, lo[a]), (1, hi[a])) if pa[a] == v and pb[a] == v]
-            if len(faces) != 1:
-                raise SurfaceError(
-                    f"surfaces: yarn {yf.index + 1} is cut where two box planes meet (or not by a box plane);"
-                    " yarns that cross a box edge are not supported yet"
-                )
-            loops_by_face[faces[0]].append((e0 + off, e1 + off, yf.index))
         pts.append(p)
         tris.append(t + off)
         side_a.append(np.full(len(t), yf.index + 1, dtype=np.int64))
@@ -604,43 +710,56 @@ def build_surfaces(
                 points, np.concatenate(tris), own, contact[0], family, lo, hi
             )
             tris, side_a, side_b, contact, kind = [t_all], [a_all], [b_all], [c_all], [k_all]
+    edges_by_face = _cap_boundaries(rve, points, tris, side_a, side_b, lo, hi)
     t_trim = time.perf_counter() - t0 - t_adapt
     edge_pts = _edge_points(lo, hi, t_coarse)
     h_far = 2.0 * t_coarse
     face_sizes = {}
+    edge_inserts = {}  # box edge -> the yarn vertices on it, as seen from each of its two faces
     for a in (0, 1, 2):
         b, c = (a + 1) % 3, (a + 2) % 3
-        corners = _rectangle_boundary(edge_pts[b], edge_pts[c])
-        if a < 2:
-            lo_edges = loops_by_face[(a, 0)]
-            hi_edges = loops_by_face[(a, 1)]
-            lo_loops = _loops([(e0, e1) for e0, e1, _ in lo_edges])
-            hi_loops = _loops([(e0, e1) for e0, e1, _ in hi_edges])
-            owner = {e0: y for e0, _, y in lo_edges + hi_edges}
-            # The hi face's loops must be the lo face's moved by the period: match and copy.
-            partner = _match_periodic(points, lo_loops, hi_loops, b, c)
-            loops = lo_loops
-        else:
-            loops, owner, partner = [], {}, {}
-        plane_2d = points[:, [b, c]] if len(points) else np.zeros((0, 2))
-        v2, t2, which = _face_mesh(plane_2d, loops, corners, h_far, quality)
-        face_sizes[f"x{a + 1}"] = len(t2)
-        region = np.array([owner[int(lp[0])] + 1 for lp in loops] + [0], dtype=np.int64)[which]
-        n_fixed = len(corners)
-        loop_ids = np.concatenate(loops) if loops else np.zeros(0, dtype=np.int64)
-        n_steiner = len(v2) - n_fixed - len(loop_ids)
-        for s, value in ((0, lo[a]), (1, hi[a])):
-            new = np.zeros((n_fixed + n_steiner, 3))
-            new[:, b] = np.concatenate([v2[:n_fixed, 0], v2[n_fixed + len(loop_ids) :, 0]])
-            new[:, c] = np.concatenate([v2[:n_fixed, 1], v2[n_fixed + len(loop_ids) :, 1]])
+        paths = {}
+        for s_ in (0, 1):
+            # Per yarn (two yarns meeting at an interface share its edge on the face).
+            edges = edges_by_face[(a, s_)]
+            found, owners = [], []
+            for k in sorted({y for _, _, y in edges}):
+                mine = _face_paths([(e0, e1) for e0, e1, y in edges if y == k])
+                found += mine
+                owners += [k] * len(mine)
+            paths[s_] = (found, owners)
+        # The x1 and x2 faces (and untrimmed x3 faces, which no yarn reaches): the hi face is the
+        # lo face's triangulation moved by the period, its yarn vertices matched to the lo face's.
+        periodic = a < 2 or not rve.trimmed
+        if periodic:
+            partner = _match_periodic(points, [ids for ids, _ in paths[0][0]], [ids for ids, _ in paths[1][0]], b, c)
+        meshes = {}
+        for s_, value in ((0, lo[a]), (1, hi[a])):
+            if periodic and s_ == 1:
+                continue
+            found, owners = paths[s_]
+            ends = np.unique([int(x) for ids, closed in found if not closed for x in (ids[0], ids[-1])])
+            border_xy, border_ids, keys = _face_border(points, a, value, lo, hi, edge_pts, ends)
+            meshes[s_] = _face_mesh(points, a, border_xy, border_ids, found, owners, s_ == 0, h_far, quality)
+            for key, ins in keys:
+                edge_inserts.setdefault(key, []).append(ins)
+            if periodic:  # the same border on the hi face
+                for key, ins in keys:
+                    key = frozenset((ax, float(hi[a]) if ax == a else v) for ax, v in key)
+                    edge_inserts.setdefault(key, []).append(ins)
+        face_sizes[f"x{a + 1}"] = len(meshes[0][1])
+        for s_, value in ((0, lo[a]), (1, hi[a])):
+            v2, t2, region, vmap = meshes[0] if periodic else meshes[s_]
+            if periodic and s_ == 1:
+                vmap = np.where(vmap >= 0, partner[np.maximum(vmap, 0)], -1)
+            fresh = vmap < 0
+            new = np.zeros((int(fresh.sum()), 3))
+            new[:, b], new[:, c] = v2[fresh, 0], v2[fresh, 1]
             new[:, a] = value
-            ids = np.empty(len(v2), dtype=np.int64)
-            ids[:n_fixed] = off + np.arange(n_fixed)
-            ids[n_fixed + len(loop_ids) :] = off + n_fixed + np.arange(n_steiner)
-            if len(loop_ids):
-                ids[n_fixed : n_fixed + len(loop_ids)] = loop_ids if s == 0 else partner[loop_ids]
+            ids = vmap.copy()
+            ids[fresh] = off + np.arange(len(new))
             tt = ids[t2]
-            if s == 0:
+            if s_ == 0:
                 tt = tt[:, ::-1]  # counter-clockwise in (x_b, x_c) is +x_a: outward on the hi face only
             points = np.concatenate([points, new])
             off += len(new)
@@ -649,6 +768,12 @@ def build_surfaces(
             side_b.append(np.full(len(tt), -1))
             kind.append(np.where(region > 0, 1, 2))
             contact.append(np.zeros(len(tt), dtype=np.int64))
+    for seen in edge_inserts.values():
+        if len(seen) != 2 or seen[0] != seen[1]:
+            raise SurfaceError(
+                "surfaces: a yarn touches a box edge without crossing it (the two faces of the edge disagree):"
+                " move the box (shift) or the trim planes"
+            )
     tris = np.concatenate(tris)
     points, tris = _weld(points, tris)
     info = {
@@ -676,6 +801,33 @@ def build_surfaces(
     )
 
 
+def _cap_boundaries(rve: RVE, points, tris, side_a, side_b, lo, hi):
+    """Per box face ``(axis, 0 lo / 1 hi)``, the edges ``(v0, v1, k)`` where yarn ``k``'s surface
+    (its own triangles, and the interfaces it shares as slave, reversed) ends on that face,
+    directed as in the yarn's outward triangles; a yarn surface whose boundary leaves the box
+    planes, or runs along a box edge, raises :class:`SurfaceError`."""
+    planes = (0, 1, 2) if rve.trimmed else (0, 1)
+    out = {(a, s): [] for a in (0, 1, 2) for s in (0, 1)}
+    if not tris:
+        return out
+    t, sa, sb = np.concatenate(tris), np.concatenate(side_a), np.concatenate(side_b)
+    for k in range(rve.n_yarns):
+        own = np.concatenate([t[sa == k + 1], t[sb == k + 1][:, ::-1]])
+        if not len(own):
+            continue
+        e = _boundary_edges(own)
+        on = {(a, s): (points[e[:, 0], a] == v) & (points[e[:, 1], a] == v)
+              for a in planes for s, v in ((0, lo[a]), (1, hi[a]))}
+        if len(e) and not np.all(np.sum(list(on.values()), axis=0) == 1):
+            raise SurfaceError(
+                f"surfaces: yarn {k + 1} is cut along a box edge (or its boundary leaves the box planes):"
+                " move the box (shift) or the trim planes"
+            )
+        for face, mask in on.items():
+            out[face] += [(int(e0), int(e1), k) for e0, e1 in e[mask]]
+    return out
+
+
 def triangle_areas(points, tris) -> np.ndarray:
     """Area of every triangle, shape (T,)."""
     p = points[tris]
@@ -700,8 +852,8 @@ def _match_periodic(points, lo_loops, hi_loops, b: int, c: int, rtol: float = 1e
     Returns the partner map: an array ``partner[lo_vertex] = hi_vertex`` (-1 elsewhere)."""
     from scipy.spatial import cKDTree
 
-    lo_ids = np.concatenate(lo_loops) if lo_loops else np.zeros(0, dtype=np.int64)
-    hi_ids = np.concatenate(hi_loops) if hi_loops else np.zeros(0, dtype=np.int64)
+    lo_ids = np.unique(np.concatenate(lo_loops)) if lo_loops else np.zeros(0, dtype=np.int64)
+    hi_ids = np.unique(np.concatenate(hi_loops)) if hi_loops else np.zeros(0, dtype=np.int64)
     if len(lo_ids) != len(hi_ids):
         raise SurfaceError(
             f"surfaces: the yarn loops on opposite box faces differ ({len(lo_ids)} vs {len(hi_ids)} vertices):"
@@ -860,8 +1012,9 @@ def _crossing(p, t, pairs, eps) -> np.ndarray:
 
 
 # -- conforming interfaces (Fig. 20) ----------------------------------------------------------------
-def _components(tris) -> np.ndarray:
-    """Connected component of each triangle (through shared edges)."""
+def _components(tris, open_edges=None) -> np.ndarray:
+    """Connected component of each triangle (through shared edges; only through the edges
+    marked in ``open_edges``, a mask in :func:`_directed_edges` order, when given)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -869,6 +1022,8 @@ def _components(tris) -> np.ndarray:
     e = np.sort(_directed_edges(tris), axis=1)
     owner = np.tile(np.arange(n), 3)
     key = e[:, 0] * (int(tris.max()) + 1) + e[:, 1]
+    if open_edges is not None:
+        e, owner, key = e[open_edges], owner[open_edges], key[open_edges]
     order = np.argsort(key, kind="stable")
     same = key[order][1:] == key[order][:-1]
     a, b = owner[order][:-1][same], owner[order][1:][same]
@@ -916,6 +1071,45 @@ def _zip_loops(points, P, Q):
             out.append((pi, qn, qj))
             j += 1
     return np.array(out, dtype=np.int64)
+
+
+def _zip_chains(points, P, Q):
+    """Triangulate the strip between two open chains walked in the same direction, from the
+    segment ``P[0] Q[0]`` to the segment ``P[-1] Q[-1]``: the triangles contain every edge
+    ``P[i] -> P[i+1]`` and every edge ``Q[j+1] -> Q[j]``. Greedy, as :func:`_zip_loops`."""
+    out = []
+    i = j = 0
+    n, m = len(P) - 1, len(Q) - 1
+    while i < n or j < m:
+        if j == m or (i < n and np.linalg.norm(points[P[i + 1]] - points[Q[j]])
+                      <= np.linalg.norm(points[Q[j + 1]] - points[P[i]])):
+            out.append((P[i], P[i + 1], Q[j]))
+            i += 1
+        else:
+            out.append((P[i], Q[j + 1], Q[j]))
+            j += 1
+    return np.array(out, dtype=np.int64)
+
+
+def _contour(points, patch_tris, cut_keys, lo, hi):
+    """The contour of a contact patch: its boundary edges less those where the yarn ends on a
+    box plane, as ``(vertex ids, closed)``: one closed loop, or one chain whose two ends lie on
+    the same x3 trim plane; ``None`` otherwise."""
+    e = _boundary_edges(patch_tris)
+    n = len(points)
+    e = e[~np.isin(e[:, 0] * n + e[:, 1], cut_keys)]
+    try:
+        paths = _face_paths(e)
+    except SurfaceError:
+        return None
+    if len(paths) != 1:
+        return None
+    ids, closed = paths[0]
+    if not closed:
+        z = points[[ids[0], ids[-1]], 2]
+        if not (z[0] == z[1] and z[0] in (lo[2], hi[2])):
+            return None
+    return ids, closed
 
 
 def _improve_strip(points, strip, first_loop, passes: int = 8):
@@ -984,8 +1178,12 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
     drop = np.zeros(len(tris), dtype=bool)
     strips = []
     on_plane = np.zeros(len(points), dtype=bool)
-    for a in (0, 1):
+    for a in (0, 1):  # (a patch cut by a periodic plane has a copy at the opposite face)
         on_plane |= (points[:, a] == lo[a]) | (points[:, a] == hi[a])
+    # The edges where a yarn surface ends on a box plane (its cap boundary): a patch cut by an x3
+    # trim plane has an open contour, from the plane to the plane.
+    cut = _boundary_edges(tris)
+    cut_keys = np.concatenate([cut[:, 0] * len(points) + cut[:, 1], cut[:, 1] * len(points) + cut[:, 0]])
     counts = {"conforming": 0, "skipped": 0}
     touched = np.zeros(len(points), dtype=bool)
     pairs = {(int(o), int(c) - 1) for o, c in zip(own[contact > 0], contact[contact > 0])}
@@ -1015,16 +1213,22 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
             if busy[tris[pa]].any() or busy[tris[pb]].any() or drop[pb].any():
                 counts["skipped"] += 1
                 continue
-            try:
-                loops_a = _loops(_boundary_edges(tris[pa]))
-                loops_b = _loops(_boundary_edges(tris[pb]))
-            except SurfaceError:
+            contour_a = _contour(points, tris[pa], cut_keys, lo, hi)
+            contour_b = _contour(points, tris[pb], cut_keys, lo, hi)
+            if contour_a is None or contour_b is None or contour_a[1] != contour_b[1]:
                 counts["skipped"] += 1
                 continue
-            if len(loops_a) != 1 or len(loops_b) != 1:
-                counts["skipped"] += 1
-                continue
-            strips.append((b, _improve_strip(points, _zip_loops(points, loops_b[0], loops_a[0][::-1]), loops_b[0])))
+            (P, closed), Q = contour_b, contour_a[0][::-1]
+            if closed:
+                strip = _zip_loops(points, P, Q)
+            else:
+                # Both contours run from the trim plane to the trim plane, the same way round.
+                d = np.linalg.norm(points[[P[0], P[-1]]] - points[[Q[0], Q[-1]]], axis=1).sum()
+                if d > np.linalg.norm(points[[P[0], P[-1]]] - points[[Q[-1], Q[0]]], axis=1).sum():
+                    counts["skipped"] += 1
+                    continue
+                strip = _zip_chains(points, P, Q)
+            strips.append((b, _improve_strip(points, strip, P)))
             side_b[pa] = b + 1
             drop[pb] = True
             touched[tris[pa]] = True
