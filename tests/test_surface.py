@@ -302,7 +302,9 @@ def test_every_preset_gets_a_valid_surface(name):
     ang = s.angles()
     assert ang[s.kind == 0].min() >= 5.0  # the quadtree's triangles, trimmed
     assert ang[s.kind == STRIP].min() >= 1.0  # the zipped strips at the interfaces
-    assert s.info["interfaces"]["conforming"] > 0
+    # At the defaults (the box translated so that no x1 or x2 plane cuts a yarn along its
+    # length) every contact is a shared interface: none is left with its gap.
+    assert s.info["interfaces"]["conforming"] > 0 and s.info["interfaces"]["skipped"] == 0, s.info["interfaces"]
     assert len(find_intersections(s.points, s.triangles)) == 0
 
 
