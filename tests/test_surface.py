@@ -371,3 +371,18 @@ def test_render_surfaces_picture(plain_surface, tmp_path):
     assert rgb.shape[0] > 300 and rgb.shape[1] > 800 and rgb.std() > 0.05
     orange = np.all(np.abs(rgb - np.array([1.0, 0.498, 0.055])) < 0.03, axis=-1)  # #ff7f0e
     assert orange.mean() > 1e-3
+
+
+def test_render_surfaces_shows_the_trim_plane(plain_trimmed, tmp_path):
+    """For a box trimmed in x3 the picture's face is the trim plane x3 = hi, with the warp and
+    weft caps in their family colours."""
+    import matplotlib.image as mpimg
+
+    from jaxweave.plot import FAMILY_COLOURS, render_surfaces
+
+    _, surface = plain_trimmed
+    path = render_surfaces(surface, surface.forests[0], str(tmp_path / "t.png"), title="trimmed")
+    rgb = mpimg.imread(path)[..., :3]
+    for family in (1, 2):  # warp and weft caps both on the trim plane
+        colour = np.array([int(FAMILY_COLOURS[family][i : i + 2], 16) / 255 for i in (1, 3, 5)])
+        assert np.all(np.abs(rgb - colour) < 0.03, axis=-1).mean() > 2e-3

@@ -363,8 +363,8 @@ def render_coding(weave, path: str, title: str = "", dpi: int = 110) -> str:
 def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110) -> str:
     """The surface stage in two pictures (paper Figs. 17 and 27): one yarn's multi-quadtree in
     its parameter space (U along the spine, V around the section), cells shaded by level and the
-    cells in contact with another yarn in red; and the box face x1 = lo, its yarn caps coloured
-    and the resin part graded from them.
+    cells in contact with another yarn in red; and the box face x1 = lo (for a box trimmed in x3,
+    the trim plane x3 = hi, Fig. 28), its yarn caps coloured and the resin part graded from them.
 
     ``forest`` is that yarn's :class:`jaxweave.mesh.surface.YarnForest`."""
     plt = _matplotlib()
@@ -393,18 +393,21 @@ def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110)
     )
     ax = axes[1]
     p, t = surface.points, surface.triangles
-    on = np.all(p[t][:, :, 0] == surface.lo[0], axis=1)
-    tri = p[t[on]][:, :, 1:]
+    top = np.all(p[t][:, :, 2] == surface.hi[2], axis=1)
+    a, value = (2, surface.hi[2]) if np.any(top & (surface.side_a > 0)) else (0, surface.lo[0])
+    b, c = (a + 1) % 3, (a + 2) % 3
+    on = np.all(p[t][:, :, a] == value, axis=1)
+    tri = p[t[on]][:, :, [b, c]]
     region = surface.side_a[on]
     families = surface.info.get("families", {})
     face_col = [RESIN_COLOUR if r == 0 else FAMILY_COLOURS.get(families.get(int(r), 1), "#1f77b4") for r in region]
     ax.add_collection(PolyCollection(tri, facecolors=face_col, edgecolors="k", linewidths=0.1))
-    ax.set_xlim(surface.lo[1], surface.hi[1])
-    ax.set_ylim(surface.lo[2], surface.hi[2])
+    ax.set_xlim(surface.lo[b], surface.hi[b])
+    ax.set_ylim(surface.lo[c], surface.hi[c])
     ax.set_aspect("equal")
-    ax.set_xlabel("x2")
-    ax.set_ylabel("x3")
-    ax.set_title(f"box face x1 = {surface.lo[0]:.3g}: {int(on.sum())} triangles")
+    ax.set_xlabel(f"x{b + 1}")
+    ax.set_ylabel(f"x{c + 1}")
+    ax.set_title(f"box face x{a + 1} = {value:.3g}: {int(on.sum())} triangles")
     present = sorted({families.get(int(r), 1) for r in region if r > 0})
     handles = [Patch(color="#ff7f0e", label="cells in contact"), Patch(color=RESIN_COLOUR, label="resin face")] + [
         Patch(color=FAMILY_COLOURS[k], label=f"{FAMILY_NAMES[k]} caps") for k in present
