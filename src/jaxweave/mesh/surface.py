@@ -390,8 +390,10 @@ def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float, 
 def _grazing(tris, d, on):
     """The snapped vertices (``on``, at ``d = 0``) where the clipped surface would touch the plane
     without crossing it: a vertex whose neighbours all lie on one side, and, of an edge in the
-    plane whose two triangles lie on one side, the endpoint of larger index. The rule does not
-    depend on which side is kept, so the two copies of a yarn at opposite box faces agree."""
+    plane whose two triangles lie on one side, the endpoint of larger index; or where the cut
+    would pinch: a vertex at a saddle, with more than two branches of the cut through it. The
+    rule does not depend on which side is kept, so the two copies of a yarn at opposite box faces
+    agree."""
     n = len(d)
     e = _directed_edges(tris)
     pos = np.zeros(n, dtype=bool)
@@ -399,6 +401,11 @@ def _grazing(tris, d, on):
     np.logical_or.at(pos, e[:, 0], d[e[:, 1]] > 0)
     np.logical_or.at(neg, e[:, 0], d[e[:, 1]] < 0)
     bad = on & ~(pos & neg)
+    # Branches of the cut through a vertex: through each triangle whose other two vertices lie on
+    # opposite sides, and along each edge to a neighbour in the plane.
+    opposite = np.sign(d[e[:, 1]]) * np.sign(d[np.concatenate([tris[:, 2], tris[:, 0], tris[:, 1]])]) < 0
+    branches = np.bincount(e[:, 0], weights=opposite + on[e[:, 1]], minlength=n)
+    bad |= on & (branches > 2)
     both = on[e[:, 0]] & on[e[:, 1]]
     if both.any():
         opp = np.concatenate([tris[:, 2], tris[:, 0], tris[:, 1]])[both]
@@ -502,6 +509,12 @@ def _edge_points(lo, hi, h):
     return [np.linspace(lo[a], hi[a], max(2, int(np.ceil((hi[a] - lo[a]) / h)) + 1)) for a in range(3)]
 
 
+_NOT_SIMPLE = (
+    "surfaces: a trimmed yarn's boundary is not a set of simple curves (a box plane touching a yarn's"
+    " surface, e.g. a trim plane at the flat top of a yarn): move the trim planes or the box"
+)
+
+
 def _face_paths(edges):
     """The yarn boundary edges lying in one box face (directed, as in the yarns' outward
     triangles) as paths: ``[(vertex ids, closed)]``. A closed path is a loop inside the face;
@@ -511,11 +524,11 @@ def _face_paths(edges):
     for a, b in edges:
         a, b = int(a), int(b)
         if a in nxt:
-            raise SurfaceError("surfaces: a trimmed yarn's boundary is not a set of simple curves")
+            raise SurfaceError(_NOT_SIMPLE)
         nxt[a] = b
     entered = set(nxt.values())
     if len(entered) != len(nxt):
-        raise SurfaceError("surfaces: a trimmed yarn's boundary is not a set of simple curves")
+        raise SurfaceError(_NOT_SIMPLE)
     paths, seen = [], set()
     for start in nxt:
         if start in entered:
