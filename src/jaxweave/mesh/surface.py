@@ -1,5 +1,5 @@
 """Yarn surface meshes in parameter space, trimmed by the RVE box, and the box faces
-(paper 2.3, 2.4.1, 2.4.2; Figs. 13-18, 22, 27), plain NumPy.
+(paper 2.3, 2.4.1, 2.4.2; Figs. 13-28), plain NumPy.
 
 For every yarn:
 
