@@ -333,8 +333,12 @@ def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float, 
     sign = 1.0 if keep_below else -1.0
     d = sign * (value - points[:, axis])
     if pinned is not None:
+        # A pinned vertex in the plane up to rounding (the sign of its d is noise there) goes
+        # to the +x side of the plane: the same physical side for the copies of a vertex at
+        # opposite faces of this axis and of an earlier one.
         push = pinned & (np.abs(d) < snap)
-        d[push] = np.where(d[push] > 0, snap, -snap)
+        tiny = 1e-9 * max(1.0, float(np.abs(points[:, axis]).max()))
+        d[push] = np.where(np.abs(d[push]) <= tiny, -sign * snap, np.where(d[push] > 0, snap, -snap))
         points[push, axis] = value - sign * d[push]
     on = np.abs(d) < snap
     # Never snap all three vertices of a triangle: it would lie in the plane (over the cap), and
@@ -923,7 +927,9 @@ def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
         if missing.any():
             raise SurfaceError(f"surface check: region {k} is not closed ({int(missing.sum())} open edges)")
     vol = s.region_volumes()
-    if (vol <= 0).any():
+    # A yarn with no triangle lies outside the box (cut away by the x3 trim planes): volume 0.
+    present = np.isin(np.arange(s.n_regions), np.concatenate([s.side_a, s.side_b]))
+    if (vol[present] <= 0).any():
         raise SurfaceError(f"surface check: non-positive region volumes {vol.tolist()}")
     box = float(np.prod(s.hi - s.lo))
     if abs(vol.sum() - box) > 1e-9 * box:
