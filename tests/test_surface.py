@@ -386,3 +386,21 @@ def test_render_surfaces_shows_the_trim_plane(plain_trimmed, tmp_path):
     for family in (1, 2):  # warp and weft caps both on the trim plane
         colour = np.array([int(FAMILY_COLOURS[family][i : i + 2], 16) / 255 for i in (1, 3, 5)])
         assert np.all(np.abs(rgb - colour) < 0.03, axis=-1).mean() > 2e-3
+
+
+def test_snapping_rules_keep_the_cut_simple():
+    """_grazing: a vertex snapped onto the plane at a saddle (neighbours alternating sides, four
+    branches of the cut) or with every neighbour on one side is not snapped; one on a plain
+    crossing (two branches) is."""
+    from jaxweave.mesh.surface import _grazing
+
+    fan = np.array([[0, k, k % 6 + 1] for k in range(1, 7)])  # vertex 0 and a ring of 6
+    on = np.zeros(7, dtype=bool)
+    on[0] = True
+    crossing = np.array([0.0, 1, 1, 1, -1, -1, -1])
+    saddle = np.array([0.0, 1, 1, -1, -1, 1, -1])  # + + - - + -: four sign changes
+    touching = np.array([0.0, 1, 1, 1, 1, 1, 1])
+    assert not _grazing(fan, crossing, on)[0]
+    assert _grazing(fan, saddle, on)[0]
+    assert _grazing(fan, touching, on)[0]
+    assert _grazing(fan, -saddle, on)[0] and not _grazing(fan, -crossing, on)[0]  # either side kept

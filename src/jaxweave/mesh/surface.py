@@ -612,13 +612,12 @@ def _face_mesh(points, a: int, border_xy, border_ids, paths, owners, inside_left
     path_ids = np.unique(np.concatenate([ids for ids, _ in paths])) if paths else np.zeros(0, dtype=np.int64)
     new = border_ids < 0
     n_new = int(new.sum())
-    pos = dict(zip(path_ids.tolist(), range(n_new, n_new + len(path_ids))))
     border = np.cumsum(new) - 1
-    border[~new] = [pos[int(v)] for v in border_ids[~new]]
+    border[~new] = n_new + np.searchsorted(path_ids, border_ids[~new])  # path_ids is sorted
     segs = [np.stack([border, np.roll(border, -1)], axis=1)]
     heads, tails, owner = [], [], []
     for (ids, closed), k in zip(paths, owners):
-        loc = np.array([pos[int(v)] for v in ids])
+        loc = n_new + np.searchsorted(path_ids, ids)
         nxt = np.roll(loc, -1) if closed else loc[1:]
         heads.append(loc[: len(nxt)])
         tails.append(nxt)
