@@ -94,6 +94,50 @@ def test_projection_optimality_and_brute_force(rves, name):
             assert bool(ins.all())
 
 
+def test_projection_converges_where_the_residual_slope_vanishes():
+    """A binder-like spline through few nodes (TexGen's master nodes: tight bends) and points at
+    its centres of curvature at the knots, shifted along the tangent: the residual's slope is 0
+    at their initial guess (the knot), where a plain Newton step flies off. The old solver
+    (Newton from the knot, kept in a tanh-mapped interval) ended on wrong foot points (residual
+    2.7 here; on TexGen's layer-to-layer it called a point 0.17 outside a binder 0.025 inside
+    it). The bracketed solver converges: optimality condition met, the nearest spine point of
+    the bracket, outside the yarn."""
+    from jaxweave.section import constant_section
+    from jaxweave.spine import spline_spine
+    from jaxweave.yarn import Yarn
+
+    ctrl = np.array([[0, 0, 0], [0.5, 0, 0], [1, 0, 0.4], [1.5, 0, 0.8], [2, 0, 0.8], [2.5, 0, 0.8], [3, 0, 0.4],
+                     [3.5, 0, 0]], float)
+    sp = spline_spine(ctrl, np.array([4.0, 0, 0]), 1)
+    y = Yarn(sp, constant_section(0.2, 0.05))
+    knots = sp.knots[:-1]
+
+    def centre(uk, eps):
+        d1, d2 = sp.derivative(uk), sp.second_derivative(uk)
+        return sp.evaluate(uk) + jnp.dot(d1, d1) / jnp.dot(d2, d2) * d2 + eps * d1 / jnp.linalg.norm(d1)
+
+    pts = []
+    for eps in np.linspace(-0.05, 0.05, 11):
+        p = jax.vmap(lambda uk: centre(uk, eps))(knots)
+        u0 = jax.vmap(lambda q: sp.initial_parameter(q)[0])(p)
+        slope = jax.vmap(jax.grad(lambda u, q: jnp.dot(q - sp.evaluate(u), sp.derivative(u))))(knots, p)
+        speed2 = jax.vmap(lambda uk: jnp.dot(sp.derivative(uk), sp.derivative(uk)))(knots)
+        keep = (np.abs(np.asarray(u0 - knots)) < 1e-12) & (np.abs(np.asarray(slope / speed2)) < 0.05)
+        pts.append(np.asarray(p)[keep])
+    pts = jnp.asarray(np.concatenate(pts))
+    assert len(pts) >= 8, len(pts)
+    u, ok = jax.vmap(lambda q: jw.project(y, q, far=None, max_steps=32))(pts)
+    assert bool(ok.all())
+    res = jax.vmap(lambda uu, q: jnp.dot(q - sp.evaluate(uu), sp.tangent(uu)))(u, pts)
+    assert float(jnp.max(jnp.abs(res))) < 1e-9
+    assert not bool(jax.vmap(lambda q: jw.inside(y, q)[0])(pts).any())
+    for q, uu in zip(np.asarray(pts), np.asarray(u)):
+        _, lo, hi = sp.initial_parameter(jnp.asarray(q))
+        dense = np.linspace(float(lo), float(hi), 4001)
+        dist = np.linalg.norm(np.asarray(jax.vmap(sp.evaluate)(jnp.asarray(dense))) - q, axis=1)
+        assert np.linalg.norm(np.asarray(sp.evaluate(uu)) - q) <= dist.min() + 1e-9
+
+
 @pytest.mark.parametrize("name", ["plain", pytest.param("layer-to-layer-32", marks=pytest.mark.slow)])
 def test_rve_inside_against_brute_force(rves, name):
     """RVE.inside (projection, periodic images, far-point shortcut) against a brute-force test:

@@ -2,7 +2,8 @@
 
 * :func:`project`: the spine parameter ``u`` of the plane normal to the spine through ``P``,
   the root of ``g(u) = (P - M(u)) . M'(u)`` (the optimality condition of ``J(u)`` in Eq. 4),
-  solved with an optimistix root finder from a closed-form initial guess.
+  solved with an optimistix root finder (:class:`BracketedNewton`: Newton kept inside a
+  sign-change bracket) from a closed-form initial guess and bracket.
 * :func:`local_coordinates`: ``(xi1, xi3)`` of ``P`` in the section plane ``(M(u), e1, e3)``.
 * :func:`inside`: the test of Eq. 5, ``|PM| <= |EM|`` with ``E`` the radial projection on the
   ellipse, i.e. ``(xi1 / a)^2 + (xi3 / b)^2 <= 1``.
@@ -15,19 +16,88 @@ the solve by the implicit function theorem (optimistix's ``ImplicitAdjoint``).
 
 from __future__ import annotations
 
+from typing import ClassVar
+
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import optimistix as optx
+from jaxtyping import Array, Bool, Scalar
 
 from .yarn import Yarn
 
-__all__ = ["DEFAULT_SOLVER", "project", "local_coordinates", "inside", "signed_distance", "wrap_transverse"]
+__all__ = ["DEFAULT_SOLVER", "BracketedNewton", "project", "local_coordinates", "inside", "signed_distance",
+           "wrap_transverse"]
 
-DEFAULT_SOLVER = optx.Newton(rtol=1e-11, atol=1e-11)
+
+class _BracketState(eqx.Module):
+    lower: Scalar
+    upper: Scalar
+    f_lower: Scalar  # f at ``lower`` (its sign is the sign on the lower side of the root)
+    bracketed: Bool[Array, ""]  # f changes sign over [lower, upper]
+    f: Scalar  # f at the last iterate
+    diff: Scalar  # the last step
 
 
-def _residual(z, args):
-    spine, p, centre, half = args
-    u = centre + half * jnp.tanh(z)
+class BracketedNewton(optx.AbstractRootFinder):
+    """Newton's method for a scalar root, safeguarded by a bracket (the classic ``rtsafe``).
+
+    Needs ``options=dict(lower=..., upper=...)``. Where ``f`` changes sign over ``[lower,
+    upper]``, every iterate keeps a sign-change bracket: a Newton step that would leave it (or a
+    zero or non-finite slope) is replaced by bisection, so the solve converges from any start,
+    including one where ``f' = 0`` (a point near a spine's centre of curvature, whose plain
+    Newton step flies off). Without a sign change (the root, if any, lies outside), plain
+    Newton steps, kept within the interval widened by its width on either side.
+    Stops when both the step and ``|f|`` are below the tolerances (optimistix's Cauchy test)."""
+
+    rtol: float
+    atol: float
+    norm: ClassVar = jnp.abs
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        del aux_struct, tags
+        lower = jnp.asarray(options["lower"], f_struct.dtype)
+        upper = jnp.asarray(options["upper"], f_struct.dtype)
+        f_lower, _ = fn(lower, args)
+        f_upper, _ = fn(upper, args)
+        bracketed = (f_lower > 0) != (f_upper > 0)
+        inf = jnp.array(jnp.inf, f_struct.dtype)
+        return _BracketState(lower, upper, f_lower, bracketed, inf, inf)
+
+    def step(self, fn, y, args, options, state, tags):
+        del options, tags
+        f, df = jax.jvp(lambda x: fn(x, args)[0], (y,), (jnp.ones_like(y),))
+        _, aux = fn(y, args)
+        same_as_lower = (f > 0) == (state.f_lower > 0)
+        lower = jnp.where(state.bracketed & same_as_lower, y, state.lower)
+        upper = jnp.where(state.bracketed & ~same_as_lower, y, state.upper)
+        f_lower = jnp.where(state.bracketed & same_as_lower, f, state.f_lower)
+        ok = jnp.isfinite(df) & (df != 0)
+        y_newton = y - f / jnp.where(ok, df, 1.0)
+        # Closed bracket: at the root the step is 0 and the iterate is its own end of the bracket.
+        inside = ok & (y_newton >= jnp.minimum(lower, upper)) & (y_newton <= jnp.maximum(lower, upper))
+        y_new = jnp.where(
+            state.bracketed,
+            jnp.where(inside, y_newton, 0.5 * (lower + upper)),
+            jnp.clip(jnp.where(ok, y_newton, y), 2 * lower - upper, 2 * upper - lower),
+        )
+        return y_new, _BracketState(lower, upper, f_lower, state.bracketed, f, y_new - y), aux
+
+    def terminate(self, fn, y, args, options, state, tags):
+        del fn, args, options, tags
+        small_step = jnp.abs(state.diff) < self.atol + self.rtol * jnp.abs(y)
+        small_f = jnp.abs(state.f) < self.atol
+        return small_step & small_f, optx.RESULTS.successful
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        return y, aux, {}
+
+
+DEFAULT_SOLVER = BracketedNewton(rtol=1e-11, atol=1e-11)
+
+
+def _residual(u, args):
+    spine, p = args
     return jnp.dot(p - spine.evaluate(u), spine.derivative(u))
 
 
@@ -71,15 +141,14 @@ def project(
         is_far = (jnp.sum(gap * gap) > (far * r_max) ** 2) | (jnp.sum((p - m0) ** 2) > (far * r_max) ** 2)
         # A far point is replaced by a point whose projection is u0 exactly (residual zero).
         target = jnp.where(is_far, m0, p)
-    # Newton in z with u = centre + half tanh(z): the iterate cannot leave the bracket, so a
-    # step from a guess on a sharp bend cannot jump to a distant stationary point.
-    centre, half = u0, 2.0 * jnp.maximum(u0 - lo, hi - u0)
-    z0 = jnp.zeros_like(u0)
+    # The bracket [lo, hi] holds the foot point of any point within the yarn; the default
+    # solver keeps the iterate inside it (a step from a guess on a sharp bend cannot jump to a
+    # distant stationary point, nor fly off where the residual's slope vanishes).
     sol = optx.root_find(
-        _residual, solver, z0, args=(spine, target, centre, half), max_steps=max_steps, adjoint=adjoint,
-        throw=False,
+        _residual, solver, u0, args=(spine, target), options=dict(lower=lo, upper=hi), max_steps=max_steps,
+        adjoint=adjoint, throw=False,
     )
-    return centre + half * jnp.tanh(sol.value), sol.result == optx.RESULTS.successful
+    return sol.value, sol.result == optx.RESULTS.successful
 
 
 def local_coordinates(yarn: Yarn, p, u):
