@@ -94,20 +94,37 @@ def _group_lengths(rve: RVE):
     return [jax.vmap(lambda y: y.spine.length())(g.yarns) for g in rve.groups]
 
 
-def _rays(yarn, n_u, n_theta, refine: int = 1):
-    """Spine points and nominal radial vectors on the node grid refined ``refine`` times in
-    each direction: (n_u * refine, n_theta * refine, 3) each."""
+def _stations(yarn, n_u, refine: int = 1):
+    """Per spine station of the node grid refined ``refine`` times: its parameter and
+    ``(M, e1, e3, a, b)`` (spine point, section axes, radii), shapes (S,) and (S, 3) x 3, (S,) x 2."""
     u = jnp.arange(n_u * refine) / (n_u * refine)
-    th = 2 * jnp.pi * jnp.arange(n_theta * refine) / (n_theta * refine)
 
     def one(ui):
         e1, _, e3 = yarn.spine.frame(ui)
         a, b = yarn.section.radii(ui)
-        r0 = yarn.section.scale_at(ui, th)  # a nominal section deformed already (TexGen's power ellipses)
-        d = r0[:, None] * (a * jnp.cos(th)[:, None] * e1 + b * jnp.sin(th)[:, None] * e3)
-        return jnp.broadcast_to(yarn.spine.evaluate(ui), d.shape), d
+        return yarn.spine.evaluate(ui), e1, e3, a, b
 
-    return jax.vmap(one)(u)
+    return u, jax.vmap(one)(u)
+
+
+def _station_rays(yarn, u, frames, n_angles: int):
+    """Spine points and nominal radial vectors of the stations ``u`` (with their ``frames`` from
+    :func:`_stations`) at ``n_angles`` uniform angles: (S, T, 3) each."""
+    m, e1, e3, a, b = frames
+    th = 2 * jnp.pi * jnp.arange(n_angles) / n_angles
+    r0 = jax.vmap(lambda ui: yarn.section.scale_at(ui, th))(u)  # a nominal section deformed already
+    d = r0[:, :, None] * (
+        (a[:, None] * jnp.cos(th)[None, :])[:, :, None] * e1[:, None, :]
+        + (b[:, None] * jnp.sin(th)[None, :])[:, :, None] * e3[:, None, :]
+    )
+    return jnp.broadcast_to(m[:, None, :], d.shape), d
+
+
+def _rays(yarn, n_u, n_theta, refine: int = 1):
+    """Spine points and nominal radial vectors on the node grid refined ``refine`` times in
+    each direction: (n_u * refine, n_theta * refine, 3) each."""
+    u, frames = _stations(yarn, n_u, refine)
+    return _station_rays(yarn, u, frames, n_theta * refine)
 
 
 def _upsample(scale, refine: int):
@@ -232,28 +249,32 @@ def _near_rays(m, d, dst, ref, axis, period):
     return _near_boxes(jnp.minimum(m, m + d), jnp.maximum(m, m + d), m, dst, ref, axis, period)
 
 
-def _near_stations(m, d, dst, ref, axis, period):
-    """(S,) bool for rays ``m, d`` of shape (S, T, 3): whether any ray of a spine station may
-    reach ``dst`` (the box of all the station's rays meets a chunk box)."""
-    lo = jnp.minimum(m, m + d).min(axis=1)
-    hi = jnp.maximum(m, m + d).max(axis=1)
-    return _near_boxes(lo, hi, m[:, 0], dst, ref, axis, period)
+def _near_stations(yarn, frames, dst, ref, axis, period):
+    """(S,) bool: whether any ray of a spine station may reach ``dst``: the station's section box
+    (the section's extent along each world axis, ``sqrt((a e1_c)^2 + (b e3_c)^2)`` times the
+    largest nominal scale, around the spine point) meets one of ``dst``'s chunk boxes."""
+    m, e1, e3, a, b = frames
+    grow = jnp.max(yarn.section.scale) * jnp.sqrt((a[:, None] * e1) ** 2 + (b[:, None] * e3) ** 2)
+    return _near_boxes(m - grow, m + grow, m, dst, ref, axis, period)
 
 
-def _near_candidates(m, d, dst, ref, axis, period, cap_st: int):
-    """The near-ray test on the rays of the near stations only (at most ``cap_st`` of them), so
-    that its cost follows the contact, not the length of the source yarn. Returns ``(near,
-    index, n_stations)``: per tested ray whether it is near and its index in the flattened
-    (S T) rays (the rays of padding stations are never near), and the near station count."""
-    n_st, n_t = m.shape[:2]
-    st = _near_stations(m, d, dst, ref, axis, period)
+def _near_candidates(src, n_u, n_angles, refine, dst, ref, axis, period, cap_st: int):
+    """The rays of the near stations only (at most ``cap_st`` of them), so that the cost follows
+    the contact, not the length of the source yarn. Returns ``(ist, m, d, near, n_stations)``:
+    the near stations' indices (padded with the station count), their rays (cap_st T, 3) each,
+    per ray whether its box meets ``dst`` (the rays of padding stations never do), and the near
+    station count."""
+    u, frames = _stations(src, n_u, refine)
+    n_st = u.shape[0]
+    st = _near_stations(src, frames, dst, ref, axis, period)
     ist = _compact(st, cap_st)
     valid = ist < n_st
-    ist = jnp.minimum(ist, n_st - 1)
-    near = _near_rays(m[ist].reshape(-1, 3), d[ist].reshape(-1, 3), dst, ref, axis, period)
-    near = near & jnp.repeat(valid, n_t)
-    index = (ist[:, None] * n_t + jnp.arange(n_t)[None, :]).reshape(-1)
-    return near, index, jnp.sum(st)
+    pick = jnp.minimum(ist, n_st - 1)
+    m, d = _station_rays(src, u[pick], _take(frames, pick), n_angles)
+    m = m.reshape(-1, 3)
+    d = d.reshape(-1, 3)
+    near = _near_rays(m, d, dst, ref, axis, period) & jnp.repeat(valid, n_angles)
+    return ist, m, d, near, jnp.sum(st)
 
 
 def _compact(mask, cap: int):
@@ -264,16 +285,16 @@ def _compact(mask, cap: int):
 def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, caps):
     """Hard stop rule for one ordered pair (source nodes against ``dst``, already enlarged).
 
-    Returns per source node the scale at which it meets ``dst`` (1 if never); over the nodes, the
-    first level index at which one meets (``len(levels)`` if none) and the smallest ``f`` at
-    the lowest level (for the too-dense error); and the counts of near spine stations, near rays
-    and rays that meet ``dst``, which overflowed the buffers ``caps`` if larger than them."""
+    Returns ``(ist, scale)``: the near stations' indices (``cap_st``, padded with the station
+    count) and, per ray of theirs, the scale at which it meets ``dst`` (1 if never), shape
+    (cap_st, n_theta refine); over the rays, the first level index at which one meets
+    (``len(levels)`` if none) and the smallest ``f`` at the lowest level (for the too-dense
+    error); and the counts of near spine stations, near rays and rays that meet ``dst``, which
+    overflowed the buffers ``caps`` if larger than them."""
     cap_st, cap_near, cap_hit = caps
     f = _meet_function(dst, ref, axis, period, mode == 1)
-    m, d = _rays(src, n_u, n_theta, refine)
-    near_c, index, n_st = _near_candidates(m, d, dst, ref, axis, period, cap_st)
-    m = m.reshape(-1, 3)
-    d = d.reshape(-1, 3)
+    n_angles = n_theta * refine
+    ist, m, d, near_c, n_st = _near_candidates(src, n_u, n_angles, refine, dst, ref, axis, period, cap_st)
     n = m.shape[0]
     n_lev = levels.shape[0]
 
@@ -284,7 +305,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     # meets (f decreases along a ray that approaches dst: a piece of dst thinner than the gap
     # between two probes and crossed whole by the ray would go unseen).
     near = near_c & (mode != 2)
-    i1 = jnp.concatenate([index, jnp.array([n])])[_compact(near, cap_near)]
+    i1 = _compact(near, cap_near)
     # The padding ray lies far above everything (the projection's far shortcut: well posed).
     far = jnp.max(jnp.abs(m)) + 1e3 * (1.0 + jnp.max(jnp.abs(d)))
     m_pad = jnp.concatenate([m, jnp.zeros((1, 3)).at[0, 2].set(far)])
@@ -315,7 +336,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     valid = i2 < n
     first = jnp.min(jnp.where(valid, k_c, n_lev))
     f_low = jnp.min(jnp.where(valid, flow_c, jnp.inf))
-    return scale, first, f_low, (n_st, jnp.sum(near), jnp.sum(hit1))
+    return (ist, scale.reshape(cap_st, n_angles)), first, f_low, (n_st, jnp.sum(near), jnp.sum(hit1))
 
 
 @dataclass
@@ -407,10 +428,9 @@ def _batch_near_counts(src, dst, sel, key, ref, period):
     n_u, n_theta, axis, refine = key[:4]
 
     def one(s, d, r):
-        m, v = _rays(s, n_u, n_theta, refine)
         if len(key) == 4:
-            return jnp.sum(_near_stations(m, v, d, r, axis, period))
-        return jnp.sum(_near_candidates(m, v, d, r, axis, period, key[4])[0])
+            return jnp.sum(_near_stations(s, _stations(s, n_u, refine)[1], d, r, axis, period))
+        return jnp.sum(_near_candidates(s, n_u, n_theta * refine, refine, d, r, axis, period, key[4])[3])
 
     # One pair at a time inside the call: the box test holds rays x boxes booleans.
     return jax.lax.map(lambda x: one(*x), (_take(src, sel), _take(dst, sel), ref[sel]))
@@ -433,18 +453,22 @@ def _node_scales(fine_limit, n_u, n_theta, refine):
 
 
 def _assemble(rve: RVE, grid: NodeGrid, ordered, per_pair_scale, refine: int):
-    """Per group, the limits on the (refined) grid: the minimum over the pairs (1 where none)."""
+    """Per group, the limits on the (refined) grid: the minimum over the pairs (1 where none).
+    ``per_pair_scale`` yields ``(rows, (ist, vals))`` per batch: the pairs' station indices
+    (B, S') (an index past the last station is padding) and their limits (B, S', T)."""
     locate = {k: (gi, li) for gi, g in enumerate(rve.groups) for li, k in enumerate(g.index)}
-    scales = [jnp.ones((g.n, grid.n_u[gi] * grid.n_theta * refine**2)) for gi, g in enumerate(rve.groups)]
-    for rows, vals in per_pair_scale:  # one batch: sources from a single group
+    scales = [jnp.ones((g.n, grid.n_u[gi] * refine, grid.n_theta * refine)) for gi, g in enumerate(rve.groups)]
+    for rows, (ist, vals) in per_pair_scale:  # one batch: sources from a single group
         gi = locate[int(ordered[rows[0], 0])][0]
         li = np.array([locate[int(ordered[r, 0])][1] for r in rows])
-        scales[gi] = scales[gi].at[li].min(vals)  # scatter-min: repeated sources combine
-    return scales
+        # Scatter-min: repeated sources combine; padding stations fall outside and are dropped.
+        scales[gi] = scales[gi].at[li[:, None], ist].min(vals, mode="drop")
+    return [x.reshape(x.shape[0], -1) for x in scales]
 
 
 def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, refine: int = 1):
-    """Yields, per batch of ordered pairs, ``(rows, scale, first_level, f_at_lowest_level)``.
+    """Yields, per batch of ordered pairs, ``(rows, (near_stations, scale), first_level,
+    f_at_lowest_level)`` (see :func:`_pair_scales`).
 
     The neighbour-list pattern: buffer sizes are allocated in Python from counts (near rays per
     pair, then a guess for the rays inside the neighbour), the jitted update reports its counts,
@@ -452,7 +476,6 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
     gindex = {k: gi for gi, g in enumerate(rve.groups) for k in g.index}
     for rows, src, dst, ref, axis, period in pair_batches(rve, ordered):
         gi = gindex[int(ordered[rows[0], 0])]
-        n_nodes = grid.n_u[gi] * grid.n_theta * refine**2
         big = _enlarged(dst, offset)
         shape = (grid.n_u[gi], grid.n_theta, axis, refine)
         everything = np.arange(len(rows))
@@ -460,7 +483,8 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
         n_st = int(jnp.max(_batch_near_counts(src, big, everything, shape, ref, period)))
         cap_st = min(n_stations, _bucket(n_st))
         n_near = int(jnp.max(_batch_near_counts(src, big, everything, shape + (cap_st,), ref, period)))
-        caps = (cap_st, min(n_nodes, _bucket(n_near)), min(n_nodes, _bucket(max(1, n_near // 4))))
+        n_rays = cap_st * grid.n_theta * refine  # the rays of the near stations
+        caps = (cap_st, min(n_rays, _bucket(n_near)), min(n_rays, _bucket(max(1, n_near // 4))))
         # Bounded memory: at most ``_RAYS_PER_CALL`` near rays per call, pairs in equal chunks
         # (the last one padded by repeating its last pair, so one compiled shape serves all).
         per_call = max(1, _RAYS_PER_CALL // max(caps[1], caps[0] * grid.n_theta * refine // 4))
@@ -471,9 +495,11 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
             s, k, f_low, counts = _batch_scales(*args)
             need = tuple(int(jnp.max(c)) for c in counts)
             if any(x > c for x, c in zip(need, caps)):
-                bigger = (min(n_stations, _bucket(need[0])), *(min(n_nodes, _bucket(x)) for x in need[1:]))
+                st = max(cap_st, min(n_stations, _bucket(need[0])))
+                bigger = (st, *(min(st * grid.n_theta * refine, _bucket(x)) for x in need[1:]))
                 s, k, f_low, _ = _batch_scales(*args[:3], shape + (bigger,), *args[4:])
-            yield rows[start : start + n_real], s[:n_real], k[:n_real], f_low[:n_real]
+            ist, vals = s
+            yield rows[start : start + n_real], (ist[:n_real], vals[:n_real]), k[:n_real], f_low[:n_real]
 
 
 _RAYS_PER_CALL = 1 << 17
@@ -638,10 +664,10 @@ def _smooth_pair(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     ``E(t) = (t - 1)^2 / 2 + mu (w softplus(-f(t) / w))^2 / 2`` (stay at nominal size, penalise
     meeting ``dst``), found as the root of ``E'(t)`` by optimistix Newton from the hard limit;
     differentiable through the solve (implicit adjoint)."""
-    n = n_u * n_theta * refine**2
-    hard = jax.lax.stop_gradient(
-        _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, (n_u * refine, n, n))[0]
-    )
+    n_st = n_u * refine
+    n = n_st * n_theta * refine
+    ist, near_scale = _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, (n_st, n, n))[0]
+    hard = jax.lax.stop_gradient(jnp.ones((n_st, n_theta * refine)).at[ist].set(near_scale, mode="drop").reshape(-1))
     m, d = _rays(src, n_u, n_theta, refine)
     f = _meet_function(dst, ref, axis, period, mode == 1)
     weight = jnp.where(mode == 2, 0.0, mu)
@@ -702,7 +728,9 @@ def smooth_contact_free(
                 s, d, r, axis, period, m, grid.n_u[gi], grid.n_theta, refine, levels, mu, width
             )
         )(src, big, ref, jnp.asarray(modes[rows]))
-        per_pair.append((rows, vals))
+        n_st = grid.n_u[gi] * refine
+        stations = jnp.broadcast_to(jnp.arange(n_st), (len(rows), n_st))
+        per_pair.append((rows, (stations, vals.reshape(len(rows), n_st, -1))))
     fine = _assemble(rve, grid, ordered, per_pair, refine)
     return _deformed_rve(rve, grid, _node_fields(rve, grid, fine, refine))
 
