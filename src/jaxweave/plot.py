@@ -393,8 +393,7 @@ def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110)
     )
     ax = axes[1]
     p, t = surface.points, surface.triangles
-    top = np.all(p[t][:, :, 2] == surface.hi[2], axis=1)
-    a, value = (2, surface.hi[2]) if np.any(top & (surface.side_a > 0)) else (0, surface.lo[0])
+    a, value = (2, surface.hi[2]) if surface.info.get("trimmed") else (0, surface.lo[0])
     b, c = (a + 1) % 3, (a + 2) % 3
     on = np.all(p[t][:, :, a] == value, axis=1)
     tri = p[t[on]][:, :, [b, c]]

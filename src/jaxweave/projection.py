@@ -66,8 +66,7 @@ class BracketedNewton(optx.AbstractRootFinder):
 
     def step(self, fn, y, args, options, state, tags):
         del options, tags
-        f, df = jax.jvp(lambda x: fn(x, args)[0], (y,), (jnp.ones_like(y),))
-        _, aux = fn(y, args)
+        f, df, aux = jax.jvp(lambda x: fn(x, args), (y,), (jnp.ones_like(y),), has_aux=True)
         same_as_lower = (f > 0) == (state.f_lower > 0)
         lower = jnp.where(state.bracketed & same_as_lower, y, state.lower)
         upper = jnp.where(state.bracketed & ~same_as_lower, y, state.upper)

@@ -796,6 +796,7 @@ def build_surfaces(
         "ns": ns,
         "box": [[float(a), float(b)] for a, b in zip(lo, hi)],
         "shift": [float(x) for x in (shift if shift is not None else np.zeros(3))],
+        "trimmed": bool(rve.trimmed),
         "levels": levels,
         "h_min": h_min,
         "t_max": t_coarse,
