@@ -124,6 +124,8 @@ BAD = [
     ('[weave]\ncoding = [["0+"]]\nweft_family = ["warp"]\n', "weave.weft_family[0]: expected one of"),
     ('[weave]\npreset = "plain"\n[rve]\npath = "straight"\n', "rve.path: expected one of"),
     ('[weave]\npreset = "plain"\n[rve]\ntrim_x3 = [1.0, 0.0]\n', "rve.trim_x3: expected z_lo < z_hi"),
+    ('[weave]\npreset = "plain"\n[rve]\nperiodic_x3 = true\n', "rve.periodic_x3: needs rve.trim_x3"),
+    ('[weave]\npreset = "plain"\n[rve]\nperiodic_x3 = 1\n', "rve.periodic_x3: expected true or false"),
     ('[weave]\npreset = "plain"\n[contact]\noffset = -0.1\n', "contact.offset: must be >= 0"),
     ('[weave]\npreset = "plain"\n[contact]\nmaster = "resin"\n', "contact.master: expected one of"),
     ('[weave]\npreset = "plain"\n[mesh]\nsize = 0\n', "mesh.size: must be > 0"),
@@ -176,7 +178,7 @@ def test_config_reference_is_generated_from_the_schema():
     spec.loader.exec_module(module)
     page = pathlib.Path(module.PAGE).read_text()
     assert page == module.render(page), "docs/config.md is stale: run python docs/make_config_reference.py"
-    values = {"rve.path": "spline", "rve.trim_x3": [-0.1, 0.2], "contact.offset": 0.002, "contact.master": "weft",
+    values = {"rve.path": "spline", "rve.trim_x3": [-0.1, 0.2], "rve.periodic_x3": True, "contact.offset": 0.002, "contact.master": "weft",
               "mesh.size": 3.0, "mesh.envelope": 0.05, "mesh.bins": 3, "mesh.threads": 2, "mesh.time_limit": 60.0,
               "mesh.periodic": False, "mesh.opt_iter": 5, "mesh.memory_limit": 4.0, "mesh.from_surfaces": True,
               "mesh.surface_ns": 4, "mesh.surface_levels": 2, "mesh.fit": "surface", "mesh.mesher": "gmsh",

@@ -163,3 +163,26 @@ def test_gmsh_meshes_a_box_trimmed_in_x3():
     assert (out.mesh.lo[2], out.mesh.hi[2]) == (float(rve.lo[2]), float(rve.hi[2]))  # the trim planes
     for matched, total in node_partners(out.mesh).values():
         assert total > 50 and matched == total
+
+
+@pytest.mark.slow
+def test_gmsh_meshes_a_box_periodic_in_x3(plain_contact_free):
+    # Fig. 23b: the box is one x3 period of a stack of plies (the parts cut off below x3 = lo
+    # come back below x3 = hi), so its x3 faces match node for node too, and the periodic
+    # equations tie x3 = hi to x3 = lo.
+    import jaxweave as jw
+    from jaxweave.mesh.surface import build_surfaces
+
+    full = plain_contact_free.rve
+    rve = jw.RVE(full.lo.at[2].set(-0.05), full.hi.at[2].set(0.49), full.groups, trimmed=True, periodic_x3=True)
+    surface = build_surfaces(rve, **SURFACE)
+    out = mesh_rve(rve, surface=surface, mesher="gmsh", size=4 * rve.min_radius())
+    assert_valid_mesh(out, vf_rtol=0.03)
+    partners = out.report["periodic_node_partners"]
+    assert set(partners) == {"x1", "x2", "x3"}
+    for matched, total in partners.values():
+        assert total > 50 and matched == total
+    assert out.periodic.axes == (0, 1, 2)
+    # The yarn volume fraction counts every yarn whole (what the planes cut off is in the box).
+    whole = float(np.asarray(jw.properties.yarn_volumes(full)).sum() / np.prod(out.mesh.hi - out.mesh.lo))
+    np.testing.assert_allclose(out.report["volume_fraction"]["yarn"], whole, rtol=1e-9)

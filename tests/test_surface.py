@@ -196,7 +196,6 @@ def test_surface_bad_input(plain_contact_free):
         SurfaceMesh(np.zeros((3, 2)), np.zeros((1, 3), int), np.zeros(1), np.zeros(1), np.zeros(1), 0, 1)
 
 
-@pytest.mark.slow
 def _face_caps_against_sampling(rve, s, a: int, value: float, n: int = 400):
     """Per yarn, the cap area on the box face x_a = value and the area of the face inside that
     yarn by the core's inside test on an n x n grid of the face (independent of the surface)."""
@@ -256,6 +255,57 @@ def test_x3_trimmed_surface_is_closed_with_caps_on_the_trim_planes(plain_trimmed
     assert top_vertices[0] & top_vertices[2], "warp 1 and weft 1 caps share the interface's edge"
 
 
+def _periodic_x3(rve, trim):
+    """The contact-free RVE in a box trimmed by ``trim`` and periodic in x3 (the scale fields
+    do not depend on the box: no second inflate)."""
+    lo, hi = rve.lo.at[2].set(trim[0]), rve.hi.at[2].set(trim[1])
+    return jw.RVE(lo, hi, rve.groups, trimmed=True, periodic_x3=True)
+
+
+def test_box_periodic_in_x3_moves_the_cut_off_pieces_by_a_period(plain_contact_free):
+    """Fig. 23b: the trim plane x3 = lo runs through the crossings; what it cuts off the bottom
+    of the yarns comes back below x3 = hi, the x3 faces are copies of each other, and the
+    contacts cut by the plane are interfaces on both faces."""
+    full = plain_contact_free.rve
+    z_top = float(full.hi[2])
+    rve = _periodic_x3(full, (-0.05, 0.49))  # period 0.54, the fabric 0.45 thick
+    s = build_surfaces(rve, ns=2, levels=1)
+    assert s.info["periodic_x3"]
+    check_surface(s)  # closed, oriented; x1, x2 and x3 faces periodic copies
+    # Every yarn whole (the core's full volumes), to the polygon error of ns 2.
+    core = np.asarray(yarn_volumes(full))
+    np.testing.assert_allclose(np.asarray(yarn_volumes(rve)), core, rtol=1e-12)
+    assert np.max(np.abs(s.region_volumes()[1:] / core - 1)) <= 0.02
+    # The pieces cut off below x3 = lo are above the fabric now.
+    p, t = s.points, s.triangles
+    assert (p[t[s.kind == 0]][:, :, 2] > z_top + 0.05).any()
+    for value in (s.lo[2], s.hi[2]):  # (the caps of ns 2 are coarse where the plane is near flat)
+        caps, sampled = _face_caps_against_sampling(rve, s, 2, value)
+        assert np.all(sampled > 0)
+        np.testing.assert_allclose(caps, sampled, rtol=0.08)
+    assert s.info["interfaces"]["skipped"] == 0, s.info["interfaces"]
+    assert _interface_edges_on(s, 2, s.lo[2]) == _interface_edges_on(s, 2, s.hi[2]) != set()
+    assert len(find_intersections(s.points, s.triangles)) == 0
+    # A period shorter than the yarns' extent: the stacked copies would overlap.
+    with pytest.raises(SurfaceError, match="periodic_x3"):
+        build_surfaces(_periodic_x3(full, (-0.05, 0.38)), ns=2, levels=1)
+
+
+@pytest.mark.slow
+def test_box_periodic_in_x3_at_the_default_ns(plain_contact_free):
+    full = plain_contact_free.rve
+    rve = _periodic_x3(full, (-0.05, 0.49))
+    s = build_surfaces(rve)
+    check_surface(s)
+    assert np.max(np.abs(s.region_volumes()[1:] / np.asarray(yarn_volumes(full)) - 1)) <= 0.005
+    for value in (s.lo[2], s.hi[2]):
+        caps, sampled = _face_caps_against_sampling(rve, s, 2, value)
+        np.testing.assert_allclose(caps, sampled, rtol=0.02)
+    assert s.info["interfaces"]["skipped"] == 0, s.info["interfaces"]
+    assert len(find_intersections(s.points, s.triangles)) == 0
+    assert s.angles()[s.kind == 0].min() >= 5.0
+
+
 def test_box_planes_may_cut_yarns_along_their_length(plain_contact_free):
     # The RVE's own box (no translation): its x1 and x2 planes run through the yarns lengthwise
     # (the iso-v cuts of Fig. 22) and its vertical edges through a yarn.
@@ -268,6 +318,46 @@ def test_box_planes_may_cut_yarns_along_their_length(plain_contact_free):
         caps, sampled = _face_caps_against_sampling(rve, s, a, s.lo[a])
         np.testing.assert_allclose(caps, sampled, rtol=0.02, atol=2e-3 * sampled.max())
     assert len(find_intersections(s.points, s.triangles)) == 0
+    # The planes also cut through the crossings: each contact's pieces on the two sides of a
+    # plane are shared interfaces, and they end on the plane along the same edges up to the
+    # period (the hi face is a copy of the lo face: check_surface above).
+    assert s.info["interfaces"]["skipped"] == 0 and s.info["interfaces"]["conforming"] > 4, s.info["interfaces"]
+    assert _interface_edges_on(s, 0, s.lo[0]) == _interface_edges_on(s, 0, s.hi[0]) != set()
+    assert _interface_edges_on(s, 1, s.lo[1]) == _interface_edges_on(s, 1, s.hi[1]) != set()
+
+
+def _interface_edges_on(s, a: int, value: float) -> set:
+    """The edges of master-slave interface triangles lying in the plane x_a = value, as sorted
+    pairs of their in-plane coordinates (rounded), to compare opposite faces."""
+    iface = s.triangles[(s.kind == 0) & (s.side_b > 0)]
+    out = set()
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        e = iface[:, [i, j]]
+        on = np.all(s.points[e][:, :, a] == value, axis=1)
+        q = np.round(np.delete(s.points[e[on]], a, axis=2), 9)
+        out |= {tuple(sorted(map(tuple, pair))) for pair in q.tolist()}
+    return out
+
+
+def test_a_plane_cut_contact_keeps_its_gap_on_both_sides(plain_contact_free, monkeypatch):
+    """Where one piece of a contact cut by a periodic plane cannot be made an interface (here:
+    every piece that reaches x1 = lo is refused), its continuation at the opposite face is
+    undone too, so that the two faces still match."""
+    import jaxweave.mesh.surface as surface
+
+    contour = surface._contour
+
+    def refuse_at_lo(points, patch_tris, cut_keys, lo, hi):
+        if np.any(points[patch_tris.ravel(), 0] == lo[0]):
+            return None
+        return contour(points, patch_tris, cut_keys, lo, hi)
+
+    monkeypatch.setattr(surface, "_contour", refuse_at_lo)
+    s = build_surfaces(plain_contact_free.rve, ns=NS, levels=1, shift=None)
+    check_surface(s)  # the x1 faces are still copies of each other
+    assert not _interface_edges_on(s, 0, s.lo[0]) and not _interface_edges_on(s, 0, s.hi[0])
+    assert _interface_edges_on(s, 1, s.lo[1]) == _interface_edges_on(s, 1, s.hi[1]) != set()
+    assert s.info["interfaces"]["conforming"] > 0 and s.info["interfaces"]["skipped"] > 0
 
 
 @pytest.mark.slow

@@ -53,6 +53,47 @@ def test_bad_trim():
         jw.build_rve(jw.preset("plain"), trim_x3=(0.2, 0.1))
 
 
+def test_box_periodic_in_x3_counts_every_yarn_whole_and_sees_the_copies():
+    """Fig. 23b: a box trimmed in x3 and periodic in x3 is one period of a stack of copies of
+    the fabric; what a trim plane cuts off comes back through the other."""
+    w = jw.preset("plain")
+    full = jw.build_rve(w)
+    z0, z1 = float(full.lo[2]), float(full.hi[2])
+    trim = (z0 + 0.4 * (z1 - z0), z1 + 0.6 * (z1 - z0))  # through the yarns; the period is 1.2 thicknesses
+    rve = jw.build_rve(w, trim_x3=trim, periodic_x3=True)
+    assert rve.trimmed and rve.periodic_x3
+    np.testing.assert_allclose(props.yarn_volumes(rve), props.yarn_volumes(full), rtol=1e-12)
+    np.testing.assert_allclose(float(props.yarn_volume_fraction(rve)),
+                               float(props.yarn_volumes(full).sum() / rve.box_volume()), rtol=1e-12)
+    # The labels: a point of the box is in yarn k when it, or its copy one period above or
+    # below, is in yarn k of the untrimmed fabric (checked on random points of the box).
+    n = 4000
+    pts = np.asarray(jax.random.uniform(jax.random.PRNGKey(0), (n, 3)) * rve.lengths + rve.lo)
+    period = np.array([0.0, 0.0, trim[1] - trim[0]])
+    region = np.asarray(rve.region(jnp.asarray(pts)))
+    images = [np.asarray(full.region(jnp.asarray(pts + s * period))) for s in (-1, 0, 1)]
+    expect = np.max(images, axis=0)  # at most one image is inside a yarn (the period exceeds the thickness)
+    assert np.all((np.array(images) > 0).sum(axis=0) <= 1)
+    np.testing.assert_array_equal(region, expect)
+    assert ((images[0] > 0) | (images[2] > 0)).any(), "some points lie in a part that came through a trim plane"
+    # x3_moves takes a point to the copy of its yarn it lies in.
+    inside = np.flatnonzero(region > 0)
+    moved = pts[inside] + rve.x3_moves(pts[inside], region[inside] - 1)
+    np.testing.assert_array_equal(np.asarray(full.region(jnp.asarray(moved))), region[inside])
+
+
+def test_periodic_x3_needs_a_trim_longer_than_the_fabric():
+    w = jw.preset("plain")
+    full = jw.build_rve(w)
+    with pytest.raises(ValueError, match="periodic_x3: needs trim_x3"):
+        jw.build_rve(w, periodic_x3=True)
+    thick = float(full.hi[2] - full.lo[2])
+    with pytest.raises(ValueError, match="periodic_x3: the x3 period"):
+        jw.build_rve(w, trim_x3=(0.0, 0.9 * thick), periodic_x3=True)
+    with pytest.raises(ValueError, match="periodic_x3"):
+        jw.RVE(full.lo, full.hi, full.groups, periodic_x3=True)
+
+
 def _crimped(section):
     pts = jnp.array([[0.0, 0.0, 0.1], [0.5, 0.0, 0.0], [1.0, 0.0, -0.1], [1.5, 0.0, 0.0]])
     return jw.Yarn(jw.spline_spine(pts, jnp.array([2.0, 0.0, 0.0]), jnp.array([0.0, -1.0, 0.0])), section)

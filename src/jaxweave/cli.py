@@ -78,7 +78,7 @@ def cmd_show(args) -> int:
     progress("geometry")
     t0 = time.perf_counter()
     weave = config.weave
-    rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3)
+    rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
     info = summary(rve, weave)
     info["coding"] = weave.coding_strings()
     info["timings_s"] = {"geometry": round(time.perf_counter() - t0, 3)}
@@ -155,7 +155,7 @@ def cmd_render(args) -> int:
 
         config = resolve(args.source)
         weave = config.weave
-        rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3)
+        rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
         os.makedirs(args.out, exist_ok=True)
         files.update(_rve_pictures(rve, weave, args.out))
     _stop_progress()
@@ -183,7 +183,7 @@ def cmd_geometry(args) -> int:
     progress("geometry")
     t0 = time.perf_counter()
     weave = config.weave
-    rve = build_rve(weave, path=args.path, trim_x3=config.trim_x3)
+    rve = build_rve(weave, path=args.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
     t1 = time.perf_counter()
     progress("contact-free geometry (inflate until contact)")
     res, depth, dmin = _contact_free(rve, args.offset, args.master, args.samples)
@@ -354,6 +354,7 @@ def cmd_mesh(args) -> int:
     use_surfaces = args.from_surfaces or args.mesher == "gmsh"
     surfaces = {"ns": args.surface_ns, "levels": args.surface_levels} if use_surfaces else None
     out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, trim_x3=config.trim_x3,
+                     periodic_x3=config.periodic_x3,
                      n_bins=args.bins, periodic=args.periodic, progress=progress, surfaces=surfaces, **options)
     progress("writing files")
     files = write_mesh_dir(args.out, out.mesh, out.quality, out.report, out.rve.n_yarns, out.periodic, formats)

@@ -38,6 +38,7 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     [rve]
     path = "offset"                # or "spline" (TexGen-style paths, then made contact-free)
     # trim_x3 = [-0.1, 1.0]
+    # periodic_x3 = true           # with trim_x3: the box is one x3 period of a stack of plies
 
     [contact]
     # offset = 0.001               # default: 2% of the smallest radius (mesh, fTetWild: 0.75 x envelope)
@@ -196,6 +197,9 @@ SCHEMA = (
         "through the passage points, made contact-free (2.6)", "offset", check=_choice("offset", "spline")),
     Key("rve.trim_x3", "`[z_lo, z_hi]`", "trim planes normal to x3 (2.3, Fig. 23)", shown_default="none",
         check=_trim),
+    Key("rve.periodic_x3", "boolean", "with `trim_x3`: the box is one x3 period of a stack of the fabric's copies "
+        "(yarn parts cut off by a trim plane come back through the other, Fig. 23b); the period z_hi - z_lo must "
+        "exceed the fabric's thickness", False, check=_boolean),
     Key("contact.offset", "number >= 0", "detection offset of the contact-free geometry (2.2)",
         shown_default="2% of the smallest radius; `jaxweave mesh` with fTetWild: 0.75 x the envelope",
         check=_num(closed=True)),
@@ -274,6 +278,7 @@ class Config:
     master: str | None = None
     mesh: dict = field(default_factory=lambda: _section_defaults("mesh"))
     output: dict = field(default_factory=lambda: _section_defaults("output"))
+    periodic_x3: bool = False
 
     def to_dict(self) -> dict:
         """The fully resolved configuration, in the file's layout (every key explicit)."""
@@ -308,6 +313,8 @@ class Config:
         out = {"weave": weave, "rve": {"path": self.path}, "contact": {}, "mesh": mesh, "output": output}
         if self.trim_x3 is not None:
             out["rve"]["trim_x3"] = list(self.trim_x3)
+        if self.periodic_x3:
+            out["rve"]["periodic_x3"] = True
         if self.offset is not None:
             out["contact"]["offset"] = self.offset
         if self.master is not None:
@@ -509,7 +516,10 @@ def parse_config(d: dict) -> Config:
         raise ValueError("weave: missing table [weave] (a preset or a coding matrix)")
     weave = _parse_weave(_table(d["weave"], "weave"))
     rve, contact, mesh, output = (_parse_section(d, name) for name in ("rve", "contact", "mesh", "output"))
-    return Config(weave, rve["path"], rve["trim_x3"], contact["offset"], contact["master"], mesh, output)
+    if rve["periodic_x3"] and rve["trim_x3"] is None:
+        raise ValueError("rve.periodic_x3: needs rve.trim_x3 = [z_lo, z_hi] (their distance is the x3 period)")
+    return Config(weave, rve["path"], rve["trim_x3"], contact["offset"], contact["master"], mesh, output,
+                  rve["periodic_x3"])
 
 
 def _parse_section(d: dict, name: str) -> dict:

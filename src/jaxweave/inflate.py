@@ -545,7 +545,7 @@ def _deformed_rve(rve: RVE, grid: NodeGrid, fields) -> RVE:
         stations = jnp.broadcast_to(jnp.arange(n_u) / n_u, (g.n, n_u))
         new = EllipseSection(sec.stations, sec.a, sec.b, stations, fields[gi].reshape(g.n, n_u, grid.n_theta))
         groups.append(eqx.tree_at(lambda gg: gg.yarns.section, g, new))
-    return RVE(rve.lo, rve.hi, tuple(groups), trimmed=rve.trimmed)
+    return rve.with_groups(groups)
 
 
 def _yarn_name(rve: RVE, k: int) -> str:

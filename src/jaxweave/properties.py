@@ -32,8 +32,8 @@ def _per_yarn(rve: RVE, fn):
 @jax.jit
 def yarn_volumes(rve: RVE):
     """Volume of every yarn in the cell (one period of it, between the trim planes if the box is
-    trimmed in x3), shape (n_yarns,)."""
-    z_range = (rve.lo[2], rve.hi[2]) if rve.trimmed else None
+    trimmed in x3, whole if the box is also periodic in x3), shape (n_yarns,)."""
+    z_range = (rve.lo[2], rve.hi[2]) if rve.trimmed and not rve.periodic_x3 else None
     return _per_yarn(rve, lambda g: jax.vmap(lambda y: y.volume(z_range=z_range))(g.yarns))
 
 

@@ -95,12 +95,25 @@ class RVE(eqx.Module):
     """Periodic box ``[lo, hi]`` (periodic in x1 and x2) and its yarn groups.
 
     ``trimmed`` (static) says the x3 faces are trim planes that cut yarns (2.3, Fig. 23), so
-    volumes count only the yarn parts between them; otherwise the box spans the yarns."""
+    volumes count only the yarn parts between them; otherwise the box spans the yarns.
+    ``periodic_x3`` (static, with ``trimmed``) says the box is also one period in x3 of a stack
+    of copies of the fabric moved by ``hi[2] - lo[2]``: the yarn parts beyond a trim plane come
+    back through the opposite one (Fig. 23b), so every yarn counts whole and the inside tests see
+    the copies above and below."""
 
     lo: Float[Array, " 3"]
     hi: Float[Array, " 3"]
     groups: tuple
     trimmed: bool = eqx.field(static=True, default=False)
+    periodic_x3: bool = eqx.field(static=True, default=False)
+
+    def __check_init__(self):
+        if self.periodic_x3 and not self.trimmed:
+            raise ValueError("periodic_x3: needs a box trimmed in x3 (trim_x3 sets the x3 period)")
+
+    def with_groups(self, groups) -> RVE:
+        """The same box (trim and periodicity included) around other yarn groups."""
+        return RVE(self.lo, self.hi, tuple(groups), trimmed=self.trimmed, periodic_x3=self.periodic_x3)
 
     @property
     def lengths(self):
@@ -216,13 +229,46 @@ class RVE(eqx.Module):
         """Signed distance of every point to every yarn, shape (n_yarns, n_points)."""
         return self.query(points, lambda y, p: _proj.signed_distance(y, p, solver))
 
+    def x3_moves(self, points, yarn) -> np.ndarray:
+        """In a box periodic in x3, the whole periods by which to move each point (NumPy, (n, 3))
+        so that it lies in the copy of its yarn (``yarn``: 0-based global index per point) whose
+        middle height is nearest: since the period exceeds the fabric's thickness, a point in or
+        on any copy of the yarn lands in that copy. Zeros otherwise."""
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        out = np.zeros_like(points)
+        if not self.periodic_x3:
+            return out
+        mid = np.zeros(self.n_yarns)
+        for g in self.groups:
+            z = np.asarray(g.yarns.spine.points)[:, :, 2]
+            mid[list(g.index)] = (z.min(axis=1) + z.max(axis=1)) / 2
+        period = float(self.lengths[2])
+        out[:, 2] = -period * np.round((points[:, 2] - mid[np.asarray(yarn, dtype=np.int64)]) / period)
+        return out
+
+    def _x3_images(self, points):
+        """The points and, in a box periodic in x3, their copies one period above and below,
+        shape (n_images, n, 3)."""
+        if not self.periodic_x3:
+            return points[None]
+        step = jnp.zeros(3).at[2].set(self.lengths[2])
+        return jnp.stack([points, points - step, points + step])
+
     def inside(self, points, solver=_proj.DEFAULT_SOLVER):
         """Eq. 5 for every yarn and point, shape (n_yarns, n_points) of bool."""
-        return self.near_query(points, lambda y, p: _proj.inside(y, p, solver)[0], False)
+        fn = lambda y, p: _proj.inside(y, p, solver)[0]  # noqa: E731
+        return jnp.any(jnp.stack([self.near_query(q, fn, False) for q in self._x3_images(points)]), axis=0)
+
+    def radial_measures(self, points, solver=_proj.DEFAULT_SOLVER):
+        """Eq. 5's radial measure (<= 1 inside) of every point against every yarn, shape
+        (n_yarns, n_points), ``inf`` outside a yarn's bounding box; the nearest periodic image,
+        and the least over the copies above and below in a box periodic in x3."""
+        fn = lambda y, p: _proj.radial_measure(y, p, solver)  # noqa: E731
+        return jnp.min(jnp.stack([self.near_query(q, fn, jnp.inf) for q in self._x3_images(points)]), axis=0)
 
     def region(self, points, solver=_proj.DEFAULT_SOLVER):
         """Region of each point: 0 resin, k for yarn k (1-based; the deepest if several)."""
-        rho = self.near_query(points, lambda y, p: _proj.radial_measure(y, p, solver), jnp.inf)
+        rho = self.radial_measures(points, solver)
         k = jnp.argmin(rho, axis=0)
         return jnp.where(jnp.min(rho, axis=0) <= 1.0, k + 1, 0)
 
@@ -289,11 +335,15 @@ def build_rve(
     n_line: int = 4,
     trim_x3=None,
     path: str = "offset",
+    periodic_x3: bool = False,
 ) -> RVE:
     """The RVE of ``weave`` for the given (differentiable) parameters.
 
     ``trim_x3 = (z_lo, z_hi)`` trims the box by two planes normal to x3 (2.3); by default the
-    box spans the yarns.
+    box spans the yarns. With ``periodic_x3`` the trimmed box is one period of a stack of the
+    fabric's copies moved by ``z_hi - z_lo`` in x3 (Fig. 23b: a yarn part cut off below ``z_lo``
+    comes back below ``z_hi``); the period must exceed the fabric's thickness, the gap being a
+    resin layer between the plies.
 
     ``path`` picks the weft construction: ``"offset"`` (default) is the paper's 2.1 path, offset
     curves of the warp sections joined by Hermite segments, which never enters a warp yarn;
@@ -326,11 +376,21 @@ def build_rve(
     rve = _build(key, p, factors, n_arc, n_line, path)
     if path == "offset" and not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(p)):
         check_clearance(rve, weave)
+    if periodic_x3 and trim_x3 is None:
+        raise ValueError("periodic_x3: needs trim_x3 = (z_lo, z_hi), whose distance is the x3 period")
     if trim_x3 is not None:
         z_lo, z_hi = (jnp.asarray(z, dtype=float) for z in trim_x3)
-        if not any(isinstance(z, jax.core.Tracer) for z in (z_lo, z_hi)) and not float(z_lo) < float(z_hi):
+        concrete = not any(isinstance(z, jax.core.Tracer) for z in (z_lo, z_hi, rve.lo[2], rve.hi[2]))
+        if concrete and not float(z_lo) < float(z_hi):
             raise ValueError(f"trim_x3: expected z_lo < z_hi, got {tuple(map(float, trim_x3))}")
-        rve = RVE(rve.lo.at[2].set(z_lo), rve.hi.at[2].set(z_hi), rve.groups, trimmed=True)
+        if periodic_x3 and concrete and not float(z_hi - z_lo) > float(rve.hi[2] - rve.lo[2]):
+            raise ValueError(
+                f"periodic_x3: the x3 period z_hi - z_lo = {float(z_hi - z_lo):g} must exceed the fabric's"
+                f" thickness {float(rve.hi[2] - rve.lo[2]):g} (stacked copies would overlap; nesting is not"
+                " modelled)"
+            )
+        rve = RVE(rve.lo.at[2].set(z_lo), rve.hi.at[2].set(z_hi), rve.groups, trimmed=True,
+                  periodic_x3=bool(periodic_x3))
     return rve
 
 

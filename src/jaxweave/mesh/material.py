@@ -92,7 +92,9 @@ def fibre_frames(rve, centroids: np.ndarray, region: np.ndarray, n_bins: int = 8
         cap = _bucket(max(len(x) for x in members))
         idx = np.stack([np.concatenate([x, np.full(cap - len(x), x[0] if len(x) else 0)]) for x in members])
         period = float(rve.hi[g.transverse_axis] - rve.lo[g.transverse_axis])
-        fr = np.asarray(_frames_fn()(g.yarns, g.transverse_reference(), g.transverse_axis, period, centroids[idx]))
+        pts = centroids[idx]  # (in a box periodic in x3: moved to their yarn's copy)
+        pts = pts + rve.x3_moves(pts, np.repeat(g.index, cap)).reshape(pts.shape)
+        fr = np.asarray(_frames_fn()(g.yarns, g.transverse_reference(), g.transverse_axis, period, pts))
         run = 1 - g.transverse_axis
         for li, (k, x) in enumerate(zip(g.index, members)):
             if len(x) == 0:

@@ -51,7 +51,8 @@ def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volu
     progress("checks")
     checks = check_mesh(mesh)
     quality = mesh.quality()
-    constraints = periodic_constraints(mesh) if periodic else None
+    axes = (0, 1, 2) if rve.periodic_x3 else (0, 1)
+    constraints = periodic_constraints(mesh, axes) if periodic else None
     timings["checks_and_periodic"] = time.perf_counter() - t0
 
     box = float(np.prod(mesh.hi - mesh.lo))
@@ -75,7 +76,7 @@ def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volu
         "quality": quality_summary(quality),
         "checks": checks,
         "periodic_equations": 0 if constraints is None else int(len(constraints.slave)),
-        "periodic_node_partners": node_partners(mesh),
+        "periodic_node_partners": node_partners(mesh, axes),
         "material_bins": int(n_bins),
         "mesher": {k: v for k, v in mesh.info.items() if k != "timings_s"},
         "timings_s": {k: round(float(v), 3) for k, v in timings.items()},
@@ -90,6 +91,7 @@ def mesh_weave(
     offset=None,
     master=None,
     trim_x3=None,
+    periodic_x3: bool = False,
     check_samples: int = 2000,
     progress=_noop,
     surfaces: dict | None = None,
@@ -114,7 +116,7 @@ def mesh_weave(
 
     t0 = time.perf_counter()
     progress("geometry")
-    rve = build_rve(weave, params, path=path, trim_x3=trim_x3)
+    rve = build_rve(weave, params, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
     if offset is None and mesh_options.get("mesher", "tetwild") == "tetwild":
         offset = MESH_OFFSET * _envelope_length(mesh_options.get("envelope"), rve.min_radius())
     t1 = time.perf_counter()

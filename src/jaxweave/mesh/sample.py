@@ -115,7 +115,7 @@ def enlarged(rve, offset: float):
 
 @eqx.filter_jit
 def _measures(rve, points):
-    return rve.near_query(points, lambda y, p: _proj.radial_measure(y, p), jnp.inf)
+    return rve.radial_measures(points)
 
 
 def contact_measure(rve, points, own):
@@ -168,12 +168,13 @@ def surface_feet(rve, points, yarn):
         rve: the RVE.
         points: (n, 3).
         yarn: (n,) 0-based global yarn index of each point; the nearest periodic image of that
-            yarn is used.
+            yarn is used (in a box periodic in x3, the copy the point is in or on).
 
     Returns ``(feet (n, 3), distance (n,))``: the foot points and the signed distances to them
     (negative inside)."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     yarn = np.asarray(yarn, dtype=np.int64).ravel()
+    move = rve.x3_moves(points, yarn)  # (a box periodic in x3: to the yarn's copy at the point)
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3) + move
     feet, dist = points.copy(), np.zeros(len(points))
     chunk = _SIZES[0]
     for g in rve.groups:
@@ -191,4 +192,4 @@ def surface_feet(rve, points, yarn):
             f, d = _feet(ys, refs[idx], g.transverse_axis, period, jnp.asarray(pts))
             feet[rows] = np.asarray(f)[: len(rows)]
             dist[rows] = np.asarray(d)[: len(rows)]
-    return feet, dist
+    return feet - move, dist

@@ -27,13 +27,11 @@ For every yarn:
    x1 = hi and x2 = hi are copies of x1 = lo and x2 = lo moved by the period, so the assembled
    surface is periodic.
 5. **Conforming interfaces** (Figs. 19-20): each contact becomes one set of triangles shared by
-   the two yarns (:func:`_conform_contacts`).
+   the two yarns (:func:`_conform_contacts`), a contact cut by a box plane included (its pieces
+   at opposite faces meet the plane along the same edges up to the period).
 
 The result is one :class:`SurfaceMesh`: every triangle once, with the regions on its two sides
 (``side_a`` -> ``side_b`` along its normal; 0 resin, k yarn k, -1 outside the box).
-
-Not yet here (issue 4): a contact that reaches a box plane keeps its resin gap instead of
-becoming a shared interface.
 """
 
 from __future__ import annotations
@@ -441,10 +439,11 @@ def _compact(points, tris):
 
 
 def _trimmed_yarn(rve: RVE, k: int, yf: YarnForest, snap: float, lo, hi):
-    """The yarn's surface inside the box: copies along the spine and across the transverse period,
-    clipped by the four planes normal to x1 and x2, and by the two normal to x3 when the RVE is
-    trimmed in x3. Returns ``(points, triangles)`` oriented outwards, or empty arrays when no part
-    of the yarn is in the box."""
+    """The yarn's surface inside the box: copies along the spine and across the transverse period
+    (and the x3 period in a box periodic in x3), clipped by the four planes normal to x1 and x2,
+    and by the two normal to x3 when the RVE is trimmed in x3. Returns ``(points, triangles)``
+    oriented outwards, or empty arrays when no part of the yarn is in the box, and the yarn's
+    extent in x3 ``(z_min, z_max)``."""
     yarn = rve.yarn(k)
     L = hi - lo
     pts0, idx, period_of = _torus_mesh(yarn, yf.forest)
@@ -463,14 +462,17 @@ def _trimmed_yarn(rve: RVE, k: int, yf: YarnForest, snap: float, lo, hi):
     tris = np.concatenate([(idx + (period_of + p - p0) * n0) for p in periods[:-1]])
     trans = 1 - run
     copies = []
-    m_lo = int(np.floor((lo[trans] - ext_hi[trans]) / L[trans]))
-    m_hi = int(np.ceil((hi[trans] - ext_lo[trans]) / L[trans]))
-    for m in range(m_lo, m_hi + 1):
-        lo_t, hi_t = ext_lo[trans] + m * L[trans], ext_hi[trans] + m * L[trans]
-        if hi_t <= lo[trans] or lo_t >= hi[trans]:
-            continue
+
+    def moves(ax):  # the periods by which the copies reach into the box along ax
+        m0 = int(np.floor((lo[ax] - ext_hi[ax]) / L[ax]))
+        m1 = int(np.ceil((hi[ax] - ext_lo[ax]) / L[ax]))
+        return [m for m in range(m0, m1 + 1)
+                if ext_hi[ax] + m * L[ax] > lo[ax] and ext_lo[ax] + m * L[ax] < hi[ax]]
+
+    for m, m3 in ((m, m3) for m in moves(trans) for m3 in (moves(2) if rve.periodic_x3 else [0])):
         p = tiled.copy()
         p[:, trans] += m * L[trans]
+        p[:, 2] += m3 * L[2]
         t = tris
         done = []
         for ax in (0, 1, 2) if rve.trimmed else (0, 1):
@@ -482,15 +484,16 @@ def _trimmed_yarn(rve: RVE, k: int, yf: YarnForest, snap: float, lo, hi):
             done.append(ax)
         if len(t):
             copies.append(_compact(p, t))
+    extent = (float(ext_lo[2]), float(ext_hi[2]))
     if not copies:
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), extent
     points, off, tri = [], 0, []
     for p, t in copies:
         points.append(p)
         tri.append(t + off)
         off += len(p)
     points, tri = np.concatenate(points), np.concatenate(tri)
-    return points, tri
+    return points, tri, extent
 
 
 def _directed_edges(tris):
@@ -704,8 +707,10 @@ def build_surfaces(
 
     pts, tris, side_a, side_b, kind, contact = [], [], [], [], [], []
     off = 0
+    z_extent = [np.inf, -np.inf]
     for yf in forests:
-        p, t = _trimmed_yarn(rve, yf.index, yf, snap * yf.h_min, lo, hi)
+        p, t, (z0, z1) = _trimmed_yarn(rve, yf.index, yf, snap * yf.h_min, lo, hi)
+        z_extent = [min(z_extent[0], z0), max(z_extent[1], z1)]
         if not len(t):
             continue
         pts.append(p)
@@ -714,6 +719,11 @@ def build_surfaces(
         side_b.append(np.zeros(len(t), dtype=np.int64))
         kind.append(np.zeros(len(t), dtype=np.int64))
         off += len(p)
+    if rve.periodic_x3 and z_extent[1] - z_extent[0] >= hi[2] - lo[2]:
+        raise SurfaceError(
+            f"surfaces: periodic_x3: the yarns span {z_extent[1] - z_extent[0]:.6g} in x3, not less than the"
+            f" period {hi[2] - lo[2]:.6g}: the stacked copies would overlap (widen trim_x3)"
+        )
     points = np.concatenate(pts) if pts else np.zeros((0, 3))
     contact = []
     n_interfaces = {"conforming": 0, "skipped": 0}
@@ -723,7 +733,7 @@ def build_surfaces(
         if conforming:
             family = {k: fam for g in rve.groups for k, fam in zip(g.index, g.family)}
             t_all, b_all, c_all, a_all, k_all, n_interfaces = _conform_contacts(
-                points, np.concatenate(tris), own, contact[0], family, lo, hi
+                points, np.concatenate(tris), own, contact[0], family, lo, hi, _periodic_axes(rve)
             )
             tris, side_a, side_b, contact, kind = [t_all], [a_all], [b_all], [c_all], [k_all]
     edges_by_face = _cap_boundaries(rve, points, tris, side_a, side_b, lo, hi)
@@ -746,7 +756,7 @@ def build_surfaces(
             paths[s_] = (found, owners)
         # The x1 and x2 faces (and untrimmed x3 faces, which no yarn reaches): the hi face is the
         # lo face's triangulation moved by the period, its yarn vertices matched to the lo face's.
-        periodic = a < 2 or not rve.trimmed
+        periodic = a in _periodic_axes(rve) or not rve.trimmed
         if periodic:
             partner = _match_periodic(points, [ids for ids, _ in paths[0][0]], [ids for ids, _ in paths[1][0]], b, c)
         meshes = {}
@@ -784,8 +794,12 @@ def build_surfaces(
             side_b.append(np.full(len(tt), -1))
             kind.append(np.where(region > 0, 1, 2))
             contact.append(np.zeros(len(tt), dtype=np.int64))
+    # (Compared to a tolerance: a vertex on a box edge is on two faces, and the second face's
+    # periodic match gives it its partner's coordinates, which may differ from the first's by
+    # an ulp; the faces hold it by its index.)
+    tol = 1e-9 * float(np.max(hi - lo))
     for seen in edge_inserts.values():
-        if len(seen) != 2 or seen[0] != seen[1]:
+        if len(seen) != 2 or len(seen[0]) != len(seen[1]) or np.any(np.abs(np.subtract(*seen)) > tol):
             raise SurfaceError(
                 "surfaces: a yarn touches a box edge without crossing it (the two faces of the edge disagree):"
                 " move the box (shift) or the trim planes"
@@ -797,6 +811,7 @@ def build_surfaces(
         "box": [[float(a), float(b)] for a, b in zip(lo, hi)],
         "shift": [float(x) for x in (shift if shift is not None else np.zeros(3))],
         "trimmed": bool(rve.trimmed),
+        "periodic_x3": bool(rve.periodic_x3),
         "levels": levels,
         "h_min": h_min,
         "t_max": t_coarse,
@@ -816,6 +831,11 @@ def build_surfaces(
         points, tris, side_a, np.concatenate(side_b), np.concatenate(kind), lo, hi, contact, info,
         tuple(forests),
     )
+
+
+def _periodic_axes(rve: RVE) -> tuple:
+    """The axes along which the box is a period: x1, x2, and x3 in a box periodic in x3."""
+    return (0, 1, 2) if rve.periodic_x3 else (0, 1)
 
 
 def _cap_boundaries(rve: RVE, points, tris, side_a, side_b, lo, hi):
@@ -905,7 +925,7 @@ def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
       its directed edges appears once, and so does the reverse edge;
     * every region encloses a positive volume, and the volumes sum to the box volume;
     * the faces x1 = hi and x2 = hi carry the triangulations of x1 = lo and x2 = lo, moved by
-      the period.
+      the period (and so do the x3 faces of a box periodic in x3, or not trimmed in x3).
 
     Returns a summary: counts, region volumes, smallest angles."""
     p, t = s.points, s.triangles
@@ -934,7 +954,8 @@ def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
     box = float(np.prod(s.hi - s.lo))
     if abs(vol.sum() - box) > 1e-9 * box:
         raise SurfaceError(f"surface check: region volumes sum to {vol.sum()}, the box is {box}")
-    for a in (0, 1):
+    x3 = s.info.get("periodic_x3") or s.info.get("trimmed") is False
+    for a in (0, 1, 2) if x3 else (0, 1):
         b, c = (a + 1) % 3, (a + 2) % 3
         faces = []
         for value in (s.lo[a], s.hi[a]):
@@ -1110,10 +1131,16 @@ def _zip_chains(points, P, Q):
     return np.array(out, dtype=np.int64)
 
 
+def _planes_of(points, ids, lo, hi) -> list[set]:
+    """The box planes ``(axis, 0 lo / 1 hi)`` each vertex lies on."""
+    return [{(a, s_) for a in range(3) for s_, v in ((0, lo[a]), (1, hi[a])) if points[i, a] == v} for i in ids]
+
+
 def _contour(points, patch_tris, cut_keys, lo, hi):
     """The contour of a contact patch: its boundary edges less those where the yarn ends on a
-    box plane, as ``(vertex ids, closed)``: one closed loop, or one chain whose two ends lie on
-    the same x3 trim plane; ``None`` otherwise."""
+    box plane, as ``(paths, closed)``: one closed loop, or chains whose ends all lie on box
+    planes (a patch cut by a plane: one chain where the plane cuts off one side of it, two
+    where it cuts a band out of it); ``None`` otherwise."""
     e = _boundary_edges(patch_tris)
     n = len(points)
     e = e[~np.isin(e[:, 0] * n + e[:, 1], cut_keys)]
@@ -1121,14 +1148,80 @@ def _contour(points, patch_tris, cut_keys, lo, hi):
         paths = _face_paths(e)
     except SurfaceError:
         return None
-    if len(paths) != 1:
+    if not paths:
         return None
-    ids, closed = paths[0]
-    if not closed:
-        z = points[[ids[0], ids[-1]], 2]
-        if not (z[0] == z[1] and z[0] in (lo[2], hi[2])):
+    if paths[0][1]:
+        return ([paths[0][0]], True) if len(paths) == 1 else None
+    if any(closed or not all(_planes_of(points, [ids[0], ids[-1]], lo, hi)) for ids, closed in paths):
+        return None
+    return [ids for ids, _ in paths], False
+
+
+def _zip_contours(points, P, Q, lo, hi):
+    """The strip from the slave's contour ``P`` to the master's ``Q`` (reversed, so that both run
+    the same way), as :func:`_contour` gives them: between the two loops, or between each slave
+    chain and the master chain whose ends are nearest (ends on the same box planes); ``None``
+    where the chains do not pair up."""
+    (P, closed), Q = P, [q[::-1] for q in Q[0]]
+    if closed:
+        return _zip_loops(points, P[0], Q[0])
+    if len(P) != len(Q):
+        return None
+    out, used = [], set()
+    for p in P:
+        d = [np.linalg.norm(points[[p[0], p[-1]]] - points[[q[0], q[-1]]], axis=1).sum() for q in Q]
+        j = int(np.argmin(d))
+        q = Q[j]
+        ends = _planes_of(points, [p[0], q[0], p[-1], q[-1]], lo, hi)
+        if (j in used or d[j] > np.linalg.norm(points[[p[0], p[-1]]] - points[[q[-1], q[0]]], axis=1).sum()
+                or not ends[0] & ends[1] or not ends[2] & ends[3]):
             return None
-    return ids, closed
+        used.add(j)
+        out.append(_zip_chains(points, p, q))
+    return np.concatenate(out)
+
+
+def _periodic_pairs(points, tris, own, lo, hi, axes=(0, 1), rtol: float = 1e-9) -> np.ndarray:
+    """Pairs ``(t, t')`` of yarn surface triangles of one yarn on opposite periodic box faces
+    (normal to one of ``axes``) that end on the same edge up to the period: ``t`` has an edge on
+    the lo face, ``t'`` the same edge moved by the period on the hi face. Shape (P, 2)."""
+    from scipy.spatial import cKDTree
+
+    e = _directed_edges(tris)
+    tri_of = np.tile(np.arange(len(tris)), 3)
+    scale = float(np.max(hi - lo))
+    out = []
+    for a in axes:
+        on = [(points[e[:, 0], a] == v) & (points[e[:, 1], a] == v) for v in (lo[a], hi[a])]
+        if not on[0].any() or not on[1].any():
+            continue
+        key = []
+        for side in (0, 1):
+            p0, p1 = points[e[on[side], 0]], points[e[on[side], 1]]
+            p0[:, a] = p1[:, a] = 0.0
+            d = p1 - p0
+            # Undirected (the two copies of an edge may run either way): its midpoint, |d| per
+            # axis and the sign of the in-plane d_b d_c (which tells the two diagonals apart);
+            # the yarn as a far-off coordinate.
+            b, c = (a + 1) % 3, (a + 2) % 3
+            skew = d[:, b] * d[:, c] / np.maximum(np.linalg.norm(d, axis=1), 1e-300)
+            yarn = own[tri_of[on[side]]] * 10.0 * scale
+            key.append(np.column_stack([(p0 + p1) / 2, np.abs(d), skew, yarn]))
+        dist, j = cKDTree(key[0]).query(key[1])
+        ok = dist <= rtol * scale
+        out.append(np.stack([tri_of[on[0]][j[ok]], tri_of[on[1]][ok]], axis=1))
+    return np.concatenate(out) if out else np.zeros((0, 2), dtype=np.int64)
+
+
+def _periodic_agree(idx, pairs):
+    """The triangles ``idx`` less those whose periodic partner (:func:`_periodic_pairs`) is not
+    among them: of two triangles ending on the same periodic edge, both or neither remain."""
+    if not len(pairs) or not len(idx):
+        return idx
+    mask = np.zeros(int(max(idx.max(), pairs.max())) + 1, dtype=bool)
+    mask[idx] = True
+    mask[pairs[mask[pairs[:, 0]] != mask[pairs[:, 1]]].ravel()] = False
+    return np.nonzero(mask)[0]
 
 
 def _improve_strip(points, strip, first_loop, passes: int = 8):
@@ -1182,40 +1275,61 @@ def _improve_strip(points, strip, first_loop, passes: int = 8):
     return np.array(strip, dtype=np.int64)
 
 
-def _conform_contacts(points, tris, own, contact, family, lo, hi):
+def _conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
     """Make each contact a shared interface (Fig. 20). The master yarn keeps its contact patch,
     its contour smoothed (Fig. 19, :func:`_smooth_patch`), as the interface (side_a master,
     side_b slave); the slave's own patch is removed and the hole is closed by a strip zipped from
     its edge to the master patch's contour. The master of a pair is the yarn of the lower family
-    code (warp, then weft, then binder), then of the lower index. Patches that touch a box plane
-    or an interface already made, or whose contours are not one loop each, keep their resin gap
-    (counted as skipped).
+    code (warp, then weft, then binder), then of the lower index.
+
+    A patch cut by a box plane has an open contour, from plane to plane, and the strip closes it
+    from the slave's chain to the master's. At the periodic planes (normal to ``axes``: x1, x2,
+    and x3 in a box periodic in x3) the piece at the lo
+    face and its continuation at the hi face must agree where they meet the plane (the hi face
+    is the lo face moved by the period): of two triangles ending on the same edge up to the
+    period, both or neither are in a patch (:func:`_periodic_agree`; the slave's ring along the
+    plane follows the same rule on both faces), and where one of the two pieces is skipped, the
+    other is undone too. Patches next to
+    an interface already made, or whose contours are not one loop or chain each, keep their
+    resin gap (counted as skipped).
 
     Returns the tube triangles with ``side_b``, ``contact``, ``side_a`` and ``kind`` (all new
     arrays; the strips are :data:`STRIP`) and the counts ``{"conforming": n, "skipped": m}``."""
     side_b = np.zeros(len(tris), dtype=np.int64)
     drop = np.zeros(len(tris), dtype=bool)
-    strips = []
-    on_plane = np.zeros(len(points), dtype=bool)
-    for a in (0, 1):  # (a patch cut by a periodic plane has a copy at the opposite face)
-        on_plane |= (points[:, a] == lo[a]) | (points[:, a] == hi[a])
-    # The edges where a yarn surface ends on a box plane (its cap boundary): a patch cut by an x3
-    # trim plane has an open contour, from the plane to the plane.
+    strips = {}  # piece number -> (slave, strip triangles)
+    applied = {}  # piece number -> (master patch, slave patch): the interfaces made
+    # The edges where a yarn surface ends on a box plane (its cap boundary): a patch cut by a
+    # plane has an open contour, from the plane to the plane.
     cut = _boundary_edges(tris)
     cut_keys = np.concatenate([cut[:, 0] * len(points) + cut[:, 1], cut[:, 1] * len(points) + cut[:, 0]])
+    periodic = _periodic_pairs(points, tris, own, lo, hi, axes)
+    at_plane = np.zeros(len(tris), dtype=bool)  # the triangles with an edge on a periodic plane
+    at_plane[periodic.ravel()] = True
+    on = np.zeros(len(points), dtype=bool)
+    for ax in axes:
+        on |= (points[:, ax] == lo[ax]) | (points[:, ax] == hi[ax])
+    plane_v = on[tris]  # (T, 3): which vertices of each triangle lie on a periodic plane
     counts = {"conforming": 0, "skipped": 0}
     touched = np.zeros(len(points), dtype=bool)
     pairs = {(int(o), int(c) - 1) for o, c in zip(own[contact > 0], contact[contact > 0])}
+    n_pieces = 0
     for a, b in sorted(pairs):
         if (family[a], a) > (family[b], b) or (b, a) not in pairs:
             continue  # visit each pair once, from its master
         free = ~drop & (side_b == 0)
         cand_a, cand_b = np.nonzero((own == a) & free)[0], np.nonzero((own == b) & free)[0]
-        ia = _smooth_patch(tris, cand_a, contact[cand_a] == b + 1)
+        ia = _periodic_agree(_smooth_patch(tris, cand_a, contact[cand_a] == b + 1), periodic)
         # The slave's nodes close to the contour go too (one ring of triangles around its
         # patch), so that the strip to the master's contour is not a wall as thin as the gap.
-        ib = _smooth_patch(tris, cand_b, contact[cand_b] == a + 1)
-        ib = cand_b[np.isin(tris[cand_b], tris[ib]).any(axis=1)]
+        # Along a periodic plane the ring is the triangles whose edge on the plane touches the
+        # patch's own edges on it, the same rule on both faces.
+        ib = _periodic_agree(_smooth_patch(tris, cand_b, contact[cand_b] == a + 1), periodic)
+        edge_v = np.zeros(len(points), dtype=bool)
+        edge_v[tris[ib][plane_v[ib] & at_plane[ib, None]]] = True
+        ring = np.where(at_plane[cand_b], (edge_v[tris[cand_b]] & plane_v[cand_b]).any(axis=1),
+                        np.isin(tris[cand_b], tris[ib]).any(axis=1))
+        ib = np.union1d(ib, cand_b[ring])
         if not len(ia) or not len(ib):
             counts["skipped"] += 1
             continue
@@ -1226,10 +1340,9 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
             centre = points[tris[pa]].mean(axis=(0, 1))
             kb = int(np.argmin([np.linalg.norm(c - centre) for c in cent_b]))
             pb = ib[cb == kb]
-            # A patch at a box plane, or next to an interface or hole already made (their
-            # contours would share nodes), keeps its gap.
-            busy = on_plane | touched
-            if busy[tris[pa]].any() or busy[tris[pb]].any() or drop[pb].any():
+            # A patch next to an interface or hole already made (their contours would share
+            # nodes) keeps its gap.
+            if touched[tris[pa]].any() or touched[tris[pb]].any() or drop[pb].any():
                 counts["skipped"] += 1
                 continue
             contour_a = _contour(points, tris[pa], cut_keys, lo, hi)
@@ -1237,28 +1350,45 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi):
             if contour_a is None or contour_b is None or contour_a[1] != contour_b[1]:
                 counts["skipped"] += 1
                 continue
-            (P, closed), Q = contour_b, contour_a[0][::-1]
-            if closed:
-                strip = _zip_loops(points, P, Q)
-            else:
-                # Both contours run from the trim plane to the trim plane, the same way round.
-                d = np.linalg.norm(points[[P[0], P[-1]]] - points[[Q[0], Q[-1]]], axis=1).sum()
-                if d > np.linalg.norm(points[[P[0], P[-1]]] - points[[Q[-1], Q[0]]], axis=1).sum():
-                    counts["skipped"] += 1
-                    continue
-                strip = _zip_chains(points, P, Q)
-            strips.append((b, _improve_strip(points, strip, P)))
+            strip = _zip_contours(points, contour_b, contour_a, lo, hi)
+            if strip is None:
+                counts["skipped"] += 1
+                continue
+            strips[n_pieces] = (b, _improve_strip(points, strip, np.concatenate(contour_b[0])))
+            applied[n_pieces] = (pa, pb)
             side_b[pa] = b + 1
             drop[pb] = True
             touched[tris[pa]] = True
             touched[tris[pb]] = True
-            counts["conforming"] += 1
+            n_pieces += 1
+    # Two triangles that end on the same periodic edge must end up alike (both plain yarn
+    # surface, both interface with the same yarn, or both replaced by a strip): otherwise undo
+    # the interfaces that made them differ, until none does (each round undoes at least one).
+    piece_of = np.full(len(tris), -1, dtype=np.int64)
+    for k, (pa, pb) in applied.items():
+        piece_of[pa] = piece_of[pb] = k
+    while len(periodic):
+        status = np.where(drop, -1, side_b)
+        bad = periodic[status[periodic[:, 0]] != status[periodic[:, 1]]].ravel()
+        undo = np.unique(piece_of[bad])
+        undo = undo[undo >= 0]
+        if not len(undo):
+            if len(bad):
+                raise AssertionError("surfaces: a periodic edge differs with no interface to undo")  # pragma: no cover
+            break
+        for k in undo.tolist():
+            pa, pb = applied.pop(k)
+            side_b[pa], drop[pb] = 0, False
+            piece_of[pa] = piece_of[pb] = -1
+            del strips[k]
+            counts["skipped"] += 1
+    counts["conforming"] = len(applied)
     keep = ~drop
-    new_t = [tris[keep]] + [t for _, t in strips]
-    new_a = [own[keep] + 1] + [np.full(len(t), k + 1) for k, t in strips]
-    new_b = [side_b[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips]
-    new_c = [contact[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips]
-    new_k = [np.zeros(int(keep.sum()), dtype=np.int64)] + [np.full(len(t), STRIP) for _, t in strips]
+    new_t = [tris[keep]] + [t for _, t in strips.values()]
+    new_a = [own[keep] + 1] + [np.full(len(t), k + 1) for k, t in strips.values()]
+    new_b = [side_b[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips.values()]
+    new_c = [contact[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips.values()]
+    new_k = [np.zeros(int(keep.sum()), dtype=np.int64)] + [np.full(len(t), STRIP) for _, t in strips.values()]
     return (
         np.concatenate(new_t), np.concatenate(new_b), np.concatenate(new_c), np.concatenate(new_a),
         np.concatenate(new_k), counts,

@@ -237,8 +237,9 @@ def _box_triangles(lo, hi):
 
 def _yarn_soup(rve, lo, hi, margin: float, n_u: int, n_v: int):
     """Tube triangles of every yarn over a u range reaching ``margin`` past the box in its running
-    direction, with the transverse periodic images that reach into the box, cropped to the box
-    grown by ``margin``. Returns (points, triangles, yarn index per triangle, 0-based)."""
+    direction, with the transverse periodic images (and the x3 ones in a box periodic in x3) that
+    reach into the box, cropped to the box grown by ``margin``. Returns (points, triangles, yarn
+    index per triangle, 0-based)."""
     from ..export import yarn_tubes
 
     u_lo, u_hi, reach = 0.0, 1.0, []
@@ -272,9 +273,12 @@ def _yarn_soup(rve, lo, hi, margin: float, n_u: int, n_v: int):
             shifts.append(period[t])
         if r_hi > hi[t] - margin:
             shifts.append(-period[t])
-        for s in shifts:
+        # A box periodic in x3: the copies one period above and below come into it too.
+        shifts3 = (0.0, period[2], -period[2]) if rve.periodic_x3 else (0.0,)
+        for s, s3 in ((s, s3) for s in shifts for s3 in shifts3):
             p = pk.copy()
             p[:, t] += s
+            p[:, 2] += s3
             tb_lo, tb_hi = p[tk].min(axis=1), p[tk].max(axis=1)
             keep = np.all((tb_hi >= lo - margin) & (tb_lo <= hi + margin), axis=1)
             if not keep.any():
@@ -600,7 +604,7 @@ def _geometric_volumes(rve, lo, hi) -> np.ndarray:
     from ..properties import yarn_volumes
     from ..rve import RVE
 
-    box = RVE(jnp.asarray(lo), jnp.asarray(hi), rve.groups, trimmed=rve.trimmed)
+    box = RVE(jnp.asarray(lo), jnp.asarray(hi), rve.groups, trimmed=rve.trimmed, periodic_x3=rve.periodic_x3)
     return np.concatenate([[0.0], np.asarray(yarn_volumes(box))])
 
 
