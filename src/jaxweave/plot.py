@@ -364,7 +364,9 @@ def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110)
     """The surface stage in two pictures (paper Figs. 17 and 27): one yarn's multi-quadtree in
     its parameter space (U along the spine, V around the section), cells shaded by level and the
     cells in contact with another yarn in red; and the box face x1 = lo (for a box trimmed in x3,
-    the trim plane x3 = hi, Fig. 28), its yarn caps coloured and the resin part graded from them.
+    the trim plane x3 = hi, Fig. 28; for a box periodic in x3, x1 = lo again, where the pieces
+    that came through the trim planes show, Fig. 23b), its yarn caps coloured and the resin part
+    graded from them.
 
     ``forest`` is that yarn's :class:`jaxweave.mesh.surface.YarnForest`."""
     plt = _matplotlib()
@@ -393,7 +395,8 @@ def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110)
     )
     ax = axes[1]
     p, t = surface.points, surface.triangles
-    a, value = (2, surface.hi[2]) if surface.info.get("trimmed") else (0, surface.lo[0])
+    x3_face = surface.info.get("trimmed") and not surface.info.get("periodic_x3")
+    a, value = (2, surface.hi[2]) if x3_face else (0, surface.lo[0])
     b, c = (a + 1) % 3, (a + 2) % 3
     on = np.all(p[t][:, :, a] == value, axis=1)
     tri = p[t[on]][:, :, [b, c]]
