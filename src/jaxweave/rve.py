@@ -380,9 +380,10 @@ def build_rve(
         raise ValueError("periodic_x3: needs trim_x3 = (z_lo, z_hi), whose distance is the x3 period")
     if trim_x3 is not None:
         z_lo, z_hi = (jnp.asarray(z, dtype=float) for z in trim_x3)
-        concrete = not any(isinstance(z, jax.core.Tracer) for z in (z_lo, z_hi, rve.lo[2], rve.hi[2]))
+        concrete = not any(isinstance(z, jax.core.Tracer) for z in (z_lo, z_hi))
         if concrete and not float(z_lo) < float(z_hi):
             raise ValueError(f"trim_x3: expected z_lo < z_hi, got {tuple(map(float, trim_x3))}")
+        concrete &= not any(isinstance(z, jax.core.Tracer) for z in (rve.lo[2], rve.hi[2]))
         if periodic_x3 and concrete and not float(z_hi - z_lo) > float(rve.hi[2] - rve.lo[2]):
             raise ValueError(
                 f"periodic_x3: the x3 period z_hi - z_lo = {float(z_hi - z_lo):g} must exceed the fabric's"

@@ -1282,16 +1282,15 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
     its edge to the master patch's contour. The master of a pair is the yarn of the lower family
     code (warp, then weft, then binder), then of the lower index.
 
-    A patch cut by a box plane has an open contour, from plane to plane, and the strip closes it
-    from the slave's chain to the master's. At the periodic planes (normal to ``axes``: x1, x2,
-    and x3 in a box periodic in x3) the piece at the lo
-    face and its continuation at the hi face must agree where they meet the plane (the hi face
-    is the lo face moved by the period): of two triangles ending on the same edge up to the
-    period, both or neither are in a patch (:func:`_periodic_agree`; the slave's ring along the
-    plane follows the same rule on both faces), and where one of the two pieces is skipped, the
-    other is undone too. Patches next to
-    an interface already made, or whose contours are not one loop or chain each, keep their
-    resin gap (counted as skipped).
+    A patch cut by a box plane has an open contour, chains from plane to plane, and the strip
+    joins each slave chain to its master chain. At the periodic planes (normal to ``axes``: x1,
+    x2, and x3 in a box periodic in x3) the piece at the lo face and its continuation at the hi
+    face must agree where they meet the plane (the hi face is the lo face moved by the period):
+    of two triangles ending on the same edge up to the period, both or neither are in a patch
+    (:func:`_periodic_agree`; the slave's ring along the plane follows the same rule on both
+    faces), and where one of the two pieces is skipped, the other is undone too. Patches next to
+    an interface already made, or whose contours do not pair up, keep their resin gap (counted
+    as skipped).
 
     Returns the tube triangles with ``side_b``, ``contact``, ``side_a`` and ``kind`` (all new
     arrays; the strips are :data:`STRIP`) and the counts ``{"conforming": n, "skipped": m}``."""
