@@ -178,7 +178,8 @@ def test_config_reference_is_generated_from_the_schema():
     spec.loader.exec_module(module)
     page = pathlib.Path(module.PAGE).read_text()
     assert page == module.render(page), "docs/config.md is stale: run python docs/make_config_reference.py"
-    values = {"rve.path": "spline", "rve.trim_x3": [-0.1, 0.2], "rve.periodic_x3": True, "contact.offset": 0.002, "contact.master": "weft",
+    values = {"rve.path": "spline", "rve.trim_x3": [-0.1, 0.2], "rve.periodic_x3": True, "contact.offset": 0.002,
+              "contact.master": "weft",
               "mesh.size": 3.0, "mesh.envelope": 0.05, "mesh.bins": 3, "mesh.threads": 2, "mesh.time_limit": 60.0,
               "mesh.periodic": False, "mesh.opt_iter": 5, "mesh.memory_limit": 4.0, "mesh.from_surfaces": True,
               "mesh.surface_ns": 4, "mesh.surface_levels": 2, "mesh.fit": "surface", "mesh.mesher": "gmsh",

@@ -15,10 +15,12 @@ For every yarn:
    periodic, so the copies are exact translations) and, where the yarn reaches a transverse
    face, shifted by the transverse period; every copy is clipped by the four planes normal to x1
    and x2, and by the two normal to x3 when the RVE is trimmed in x3 (``build_rve(...,
-   trim_x3=...)``). Clipping is done on the triangles (the cut points lie exactly on the plane),
-   which handles cuts that are not iso-u lines, cuts along a yarn's length (the iso-v cuts) and
-   pieces cut off by the x3 planes alike; vertices within ``snap`` finest cell sizes of a plane
-   are moved onto it first, so no sliver is cut off.
+   trim_x3=...)``; with ``periodic_x3=True`` the copies are also moved by the x3 period, so
+   what one trim plane cuts off comes back through the other, Fig. 23b). Clipping is done on
+   the triangles (the cut points lie exactly on the plane), which handles cuts that are not
+   iso-u lines, cuts along a yarn's length (the iso-v cuts) and pieces cut off by the x3 planes
+   alike; vertices within ``snap`` finest cell sizes of a plane are moved onto it first, so no
+   sliver is cut off.
 4. **Box faces** (2.4.2, Figs. 27-28). Each box face is triangulated (Shewchuk's Triangle,
    through the ``triangle`` package) with the trimmed yarns' boundaries on it as constraints,
    graded from them outwards: closed loops, and open chains where a yarn crosses a box edge (its
