@@ -80,6 +80,19 @@ def test_box_periodic_in_x3_counts_every_yarn_whole_and_sees_the_copies():
     inside = np.flatnonzero(region > 0)
     moved = pts[inside] + rve.x3_moves(pts[inside], region[inside] - 1)
     np.testing.assert_array_equal(np.asarray(full.region(jnp.asarray(moved))), region[inside])
+    # The fibre frames and the surface feet in the box are the untrimmed fabric's at the image
+    # found above, moved back (the image index from the labels, not from x3_moves).
+    from jaxweave.mesh.material import fibre_frames
+    from jaxweave.mesh.sample import surface_feet
+
+    shift = (np.argmax(np.array(images) > 0, axis=0)[inside] - 1)[:, None] * period
+    back, yarn = pts[inside] + shift, region[inside] - 1
+    np.testing.assert_allclose(fibre_frames(rve, pts[inside], region[inside])[1],
+                               fibre_frames(full, back, region[inside])[1], rtol=0, atol=1e-12)
+    feet, dist = surface_feet(rve, pts[inside], yarn)
+    feet_full, dist_full = surface_feet(full, back, yarn)
+    np.testing.assert_allclose(feet, feet_full - shift, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(dist, dist_full, rtol=0, atol=1e-12)
 
 
 def test_periodic_x3_needs_a_trim_longer_than_the_fabric():

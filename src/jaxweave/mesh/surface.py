@@ -886,11 +886,18 @@ def _tube_contacts(rve, offset, points, tris, own_tri):
     return np.where(same, touch[:, 0], 0)
 
 
+def _face_partners(points, lo_ids, hi_ids, b: int, c: int):
+    """For each vertex ``hi_ids`` on a hi box face, the nearest of ``lo_ids`` on the opposite lo
+    face by the in-plane coordinates ``(x_b, x_c)``: its position in ``lo_ids`` and the distance."""
+    from scipy.spatial import cKDTree
+
+    dist, j = cKDTree(points[lo_ids][:, [b, c]]).query(points[hi_ids][:, [b, c]])
+    return j, dist
+
+
 def _match_periodic(points, lo_loops, hi_loops, b: int, c: int, rtol: float = 1e-9):
     """Give every hi-face loop vertex exactly the in-plane coordinates of its lo-face partner.
     Returns the partner map: an array ``partner[lo_vertex] = hi_vertex`` (-1 elsewhere)."""
-    from scipy.spatial import cKDTree
-
     lo_ids = np.unique(np.concatenate(lo_loops)) if lo_loops else np.zeros(0, dtype=np.int64)
     hi_ids = np.unique(np.concatenate(hi_loops)) if hi_loops else np.zeros(0, dtype=np.int64)
     if len(lo_ids) != len(hi_ids):
@@ -901,8 +908,8 @@ def _match_periodic(points, lo_loops, hi_loops, b: int, c: int, rtol: float = 1e
     partner = np.full(len(points), -1, dtype=np.int64)
     if not len(lo_ids):
         return partner
+    j, dist = _face_partners(points, lo_ids, hi_ids, b, c)
     scale = float(np.ptp(points[:, [b, c]], axis=0).max()) or 1.0
-    dist, j = cKDTree(points[lo_ids][:, [b, c]]).query(points[hi_ids][:, [b, c]])
     if dist.max() > rtol * scale or len(np.unique(j)) != len(j):
         raise SurfaceError(
             f"surfaces: yarn loops on opposite box faces do not match (worst {dist.max():.3g}): not periodic"
@@ -1183,35 +1190,35 @@ def _zip_contours(points, P, Q, lo, hi):
     return np.concatenate(out)
 
 
-def _periodic_pairs(points, tris, own, lo, hi, axes=(0, 1), rtol: float = 1e-9) -> np.ndarray:
-    """Pairs ``(t, t')`` of yarn surface triangles of one yarn on opposite periodic box faces
-    (normal to one of ``axes``) that end on the same edge up to the period: ``t`` has an edge on
-    the lo face, ``t'`` the same edge moved by the period on the hi face. Shape (P, 2)."""
-    from scipy.spatial import cKDTree
-
-    e = _directed_edges(tris)
+def _periodic_pairs(points, tris, lo, hi, axes=(0, 1), rtol: float = 1e-9) -> np.ndarray:
+    """Pairs ``(t, t')`` of yarn surface triangles on opposite periodic box faces (normal to one
+    of ``axes``) that end on the same edge up to the period: ``t`` has an edge on the lo face,
+    ``t'`` that edge moved by the period on the hi face (its vertices the lo edge's partners by
+    :func:`_face_partners`; each yarn has vertices of its own, so the pair is of one yarn).
+    Shape (P, 2)."""
+    e = np.sort(_directed_edges(tris), axis=1)
     tri_of = np.tile(np.arange(len(tris)), 3)
+    n = len(points)
     scale = float(np.max(hi - lo))
     out = []
     for a in axes:
+        b, c = (a + 1) % 3, (a + 2) % 3
         on = [(points[e[:, 0], a] == v) & (points[e[:, 1], a] == v) for v in (lo[a], hi[a])]
         if not on[0].any() or not on[1].any():
             continue
-        key = []
-        for side in (0, 1):
-            p0, p1 = points[e[on[side], 0]], points[e[on[side], 1]]
-            p0[:, a] = p1[:, a] = 0.0
-            d = p1 - p0
-            # Undirected (the two copies of an edge may run either way): its midpoint, |d| per
-            # axis and the sign of the in-plane d_b d_c (which tells the two diagonals apart);
-            # the yarn as a far-off coordinate.
-            b, c = (a + 1) % 3, (a + 2) % 3
-            skew = d[:, b] * d[:, c] / np.maximum(np.linalg.norm(d, axis=1), 1e-300)
-            yarn = own[tri_of[on[side]]] * 10.0 * scale
-            key.append(np.column_stack([(p0 + p1) / 2, np.abs(d), skew, yarn]))
-        dist, j = cKDTree(key[0]).query(key[1])
-        ok = dist <= rtol * scale
-        out.append(np.stack([tri_of[on[0]][j[ok]], tri_of[on[1]][ok]], axis=1))
+        lo_ids, hi_ids = np.unique(e[on[0]]), np.unique(e[on[1]])
+        j, dist = _face_partners(points, lo_ids, hi_ids, b, c)
+        partner = np.full(n, -1, dtype=np.int64)
+        close = dist <= rtol * scale
+        partner[hi_ids[close]] = lo_ids[j[close]]
+        # Each hi edge as the lo edge its vertices map to, looked up among the lo edges.
+        mapped = np.sort(partner[e[on[1]]], axis=1)
+        lo_key = e[on[0], 0] * n + e[on[0], 1]
+        order = np.argsort(lo_key)
+        key = mapped[:, 0] * n + mapped[:, 1]
+        at = np.minimum(np.searchsorted(lo_key[order], key), len(order) - 1)
+        found = (mapped >= 0).all(axis=1) & (lo_key[order][at] == key)
+        out.append(np.stack([tri_of[on[0]][order][at[found]], tri_of[on[1]][found]], axis=1))
     return np.concatenate(out) if out else np.zeros((0, 2), dtype=np.int64)
 
 
@@ -1304,7 +1311,7 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
     # plane has an open contour, from the plane to the plane.
     cut = _boundary_edges(tris)
     cut_keys = np.concatenate([cut[:, 0] * len(points) + cut[:, 1], cut[:, 1] * len(points) + cut[:, 0]])
-    periodic = _periodic_pairs(points, tris, own, lo, hi, axes)
+    periodic = _periodic_pairs(points, tris, lo, hi, axes)
     at_plane = np.zeros(len(tris), dtype=bool)  # the triangles with an edge on a periodic plane
     at_plane[periodic.ravel()] = True
     on = np.zeros(len(points), dtype=bool)
