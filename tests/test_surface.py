@@ -291,6 +291,24 @@ def test_box_periodic_in_x3_moves_the_cut_off_pieces_by_a_period(plain_contact_f
         build_surfaces(_periodic_x3(full, (-0.05, 0.38)), ns=2, levels=1)
 
 
+def test_a_slave_contour_grazing_a_periodic_plane_gives_no_strip_edge_in_the_plane(plain_contact_free):
+    """At ns 3, levels 2 in this box the slaves' rings touch x3 = lo and x3 = hi at lone vertices
+    between triangles that end on the plane (their contours went on, off, on the plane): those
+    triangles stay, and no strip folds onto a box face along an edge of its own (before, check
+    failed here: 'an edge is used twice in one direction')."""
+    rve = _periodic_x3(plain_contact_free.rve, (-0.05, 0.49))
+    s = build_surfaces(rve, ns=3, levels=2)
+    check_surface(s)
+    assert s.info["interfaces"] == {"conforming": 8, "skipped": 0}
+    p, strip = s.points, s.triangles[s.kind == STRIP]
+    edges = np.sort(np.concatenate([strip[:, [0, 1]], strip[:, [1, 2]], strip[:, [2, 0]]]), axis=1)
+    inner, count = np.unique(edges, axis=0, return_counts=True)
+    inner = inner[count == 2]  # the edges between two strip triangles
+    for value in (s.lo[2], s.hi[2]):
+        assert not np.any(np.all(p[inner][:, :, 2] == value, axis=1))
+    assert len(find_intersections(s.points, s.triangles)) == 0
+
+
 @pytest.mark.slow
 def test_box_periodic_in_x3_at_the_default_ns(plain_contact_free):
     full = plain_contact_free.rve

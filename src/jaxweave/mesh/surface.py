@@ -1233,6 +1233,22 @@ def _periodic_agree(idx, pairs):
     return np.nonzero(mask)[0]
 
 
+def _plane_touches(tris, idx, at_plane, plane_v):
+    """The slave triangles ``idx`` to remove, less those that touch a periodic plane at a vertex
+    only where no removed triangle has an edge on the plane: the removed region then reaches a
+    plane along its edges or not at all, and its contour does not zigzag along the plane (on it,
+    off it, on it), which would give a strip with an edge in the plane, folded onto the box
+    face. (The triangles kept are not paired across the period: only the edges on the plane
+    are, so both faces stay alike.)"""
+    if not len(idx):
+        return idx
+    edge_v = np.zeros(int(tris.max()) + 1, dtype=bool)
+    sub = idx[at_plane[idx]]
+    edge_v[tris[sub][plane_v[sub]]] = True
+    lone = ~at_plane[idx] & (plane_v[idx] & ~edge_v[tris[idx]]).any(axis=1)
+    return idx[~lone]
+
+
 def _improve_strip(points, strip, first_loop, passes: int = 8):
     """Lawson flips inside a zipped strip: an edge shared by two strip triangles is flipped when
     that raises the smaller of their smallest angles, keeps both normals on the same side (no
@@ -1297,9 +1313,10 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
     face must agree where they meet the plane (the hi face is the lo face moved by the period):
     of two triangles ending on the same edge up to the period, both or neither are in a patch
     (:func:`_periodic_agree`; the slave's ring along the plane follows the same rule on both
-    faces), and where one of the two pieces is skipped, the other is undone too. Patches next to
-    an interface already made, or whose contours do not pair up, keep their resin gap (counted
-    as skipped).
+    faces, and leaves the triangles that touch the plane at a lone vertex,
+    :func:`_plane_touches`), and where one of the two pieces is skipped, the other is undone
+    too. Patches next to an interface already made, or whose contours do not pair up, keep
+    their resin gap (counted as skipped).
 
     Returns the tube triangles with ``side_b``, ``contact``, ``side_a`` and ``kind`` (all new
     arrays; the strips are :data:`STRIP`) and the counts ``{"conforming": n, "skipped": m}``."""
@@ -1337,7 +1354,7 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
         edge_v[tris[ib][plane_v[ib] & at_plane[ib, None]]] = True
         ring = np.where(at_plane[cand_b], (edge_v[tris[cand_b]] & plane_v[cand_b]).any(axis=1),
                         np.isin(tris[cand_b], tris[ib]).any(axis=1))
-        ib = np.union1d(ib, cand_b[ring])
+        ib = _plane_touches(tris, np.union1d(ib, cand_b[ring]), at_plane, plane_v)
         if not len(ia) or not len(ib):
             counts["skipped"] += 1
             continue
