@@ -5,7 +5,8 @@ The plain n x n weaves of ``bench_inflate.py``; the second call is timed per com
 work is counted from the stop rule's own counters: near spine stations, near rays (the rays
 whose box meets the neighbour), rays that meet it at a probe level, and the buffer slots that
 the compiled calls evaluate (pairs x buffer sizes: what the meeting function is evaluated on,
-three probe levels per near slot, about ten evaluations per meeting slot).
+one evaluation per near slot, at full size; about ten per meeting slot: the two lower probe levels,
+six Illinois steps and a Newton step).
 Run: ``python benchmarks/profile_inflate.py [N ...]`` (N total yarn counts; default 32)."""
 
 import functools
@@ -59,7 +60,7 @@ def main(sizes):
                   + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
             print(f"  near stations {counts[0]:,}, near rays {counts[1]:,}, meeting rays {counts[2]:,}; "
                   f"buffer slots: near {near_slots:,}, meeting {hit_slots:,} in {len(calls)} calls")
-            evaluations = 3 * near_slots + 10 * hit_slots
+            evaluations = near_slots + 10 * hit_slots
             print(f"  about {evaluations:,} meeting-function evaluations: "
                   f"{1e6 * seconds['stop_rule'] / evaluations:.2f} us each")
     finally:

@@ -169,9 +169,12 @@ def _meet_function(dst, ref, axis, period, master_dst):
     return f
 
 
-def _root_in_bracket(f, lo, hi, f_lo, f_hi, n_iter: int = 8):
+def _root_in_bracket(f, lo, hi, f_lo, f_hi, n_iter: int = 6):
     """Root of ``f`` in ``[lo, hi]`` with ``f(lo) > 0 >= f(hi)``: Illinois iterations without
-    gradients, then one differentiable Newton step (the implicit-function derivative)."""
+    gradients, then one differentiable Newton step (the implicit-function derivative). Six
+    iterations: the node fields of the spline plain weave within 1e-10 of those of eight (eight
+    and twelve agree to 1e-15; five leave 2e-8 on the cylinders of Fig. 32, whose test asks
+    1e-9)."""
 
     def body(_, state):
         lo, hi, f_lo, f_hi, side = state
@@ -199,6 +202,12 @@ def _root_in_bracket(f, lo, hi, f_lo, f_hi, n_iter: int = 8):
     return jnp.clip(s - val / slope, lo - 1e-3, hi + 1e-3)
 
 
+def _section_extent(e1, e3, a, b):
+    """Half the extent along each world axis of the ellipse ``(a e1, b e3)``:
+    ``sqrt((a e1_c)^2 + (b e3_c)^2)``, broadcasting ``a``, ``b`` (...) against the axes (..., 3)."""
+    return jnp.sqrt((a[..., None] * e1) ** 2 + (b[..., None] * e3) ** 2)
+
+
 def _chunk_boxes(yarn, offset, chunk: int = 8):
     """Boxes of ``chunk`` consecutive spine segments, each grown by the section's extent along
     each world axis at its knots (``sqrt((a e1_c)^2 + (b e3_c)^2)``) plus ``offset`` and a
@@ -209,8 +218,7 @@ def _chunk_boxes(yarn, offset, chunk: int = 8):
 
     def extent(u):
         e1, _, e3 = spine.frame(u)
-        a, b = yarn.section.radii(u)
-        return jnp.sqrt((a * e1) ** 2 + (b * e3) ** 2)
+        return _section_extent(e1, e3, *yarn.section.radii(u))
 
     ext = jax.vmap(extent)(spine.knots)  # (K + 1, 3)
     n_chunks = -(-n_seg // chunk)
@@ -254,7 +262,7 @@ def _near_stations(yarn, frames, dst, ref, axis, period):
     (the section's extent along each world axis, ``sqrt((a e1_c)^2 + (b e3_c)^2)`` times the
     largest nominal scale, around the spine point) meets one of ``dst``'s chunk boxes."""
     m, e1, e3, a, b = frames
-    grow = jnp.max(yarn.section.scale) * jnp.sqrt((a[:, None] * e1) ** 2 + (b[:, None] * e3) ** 2)
+    grow = jnp.max(yarn.section.scale) * _section_extent(e1, e3, a, b)
     return _near_boxes(m - grow, m + grow, m, dst, ref, axis, period)
 
 
@@ -298,12 +306,14 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     n = m.shape[0]
     n_lev = levels.shape[0]
 
-    # Stage 1: the rays that can reach dst at all; on those, the meeting function at a few
-    # probe levels (the lowest, the middle one, full size). Stage 2: the rays that meet dst at a
-    # probe, solved in the bracket of their first meeting probe. The meeting point is the first
-    # root of f along the ray; each increment level at or above it is a level at which the node
-    # meets (f decreases along a ray that approaches dst: a piece of dst thinner than the gap
-    # between two probes and crossed whole by the ray would go unseen).
+    # Stage 1: the rays that can reach dst at all; on those, the meeting function at full size.
+    # Stage 2: the rays that meet dst there, probed at the lowest and the middle level too and
+    # solved in the bracket of their first meeting probe. The meeting point is the first root
+    # of f along the ray; each increment level at or above it is a level at which the node
+    # meets (f decreases along a ray that approaches dst: a ray that would meet dst at a lower
+    # level and leave it again before full size, crossing a piece of dst thinner than its own
+    # overlap, goes unseen; the too-dense test of the caller sees such weaves at their other
+    # rays).
     near = near_c & (mode != 2)
     i1 = _compact(near, cap_near)
     # The padding ray lies far above everything (the projection's far shortcut: well posed).
@@ -311,14 +321,16 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     m_pad = jnp.concatenate([m, jnp.zeros((1, 3)).at[0, 2].set(far)])
     d_pad = jnp.concatenate([d, jnp.zeros((1, 3))])
     probes = levels[jnp.array(sorted({0, (n_lev - 1) // 2, n_lev - 1}))]
-    n_pr = probes.shape[0]
-    fs = jax.vmap(lambda mi, di: jax.vmap(lambda s: f(mi, di, s))(probes))(m_pad[i1], d_pad[i1])
-    meets = fs <= 0
-    hit1 = (i1 < n) & jnp.any(meets, axis=1)
+    f_full = jax.vmap(lambda mi, di: f(mi, di, probes[-1]))(m_pad[i1], d_pad[i1])
+    hit1 = (i1 < n) & (f_full <= 0)
     j2 = _compact(hit1, cap_hit)
     i2 = jnp.concatenate([i1, jnp.array([n])])[j2]
-    fs2 = jnp.concatenate([fs, jnp.ones((1, n_pr))])[j2]
-    k_p = jnp.argmax(jnp.concatenate([meets, jnp.ones((1, n_pr), bool)])[j2], axis=1)
+    f_last = jnp.concatenate([f_full, jnp.ones(1)])[j2]
+    fs2 = jnp.concatenate(
+        [jax.vmap(lambda mi, di: jax.vmap(lambda s: f(mi, di, s))(probes[:-1]))(m_pad[i2], d_pad[i2]), f_last[:, None]],
+        axis=1,
+    )
+    k_p = jnp.argmax(fs2 <= 0, axis=1)  # padding rows never meet: k_p = 0, dropped below
 
     def resolve(mi, di, fi, k):
         km = jnp.maximum(k - 1, 0)
@@ -437,8 +449,10 @@ def _batch_near_counts(src, dst, sel, key, ref, period):
 
 
 def _bucket(n: int) -> int:
-    """Buffer size for ``n`` entries: the next power of two (few distinct compiled shapes)."""
-    return 1 << max(3, int(np.ceil(np.log2(max(n, 1)))))
+    """Buffer size for ``n`` entries: the next power of two or 1.5 times a power of two (few
+    distinct compiled shapes; at most a third of the buffer is padding)."""
+    p = 1 << max(3, int(np.ceil(np.log2(max(n, 1)))))
+    return 3 * p // 4 if 3 * p // 4 >= n and p > 8 else p
 
 
 @jax.jit(static_argnums=(1, 2, 3))
@@ -484,7 +498,7 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
         cap_st = min(n_stations, _bucket(n_st))
         n_near = int(jnp.max(_batch_near_counts(src, big, everything, shape + (cap_st,), ref, period)))
         n_rays = cap_st * grid.n_theta * refine  # the rays of the near stations
-        caps = (cap_st, min(n_rays, _bucket(n_near)), min(n_rays, _bucket(max(1, n_near // 4))))
+        caps = (cap_st, min(n_rays, _bucket(n_near)), min(n_rays, _bucket(max(1, n_near // 2))))
         # Bounded memory: at most ``_RAYS_PER_CALL`` near rays per call, pairs in equal chunks
         # (the last one padded by repeating its last pair, so one compiled shape serves all).
         per_call = max(1, _RAYS_PER_CALL // max(caps[1], caps[0] * grid.n_theta * refine // 4))
@@ -495,9 +509,11 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
             s, k, f_low, counts = _batch_scales(*args)
             need = tuple(int(jnp.max(c)) for c in counts)
             if any(x > c for x, c in zip(need, caps)):
-                st = max(cap_st, min(n_stations, _bucket(need[0])))
-                bigger = (st, *(min(st * grid.n_theta * refine, _bucket(x)) for x in need[1:]))
-                s, k, f_low, _ = _batch_scales(*args[:3], shape + (bigger,), *args[4:])
+                # Rerun with buffers that fit, and keep them for the batch's other chunks (the
+                # pairs of one batch are alike: a guess too small for one is for the rest).
+                st = max(caps[0], min(n_stations, _bucket(need[0])))
+                caps = (st, *(max(c, min(st * grid.n_theta * refine, _bucket(x))) for c, x in zip(caps[1:], need[1:])))
+                s, k, f_low, _ = _batch_scales(*args[:3], shape + (caps,), *args[4:])
             ist, vals = s
             yield rows[start : start + n_real], (ist[:n_real], vals[:n_real]), k[:n_real], f_low[:n_real]
 
@@ -506,11 +522,13 @@ _RAYS_PER_CALL = 1 << 17
 
 
 def _pair_chunks(n_rows: int, per_call: int):
-    """Row selections of equal size ``min(per_call, n_rows)`` covering ``range(n_rows)`` (the last
-    padded by repeating its last row) and how many of each are real."""
-    per_call = min(n_rows, per_call)
-    for start in range(0, n_rows, per_call):
-        yield np.arange(start, start + per_call).clip(max=n_rows - 1), min(per_call, n_rows - start)
+    """Row selections of one size covering ``range(n_rows)`` in as few chunks of at most
+    ``per_call`` rows as that allows, the size as small as those chunks allow (so the last one,
+    padded by repeating its last row, wastes little), and how many of each are real."""
+    n_chunks = -(-n_rows // max(1, per_call))
+    size = -(-n_rows // n_chunks)
+    for start in range(0, n_rows, size):
+        yield np.arange(start, start + size).clip(max=n_rows - 1), min(size, n_rows - start)
 
 
 def _nominal_field(yarns, n_u: int, n_theta: int, refine: int = 1):
