@@ -312,8 +312,8 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     # of f along the ray; each increment level at or above it is a level at which the node
     # meets (f decreases along a ray that approaches dst: a ray that would meet dst at a lower
     # level and leave it again before full size, crossing a piece of dst thinner than its own
-    # overlap, goes unseen; the too-dense test of the caller sees such weaves at their other
-    # rays).
+    # overlap, goes unseen, as a piece thinner than the gap between two probes did when all
+    # three were evaluated on every near ray).
     near = near_c & (mode != 2)
     i1 = _compact(near, cap_near)
     # The padding ray lies far above everything (the projection's far shortcut: well posed).
