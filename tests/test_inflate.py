@@ -158,3 +158,17 @@ def test_smooth_variant_gradients_match_finite_differences():
         n_samples=2000,
     )
     assert depth.max() <= 1e-6 * _min_radius(jw.build_rve(w))
+
+
+def test_pair_chunks_cover_every_pair_once_and_buffers_fit():
+    """The stop rule's batching: every pair in exactly one chunk (a dropped pair would be a
+    missed contact), chunks of one size within the limit; buffers hold what they are sized for
+    with at most a third of padding."""
+    for n_rows, per_call in ((256, 42), (128, 85), (5, 100), (10, 3), (1, 1), (7, 7)):
+        chunks = list(inf._pair_chunks(n_rows, per_call))
+        assert len({len(sel) for sel, _ in chunks}) == 1 and len(chunks[0][0]) <= per_call
+        real = np.concatenate([sel[:k] for sel, k in chunks])
+        np.testing.assert_array_equal(real, np.arange(n_rows))
+    for n in range(1, 5000):
+        size = inf._bucket(n)
+        assert size >= n and (size <= 8 or (size - n) < size / 3)

@@ -1242,11 +1242,18 @@ def _plane_touches(tris, idx, at_plane, plane_v):
     are, so both faces stay alike.)"""
     if not len(idx):
         return idx
-    edge_v = np.zeros(int(tris.max()) + 1, dtype=bool)
-    sub = idx[at_plane[idx]]
-    edge_v[tris[sub][plane_v[sub]]] = True
+    edge_v = _plane_edge_vertices(tris, idx, at_plane, plane_v)
     lone = ~at_plane[idx] & (plane_v[idx] & ~edge_v[tris[idx]]).any(axis=1)
     return idx[~lone]
+
+
+def _plane_edge_vertices(tris, idx, at_plane, plane_v):
+    """Mask over the vertices: those on a periodic plane of the triangles ``idx`` that have an
+    edge on it (``at_plane``), i.e. the ends of their plane edges."""
+    mask = np.zeros(int(tris.max()) + 1, dtype=bool)
+    sub = idx[at_plane[idx]]
+    mask[tris[sub][plane_v[sub]]] = True
+    return mask
 
 
 def _improve_strip(points, strip, first_loop, passes: int = 8):
@@ -1350,8 +1357,7 @@ def _conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
         # Along a periodic plane the ring is the triangles whose edge on the plane touches the
         # patch's own edges on it, the same rule on both faces.
         ib = _periodic_agree(_smooth_patch(tris, cand_b, contact[cand_b] == a + 1), periodic)
-        edge_v = np.zeros(len(points), dtype=bool)
-        edge_v[tris[ib][plane_v[ib] & at_plane[ib, None]]] = True
+        edge_v = _plane_edge_vertices(tris, ib, at_plane, plane_v)
         ring = np.where(at_plane[cand_b], (edge_v[tris[cand_b]] & plane_v[cand_b]).any(axis=1),
                         np.isin(tris[cand_b], tris[ib]).any(axis=1))
         ib = _plane_touches(tris, np.union1d(ib, cand_b[ring]), at_plane, plane_v)
