@@ -172,3 +172,45 @@ def test_pair_chunks_cover_every_pair_once_and_buffers_fit():
     for n in range(1, 5000):
         size = inf._bucket(n)
         assert size >= n and (size <= 8 or (size - n) < size / 3)
+
+
+def test_meeting_root_converges_where_illinois_is_slow():
+    """The root solve runs until converged (Illinois from a bracket whose ends differ by four
+    orders of magnitude needs about sixteen steps; a fixed six left 3e-2 here, and 6e-3 on
+    binder rays of the layer-to-layer weave), and its Newton step carries the
+    implicit-function derivative (d root / d c = 1)."""
+
+    def root(c):
+        f = lambda s, u: (jnp.exp(20.0 * (c - s)) - 1.0, u)  # noqa: E731  root s = c
+        return inf._root_in_bracket(f, 0.5, 1.0, f(0.5, 0.0)[0], f(1.0, 0.0)[0], 0.0, 0.0)
+
+    for c in (0.95, 0.93, 0.6):
+        assert abs(float(jax.jit(root)(c)) - c) < 1e-10
+        assert float(jax.grad(root)(c)) == pytest.approx(1.0, abs=1e-5)
+
+
+@pytest.mark.slow
+def test_meeting_points_are_roots_on_a_binder():
+    """On the layer-to-layer weave with spline paths, every ray of a warp that meets a binder
+    stops at a root of the meeting function, solved in full (Eq. 4 from scratch) at the scale
+    returned (the iterations use warm-started projections)."""
+    rve = jw.build_rve(jw.preset("layer-to-layer"), path="spline")
+    offset = inf._default_offset(rve)
+    grid = inf.node_grid(rve, 24)
+    ordered = np.array([[8, 14]])
+    levels = inf._levels(0.1, 0.1)
+    out = list(inf._evaluate_pairs(rve, ordered, np.zeros(1, dtype=np.int64), grid, offset, levels, refine=3))
+    (_, (ist, scale), _, _), = out
+    (_, src, dst, ref, axis, period), = jw.rve.pair_batches(rve, ordered)
+    src, big = jax.tree.map(lambda x: x[0], src), jax.tree.map(lambda x: x[0], inf._enlarged(dst, offset))
+    n_u = grid.n_u[next(gi for gi, g in enumerate(rve.groups) if 8 in g.index)]
+    keep = np.asarray(ist[0]) < n_u * 3
+    u = jnp.asarray(np.asarray(ist[0])[keep]) / (n_u * 3)
+    _, frames = inf._stations(src, n_u, 3)
+    m, d = inf._station_rays(src, u, inf._take(frames, jnp.asarray(np.asarray(ist[0])[keep])), grid.n_theta * 3)
+    s = np.asarray(scale[0])[keep]
+    hit = s < 1.0
+    assert hit.sum() > 100
+    f = inf._meet_function(big, ref[0], axis, period, False)
+    res = jax.vmap(f)(m[hit], d[hit], jnp.asarray(s[hit]))
+    assert float(jnp.max(jnp.abs(res))) < 1e-9

@@ -158,46 +158,87 @@ def _enlarged(yarns, offset):
                        (yarns.section.a + offset, yarns.section.b + offset))
 
 
+def _meet_terms(dst, ref, axis, period, master_dst):
+    """The meeting function ``f(M, d, s) = rho_dst(P(s)) - g(s)``, ``g = s`` (balanced) or 1
+    (dst is the master), with ``P(s)`` in the periodic image nearest to the ray's origin ``M``
+    (one image for the whole ray), in two forms that also return the foot parameter ``u`` of
+    ``P(s)`` on dst's spine: ``full(M, d, s)`` solves the projection (Eq. 4) from scratch;
+    ``warm(M, d, s, u0, lower, upper)`` takes Newton steps from a close guess ``u0`` kept in
+    ``[lower, upper]`` (:func:`jaxweave.projection.project_near`)."""
+
+    def value(p, u, s):
+        x1, x3, _, _ = _proj.local_coordinates(dst, p, u)
+        return dst.section.measure(u, x1, x3) - jnp.where(master_dst, 1.0, s)
+
+    def full(m, d, s):
+        p = _proj.wrap_transverse(m, ref, axis, period) + s * d
+        u, _ = _proj.project(dst, p)
+        return value(p, u, s), u
+
+    def warm(m, d, s, u0, lower, upper):
+        p = _proj.wrap_transverse(m, ref, axis, period) + s * d
+        u = _proj.project_near(dst, p, u0, lower, upper)
+        return value(p, u, s), u
+
+    return full, warm
+
+
 def _meet_function(dst, ref, axis, period, master_dst):
-    """``f(M, d, s) = rho_dst(P(s)) - g(s)``, ``g = s`` (balanced) or 1 (dst is the master)."""
-
-    def f(m, d, s):
-        p = _proj.wrap_transverse(m + s * d, ref, axis, period)
-        rho = _proj.radial_measure(dst, p)
-        return rho - jnp.where(master_dst, 1.0, s)
-
-    return f
+    """``f(M, d, s)``: the value of :func:`_meet_terms`'s full form."""
+    full, _ = _meet_terms(dst, ref, axis, period, master_dst)
+    return lambda m, d, s: full(m, d, s)[0]
 
 
-def _root_in_bracket(f, lo, hi, f_lo, f_hi, n_iter: int = 6):
-    """Root of ``f`` in ``[lo, hi]`` with ``f(lo) > 0 >= f(hi)``: Illinois iterations without
-    gradients, then one differentiable Newton step (the implicit-function derivative). Six
-    iterations: the node fields of the spline plain weave within 1e-10 of those of eight (eight
-    and twelve agree to 1e-15; five leave 2e-8 on the cylinders of Fig. 32, whose test asks
-    1e-9)."""
+def _root_in_bracket(f, lo, hi, f_lo, f_hi, u_lo, u_hi, max_iter: int = 16, tol: float = 1e-13):
+    """Root of ``f`` in ``[lo, hi]`` with ``f(lo) > 0 >= f(hi)``, where ``f(s, u)`` returns the
+    value at ``s`` and the foot parameter found from the guess ``u`` (the warm form of
+    :func:`_meet_terms`; ``u_lo``, ``u_hi`` are the feet at the bracket's ends, solved in full).
 
-    def body(_, state):
-        lo, hi, f_lo, f_hi, side = state
-        denom = f_hi - f_lo  # < 0 on a valid bracket; padded lanes may have anything
+    Illinois iterations without gradients, each guess interpolated between the feet at the
+    current ends, until ``|f|`` at an end or the bracket's width is below ``tol`` (at most
+    ``max_iter``; under ``vmap`` the loop runs until the slowest lane is done, but an iteration
+    costs about a quarter of a full evaluation); then one differentiable Newton step from the
+    root's converged foot (the implicit-function derivative). A fixed six iterations were not
+    enough: on the layer-to-layer weave with spline paths some binder rays were still 6e-3 off."""
+
+    def done(state):
+        # f_lo, f_hi are Illinois's halved values: the test uses the best true value. An
+        # invalid bracket (a padding lane) is done from the start.
+        _, lo, hi, f_lo, f_hi, _, _, _, best = state
+        return (jnp.abs(best[2]) < tol) | (hi - lo < tol) | ~(f_lo > 0) | ~(f_hi <= 0)
+
+    def body(state):
+        i, lo, hi, f_lo, f_hi, u_lo, u_hi, side, best = state
+        denom = f_hi - f_lo  # < 0 on a valid bracket
         ok = denom < 0
         s = jnp.where(ok, (lo * f_hi - hi * f_lo) / jnp.where(ok, denom, -1.0), (lo + hi) / 2)
         s = jnp.clip(s, lo, hi)
-        fs = f(s)
+        w = (s - lo) / jnp.where(hi > lo, hi - lo, 1.0)
+        # No derivative through the loop (the Newton step after it carries it).
+        fs, us = jax.lax.stop_gradient(f(s, u_lo + w * (u_hi - u_lo)))
         left = fs > 0  # the root is right of s
         f_hi = jnp.where(left & (side == 1), f_hi / 2, f_hi)
         f_lo = jnp.where(~left & (side == -1), f_lo / 2, f_lo)
-        return (
+        new = (
+            i + 1,
             jnp.where(left, s, lo),
             jnp.where(left, hi, s),
             jnp.where(left, fs, f_lo),
             jnp.where(left, f_hi, fs),
+            jnp.where(left, us, u_lo),
+            jnp.where(left, u_hi, us),
             jnp.where(left, 1, -1),
+            jax.tree.map(lambda x, y: jnp.where(jnp.abs(fs) < jnp.abs(best[2]), x, y), (s, us, fs), best),
         )
+        return jax.tree.map(lambda x, y: jnp.where(done(state), x, y), state, new)
 
-    state = jax.lax.stop_gradient((lo, hi, f_lo, f_hi, jnp.zeros((), int)))
-    lo, hi, f_lo, f_hi, _ = jax.lax.fori_loop(0, n_iter, body, state)
-    s = jax.lax.stop_gradient(jnp.where(f_hi < -f_lo, hi, lo))
-    val, slope = jax.jvp(f, (s,), (jnp.ones_like(s),))
+    at_hi = f_hi < -f_lo
+    best = (jnp.where(at_hi, hi, lo), jnp.where(at_hi, u_hi, u_lo), jnp.where(at_hi, f_hi, f_lo))
+    state = (jnp.zeros((), int), lo, hi, f_lo, f_hi, u_lo, u_hi, jnp.zeros((), int), best)
+    state = jax.lax.while_loop(lambda st: (st[0] < max_iter) & ~done(st), body, jax.lax.stop_gradient(state))
+    _, lo, hi, _, _, _, _, _, (s, u, _) = state
+    # The Newton step from the evaluated point nearest to the root (smallest |f|).
+    val, slope = jax.jvp(lambda x: f(x, u)[0], (s,), (jnp.ones_like(s),))
     slope = jnp.where(slope < 0, slope, -1.0)
     return jnp.clip(s - val / slope, lo - 1e-3, hi + 1e-3)
 
@@ -300,7 +341,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     error); and the counts of near spine stations, near rays and rays that meet ``dst``, which
     overflowed the buffers ``caps`` if larger than them."""
     cap_st, cap_near, cap_hit = caps
-    f = _meet_function(dst, ref, axis, period, mode == 1)
+    full, warm = _meet_terms(dst, ref, axis, period, mode == 1)
     n_angles = n_theta * refine
     ist, m, d, near_c, n_st = _near_candidates(src, n_u, n_angles, refine, dst, ref, axis, period, cap_st)
     n = m.shape[0]
@@ -321,26 +362,31 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     m_pad = jnp.concatenate([m, jnp.zeros((1, 3)).at[0, 2].set(far)])
     d_pad = jnp.concatenate([d, jnp.zeros((1, 3))])
     probes = levels[jnp.array(sorted({0, (n_lev - 1) // 2, n_lev - 1}))]
-    f_full = jax.vmap(lambda mi, di: f(mi, di, probes[-1]))(m_pad[i1], d_pad[i1])
+    f_full, u_full = jax.vmap(lambda mi, di: full(mi, di, probes[-1]))(m_pad[i1], d_pad[i1])
     hit1 = (i1 < n) & (f_full <= 0)
     j2 = _compact(hit1, cap_hit)
     i2 = jnp.concatenate([i1, jnp.array([n])])[j2]
-    f_last = jnp.concatenate([f_full, jnp.ones(1)])[j2]
-    fs2 = jnp.concatenate(
-        [jax.vmap(lambda mi, di: jax.vmap(lambda s: f(mi, di, s))(probes[:-1]))(m_pad[i2], d_pad[i2]), f_last[:, None]],
-        axis=1,
-    )
+    f_below, u_below = jax.vmap(lambda mi, di: jax.vmap(lambda s: full(mi, di, s))(probes[:-1]))(m_pad[i2], d_pad[i2])
+    fs2 = jnp.concatenate([f_below, jnp.concatenate([f_full, jnp.ones(1)])[j2, None]], axis=1)
+    us2 = jnp.concatenate([u_below, jnp.concatenate([u_full, jnp.zeros(1)])[j2, None]], axis=1)
     k_p = jnp.argmax(fs2 <= 0, axis=1)  # padding rows never meet: k_p = 0, dropped below
+    # The warm iterates' feet stay within the bracket's feet widened by a knot gap (a guard only).
+    gap = jnp.min(jnp.diff(dst.spine.knots))
 
-    def resolve(mi, di, fi, k):
+    def resolve(mi, di, fi, ui, k):
         km = jnp.maximum(k - 1, 0)
         lo = jnp.where(k > 0, probes[km], 0.0)
         # k == 0 (meets even at the smallest level) is refused by the caller; any bracket will do.
         f_lo = jnp.where(k > 0, fi[km], 1.0)
-        root = _root_in_bracket(lambda s: f(mi, di, s), lo, probes[k], jnp.maximum(f_lo, 1e-300), fi[k])
+        u_lo, u_hi = ui[km], ui[k]
+        spread = jnp.abs(u_hi - u_lo) + gap
+        lower, upper = jnp.minimum(u_lo, u_hi) - spread, jnp.maximum(u_lo, u_hi) + spread
+        root = _root_in_bracket(
+            lambda s, u: warm(mi, di, s, u, lower, upper), lo, probes[k], jnp.maximum(f_lo, 1e-300), fi[k], u_lo, u_hi
+        )
         return jnp.minimum(root, 1.0)
 
-    scale_c = jax.vmap(resolve)(m_pad[i2], d_pad[i2], fs2, k_p)
+    scale_c = jax.vmap(resolve)(m_pad[i2], d_pad[i2], fs2, us2, k_p)
     # The first increment level at or above the meeting point (0 if it meets at the lowest).
     k_c = jnp.where(k_p == 0, 0, jnp.clip(jnp.searchsorted(levels, scale_c - 1e-12), 1, n_lev - 1))
     flow_c = fs2[:, 0]

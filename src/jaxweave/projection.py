@@ -26,8 +26,8 @@ from jaxtyping import Array, Bool, Scalar
 
 from .yarn import Yarn
 
-__all__ = ["DEFAULT_SOLVER", "BracketedNewton", "project", "local_coordinates", "inside", "signed_distance",
-           "wrap_transverse"]
+__all__ = ["DEFAULT_SOLVER", "BracketedNewton", "project", "project_near", "local_coordinates", "inside",
+           "signed_distance", "wrap_transverse"]
 
 
 class _BracketState(eqx.Module):
@@ -148,6 +148,31 @@ def project(
         adjoint=adjoint, throw=False,
     )
     return sol.value, sol.result == optx.RESULTS.successful
+
+
+def project_near(yarn: Yarn, p, u0, lower, upper, n_steps: int = 2):
+    """Parameter ``u`` of the projection of ``p`` (Eq. 4) by ``n_steps`` Newton steps from a
+    guess ``u0`` already close to it (the foot of a nearby point), each iterate kept in
+    ``[lower, upper]``.
+
+    No search, no bracket set-up and no loop: several times cheaper than :func:`project` under
+    ``vmap`` where the spine is curved, but only as good as the guess (the caller vouches for
+    it). A step where the residual's slope is not negative (not a distance minimum) falls back to
+    the Gauss-Newton slope ``-|M'|^2``. Differentiable: from a converged guess held constant, the
+    derivative of the last step is the implicit-function one. A straight spine (one linear
+    segment) gets the closed form."""
+    spine = yarn.spine
+    if spine.n_segments == 1:
+        return spine.initial_parameter(p)[0]
+    u = u0
+    for _ in range(n_steps):
+        dm = spine.derivative(u)
+        r = p - spine.evaluate(u)
+        g = jnp.dot(r, dm)
+        slope = jnp.dot(r, spine.second_derivative(u)) - jnp.dot(dm, dm)
+        slope = jnp.where(slope < 0, slope, -jnp.dot(dm, dm))
+        u = jnp.clip(u - g / slope, lower, upper)
+    return u
 
 
 def local_coordinates(yarn: Yarn, p, u):
