@@ -92,6 +92,12 @@ def test_projection_optimality_and_brute_force(rves, name):
                 assert abs(du) < 2e-4, (name, g.index[i], uu, dense_u[j])
             ins = jax.vmap(lambda p: jw.inside(y, p)[0])(pts)
             assert bool(ins.all())
+            # Warm-started (inflate's iterations): from a guess off by a hundredth of the local
+            # knot gap, two Newton steps reach the same foot.
+            gap = jnp.min(jnp.diff(y.spine.knots))
+            guess = u + 0.01 * gap * jnp.asarray(rng.choice([-1.0, 1.0], len(u)))
+            near = jax.vmap(lambda p, g0: jw.projection.project_near(y, p, g0, g0 - gap, g0 + gap))(pts, guess)
+            assert float(jnp.max(jnp.abs(near - u))) < 1e-10
 
 
 def test_projection_converges_where_the_residual_slope_vanishes():
