@@ -5,8 +5,9 @@ The plain n x n weaves of ``bench_inflate.py``; the second call is timed per com
 work is counted from the stop rule's own counters: near spine stations, near rays (the rays
 whose box meets the neighbour), rays that meet it at a probe level, and the buffer slots that
 the compiled calls evaluate (pairs x buffer sizes: what the meeting function is evaluated on,
-one evaluation per near slot, at full size; about ten per meeting slot: the two lower probe levels,
-six Illinois steps and a Newton step).
+one full evaluation per near slot, at full size; per meeting slot two more (the lower probe levels)
+and the root's Illinois steps and Newton step on warm-started projections, each about a quarter of
+a full evaluation where the neighbour's spine is curved).
 Run: ``python benchmarks/profile_inflate.py [N ...]`` (N total yarn counts; default 32)."""
 
 import functools
@@ -60,9 +61,9 @@ def main(sizes):
                   + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
             print(f"  near stations {counts[0]:,}, near rays {counts[1]:,}, meeting rays {counts[2]:,}; "
                   f"buffer slots: near {near_slots:,}, meeting {hit_slots:,} in {len(calls)} calls")
-            evaluations = near_slots + 10 * hit_slots
-            print(f"  about {evaluations:,} meeting-function evaluations: "
-                  f"{1e6 * seconds['stop_rule'] / evaluations:.2f} us each")
+            full = near_slots + 2 * hit_slots
+            print(f"  {full:,} full meeting-function evaluations (and the warm root steps): "
+                  f"{1e6 * seconds['stop_rule'] / full:.2f} us each, all included")
     finally:
         for name, attr in stages.items():
             setattr(inf, attr, originals[name])

@@ -214,3 +214,26 @@ def test_meeting_points_are_roots_on_a_binder():
     f = inf._meet_function(big, ref[0], axis, period, False)
     res = jax.vmap(f)(m[hit], d[hit], jnp.asarray(s[hit]))
     assert float(jnp.max(jnp.abs(res))) < 1e-9
+
+
+def test_a_batch_that_overflows_its_buffers_runs_again_and_gives_the_same_fields(monkeypatch):
+    """The neighbour-list pattern's rerun: with the meeting-ray buffer first guessed far too
+    small, every batch overflows, runs again with buffers that fit, and the fields are those of
+    the default guess."""
+    rve = _cylinders(1.5)
+    kw = dict(offset=0.0, n_theta=16, refine=1)
+    a = inf.inflate_until_contact(rve, **kw)
+    calls = []
+    original = inf._batch_scales
+
+    def counted(*args):
+        calls.append(args[3][-1])
+        return original(*args)
+
+    monkeypatch.setattr(inf, "_MEETING_GUESS", 0.01)
+    monkeypatch.setattr(inf, "_batch_scales", counted)
+    b = inf.inflate_until_contact(rve, **kw)
+    assert len(calls) == 2 and calls[0][2] < calls[1][2]  # one batch (both directions), run twice
+    assert a.threshold == b.threshold
+    for k in range(2):
+        np.testing.assert_array_equal(np.asarray(a.rve.yarn(k).section.scale), np.asarray(b.rve.yarn(k).section.scale))

@@ -195,7 +195,7 @@ def _root_in_bracket(f, lo, hi, f_lo, f_hi, u_lo, u_hi, max_iter: int = 16, tol:
     :func:`_meet_terms`; ``u_lo``, ``u_hi`` are the feet at the bracket's ends, solved in full).
 
     Illinois iterations without gradients, each guess interpolated between the feet at the
-    current ends, until ``|f|`` at an end or the bracket's width is below ``tol`` (at most
+    current ends, until the smallest ``|f|`` found or the bracket's width is below ``tol`` (at most
     ``max_iter``; under ``vmap`` the loop runs until the slowest lane is done, but an iteration
     costs about a quarter of a full evaluation); then one differentiable Newton step from the
     root's converged foot (the implicit-function derivative). A fixed six iterations were not
@@ -544,7 +544,7 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
         cap_st = min(n_stations, _bucket(n_st))
         n_near = int(jnp.max(_batch_near_counts(src, big, everything, shape + (cap_st,), ref, period)))
         n_rays = cap_st * grid.n_theta * refine  # the rays of the near stations
-        caps = (cap_st, min(n_rays, _bucket(n_near)), min(n_rays, _bucket(max(1, n_near // 2))))
+        caps = (cap_st, min(n_rays, _bucket(n_near)), min(n_rays, _bucket(max(1, int(n_near * _MEETING_GUESS)))))
         # Bounded memory: at most ``_RAYS_PER_CALL`` near rays per call, pairs in equal chunks
         # (the last one padded by repeating its last pair, so one compiled shape serves all).
         per_call = max(1, _RAYS_PER_CALL // max(caps[1], caps[0] * grid.n_theta * refine // 4))
@@ -565,6 +565,10 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
 
 
 _RAYS_PER_CALL = 1 << 17
+
+#: The first guess of the meeting-ray buffer, as a fraction of the near rays (a batch that
+#: overflows it runs again with buffers that fit).
+_MEETING_GUESS = 0.5
 
 
 def _pair_chunks(n_rows: int, per_call: int):
