@@ -96,6 +96,22 @@ def test_projection_gradient_with_respect_to_the_point(l2l):
         assert_close_rel(g[i], fd, 1e-6, atol=1e-10, what=f"du/dp{i}")
 
 
+def test_warm_projection_gradient_is_the_implicit_one(l2l):
+    """``project_near`` from a converged foot held constant (inflate's last Newton step): its
+    derivative with respect to the point matches central differences of the full projection."""
+    w, _ = l2l
+    y = jw.build_rve(w).yarn(w.n_warp + 2)
+    base = y.spine.evaluate(0.3)
+    point = base + 0.6 * (y.surface(0.3, 0.2) - base) + jnp.array([0.01, 0.02, -0.01])  # inside the yarn
+    u0 = jax.lax.stop_gradient(jw.project(y, point)[0])
+    g = jax.grad(lambda q: jw.projection.project_near(y, q, u0, u0 - 0.1, u0 + 0.1))(point)
+    assert float(jnp.linalg.norm(g)) > 1e-3  # a real dependence (not a far point's constant guess)
+    for i in range(3):
+        e = jnp.zeros(3).at[i].set(1.0)
+        fd = central_difference(lambda t: jw.project(y, point + t * e)[0], 0.0, 1e-6)
+        assert_close_rel(g[i], fd, 1e-6, atol=1e-10, what=f"warm du/dp{i}")
+
+
 @pytest.mark.slow
 def test_spline_spine_gradient_wrt_control_points():
     ctrl = jnp.array([[0.0, 0.0, 0.0], [1.0, 0.3, 0.2], [2.0, -0.1, 0.4], [3.0, 0.2, 0.1]])

@@ -167,8 +167,7 @@ def _meet_terms(dst, ref, axis, period, master_dst):
     ``[lower, upper]`` (:func:`jaxweave.projection.project_near`)."""
 
     def value(p, u, s):
-        x1, x3, _, _ = _proj.local_coordinates(dst, p, u)
-        return dst.section.measure(u, x1, x3) - jnp.where(master_dst, 1.0, s)
+        return _proj.radial_measure_at(dst, p, u) - jnp.where(master_dst, 1.0, s)
 
     def full(m, d, s):
         p = _proj.wrap_transverse(m, ref, axis, period) + s * d

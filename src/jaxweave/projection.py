@@ -27,7 +27,7 @@ from jaxtyping import Array, Bool, Scalar
 from .yarn import Yarn
 
 __all__ = ["DEFAULT_SOLVER", "BracketedNewton", "project", "project_near", "local_coordinates", "inside",
-           "signed_distance", "wrap_transverse"]
+           "radial_measure", "radial_measure_at", "signed_distance", "wrap_transverse"]
 
 
 class _BracketState(eqx.Module):
@@ -197,7 +197,13 @@ def inside(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
 
 def radial_measure(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
     """``|PM| / |EM|`` of Eq. 5 (1 on the surface, < 1 inside): smooth, cheap."""
-    u, _, x1, x3 = _measure(yarn, p, solver, max_steps)
+    return radial_measure_at(yarn, p, project(yarn, p, solver, max_steps)[0])
+
+
+def radial_measure_at(yarn: Yarn, p, u):
+    """:func:`radial_measure` in the section plane at a foot ``u`` already found (by
+    :func:`project` or :func:`project_near`)."""
+    x1, x3, _, _ = local_coordinates(yarn, p, u)
     return yarn.section.measure(u, x1, x3)
 
 
