@@ -54,16 +54,18 @@ def main(sizes):
             t0 = time.perf_counter()
             res = jax.block_until_ready(inf.inflate_until_contact(rve))
             wall = time.perf_counter() - t0
-            counts = [sum(int(c[1][i].sum()) for c in calls) for i in range(3)]
-            near_slots = sum(c[2] * c[0][1] for c in calls)
-            hit_slots = sum(c[2] * c[0][2] for c in calls)
+            counts = [sum(int(c[1][i].sum()) for c in calls) for i in range(6)]
+            slots = [sum(c[2] * c[0][i] for c in calls) for i in range(6)]
             print(f"{rve.n_yarns} yarns, {len(res.pairs)} candidate pairs: {wall:.2f} s timed; "
                   + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
-            print(f"  near stations {counts[0]:,}, near rays {counts[1]:,}, meeting rays {counts[2]:,}; "
-                  f"buffer slots: near {near_slots:,}, meeting {hit_slots:,} in {len(calls)} calls")
-            full = near_slots + 2 * hit_slots
-            print(f"  {full:,} full meeting-function evaluations (and the warm root steps): "
-                  f"{1e6 * seconds['stop_rule'] / full:.2f} us each, all included")
+            print(f"  pass 1: near node stations {counts[0]:,}, node rays that meet {counts[1]:,}; "
+                  f"pass 2: near refined stations {counts[2]:,}, near rays {counts[3]:,}, violations "
+                  f"{counts[4]:,}, fallbacks {counts[5]:,} ({len(calls)} calls)")
+            n_theta = res.grid.n_theta
+            full = slots[0] * n_theta + 2 * slots[1] + 3 * slots[5]
+            print(f"  buffer slots: node rays {slots[0] * n_theta:,}, meeting node rays {slots[1]:,}, near rays "
+                  f"{slots[3]:,}, violations {slots[4]:,}, fallbacks {slots[5]:,}: {full:,} full evaluations, "
+                  f"{slots[3] + slots[4]:,} warm ones, and the roots' warm steps")
     finally:
         for name, attr in stages.items():
             setattr(inf, attr, originals[name])

@@ -182,18 +182,72 @@ def test_meeting_root_converges_where_illinois_is_slow():
 
     def root(c):
         f = lambda s, u: (jnp.exp(20.0 * (c - s)) - 1.0, u)  # noqa: E731  root s = c
-        return inf._root_in_bracket(f, 0.5, 1.0, f(0.5, 0.0)[0], f(1.0, 0.0)[0], 0.0, 0.0)
+        return inf._root_in_bracket(f, 0.5, 1.0, f(0.5, 0.0)[0], f(1.0, 0.0)[0], 0.0, 0.0)[0]
 
     for c in (0.95, 0.93, 0.6):
         assert abs(float(jax.jit(root)(c)) - c) < 1e-10
         assert float(jax.grad(root)(c)) == pytest.approx(1.0, abs=1e-5)
 
 
+def _exact_fields(rve, res, refine=3):
+    """The node fields from the stop rule solved from scratch on every refined ray of every
+    pair (``inf._exact_limits``), then the same conforming step."""
+    ordered = inf._both_ways(res.pairs)
+    levels = inf._levels(0.1, 0.1)
+    gindex = {k: gi for gi, g in enumerate(rve.groups) for k in g.index}
+    per_pair = []
+    for rows, src, dst, ref, axis, period in jw.rve.pair_batches(rve, ordered):
+        n_u, n_t = res.grid.n_u[gindex[int(ordered[rows[0], 0])]], res.grid.n_theta
+
+        def one(s, d, r, axis=axis, period=period, n_u=n_u):
+            return inf._exact_limits(s, d, r, axis, period, 0, n_u, n_t, refine, levels)[2][0]
+
+        vals = jax.jit(jax.vmap(one))(src, inf._enlarged(dst, res.offset), ref)
+        stations = jnp.broadcast_to(jnp.arange(n_u * refine), (len(rows), n_u * refine))
+        per_pair.append((rows, (stations, vals.reshape(len(rows), n_u * refine, -1))))
+    return inf._node_fields(rve, res.grid, inf._assemble(rve, res.grid, ordered, per_pair, refine), refine)
+
+
+@pytest.mark.parametrize("name", ["plain", pytest.param("layer-to-layer", marks=pytest.mark.slow)])
+def test_two_pass_stop_rule_gives_the_fields_of_the_full_solve(name):
+    """The stop rule's two passes (nodes in full; refined samples one warm evaluation each at
+    the bilinear value, a root only where that value is past the meeting point) give the node
+    fields of the stop rule solved from scratch on every refined ray."""
+    rve = jw.build_rve(jw.preset(name), path="spline")
+    res = inf.inflate_until_contact(rve)
+    exact = _exact_fields(rve, res)
+    for g, x in zip(res.rve.groups, exact):
+        assert float(jnp.min(x)) < 0.99  # contacts found
+        np.testing.assert_allclose(np.asarray(g.yarns.section.scale).reshape(x.shape), np.asarray(x), atol=1e-10)
+
+
+@pytest.mark.slow
+def test_a_violation_without_a_bracket_falls_back_to_the_full_solve(monkeypatch):
+    """With the violations' bracket emptied (its lower end at the bilinear value itself), every
+    violation is a fallback: each such pair is solved from scratch, to the same fields."""
+    rve = jw.build_rve(jw.preset("plain"), path="spline")
+    a = inf.inflate_until_contact(rve)
+    exact = []
+    original = inf._batch_exact
+    monkeypatch.setattr(inf, "_batch_exact", lambda *args: exact.append(len(args[2])) or original(*args))
+    monkeypatch.setattr(inf, "_BRACKET_MARGIN", -10.0)
+    inf._batch_scales.clear_cache()  # the margin is read when the stop rule is traced
+    try:
+        b = inf.inflate_until_contact(rve)
+    finally:
+        inf._batch_scales.clear_cache()
+    assert len(exact) == 2 * len(a.pairs)  # every ordered pair has a violation
+    assert a.threshold == b.threshold
+    for g, h in zip(a.rve.groups, b.rve.groups):
+        np.testing.assert_allclose(np.asarray(g.yarns.section.scale), np.asarray(h.yarns.section.scale), atol=1e-10)
+
+
 @pytest.mark.slow
 def test_meeting_points_are_roots_on_a_binder():
-    """On the layer-to-layer weave with spline paths, every ray of a warp that meets a binder
-    stops at a root of the meeting function, solved in full (Eq. 4 from scratch) at the scale
-    returned (the iterations use warm-started projections)."""
+    """On the layer-to-layer weave with spline paths, every node ray of a warp that meets a
+    binder stops at a root of the meeting function, solved in full (Eq. 4 from scratch) at the
+    scale returned (the iterations use warm-started projections); every refined ray's stored
+    value is at or before its meeting point."""
     rve = jw.build_rve(jw.preset("layer-to-layer"), path="spline")
     offset = inf._default_offset(rve)
     grid = inf.node_grid(rve, 24)
@@ -207,21 +261,24 @@ def test_meeting_points_are_roots_on_a_binder():
     keep = np.asarray(ist[0]) < n_u * 3
     u = jnp.asarray(np.asarray(ist[0])[keep]) / (n_u * 3)
     _, frames = inf._stations(src, n_u, 3)
-    m, d = inf._station_rays(src, u, inf._take(frames, jnp.asarray(np.asarray(ist[0])[keep])), grid.n_theta * 3)
+    m, d, _ = inf._station_rays(src, u, inf._take(frames, jnp.asarray(np.asarray(ist[0])[keep])), grid.n_theta * 3)
     s = np.asarray(scale[0])[keep]
-    hit = s < 1.0
-    assert hit.sum() > 100
-    f = inf._meet_function(big, ref[0], axis, period, False)
-    res = jax.vmap(f)(m[hit], d[hit], jnp.asarray(s[hit]))
-    assert float(jnp.max(jnp.abs(res))) < 1e-9
+    on_node = (np.asarray(ist[0])[keep] % 3 == 0)[:, None] & (np.arange(s.shape[1]) % 3 == 0)[None, :]
+    f = jax.vmap(inf._meet_function(big, ref[0], axis, period, False))
+    node_hit = on_node & (s < 1.0)
+    assert node_hit.sum() > 10
+    assert float(jnp.max(jnp.abs(f(m[node_hit], d[node_hit], jnp.asarray(s[node_hit]))))) < 1e-9
+    other = ~on_node & (s < 1.0)
+    assert other.sum() > 100
+    assert float(jnp.min(f(m[other], d[other], jnp.asarray(s[other])))) > -1e-9
 
 
 def test_a_batch_that_overflows_its_buffers_runs_again_and_gives_the_same_fields(monkeypatch):
-    """The neighbour-list pattern's rerun: with the meeting-ray buffer first guessed far too
-    small, every batch overflows, runs again with buffers that fit, and the fields are those of
-    the default guess."""
+    """The neighbour-list pattern's rerun: with the node meeting-ray and violation buffers
+    first guessed far too small, every batch overflows, runs again with buffers that fit, and
+    the fields are those of the default guesses."""
     rve = _cylinders(1.5)
-    kw = dict(offset=0.0, n_theta=16, refine=1)
+    kw = dict(offset=0.0, n_theta=16, refine=2)
     a = inf.inflate_until_contact(rve, **kw)
     calls = []
     original = inf._batch_scales
@@ -231,9 +288,10 @@ def test_a_batch_that_overflows_its_buffers_runs_again_and_gives_the_same_fields
         return original(*args)
 
     monkeypatch.setattr(inf, "_MEETING_GUESS", 0.01)
+    monkeypatch.setattr(inf, "_VIOLATION_GUESS", 0.001)
     monkeypatch.setattr(inf, "_batch_scales", counted)
     b = inf.inflate_until_contact(rve, **kw)
-    assert len(calls) == 2 and calls[0][2] < calls[1][2]  # one batch (both directions), run twice
+    assert len(calls) >= 2 and calls[0][1] < calls[-1][1] and calls[0][4] < calls[-1][4]
     assert a.threshold == b.threshold
     for k in range(2):
         np.testing.assert_array_equal(np.asarray(a.rve.yarn(k).section.scale), np.asarray(b.rve.yarn(k).section.scale))

@@ -109,20 +109,22 @@ def _stations(yarn, n_u, refine: int = 1):
 
 def _station_rays(yarn, u, frames, n_angles: int):
     """Spine points and nominal radial vectors of the stations ``u`` (with their ``frames`` from
-    :func:`_stations`) at ``n_angles`` uniform angles: (S, T, 3) each."""
+    :func:`_stations`) at ``n_angles`` uniform angles, (S, T, 3) each, and the nominal scale
+    field there (S, T) (1 on an ellipse; a nominal section deformed already, e.g. a power
+    ellipse, otherwise: the vectors include it)."""
     m, e1, e3, a, b = frames
     th = 2 * jnp.pi * jnp.arange(n_angles) / n_angles
-    r0 = jax.vmap(lambda ui: yarn.section.scale_at(ui, th))(u)  # a nominal section deformed already
+    r0 = jax.vmap(lambda ui: yarn.section.scale_at(ui, th))(u)
     d = r0[:, :, None] * (
         (a[:, None] * jnp.cos(th)[None, :])[:, :, None] * e1[:, None, :]
         + (b[:, None] * jnp.sin(th)[None, :])[:, :, None] * e3[:, None, :]
     )
-    return jnp.broadcast_to(m[:, None, :], d.shape), d
+    return jnp.broadcast_to(m[:, None, :], d.shape), d, r0
 
 
 def _rays(yarn, n_u, n_theta, refine: int = 1):
-    """Spine points and nominal radial vectors on the node grid refined ``refine`` times in
-    each direction: (n_u * refine, n_theta * refine, 3) each."""
+    """Spine points, nominal radial vectors and nominal scales on the node grid refined
+    ``refine`` times in each direction: (n_u * refine, n_theta * refine, 3) x 2 and (.., ..)."""
     u, frames = _stations(yarn, n_u, refine)
     return _station_rays(yarn, u, frames, n_theta * refine)
 
@@ -239,7 +241,17 @@ def _root_in_bracket(f, lo, hi, f_lo, f_hi, u_lo, u_hi, max_iter: int = 16, tol:
     # The Newton step from the evaluated point nearest to the root (smallest |f|).
     val, slope = jax.jvp(lambda x: f(x, u)[0], (s,), (jnp.ones_like(s),))
     slope = jnp.where(slope < 0, slope, -1.0)
-    return jnp.clip(s - val / slope, lo - 1e-3, hi + 1e-3)
+    return jnp.clip(s - val / slope, lo - 1e-3, hi + 1e-3), u
+
+
+def _bracket_root(warm, m, d, lo, hi, f_lo, f_hi, u_lo, u_hi, gap):
+    """The meeting point of the ray ``(m, d)`` in ``[lo, hi]`` (``f(lo) > 0 >= f(hi)``, feet
+    ``u_lo``, ``u_hi`` there) on warm-started projections, their feet kept within the ends'
+    feet widened by their spread and a knot gap ``gap`` (a guard only). Returns the root and
+    its foot."""
+    spread = jnp.abs(u_hi - u_lo) + gap
+    lower, upper = jnp.minimum(u_lo, u_hi) - spread, jnp.maximum(u_lo, u_hi) + spread
+    return _root_in_bracket(lambda s, u: warm(m, d, s, u, lower, upper), lo, hi, f_lo, f_hi, u_lo, u_hi)
 
 
 def _section_extent(e1, e3, a, b):
@@ -306,23 +318,30 @@ def _near_stations(yarn, frames, dst, ref, axis, period):
     return _near_boxes(m - grow, m + grow, m, dst, ref, axis, period)
 
 
-def _near_candidates(src, n_u, n_angles, refine, dst, ref, axis, period, cap_st: int):
-    """The rays of the near stations only (at most ``cap_st`` of them), so that the cost follows
-    the contact, not the length of the source yarn. Returns ``(ist, m, d, near, n_stations)``:
-    the near stations' indices (padded with the station count), their rays (cap_st T, 3) each,
-    per ray whether its box meets ``dst`` (the rays of padding stations never do), and the near
-    station count."""
-    u, frames = _stations(src, n_u, refine)
+def _near_candidates(src, u, frames, st, n_angles, dst, ref, axis, period, cap_st: int):
+    """The rays of the near stations ``st`` only (at most ``cap_st`` of them; ``u``, ``frames``
+    from :func:`_stations`), so that the cost follows the contact, not the length of the source
+    yarn. Returns ``(ist, m, d, nominal, near)``: the near stations' indices (padded with the
+    station count), their rays (cap_st T, 3) each and nominal scales (cap_st T,), and per ray
+    whether its box meets ``dst`` (the rays of padding stations never do)."""
     n_st = u.shape[0]
-    st = _near_stations(src, frames, dst, ref, axis, period)
     ist = _compact(st, cap_st)
     valid = ist < n_st
     pick = jnp.minimum(ist, n_st - 1)
-    m, d = _station_rays(src, u[pick], _take(frames, pick), n_angles)
+    m, d, nominal = _station_rays(src, u[pick], _take(frames, pick), n_angles)
     m = m.reshape(-1, 3)
     d = d.reshape(-1, 3)
     near = _near_rays(m, d, dst, ref, axis, period) & jnp.repeat(valid, n_angles)
-    return ist, m, d, near, jnp.sum(st)
+    return ist, m, d, nominal.reshape(-1), near
+
+
+def _node_stations(st, refine: int):
+    """(n_u,) bool: the node stations that carry a near refined station ``st`` (n_u R,) in one
+    of their two cells (the refined stations within ``refine - 1`` of them)."""
+    near = st
+    for k in range(1, refine):
+        near = near | jnp.roll(st, k) | jnp.roll(st, -k)
+    return near[::refine]
 
 
 def _compact(mask, cap: int):
@@ -330,70 +349,173 @@ def _compact(mask, cap: int):
     return jnp.nonzero(mask, size=cap, fill_value=mask.shape[0])[0]
 
 
-def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, caps):
-    """Hard stop rule for one ordered pair (source nodes against ``dst``, already enlarged).
+def _ladder_limits(full, warm, m, d, valid, levels, gap, cap_hit: int):
+    """The stop rule from scratch on the rays ``(m, d)`` (N, 3) where ``valid``: the meeting
+    function at full size on each; on those that meet ``dst`` there (at most ``cap_hit``), at
+    the lowest and the middle level too, and the root in the bracket of their first meeting
+    probe. The meeting point is the first root of f along the ray; each increment level at or
+    above it is a level at which the node meets (f decreases along a ray that approaches dst: a
+    ray that would meet dst at a lower level and leave it again before full size, crossing a
+    piece of dst thinner than its own overlap, goes unseen).
 
-    Returns ``(ist, scale)``: the near stations' indices (``cap_st``, padded with the station
-    count) and, per ray of theirs, the scale at which it meets ``dst`` (1 if never), shape
-    (cap_st, n_theta refine); over the rays, the first level index at which one meets
-    (``len(levels)`` if none) and the smallest ``f`` at the lowest level (for the too-dense
-    error); and the counts of near spine stations, near rays and rays that meet ``dst``, which
-    overflowed the buffers ``caps`` if larger than them."""
-    cap_st, cap_near, cap_hit = caps
-    full, warm = _meet_terms(dst, ref, axis, period, mode == 1)
-    n_angles = n_theta * refine
-    ist, m, d, near_c, n_st = _near_candidates(src, n_u, n_angles, refine, dst, ref, axis, period, cap_st)
+    Returns per ray the limit (1 where it never meets), the feet on dst's spine at the limit
+    point and at full size, the first increment level at or above the limit (``len(levels)``
+    where it never meets, 0 where it meets at the lowest level); the smallest ``f`` at the lowest
+    level (for the too-dense error) and the count of rays that meet."""
     n = m.shape[0]
     n_lev = levels.shape[0]
-
-    # Stage 1: the rays that can reach dst at all; on those, the meeting function at full size.
-    # Stage 2: the rays that meet dst there, probed at the lowest and the middle level too and
-    # solved in the bracket of their first meeting probe. The meeting point is the first root
-    # of f along the ray; each increment level at or above it is a level at which the node
-    # meets (f decreases along a ray that approaches dst: a ray that would meet dst at a lower
-    # level and leave it again before full size, crossing a piece of dst thinner than its own
-    # overlap, goes unseen, as a piece thinner than the gap between two probes did when all
-    # three were evaluated on every near ray).
-    near = near_c & (mode != 2)
-    i1 = _compact(near, cap_near)
-    # The padding ray lies far above everything (the projection's far shortcut: well posed).
+    probes = levels[jnp.array(sorted({0, (n_lev - 1) // 2, n_lev - 1}))]
+    # Invalid rays and the padding ray lie far above everything (the projection's far shortcut:
+    # cheap and well posed).
     far = jnp.max(jnp.abs(m)) + 1e3 * (1.0 + jnp.max(jnp.abs(d)))
+    m = jnp.where(valid[:, None], m, jnp.zeros(3).at[2].set(far))
+    d = jnp.where(valid[:, None], d, 0.0)
     m_pad = jnp.concatenate([m, jnp.zeros((1, 3)).at[0, 2].set(far)])
     d_pad = jnp.concatenate([d, jnp.zeros((1, 3))])
-    probes = levels[jnp.array(sorted({0, (n_lev - 1) // 2, n_lev - 1}))]
-    f_full, u_full = jax.vmap(lambda mi, di: full(mi, di, probes[-1]))(m_pad[i1], d_pad[i1])
-    hit1 = (i1 < n) & (f_full <= 0)
-    j2 = _compact(hit1, cap_hit)
-    i2 = jnp.concatenate([i1, jnp.array([n])])[j2]
-    f_below, u_below = jax.vmap(lambda mi, di: jax.vmap(lambda s: full(mi, di, s))(probes[:-1]))(m_pad[i2], d_pad[i2])
-    fs2 = jnp.concatenate([f_below, jnp.concatenate([f_full, jnp.ones(1)])[j2, None]], axis=1)
-    us2 = jnp.concatenate([u_below, jnp.concatenate([u_full, jnp.zeros(1)])[j2, None]], axis=1)
-    k_p = jnp.argmax(fs2 <= 0, axis=1)  # padding rows never meet: k_p = 0, dropped below
-    # The warm iterates' feet stay within the bracket's feet widened by a knot gap (a guard only).
-    gap = jnp.min(jnp.diff(dst.spine.knots))
+    f_full, u_full = jax.vmap(lambda mi, di: full(mi, di, probes[-1]))(m, d)
+    hit = valid & (f_full <= 0)
+    j = _compact(hit, cap_hit)
+    f_below, u_below = jax.vmap(lambda mi, di: jax.vmap(lambda s: full(mi, di, s))(probes[:-1]))(m_pad[j], d_pad[j])
+    fs = jnp.concatenate([f_below, jnp.concatenate([f_full, jnp.ones(1)])[j, None]], axis=1)
+    us = jnp.concatenate([u_below, jnp.concatenate([u_full, jnp.zeros(1)])[j, None]], axis=1)
+    k_p = jnp.argmax(fs <= 0, axis=1)  # padding rows never meet: k_p = 0, dropped below
 
     def resolve(mi, di, fi, ui, k):
         km = jnp.maximum(k - 1, 0)
         lo = jnp.where(k > 0, probes[km], 0.0)
         # k == 0 (meets even at the smallest level) is refused by the caller; any bracket will do.
         f_lo = jnp.where(k > 0, fi[km], 1.0)
-        u_lo, u_hi = ui[km], ui[k]
-        spread = jnp.abs(u_hi - u_lo) + gap
-        lower, upper = jnp.minimum(u_lo, u_hi) - spread, jnp.maximum(u_lo, u_hi) + spread
-        root = _root_in_bracket(
-            lambda s, u: warm(mi, di, s, u, lower, upper), lo, probes[k], jnp.maximum(f_lo, 1e-300), fi[k], u_lo, u_hi
-        )
-        return jnp.minimum(root, 1.0)
+        root, foot = _bracket_root(warm, mi, di, lo, probes[k], jnp.maximum(f_lo, 1e-300), fi[k], ui[km], ui[k], gap)
+        return jnp.minimum(root, 1.0), foot
 
-    scale_c = jax.vmap(resolve)(m_pad[i2], d_pad[i2], fs2, us2, k_p)
+    limit, foot = jax.vmap(resolve)(m_pad[j], d_pad[j], fs, us, k_p)
     # The first increment level at or above the meeting point (0 if it meets at the lowest).
-    k_c = jnp.where(k_p == 0, 0, jnp.clip(jnp.searchsorted(levels, scale_c - 1e-12), 1, n_lev - 1))
-    flow_c = fs2[:, 0]
-    scale = jnp.ones(n + 1).at[i2].set(scale_c)[:n]
-    valid = i2 < n
-    first = jnp.min(jnp.where(valid, k_c, n_lev))
-    f_low = jnp.min(jnp.where(valid, flow_c, jnp.inf))
-    return (ist, scale.reshape(cap_st, n_angles)), first, f_low, (n_st, jnp.sum(near), jnp.sum(hit1))
+    k = jnp.where(k_p == 0, 0, jnp.clip(jnp.searchsorted(levels, limit - 1e-12), 1, n_lev - 1))
+    real = j < n
+    f_low = jnp.min(jnp.where(real, fs[:, 0], jnp.inf))
+    limits = jnp.ones(n + 1).at[j].set(limit)[:n]
+    feet = jnp.concatenate([u_full, jnp.zeros(1)]).at[j].set(foot)[:n]
+    first = jnp.full(n + 1, n_lev).at[j].set(jnp.where(real, k, n_lev))[:n]
+    return limits, feet, u_full, first, f_low, jnp.sum(hit)
+
+
+def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, caps):
+    """Hard stop rule for one ordered pair (source nodes against ``dst``, already enlarged), on
+    the node grid refined ``refine`` times, in two passes.
+
+    1. **Nodes.** The rays of the node stations next to a near refined station get the stop rule
+       from scratch (:func:`_ladder_limits`): their limits are the node limits.
+    2. **Refined samples.** What the conforming step needs of a refined sample is whether the
+       bilinear field of the node limits reaches past its own limit there, and only then that
+       limit. So each near refined ray is evaluated once, at the bilinear value, on a projection
+       warm-started from its cell's node feet (interpolated). Where it is past the meeting point
+       and the ray meets ``dst`` at full size too (a *violation*; pass 1 does not look for a ray
+       that meets ``dst`` below full size and leaves it again before), the root is solved in a
+       bracket reaching below the cell's node limits by their spread and
+       :data:`_BRACKET_MARGIN`; where the ray still meets ``dst`` at the bracket's lower end (a
+       *fallback*, rare), the caller solves the pair again from scratch
+       (:func:`_exact_limits`). Elsewhere the bilinear value is stored: it is not above the
+       ray's limit, so the conforming step leaves it.
+
+    The final node fields are those of the stop rule solved in full on every refined ray (the
+    node limits, and every limit that is below the field between them, are the same roots).
+
+    Returns ``(ist, scale)``: the near refined stations' indices (``cap_st``, padded with the
+    station count) and per ray of theirs the stored value (1 if the ray never meets ``dst``),
+    shape (cap_st, n_theta refine); over the rays, the first level index at which one meets
+    (``len(levels)`` if none) and the smallest ``f`` at the lowest level (for the too-dense
+    error); the counts (near node stations, node rays that meet, near refined stations, near
+    refined rays, candidate violations: past the meeting point at the bilinear value) that
+    overflowed the buffers ``caps`` if larger; and the count of fallbacks."""
+    cap_nst, cap_hit_node, cap_st, cap_near, cap_viol = caps
+    full, warm = _meet_terms(dst, ref, axis, period, mode == 1)
+    n_angles = n_theta * refine
+    n_lev = levels.shape[0]
+    gap = jnp.min(jnp.diff(dst.spine.knots))
+    u, frames = _stations(src, n_u, refine)
+    st = _near_stations(src, frames, dst, ref, axis, period) & (mode != 2)  # a master source never stops
+
+    # Pass 1: the node rays, in full, and the pair's node fields (limits and feet).
+    node_near = _node_stations(st, refine)
+    ink = _compact(node_near, cap_nst)
+    pick = jnp.minimum(ink, n_u - 1) * refine
+    m_n, d_n, nom_n = _station_rays(src, u[pick], _take(frames, pick), n_theta)
+    lim_n, foot_n, foot_full_n, k_n, f_low, n_hit_node = _ladder_limits(
+        full, warm, m_n.reshape(-1, 3), d_n.reshape(-1, 3), jnp.repeat(ink < n_u, n_theta), levels, gap, cap_hit_node
+    )
+    lim_n = lim_n.reshape(cap_nst, n_theta)
+    node_limit = jnp.ones((n_u, n_theta)).at[ink].set(lim_n, mode="drop")
+    node_field = jnp.ones((n_u, n_theta)).at[ink].set(lim_n * nom_n, mode="drop")  # what the surface interpolates
+    node_foot, node_foot_full = (
+        jnp.zeros((n_u, n_theta)).at[ink].set(x.reshape(cap_nst, n_theta), mode="drop") for x in (foot_n, foot_full_n)
+    )
+
+    # Pass 2: the near refined rays, one warm evaluation each at the bilinear value.
+    ist, m, d, nom, near = _near_candidates(src, u, frames, st, n_angles, dst, ref, axis, period, cap_st)
+    n = m.shape[0]
+    i1 = _compact(near, cap_near)
+    real = i1 < n
+    row = jnp.concatenate([jnp.repeat(ist, n_angles), jnp.array([0])])[i1]  # refined station (0: padding)
+    col = i1 % n_angles
+    cu, wu = row // refine, (row % refine) / refine
+    ct, wt = col // refine, (col % refine) / refine
+    cu1 = jnp.where(wu > 0, (cu + 1) % n_u, cu)  # (a sample on a node line needs one side only)
+    ct1 = jnp.where(wt > 0, (ct + 1) % n_theta, ct)
+    iu = jnp.stack([cu, cu1, cu, cu1], axis=1)
+    it = jnp.stack([ct, ct, ct1, ct1], axis=1)
+    w = jnp.stack([(1 - wu) * (1 - wt), wu * (1 - wt), (1 - wu) * wt, wu * wt], axis=1)
+    nom1 = jnp.concatenate([nom, jnp.ones(1)])[i1]
+    corner = node_field[iu, it] / nom1[:, None]  # the corners' field as factors on this ray
+
+    def interpolated(node_feet):
+        """The guess for a sample's foot from its cell's corner feet, and the bounds that keep
+        the warm iterates near them."""
+        feet = node_feet[iu, it]
+        feet = feet - jnp.round(feet - feet[:, :1])  # one period of dst's spine (src's wrap-around cell)
+        lo, hi = feet.min(axis=1), feet.max(axis=1)
+        return jnp.sum(w * feet, axis=1), 2 * lo - hi - gap, 2 * hi - lo + gap
+
+    guess, lower, upper = interpolated(node_foot)
+    s_b = jnp.minimum(jnp.sum(w * corner, axis=1), 1.0)
+    m1 = jnp.concatenate([m, m[:1]])[i1]
+    d1 = jnp.concatenate([d, jnp.zeros((1, 3))])[i1]
+    f_b, u_b = jax.vmap(warm)(m1, d1, s_b, guess, lower, upper)
+    on_node = (wu == 0) & (wt == 0)
+    value = jnp.where(on_node, node_limit[cu, ct], s_b)
+    viol = real & ~on_node & (f_b < 0)
+
+    # Violations: rays that meet dst at full size (else their limit is 1, as in pass 1: a ray
+    # that meets dst below full size and leaves it again before is not looked for) get the
+    # root in [s_lo, s_b].
+    j2 = _compact(viol, cap_viol)
+    pad = lambda x, fill=0.0: jnp.concatenate([x, jnp.full((1,) + x.shape[1:], fill, x.dtype)])[j2]  # noqa: E731
+    m2, d2, g2, lo2, up2, sb2, fb2, ub2 = (pad(x) for x in (m1, d1, guess, lower, upper, s_b, f_b, u_b))
+    f_one, _ = jax.vmap(warm)(m2, d2, jnp.ones_like(sb2), *(pad(x) for x in interpolated(node_foot_full)))
+    meets = f_one <= 0
+    c2 = pad(corner, 1.0)
+    s_lo = jnp.clip(2 * c2.min(axis=1) - c2.max(axis=1) - _BRACKET_MARGIN, levels[0], sb2)
+    f_lo, u_lo = jax.vmap(warm)(m2, d2, s_lo, g2, lo2, up2)
+    bracketed = f_lo > 0
+    root, _ = jax.vmap(lambda *a: _bracket_root(warm, *a, gap))(
+        m2, d2, s_lo, sb2, jnp.maximum(f_lo, 1e-300), fb2, u_lo, ub2
+    )
+    real2 = (j2 < cap_near) & meets
+    at_lowest = ~bracketed & (s_lo <= levels[0])  # meets at the lowest level: too dense
+    k_v = jnp.where(at_lowest, 0, jnp.clip(jnp.searchsorted(levels, root - 1e-12), 1, n_lev - 1))
+    first = jnp.minimum(jnp.min(k_n), jnp.min(jnp.where(real2 & (bracketed | at_lowest), k_v, n_lev)))
+    value = value.at[j2].set(jnp.where(meets, jnp.minimum(root, 1.0), sb2), mode="drop")
+
+    # A violation whose root was not bracketed: the caller solves the pair from scratch.
+    fallbacks = jnp.sum(real2 & ~bracketed & ~at_lowest)
+
+    scale = jnp.ones(n + 1).at[i1].set(value)[:n]
+    counts = (jnp.sum(node_near), n_hit_node, jnp.sum(st), jnp.sum(near), jnp.sum(viol))
+    return (ist, scale.reshape(cap_st, n_angles)), first, f_low, counts, fallbacks
+
+
+#: How far below the smallest of its cell's node limits (less their spread) the root of a
+#: violation is looked for before the full solve takes over.
+_BRACKET_MARGIN = 0.05
 
 
 @dataclass
@@ -480,14 +602,16 @@ def _batch_scales(src, dst, sel, key, ref, period, modes, levels):
 
 @jax.jit(static_argnums=3)
 def _batch_near_counts(src, dst, sel, key, ref, period):
-    """Per pair of ``sel``: the near stations (``key`` without a station buffer), or the near
-    rays (``key`` ending with the station buffer size)."""
+    """Per pair of ``sel``: the near refined stations and the near node stations (``key``
+    without a station buffer), or the near rays (``key`` ending with the station buffer size)."""
     n_u, n_theta, axis, refine = key[:4]
 
     def one(s, d, r):
+        u, frames = _stations(s, n_u, refine)
+        st = _near_stations(s, frames, d, r, axis, period)
         if len(key) == 4:
-            return jnp.sum(_near_stations(s, _stations(s, n_u, refine)[1], d, r, axis, period))
-        return jnp.sum(_near_candidates(s, n_u, n_theta * refine, refine, d, r, axis, period, key[4])[3])
+            return jnp.stack([jnp.sum(st), jnp.sum(_node_stations(st, refine))])
+        return jnp.sum(_near_candidates(s, u, frames, st, n_theta * refine, d, r, axis, period, key[4])[4])
 
     # One pair at a time inside the call: the box test holds rays x boxes booleans.
     return jax.lax.map(lambda x: one(*x), (_take(src, sel), _take(dst, sel), ref[sel]))
@@ -538,36 +662,69 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
         big = _enlarged(dst, offset)
         shape = (grid.n_u[gi], grid.n_theta, axis, refine)
         everything = np.arange(len(rows))
-        n_stations = grid.n_u[gi] * refine
-        n_st = int(jnp.max(_batch_near_counts(src, big, everything, shape, ref, period)))
-        cap_st = min(n_stations, _bucket(n_st))
+        n_u, n_t = grid.n_u[gi], grid.n_theta
+        n_st, n_nst = (int(x) for x in jnp.max(_batch_near_counts(src, big, everything, shape, ref, period), axis=0))
+        cap_st = min(n_u * refine, _bucket(n_st))
         n_near = int(jnp.max(_batch_near_counts(src, big, everything, shape + (cap_st,), ref, period)))
-        n_rays = cap_st * grid.n_theta * refine  # the rays of the near stations
-        caps = (cap_st, min(n_rays, _bucket(n_near)), min(n_rays, _bucket(max(1, int(n_near * _MEETING_GUESS)))))
+        guess = lambda x: _bucket(max(1, int(x)))  # noqa: E731
+        caps = _fit_caps(
+            (guess(n_nst), guess(n_near * _MEETING_GUESS / refine**2), cap_st, guess(n_near),
+             guess(n_near * _VIOLATION_GUESS)), n_u, n_t, refine,
+        )
         # Bounded memory: at most ``_RAYS_PER_CALL`` near rays per call, pairs in equal chunks
         # (the last one padded by repeating its last pair, so one compiled shape serves all).
-        per_call = max(1, _RAYS_PER_CALL // max(caps[1], caps[0] * grid.n_theta * refine // 4))
+        per_call = max(1, _RAYS_PER_CALL // max(caps[3], caps[2] * n_t * refine // 4))
         batch_modes = jnp.asarray(modes[rows])
         for sel, n_real in _pair_chunks(len(rows), per_call):
             start = int(sel[0])
-            args = (src, big, sel, shape + (caps,), ref, period, batch_modes, levels)
-            s, k, f_low, counts = _batch_scales(*args)
-            need = tuple(int(jnp.max(c)) for c in counts)
-            if any(x > c for x, c in zip(need, caps)):
+            while True:
+                out = _batch_scales(src, big, sel, shape + (caps,), ref, period, batch_modes, levels)
+                need = tuple(int(jnp.max(c)) for c in out[3])
+                if all(x <= c for x, c in zip(need, caps)):
+                    break
                 # Rerun with buffers that fit, and keep them for the batch's other chunks (the
-                # pairs of one batch are alike: a guess too small for one is for the rest).
-                st = max(caps[0], min(n_stations, _bucket(need[0])))
-                caps = (st, *(max(c, min(st * grid.n_theta * refine, _bucket(x))) for c, x in zip(caps[1:], need[1:])))
-                s, k, f_low, _ = _batch_scales(*args[:3], shape + (caps,), *args[4:])
-            ist, vals = s
-            yield rows[start : start + n_real], (ist[:n_real], vals[:n_real]), k[:n_real], f_low[:n_real]
+                # pairs of one batch are alike: a guess too small for one is for the rest). A
+                # count past an overflowed buffer may itself be off: run until none overflows.
+                caps = _fit_caps(tuple(max(c, _bucket(x)) for c, x in zip(caps, need)), n_u, n_t, refine)
+            (ist, vals), k, f_low, _, fallbacks = out
+            for i in np.flatnonzero(np.asarray(fallbacks)[:n_real] > 0):  # rare: such a pair from scratch
+                one = np.array([sel[i]])
+                (ist_i, vals_i), k_i, f_low_i = _batch_exact(src, big, one, shape, ref, period, batch_modes, levels)
+                yield rows[start + i : start + i + 1], (ist_i, vals_i), k_i, f_low_i
+            keep = np.flatnonzero(np.asarray(fallbacks)[:n_real] == 0)
+            if len(keep):
+                yield rows[start + keep], (ist[keep], vals[keep]), k[keep], f_low[keep]
+
+
+@jax.jit(static_argnums=3)
+def _batch_exact(src, dst, sel, key, ref, period, modes, levels):
+    """The stop rule from scratch on every refined ray (:func:`_exact_limits`) for the pairs
+    ``sel``, in the form of :func:`_batch_scales`'s results (every station near)."""
+    n_u, n_theta, axis, refine = key
+
+    def one(s, d, r, m):
+        _, _, (limits, _, _, first, f_low, _) = _exact_limits(s, d, r, axis, period, m, n_u, n_theta, refine, levels)
+        return (jnp.arange(n_u * refine), limits.reshape(n_u * refine, -1)), jnp.min(first), f_low
+
+    return jax.vmap(one)(_take(src, sel), _take(dst, sel), ref[sel], modes[sel])
+
+
+def _fit_caps(caps, n_u: int, n_theta: int, refine: int):
+    """The buffer sizes of :func:`_pair_scales` capped by what each can hold at most: node
+    stations, their meeting rays, refined stations, their near rays, violations."""
+    nst = min(caps[0], n_u)
+    st = min(caps[2], n_u * refine)
+    near = min(caps[3], st * n_theta * refine)
+    return (nst, min(caps[1], nst * n_theta), st, near, min(caps[4], near))
 
 
 _RAYS_PER_CALL = 1 << 17
 
-#: The first guess of the meeting-ray buffer, as a fraction of the near rays (a batch that
-#: overflows it runs again with buffers that fit).
-_MEETING_GUESS = 0.5
+#: First guesses of buffer sizes as fractions of the near refined rays (a batch that overflows
+#: one runs again with buffers that fit): the node rays that meet the neighbour (of the near
+#: rays over ``refine**2``), and the violations.
+_MEETING_GUESS = 0.75
+_VIOLATION_GUESS = 0.4
 
 
 def _pair_chunks(n_rows: int, per_call: int):
@@ -726,16 +883,26 @@ def surface_penetration(rve: RVE, pairs, n_samples: int = 20000, seed: int = 0):
     return np.maximum(0.0, -dmin), dmin
 
 
+def _exact_limits(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels):
+    """The stop rule solved from scratch (:func:`_ladder_limits`) on every ray of the refined
+    grid of one ordered pair, without the two passes of :func:`_pair_scales` (the reference they
+    reproduce, their fallback, and the start of the smooth variant). Returns the rays ``(m, d)``
+    (N, 3) and :func:`_ladder_limits`'s results on them."""
+    m, d, _ = _rays(src, n_u, n_theta, refine)
+    m, d = m.reshape(-1, 3), d.reshape(-1, 3)
+    full, warm = _meet_terms(dst, ref, axis, period, mode == 1)
+    near = _near_rays(m, d, dst, ref, axis, period) & (mode != 2)
+    gap = jnp.min(jnp.diff(dst.spine.knots))
+    return m, d, _ladder_limits(full, warm, m, d, near, levels, gap, m.shape[0])
+
+
 def _smooth_pair(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, mu, width):
     """Smooth limits of one ordered pair's (refined) rays: per ray, the ``t`` minimising
     ``E(t) = (t - 1)^2 / 2 + mu (w softplus(-f(t) / w))^2 / 2`` (stay at nominal size, penalise
     meeting ``dst``), found as the root of ``E'(t)`` by optimistix Newton from the hard limit;
     differentiable through the solve (implicit adjoint)."""
-    n_st = n_u * refine
-    n = n_st * n_theta * refine
-    ist, near_scale = _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, (n_st, n, n))[0]
-    hard = jax.lax.stop_gradient(jnp.ones((n_st, n_theta * refine)).at[ist].set(near_scale, mode="drop").reshape(-1))
-    m, d = _rays(src, n_u, n_theta, refine)
+    m, d, hard = _exact_limits(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels)
+    hard = jax.lax.stop_gradient(hard[0])
     f = _meet_function(dst, ref, axis, period, mode == 1)
     weight = jnp.where(mode == 2, 0.0, mu)
 
@@ -754,7 +921,7 @@ def _smooth_pair(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
         sol = optx.root_find(stationarity, solver, t0, args=(mi, di), max_steps=32, throw=False)
         return jnp.clip(sol.value, 0.0, 1.0)
 
-    return jax.vmap(one)(m.reshape(-1, 3), d.reshape(-1, 3), hard)
+    return jax.vmap(one)(m, d, hard)
 
 
 def smooth_contact_free(
