@@ -2,12 +2,16 @@
 
 The plain n x n weaves of ``bench_inflate.py``; the second call is timed per compiled stage
 (the near-station/near-ray counts, the stop rule per pair batch, the node scales), and the
-work is counted from the stop rule's own counters: near spine stations, near rays (the rays
-whose box meets the neighbour), rays that meet it at a probe level, and the buffer slots that
-the compiled calls evaluate (pairs x buffer sizes: what the meeting function is evaluated on,
-one full evaluation per near slot, at full size; per meeting slot two more (the lower probe levels)
-and the root's Illinois steps and Newton step on warm-started projections, each about a quarter of
-a full evaluation where the neighbour's spine is curved).
+work is counted from the stop rule's own counters (``jaxweave.inflate._pair_scales``): in
+pass 1 the near node stations and their rays that meet the neighbour; in pass 2 the near
+refined stations, their near rays (whose box meets the neighbour), the candidate violations
+(past the meeting point at the bilinear value) and the fallbacks (pairs then solved again from
+scratch, outside these calls); and the buffer slots that the compiled calls evaluate (pairs x
+buffer sizes): one full evaluation of the meeting function per node ray slot, at full size,
+two more per meeting node ray slot (the lower probe levels); one warm evaluation per near ray
+slot, three more per violation slot (at full size, at the bracket's lower end and the root's
+Newton step), and the roots' Illinois steps, also warm (a warm evaluation costs about a
+quarter of a full one where the neighbour's spine is curved).
 Run: ``python benchmarks/profile_inflate.py [N ...]`` (N total yarn counts; default 32)."""
 
 import functools
@@ -37,7 +41,7 @@ def main(sizes):
             out = jax.block_until_ready(fn(*args, **kwargs))
             seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t
             if name == "stop_rule":
-                calls.append((args[3][4], [np.asarray(c) for c in out[3]], len(args[2])))
+                calls.append((args[3][4], [np.asarray(c) for c in out[3]], len(args[2]), np.asarray(out[4])))
             return out
 
         return run
@@ -54,18 +58,19 @@ def main(sizes):
             t0 = time.perf_counter()
             res = jax.block_until_ready(inf.inflate_until_contact(rve))
             wall = time.perf_counter() - t0
-            counts = [sum(int(c[1][i].sum()) for c in calls) for i in range(6)]
-            slots = [sum(c[2] * c[0][i] for c in calls) for i in range(6)]
+            counts = [sum(int(c[1][i].sum()) for c in calls) for i in range(5)]
+            counts.append(sum(int(c[3].sum()) for c in calls))
+            slots = [sum(c[2] * c[0][i] for c in calls) for i in range(5)]
             print(f"{rve.n_yarns} yarns, {len(res.pairs)} candidate pairs: {wall:.2f} s timed; "
                   + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
             print(f"  pass 1: near node stations {counts[0]:,}, node rays that meet {counts[1]:,}; "
                   f"pass 2: near refined stations {counts[2]:,}, near rays {counts[3]:,}, violations "
-                  f"{counts[4]:,}, fallbacks {counts[5]:,} ({len(calls)} calls)")
+                  f"{counts[4]:,} (candidates), fallbacks {counts[5]:,} ({len(calls)} calls)")
             n_theta = res.grid.n_theta
-            full = slots[0] * n_theta + 2 * slots[1] + 3 * slots[5]
+            full = slots[0] * n_theta + 2 * slots[1]
             print(f"  buffer slots: node rays {slots[0] * n_theta:,}, meeting node rays {slots[1]:,}, near rays "
-                  f"{slots[3]:,}, violations {slots[4]:,}, fallbacks {slots[5]:,}: {full:,} full evaluations, "
-                  f"{slots[3] + slots[4]:,} warm ones, and the roots' warm steps")
+                  f"{slots[3]:,}, violations {slots[4]:,}: {full:,} full evaluations, "
+                  f"{slots[3] + 3 * slots[4]:,} warm ones, and the roots' warm steps")
     finally:
         for name, attr in stages.items():
             setattr(inf, attr, originals[name])
