@@ -1,6 +1,8 @@
 """Shrink-then-inflate until contact (2.6): analytic cylinders (Fig. 32), contact-free presets
 checked by independent dense sampling, the too-dense error, and the smooth variant's gradients."""
 
+from pathlib import Path
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -191,33 +193,40 @@ def test_meeting_root_converges_where_illinois_is_slow():
 
 def _exact_fields(rve, res, refine=3):
     """The node fields from the stop rule solved from scratch on every refined ray of every
-    pair (``inf._exact_limits``), then the same conforming step."""
+    pair (``inf._batch_exact``, one pair per call: bounded memory), then the same conforming
+    step."""
     ordered = inf._both_ways(res.pairs)
     levels = inf._levels(0.1, 0.1)
     gindex = {k: gi for gi, g in enumerate(rve.groups) for k in g.index}
+    modes = jnp.zeros(len(ordered), dtype=int)
     per_pair = []
     for rows, src, dst, ref, axis, period in jw.rve.pair_batches(rve, ordered):
-        n_u, n_t = res.grid.n_u[gindex[int(ordered[rows[0], 0])]], res.grid.n_theta
-
-        def one(s, d, r, axis=axis, period=period, n_u=n_u):
-            return inf._exact_limits(s, d, r, axis, period, 0, n_u, n_t, refine, levels)[2][0]
-
-        vals = jax.jit(jax.vmap(one))(src, inf._enlarged(dst, res.offset), ref)
-        stations = jnp.broadcast_to(jnp.arange(n_u * refine), (len(rows), n_u * refine))
-        per_pair.append((rows, (stations, vals.reshape(len(rows), n_u * refine, -1))))
+        key = (res.grid.n_u[gindex[int(ordered[rows[0], 0])]], res.grid.n_theta, axis, refine)
+        big = inf._enlarged(dst, res.offset)
+        for i in range(len(rows)):
+            limits = inf._batch_exact(src, big, np.array([i]), key, ref, period, modes, levels)[0]
+            per_pair.append((rows[i : i + 1], limits))
     return inf._node_fields(rve, res.grid, inf._assemble(rve, res.grid, ordered, per_pair, refine), refine)
 
 
-@pytest.mark.parametrize("name", ["plain", pytest.param("layer-to-layer", marks=pytest.mark.slow)])
+def _texgen_orthogonal():
+    from jaxweave.texgen import read_texgen
+
+    return read_texgen(str(Path(__file__).parent / "data" / "texgen" / "orthogonal.tg3")).rve
+
+
+@pytest.mark.parametrize("name", ["plain", pytest.param("layer-to-layer", marks=pytest.mark.slow),
+                                  pytest.param("texgen", marks=pytest.mark.slow)])
 def test_two_pass_stop_rule_gives_the_fields_of_the_full_solve(name):
     """The stop rule's two passes (nodes in full; refined samples one warm evaluation each at
     the bilinear value, a root only where that value is past the meeting point) give the node
-    fields of the stop rule solved from scratch on every refined ray."""
-    rve = jw.build_rve(jw.preset(name), path="spline")
+    fields of the stop rule solved from scratch on every refined ray; also on a model TexGen
+    wrote, whose power-ellipse sections are a nominal scale field that the limits multiply."""
+    rve = _texgen_orthogonal() if name == "texgen" else jw.build_rve(jw.preset(name), path="spline")
     res = inf.inflate_until_contact(rve)
     exact = _exact_fields(rve, res)
     for g, x in zip(res.rve.groups, exact):
-        assert float(jnp.min(x)) < 0.99  # contacts found
+        assert res.contact_nodes[list(g.index)].sum() > 0  # contacts found
         np.testing.assert_allclose(np.asarray(g.yarns.section.scale).reshape(x.shape), np.asarray(x), atol=1e-10)
 
 

@@ -344,6 +344,12 @@ def _node_stations(st, refine: int):
     return near[::refine]
 
 
+def _take_padded(x, idx, fill=0.0):
+    """``x[idx]`` along the first axis, ``fill`` where an index is past the end (the padding
+    of :func:`_compact`)."""
+    return jnp.take(x, idx, axis=0, mode="fill", fill_value=fill)
+
+
 def _compact(mask, cap: int):
     """Indices of the first ``cap`` true entries of ``mask``, padded with ``len(mask)``."""
     return jnp.nonzero(mask, size=cap, fill_value=mask.shape[0])[0]
@@ -376,8 +382,8 @@ def _ladder_limits(full, warm, m, d, valid, levels, gap, cap_hit: int):
     hit = valid & (f_full <= 0)
     j = _compact(hit, cap_hit)
     f_below, u_below = jax.vmap(lambda mi, di: jax.vmap(lambda s: full(mi, di, s))(probes[:-1]))(m_pad[j], d_pad[j])
-    fs = jnp.concatenate([f_below, jnp.concatenate([f_full, jnp.ones(1)])[j, None]], axis=1)
-    us = jnp.concatenate([u_below, jnp.concatenate([u_full, jnp.zeros(1)])[j, None]], axis=1)
+    fs = jnp.concatenate([f_below, _take_padded(f_full, j, 1.0)[:, None]], axis=1)
+    us = jnp.concatenate([u_below, _take_padded(u_full, j)[:, None]], axis=1)
     k_p = jnp.argmax(fs <= 0, axis=1)  # padding rows never meet: k_p = 0, dropped below
 
     def resolve(mi, di, fi, ui, k):
@@ -393,9 +399,9 @@ def _ladder_limits(full, warm, m, d, valid, levels, gap, cap_hit: int):
     k = jnp.where(k_p == 0, 0, jnp.clip(jnp.searchsorted(levels, limit - 1e-12), 1, n_lev - 1))
     real = j < n
     f_low = jnp.min(jnp.where(real, fs[:, 0], jnp.inf))
-    limits = jnp.ones(n + 1).at[j].set(limit)[:n]
-    feet = jnp.concatenate([u_full, jnp.zeros(1)]).at[j].set(foot)[:n]
-    first = jnp.full(n + 1, n_lev).at[j].set(jnp.where(real, k, n_lev))[:n]
+    limits = jnp.ones(n).at[j].set(limit, mode="drop")
+    feet = u_full.at[j].set(foot, mode="drop")
+    first = jnp.full(n, n_lev).at[j].set(k, mode="drop")
     return limits, feet, u_full, first, f_low, jnp.sum(hit)
 
 
@@ -455,7 +461,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     n = m.shape[0]
     i1 = _compact(near, cap_near)
     real = i1 < n
-    row = jnp.concatenate([jnp.repeat(ist, n_angles), jnp.array([0])])[i1]  # refined station (0: padding)
+    row = _take_padded(jnp.repeat(ist, n_angles), i1)  # refined station (0: padding)
     col = i1 % n_angles
     cu, wu = row // refine, (row % refine) / refine
     ct, wt = col // refine, (col % refine) / refine
@@ -464,7 +470,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     iu = jnp.stack([cu, cu1, cu, cu1], axis=1)
     it = jnp.stack([ct, ct, ct1, ct1], axis=1)
     w = jnp.stack([(1 - wu) * (1 - wt), wu * (1 - wt), (1 - wu) * wt, wu * wt], axis=1)
-    nom1 = jnp.concatenate([nom, jnp.ones(1)])[i1]
+    nom1 = _take_padded(nom, i1, 1.0)
     corner = node_field[iu, it] / nom1[:, None]  # the corners' field as factors on this ray
 
     def interpolated(node_feet):
@@ -477,8 +483,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
 
     guess, lower, upper = interpolated(node_foot)
     s_b = jnp.minimum(jnp.sum(w * corner, axis=1), 1.0)
-    m1 = jnp.concatenate([m, m[:1]])[i1]
-    d1 = jnp.concatenate([d, jnp.zeros((1, 3))])[i1]
+    m1, d1 = _take_padded(m, i1), _take_padded(d, i1)
     f_b, u_b = jax.vmap(warm)(m1, d1, s_b, guess, lower, upper)
     on_node = (wu == 0) & (wt == 0)
     value = jnp.where(on_node, node_limit[cu, ct], s_b)
@@ -488,7 +493,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     # that meets dst below full size and leaves it again before is not looked for) get the
     # root in [s_lo, s_b].
     j2 = _compact(viol, cap_viol)
-    pad = lambda x, fill=0.0: jnp.concatenate([x, jnp.full((1,) + x.shape[1:], fill, x.dtype)])[j2]  # noqa: E731
+    pad = lambda x, fill=0.0: _take_padded(x, j2, fill)  # noqa: E731
     m2, d2, g2, lo2, up2, sb2, fb2, ub2 = (pad(x) for x in (m1, d1, guess, lower, upper, s_b, f_b, u_b))
     f_one, _ = jax.vmap(warm)(m2, d2, jnp.ones_like(sb2), *(pad(x) for x in interpolated(node_foot_full)))
     meets = f_one <= 0
@@ -508,7 +513,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     # A violation whose root was not bracketed: the caller solves the pair from scratch.
     fallbacks = jnp.sum(real2 & ~bracketed & ~at_lowest)
 
-    scale = jnp.ones(n + 1).at[i1].set(value)[:n]
+    scale = jnp.ones(n).at[i1].set(value, mode="drop")
     counts = (jnp.sum(node_near), n_hit_node, jnp.sum(st), jnp.sum(near), jnp.sum(viol))
     return (ist, scale.reshape(cap_st, n_angles)), first, f_low, counts, fallbacks
 
