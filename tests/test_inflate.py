@@ -215,8 +215,8 @@ def _texgen_orthogonal():
     return read_texgen(str(Path(__file__).parent / "data" / "texgen" / "orthogonal.tg3")).rve
 
 
-@pytest.mark.parametrize("name", ["plain", pytest.param("layer-to-layer", marks=pytest.mark.slow),
-                                  pytest.param("texgen", marks=pytest.mark.slow)])
+@pytest.mark.slow  # about 45 s each; the default profile's clean-clone CI run reached 9:30 of its 10 minutes
+@pytest.mark.parametrize("name", ["plain", "layer-to-layer", "texgen"])
 def test_two_pass_stop_rule_gives_the_fields_of_the_full_solve(name):
     """The stop rule's two passes (nodes in full; refined samples one warm evaluation each at
     the bilinear value, a root only where that value is past the meeting point) give the node
