@@ -1,6 +1,6 @@
 """Where inflate-until-contact spends its time, and how much work it does (compile apart).
 
-The plain n x n weaves of ``bench_inflate.py``; the second call is timed per compiled stage
+The weaves of ``bench_inflate.py`` (plain n x n by default, or the layered family); the second call is timed per compiled stage
 (the near-station/near-ray counts, the stop rule per pair batch, the node scales), and the
 work is counted from the stop rule's own counters (``jaxweave.inflate._pair_scales``): in
 pass 1 the near node stations and their rays that meet the neighbour; in pass 2 the near
@@ -12,7 +12,7 @@ two more per meeting node ray slot (the lower probe levels); one warm evaluation
 slot, three more per violation slot (at full size, at the bracket's lower end and the root's
 Newton step), and the roots' Illinois steps, also warm (a warm evaluation costs about a
 quarter of a full one where the neighbour's spine is curved).
-Run: ``python benchmarks/profile_inflate.py [N ...]`` (N total yarn counts; default 32)."""
+Run: ``python benchmarks/profile_inflate.py [layered|plain] [N ...]`` (N total yarn counts; default plain 32)."""
 
 import functools
 import sys
@@ -26,10 +26,10 @@ import numpy as np  # noqa: E402
 
 import jaxweave as jw  # noqa: E402
 import jaxweave.inflate as inf  # noqa: E402
-from bench_inflate import plain  # noqa: E402
+from bench_inflate import weave  # noqa: E402
 
 
-def main(sizes):
+def main(family, sizes):
     stages = {"near_counts": "_batch_near_counts", "stop_rule": "_batch_scales", "node_scales": "_node_scales"}
     originals = {name: getattr(inf, attr) for name, attr in stages.items()}
     seconds, calls = {}, []
@@ -50,8 +50,7 @@ def main(sizes):
         setattr(inf, attr, timed(name, originals[name]))
     try:
         for total in sizes:
-            n = max(2, total // 2 + (total // 2) % 2)
-            rve = jw.build_rve(plain(n), path="spline")
+            rve = jw.build_rve(weave(family, total), path="spline")
             inf.inflate_until_contact(rve)  # compiles
             seconds.clear()
             calls.clear()
@@ -77,4 +76,6 @@ def main(sizes):
 
 
 if __name__ == "__main__":
-    main([int(x) for x in sys.argv[1:]] or [32])
+    args = sys.argv[1:]
+    family = args.pop(0) if args and args[0] in ("layered", "plain") else "plain"
+    main(family, [int(x) for x in args] or [32])

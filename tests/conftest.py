@@ -11,6 +11,14 @@ import pytest  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import jaxweave as jw  # noqa: E402
+from jaxweave import _jit_memory  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _code_mappings():
+    """A worker compiles many shapes: keep it under the kernel's mapping cap (a worker that
+    reached it died in XLA's compiler, see jaxweave._jit_memory)."""
+    _jit_memory.release_if_crowded()
 
 
 @pytest.fixture(scope="session")

@@ -304,3 +304,21 @@ def test_a_batch_that_overflows_its_buffers_runs_again_and_gives_the_same_fields
     assert a.threshold == b.threshold
     for k in range(2):
         np.testing.assert_array_equal(np.asarray(a.rve.yarn(k).section.scale), np.asarray(b.rve.yarn(k).section.scale))
+
+
+def test_compiled_code_is_released_near_the_mapping_cap(monkeypatch):
+    from jaxweave import _jit_memory
+
+    f = jax.jit(lambda x: x + 1.0)
+    f(1.0)
+    assert f._cache_size() == 1
+    monkeypatch.setattr(_jit_memory, "map_counts", lambda: (100, 65530))
+    assert not _jit_memory.release_if_crowded()
+    assert f._cache_size() == 1
+    monkeypatch.setattr(_jit_memory, "map_counts", lambda: (40000, 65530))
+    assert _jit_memory.release_if_crowded()
+    assert f._cache_size() == 0
+    assert float(f(1.0)) == 2.0  # compiles again
+    monkeypatch.undo()
+    counts = _jit_memory.map_counts()
+    assert counts is None or 0 < counts[0] < counts[1]

@@ -34,6 +34,8 @@ per node, solved with optimistix, for gradient-based studies.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import equinox as eqx
@@ -42,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from . import _jit_memory
 from . import projection as _proj
 from .contact import candidate_pairs
 from .rve import RVE, pair_batches
@@ -295,12 +298,14 @@ def _near_boxes(lo, hi, m, dst, ref, axis, period):
     lo = lo.at[:, run].add(-(base - start))
     hi = hi.at[:, run].add(-(base - start))
 
-    def meets(offset_run):
-        lo_s = lo.at[:, run].add(offset_run)[:, None, :]
-        hi_s = hi.at[:, run].add(offset_run)[:, None, :]
-        return jnp.any(jnp.all((lo_s <= boxes[None, :, 1, :]) & (boxes[None, :, 0, :] <= hi_s), axis=-1), axis=1)
+    def near(lo_i, hi_i):
+        def meets(offset_run):
+            lo_s, hi_s = lo_i.at[run].add(offset_run), hi_i.at[run].add(offset_run)
+            return jnp.any(jnp.all((lo_s <= boxes[:, 1, :]) & (boxes[:, 0, :] <= hi_s), axis=-1))
 
-    return meets(0.0) | meets(-run_period) | meets(run_period)
+        return meets(0.0) | meets(-run_period) | meets(run_period)
+
+    return _chunked(near)(lo, hi)
 
 
 def _near_rays(m, d, dst, ref, axis, period):
@@ -344,6 +349,38 @@ def _node_stations(st, refine: int):
     return near[::refine]
 
 
+#: Rays per step of the evaluation loops: small enough that a step's intermediates stay in cache
+#: (one vmap over a pair's thousands of rays is several times slower on a CPU: memory-bound).
+_CHUNK = 256
+
+
+def _chunked(fn, valid=None):
+    """``jax.vmap(fn)`` evaluated :data:`_CHUNK` rows at a time (a loop over the chunks). With
+    ``valid`` (N,) bool, a chunk without a valid row is skipped and its rows hold zeros (the
+    buffers of :func:`_compact` keep their padding at the end)."""
+
+    def run(*args):
+        n = args[0].shape[0]
+        n_chunks = -(-n // _CHUNK)
+        pad = n_chunks * _CHUNK - n
+        ok = jnp.ones(n, bool) if valid is None else valid
+        cut = lambda x: jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1), mode="edge").reshape(  # noqa: E731
+            (n_chunks, _CHUNK) + x.shape[1:]
+        )
+        chunks = jax.tree.map(cut, (args, ok))
+        shapes = jax.eval_shape(jax.vmap(fn), *jax.tree.map(lambda x: x[0], chunks[0]))
+
+        def step(chunk):
+            rows, rows_ok = chunk
+            skip = lambda: jax.tree.map(lambda z: jnp.zeros(z.shape, z.dtype), shapes)  # noqa: E731
+            return jax.lax.cond(jnp.any(rows_ok), lambda: jax.vmap(fn)(*rows), skip)
+
+        out = jax.lax.map(step, chunks)
+        return jax.tree.map(lambda x: x.reshape((n_chunks * _CHUNK,) + x.shape[2:])[:n], out)
+
+    return run
+
+
 def _take_padded(x, idx, fill=0.0):
     """``x[idx]`` along the first axis, ``fill`` where an index is past the end (the padding
     of :func:`_compact`)."""
@@ -378,10 +415,13 @@ def _ladder_limits(full, warm, m, d, valid, levels, gap, cap_hit: int):
     d = jnp.where(valid[:, None], d, 0.0)
     m_pad = jnp.concatenate([m, jnp.zeros((1, 3)).at[0, 2].set(far)])
     d_pad = jnp.concatenate([d, jnp.zeros((1, 3))])
-    f_full, u_full = jax.vmap(lambda mi, di: full(mi, di, probes[-1]))(m, d)
+    f_full, u_full = _chunked(lambda mi, di: full(mi, di, probes[-1]), valid)(m, d)
     hit = valid & (f_full <= 0)
     j = _compact(hit, cap_hit)
-    f_below, u_below = jax.vmap(lambda mi, di: jax.vmap(lambda s: full(mi, di, s))(probes[:-1]))(m_pad[j], d_pad[j])
+    real = j < n
+    f_below, u_below = _chunked(lambda mi, di: jax.vmap(lambda s: full(mi, di, s))(probes[:-1]), real)(
+        m_pad[j], d_pad[j]
+    )
     fs = jnp.concatenate([f_below, _take_padded(f_full, j, 1.0)[:, None]], axis=1)
     us = jnp.concatenate([u_below, _take_padded(u_full, j)[:, None]], axis=1)
     k_p = jnp.argmax(fs <= 0, axis=1)  # padding rows never meet: k_p = 0, dropped below
@@ -394,10 +434,9 @@ def _ladder_limits(full, warm, m, d, valid, levels, gap, cap_hit: int):
         root, foot = _bracket_root(warm, mi, di, lo, probes[k], jnp.maximum(f_lo, 1e-300), fi[k], ui[km], ui[k], gap)
         return jnp.minimum(root, 1.0), foot
 
-    limit, foot = jax.vmap(resolve)(m_pad[j], d_pad[j], fs, us, k_p)
+    limit, foot = _chunked(resolve, real)(m_pad[j], d_pad[j], fs, us, k_p)
     # The first increment level at or above the meeting point (0 if it meets at the lowest).
     k = jnp.where(k_p == 0, 0, jnp.clip(jnp.searchsorted(levels, limit - 1e-12), 1, n_lev - 1))
-    real = j < n
     f_low = jnp.min(jnp.where(real, fs[:, 0], jnp.inf))
     limits = jnp.ones(n).at[j].set(limit, mode="drop")
     feet = u_full.at[j].set(foot, mode="drop")
@@ -484,7 +523,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     guess, lower, upper = interpolated(node_foot)
     s_b = jnp.minimum(jnp.sum(w * corner, axis=1), 1.0)
     m1, d1 = _take_padded(m, i1), _take_padded(d, i1)
-    f_b, u_b = jax.vmap(warm)(m1, d1, s_b, guess, lower, upper)
+    f_b, u_b = _chunked(warm, real)(m1, d1, s_b, guess, lower, upper)
     on_node = (wu == 0) & (wt == 0)
     value = jnp.where(on_node, node_limit[cu, ct], s_b)
     viol = real & ~on_node & (f_b < 0)
@@ -494,16 +533,21 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     # root in [s_lo, s_b].
     j2 = _compact(viol, cap_viol)
     pad = lambda x, fill=0.0: _take_padded(x, j2, fill)  # noqa: E731
-    m2, d2, g2, lo2, up2, sb2, fb2, ub2 = (pad(x) for x in (m1, d1, guess, lower, upper, s_b, f_b, u_b))
-    f_one, _ = jax.vmap(warm)(m2, d2, jnp.ones_like(sb2), *(pad(x) for x in interpolated(node_foot_full)))
-    meets = f_one <= 0
     c2 = pad(corner, 1.0)
-    s_lo = jnp.clip(2 * c2.min(axis=1) - c2.max(axis=1) - _BRACKET_MARGIN, levels[0], sb2)
-    f_lo, u_lo = jax.vmap(warm)(m2, d2, s_lo, g2, lo2, up2)
-    bracketed = f_lo > 0
-    root, _ = jax.vmap(lambda *a: _bracket_root(warm, *a, gap))(
-        m2, d2, s_lo, sb2, jnp.maximum(f_lo, 1e-300), fb2, u_lo, ub2
+    s_lo = jnp.clip(2 * c2.min(axis=1) - c2.max(axis=1) - _BRACKET_MARGIN, levels[0], pad(s_b))
+
+    def violation(m_i, d_i, guess_i, lower_i, upper_i, full_guess, s_lo_i, s_b_i, f_b_i, u_b_i):
+        """Whether the ray meets dst at full size, f at ``s_lo`` and the root in ``[s_lo, s_b]``."""
+        f_one, _ = warm(m_i, d_i, 1.0, *full_guess)
+        f_lo, u_lo = warm(m_i, d_i, s_lo_i, guess_i, lower_i, upper_i)
+        root, _ = _bracket_root(warm, m_i, d_i, s_lo_i, s_b_i, jnp.maximum(f_lo, 1e-300), f_b_i, u_lo, u_b_i, gap)
+        return f_one <= 0, f_lo > 0, root
+
+    meets, bracketed, root = _chunked(violation, j2 < cap_near)(
+        *(pad(x) for x in (m1, d1, guess, lower, upper)), tuple(pad(x) for x in interpolated(node_foot_full)),
+        s_lo, *(pad(x) for x in (s_b, f_b, u_b))
     )
+    sb2 = pad(s_b)
     real2 = (j2 < cap_near) & meets
     at_lowest = ~bracketed & (s_lo <= levels[0])  # meets at the lowest level: too dense
     k_v = jnp.where(at_lowest, 0, jnp.clip(jnp.searchsorted(levels, root - 1e-12), 1, n_lev - 1))
@@ -598,11 +642,16 @@ def _take(tree, sel):
 
 @jax.jit(static_argnums=3)
 def _batch_scales(src, dst, sel, key, ref, period, modes, levels):
-    """The stop rule for the pairs ``sel`` of a batch (selected inside the compiled call)."""
+    """The stop rule for the pairs ``sel`` of a batch (selected inside the compiled call), one
+    pair after the other (each pair's evaluations run in :data:`_CHUNK`-ray steps; a vmap over the
+    pairs would make them one large step again)."""
     n_u, n_theta, axis, refine, caps = key
-    return jax.vmap(lambda s, d, r, m: _pair_scales(s, d, r, axis, period, m, n_u, n_theta, refine, levels, caps))(
-        _take(src, sel), _take(dst, sel), ref[sel], modes[sel]
-    )
+
+    def one(args):
+        s, d, r, m = args
+        return _pair_scales(s, d, r, axis, period, m, n_u, n_theta, refine, levels, caps)
+
+    return jax.lax.map(one, (_take(src, sel), _take(dst, sel), ref[sel], modes[sel]))
 
 
 @jax.jit(static_argnums=3)
@@ -658,47 +707,76 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
     """Yields, per batch of ordered pairs, ``(rows, (near_stations, scale), first_level,
     f_at_lowest_level)`` (see :func:`_pair_scales`).
 
-    The neighbour-list pattern: buffer sizes are allocated in Python from counts (near rays per
-    pair, then a guess for the rays inside the neighbour), the jitted update reports its counts,
-    and a batch whose counts overflow its buffers is rerun with buffers that fit."""
+    The batches (one per pair of groups and direction) run in threads, one per CPU core (a
+    compiled call leaves the others' cores idle, and the calls of two threads run side by side);
+    their results are yielded in the batches' order, so the fields do not depend on timing."""
     gindex = {k: gi for gi, g in enumerate(rve.groups) for k in g.index}
-    for rows, src, dst, ref, axis, period in pair_batches(rve, ordered):
+    batches = list(pair_batches(rve, ordered))
+
+    def one(batch):
+        rows, src, dst, ref, axis, period = batch
         gi = gindex[int(ordered[rows[0], 0])]
         big = _enlarged(dst, offset)
-        shape = (grid.n_u[gi], grid.n_theta, axis, refine)
-        everything = np.arange(len(rows))
-        n_u, n_t = grid.n_u[gi], grid.n_theta
-        n_st, n_nst = (int(x) for x in jnp.max(_batch_near_counts(src, big, everything, shape, ref, period), axis=0))
-        cap_st = min(n_u * refine, _bucket(n_st))
-        n_near = int(jnp.max(_batch_near_counts(src, big, everything, shape + (cap_st,), ref, period)))
-        guess = lambda x: _bucket(max(1, int(x)))  # noqa: E731
-        caps = _fit_caps(
-            (guess(n_nst), guess(n_near * _MEETING_GUESS / refine**2), cap_st, guess(n_near),
-             guess(n_near * _VIOLATION_GUESS)), n_u, n_t, refine,
-        )
-        # Bounded memory: at most ``_RAYS_PER_CALL`` near rays per call, pairs in equal chunks
-        # (the last one padded by repeating its last pair, so one compiled shape serves all).
-        per_call = max(1, _RAYS_PER_CALL // max(caps[3], caps[2] * n_t * refine // 4))
-        batch_modes = jnp.asarray(modes[rows])
-        for sel, n_real in _pair_chunks(len(rows), per_call):
-            start = int(sel[0])
-            while True:
-                out = _batch_scales(src, big, sel, shape + (caps,), ref, period, batch_modes, levels)
-                need = tuple(int(jnp.max(c)) for c in out[3])
-                if all(x <= c for x, c in zip(need, caps)):
-                    break
-                # Rerun with buffers that fit, and keep them for the batch's other chunks (the
-                # pairs of one batch are alike: a guess too small for one is for the rest). A
-                # count past an overflowed buffer may itself be off: run until none overflows.
-                caps = _fit_caps(tuple(max(c, _bucket(x)) for c, x in zip(caps, need)), n_u, n_t, refine)
-            (ist, vals), k, f_low, _, fallbacks = out
-            for i in np.flatnonzero(np.asarray(fallbacks)[:n_real] > 0):  # rare: such a pair from scratch
-                one = np.array([sel[i]])
-                (ist_i, vals_i), k_i, f_low_i = _batch_exact(src, big, one, shape, ref, period, batch_modes, levels)
-                yield rows[start + i : start + i + 1], (ist_i, vals_i), k_i, f_low_i
-            keep = np.flatnonzero(np.asarray(fallbacks)[:n_real] == 0)
-            if len(keep):
-                yield rows[start + keep], (ist[keep], vals[keep]), k[keep], f_low[keep]
+        return list(_batch_results(rows, src, big, ref, axis, period, modes, grid, gi, levels, refine))
+
+    workers = min(len(batches), _cpu_count())
+    if workers <= 1:
+        for batch in batches:
+            yield from one(batch)
+        return
+    with ThreadPoolExecutor(workers) as pool:
+        for results in pool.map(one, batches):
+            yield from results
+
+
+def _cpu_count() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on every platform
+        return os.cpu_count() or 1
+
+
+def _batch_results(rows, src, big, ref, axis, period, modes, grid: NodeGrid, gi: int, levels, refine: int):
+    """The stop rule on one batch of ordered pairs (sources of group ``gi``, targets ``big``
+    already enlarged), in the form :func:`_evaluate_pairs` yields.
+
+    The neighbour-list pattern: buffer sizes are allocated in Python from counts (near rays per
+    pair, then a guess for the rays inside the neighbour), the jitted update reports its counts,
+    and a chunk of pairs whose counts overflow its buffers is rerun with buffers that fit."""
+    shape = (grid.n_u[gi], grid.n_theta, axis, refine)
+    everything = np.arange(len(rows))
+    n_u, n_t = grid.n_u[gi], grid.n_theta
+    n_st, n_nst = (int(x) for x in jnp.max(_batch_near_counts(src, big, everything, shape, ref, period), axis=0))
+    cap_st = min(n_u * refine, _bucket(n_st))
+    n_near = int(jnp.max(_batch_near_counts(src, big, everything, shape + (cap_st,), ref, period)))
+    guess = lambda x: _bucket(max(1, int(x)))  # noqa: E731
+    caps = _fit_caps(
+        (guess(n_nst), guess(n_near * _MEETING_GUESS / refine**2), cap_st, guess(n_near),
+         guess(n_near * _VIOLATION_GUESS)), n_u, n_t, refine,
+    )
+    # Bounded memory: at most ``_RAYS_PER_CALL`` near rays per call, pairs in equal chunks
+    # (the last one padded by repeating its last pair, so one compiled shape serves all).
+    per_call = max(1, _RAYS_PER_CALL // max(caps[3], caps[2] * n_t * refine // 4))
+    batch_modes = jnp.asarray(modes[rows])
+    for sel, n_real in _pair_chunks(len(rows), per_call):
+        start = int(sel[0])
+        while True:
+            out = _batch_scales(src, big, sel, shape + (caps,), ref, period, batch_modes, levels)
+            need = tuple(int(jnp.max(c)) for c in out[3])
+            if all(x <= c for x, c in zip(need, caps)):
+                break
+            # Rerun with buffers that fit, and keep them for the batch's other chunks (the
+            # pairs of one batch are alike: a guess too small for one is for the rest). A
+            # count past an overflowed buffer may itself be off: run until none overflows.
+            caps = _fit_caps(tuple(max(c, _bucket(x)) for c, x in zip(caps, need)), n_u, n_t, refine)
+        (ist, vals), k, f_low, _, fallbacks = out
+        for i in np.flatnonzero(np.asarray(fallbacks)[:n_real] > 0):  # rare: such a pair from scratch
+            one = np.array([sel[i]])
+            (ist_i, vals_i), k_i, f_low_i = _batch_exact(src, big, one, shape, ref, period, batch_modes, levels)
+            yield rows[start + i : start + i + 1], (ist_i, vals_i), k_i, f_low_i
+        keep = np.flatnonzero(np.asarray(fallbacks)[:n_real] == 0)
+        if len(keep):
+            yield rows[start + keep], (ist[keep], vals[keep]), k[keep], f_low[keep]
 
 
 @jax.jit(static_argnums=3)
@@ -813,6 +891,7 @@ def inflate_until_contact(
     """
     if master is not None and master not in FAMILIES:
         raise ValueError(f"master: expected one of {sorted(FAMILIES)} or None, got {master!r}")
+    _jit_memory.release_if_crowded()  # its compiles add thousands of code mappings (see there)
     offset = _default_offset(rve) if offset is None else float(offset)
     if not offset >= 0:
         raise ValueError(f"offset: must be >= 0, got {offset}")
