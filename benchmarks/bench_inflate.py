@@ -10,7 +10,8 @@ which interpenetrates, so every contact needs the full shrink / grow / mid-surfa
 * ``plain``: plain weaves of n x n yarns; each yarn crosses all n of the other family, so the
   nodes and the contacts grow with the square of the number of yarns (a stress case).
 
-Each size is run twice in the same process: the first call compiles, the second is timed.
+Each size runs in one process: the first call compiles, the best of the next ``REPEAT`` is
+timed (this 2-core machine's timings of one call spread by about a third).
 Run: ``python benchmarks/bench_inflate.py [layered|plain] [N ...]`` (N the total yarn counts,
 each rounded to the family's nearest; default: layered 10 30 100 300)."""
 
@@ -24,6 +25,8 @@ jax.config.update("jax_enable_x64", True)
 import jaxweave as jw  # noqa: E402
 from jaxweave.inflate import inflate_until_contact  # noqa: E402
 from jaxweave.weave import _FABRIC, Weave, _layer_to_layer  # noqa: E402
+
+REPEAT = 3
 
 
 def plain(n: int) -> Weave:
@@ -43,17 +46,21 @@ def weave(family: str, total: int) -> Weave:
 
 
 def main(family, sizes):
-    print(f"{'yarns':>6} {'pairs':>6} {'nodes':>8} {'first call s':>13} {'timed s':>8} {'threshold':>9}  ({family})")
+    print(f"{'yarns':>6} {'pairs':>6} {'nodes':>8} {'first call s':>13} {'timed s':>8} {'threshold':>9}  ({family}; "
+          f"timed: the best of {REPEAT} calls after the first)")
     for total in sizes:
         rve = jw.build_rve(weave(family, total), path="spline")
         t0 = time.perf_counter()
         inflate_until_contact(rve)
         t1 = time.perf_counter()
-        res = inflate_until_contact(rve)
-        jax.block_until_ready(res.rve)
-        t2 = time.perf_counter()
+        timed = []
+        for _ in range(REPEAT):
+            t = time.perf_counter()
+            res = inflate_until_contact(rve)
+            jax.block_until_ready(res.rve)
+            timed.append(time.perf_counter() - t)
         nodes = sum(g.n * nu for g, nu in zip(rve.groups, res.grid.n_u)) * res.grid.n_theta
-        print(f"{rve.n_yarns:>6} {len(res.pairs):>6} {nodes:>8} {t1 - t0:>13.2f} {t2 - t1:>8.3f} {res.threshold:>9.2f}",
+        print(f"{rve.n_yarns:>6} {len(res.pairs):>6} {nodes:>8} {t1 - t0:>13.2f} {min(timed):>8.3f} {res.threshold:>9.2f}",
               flush=True)
 
 

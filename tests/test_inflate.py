@@ -315,7 +315,7 @@ def test_compiled_code_is_released_near_the_mapping_cap(monkeypatch):
     monkeypatch.setattr(_jit_memory, "map_counts", lambda: (100, 65530))
     assert not _jit_memory.release_if_crowded()
     assert f._cache_size() == 1
-    monkeypatch.setattr(_jit_memory, "map_counts", lambda: (40000, 65530))
+    monkeypatch.setattr(_jit_memory, "map_counts", lambda: (50000, 65530))
     assert _jit_memory.release_if_crowded()
     assert f._cache_size() == 0
     assert float(f(1.0)) == 2.0  # compiles again

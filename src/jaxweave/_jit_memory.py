@@ -5,8 +5,9 @@ kernel, about 8,000 for the compiled calls of one inflate-until-contact on a 3D 
 caps a process at ``vm.max_map_count`` mappings (65,530 by default). A process that compiles many
 shapes, a batch study or a test session, reaches the cap after a handful of RVEs and dies inside
 XLA (``Cannot allocate memory`` or a segmentation fault). :func:`release_if_crowded` clears JAX's
-compilation caches when more than half of the cap is in use: their code is unmapped, and what is
-needed again compiles again.
+compilation caches when more than :data:`SHARE` of the cap is in use: their code is unmapped, and
+what is needed again compiles again. The share leaves room for two more such compiles (a lower
+one cleared the caches of a benchmark process between its compile and its timed call).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import gc
 import jax
 
 #: The share of ``vm.max_map_count`` in use at which the caches are cleared.
-SHARE = 0.5
+SHARE = 0.7
 
 
 def map_counts() -> tuple[int, int] | None:
