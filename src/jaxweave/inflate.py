@@ -707,9 +707,10 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
     """Yields, per batch of ordered pairs, ``(rows, (near_stations, scale), first_level,
     f_at_lowest_level)`` (see :func:`_pair_scales`).
 
-    The batches (one per pair of groups and direction) run in threads, one per CPU core (a
-    compiled call leaves the others' cores idle, and the calls of two threads run side by side);
-    their results are yielded in the batches' order, so the fields do not depend on timing."""
+    The batches (one per pair of groups and direction) run in threads, one per CPU core: a
+    compiled call's loop of cache-sized steps keeps one core busy, and the calls of two threads
+    run side by side. Their results are yielded in the batches' order, so the fields do not
+    depend on timing; a batch's results are held until then (all of them at most)."""
     gindex = {k: gi for gi, g in enumerate(rve.groups) for k in g.index}
     batches = list(pair_batches(rve, ordered))
 
