@@ -30,7 +30,7 @@ from hypothesis import strategies as st
 from jaxweave import preset_names
 from jaxweave.cli import main
 
-FAST_EXAMPLES = 200
+FAST_EXAMPLES = 100  # 200 took 54 s: the clean-clone CI run reached 10:17 (session 18)
 LONG_EXAMPLES = int(os.environ.get("JAXWEAVE_FUZZ_EXAMPLES", "300"))
 
 BAD_NUMBERS = [0, -1, -0.5, math.nan, math.inf, -math.inf, 1e300, 1e-300, "1.0", True, [1.0], {}]

@@ -262,6 +262,7 @@ def _periodic_x3(rve, trim):
     return jw.RVE(lo, hi, rve.groups, trimmed=True, periodic_x3=True)
 
 
+@pytest.mark.slow  # about 36 s; the default profile's clean-clone CI run reached 10:17 (session 18)
 def test_box_periodic_in_x3_moves_the_cut_off_pieces_by_a_period(plain_contact_free):
     """Fig. 23b: the trim plane x3 = lo runs through the crossings; what it cuts off the bottom
     of the yarns comes back below x3 = hi, the x3 faces are copies of each other, and the

@@ -53,6 +53,7 @@ def test_bad_trim():
         jw.build_rve(jw.preset("plain"), trim_x3=(0.2, 0.1))
 
 
+@pytest.mark.slow  # about 48 s; the default profile's clean-clone CI run reached 10:17 (session 18)
 def test_box_periodic_in_x3_counts_every_yarn_whole_and_sees_the_copies():
     """Fig. 23b: a box trimmed in x3 and periodic in x3 is one period of a stack of copies of
     the fabric; what a trim plane cuts off comes back through the other."""
