@@ -282,6 +282,7 @@ def test_meeting_points_are_roots_on_a_binder():
     assert float(jnp.min(f(m[other], d[other], jnp.asarray(s[other])))) > -1e-9
 
 
+@pytest.mark.slow  # about 30 s; the default profile's clean-clone CI run took 9:52 with it (session 18)
 def test_a_batch_that_overflows_its_buffers_runs_again_and_gives_the_same_fields(monkeypatch):
     """The neighbour-list pattern's rerun: with the node meeting-ray and violation buffers
     first guessed far too small, every batch overflows, runs again with buffers that fit, and

@@ -325,6 +325,7 @@ def test_box_periodic_in_x3_at_the_default_ns(plain_contact_free):
     assert s.angles()[s.kind == 0].min() >= 5.0
 
 
+@pytest.mark.slow  # about 27 s; the default profile's clean-clone CI run took 9:52 with it (session 18)
 def test_box_planes_may_cut_yarns_along_their_length(plain_contact_free):
     # The RVE's own box (no translation): its x1 and x2 planes run through the yarns lengthwise
     # (the iso-v cuts of Fig. 22) and its vertical edges through a yarn.

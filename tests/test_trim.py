@@ -113,6 +113,7 @@ def _crimped(section):
     return jw.Yarn(jw.spline_spine(pts, jnp.array([2.0, 0.0, 0.0]), jnp.array([0.0, -1.0, 0.0])), section)
 
 
+@pytest.mark.slow  # about 28 s; the default profile's clean-clone CI run took 9:52 with it (session 18)
 def test_deformed_section_trimmed_like_the_ellipse():
     """A scale field of ones is the ellipse: the deformed path (clipped contour polygon and
     lenses, its first moment in the curvature correction) against the ellipse's closed form, on a
