@@ -731,6 +731,10 @@ def _evaluate_pairs(rve: RVE, ordered, modes, grid: NodeGrid, offset, levels, re
 
 
 def _cpu_count() -> int:
+    """Threads for the batches: ``JAXWEAVE_THREADS`` if set (e.g. 1 where other processes share
+    the cores already), else the cores this process may use."""
+    if os.environ.get("JAXWEAVE_THREADS"):
+        return max(1, int(os.environ["JAXWEAVE_THREADS"]))
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on every platform
