@@ -1,7 +1,7 @@
 """Where inflate-until-contact spends its time, and how much work it does (compile apart).
 
-The weaves of ``bench_inflate.py`` (plain n x n by default, or the layered family); the second call is timed per compiled stage
-(the near-station/near-ray counts, the stop rule per pair batch, the node scales), and the
+The weaves of ``bench_inflate.py`` (plain n x n by default, or the layered family); the second
+call is timed per compiled stage (the near-station/near-ray counts, the stop rule per pair batch, the node scales), and the
 work is counted from the stop rule's own counters (``jaxweave.inflate._pair_scales``): in
 pass 1 the near node stations and their rays that meet the neighbour; in pass 2 the near
 refined stations, their near rays (whose box meets the neighbour), the candidate violations
@@ -12,7 +12,8 @@ two more per meeting node ray slot (the lower probe levels); one warm evaluation
 slot, three more per violation slot (at full size, at the bracket's lower end and the root's
 Newton step), and the roots' Illinois steps, also warm (a warm evaluation costs about a
 quarter of a full one where the neighbour's spine is curved).
-Run: ``python benchmarks/profile_inflate.py [layered|plain] [N ...]`` (N total yarn counts; default plain 32)."""
+Run: ``python benchmarks/profile_inflate.py [layered|plain] [N ...]`` (N total yarn counts;
+default plain 32)."""
 
 import functools
 import sys

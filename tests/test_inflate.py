@@ -162,6 +162,17 @@ def test_smooth_variant_gradients_match_finite_differences():
     assert depth.max() <= 1e-6 * _min_radius(jw.build_rve(w))
 
 
+def test_batches_in_threads_give_the_fields_of_one_thread(plain_contact_free, monkeypatch):
+    """The suite runs inflate with one thread (``JAXWEAVE_THREADS=1``, conftest); the batches in
+    two threads give the same fields, bit for bit, and the same threshold."""
+    monkeypatch.setenv("JAXWEAVE_THREADS", "2")
+    assert inf._cpu_count() == 2
+    res = inf.inflate_until_contact(jw.build_rve(jw.preset("plain")))
+    assert res.threshold == plain_contact_free.threshold
+    for a, b in zip(res.rve.groups, plain_contact_free.rve.groups):
+        np.testing.assert_array_equal(np.asarray(a.yarns.section.scale), np.asarray(b.yarns.section.scale))
+
+
 def test_pair_chunks_cover_every_pair_once_and_buffers_fit():
     """The stop rule's batching: every pair in exactly one chunk (a dropped pair would be a
     missed contact), chunks of one size within the limit; buffers hold what they are sized for
