@@ -273,6 +273,13 @@ class RVE(eqx.Module):
         return jnp.where(jnp.min(rho, axis=0) <= 1.0, k + 1, 0)
 
 
+@jax.jit
+def _take_rows(tree, idx):
+    """The rows ``idx`` of every leaf of ``tree``: one compiled gather for the whole tree (one
+    dispatch per leaf costs about a millisecond each, a tenth of a 100-yarn inflate)."""
+    return jax.tree.map(lambda x: x[idx], tree)
+
+
 def pair_batches(rve: RVE, pairs):
     """Group ordered yarn pairs ``(source, target)`` (global indices, shape (n, 2)) by their
     (source group, target group) combination, for one vectorised evaluation per combination.
@@ -288,10 +295,10 @@ def pair_batches(rve: RVE, pairs):
     for (gs, gd), items in combos.items():
         rows, si, di = (np.array(col) for col in zip(*items))
         g_dst = rve.groups[gd]
-        sources = jax.tree.map(lambda x, si=si: x[si], rve.groups[gs].yarns)
-        targets = jax.tree.map(lambda x, di=di: x[di], g_dst.yarns)
+        sources = _take_rows(rve.groups[gs].yarns, si)
+        targets, ref = _take_rows((g_dst.yarns, g_dst.transverse_reference()), di)
         axis = g_dst.transverse_axis
-        yield rows, sources, targets, g_dst.transverse_reference()[di], axis, rve.lengths[axis]
+        yield rows, sources, targets, ref, axis, rve.lengths[axis]
 
 
 #: Surface samples per compiled call of :func:`pair_chunks` (its default budget).
@@ -316,8 +323,8 @@ def pair_chunks(rve: RVE, pairs, n_samples: int, samples_per_call: int | None = 
         for start in range(0, len(rows), per):
             sel = np.arange(start, min(start + per, len(rows)))
             take = np.concatenate([sel, np.full(per - len(sel), sel[0])])
-            part = lambda tree, take=take: jax.tree.map(lambda x: x[take], tree)  # noqa: E731
-            yield rows[sel], part(ys), part(yd), ref[take], axis, period
+            ys_part, yd_part, ref_part = _take_rows((ys, yd, ref), take)
+            yield rows[sel], ys_part, yd_part, ref_part, axis, period
 
 
 def _check_float(name, value):
