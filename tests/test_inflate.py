@@ -293,6 +293,47 @@ def test_meeting_points_are_roots_on_a_binder():
     assert float(jnp.min(f(m[other], d[other], jnp.asarray(s[other])))) > -1e-9
 
 
+def test_near_rays_from_the_station_box_lists_are_those_of_every_box():
+    """Pass 2 tests a ray's box against the boxes its station's box meets only (a ray's box lies
+    in its station's): the near rays are those of a brute-force test against every box image of
+    the neighbour (its nearest transverse image, five periods along its run); with the list cut
+    short (a station that meets more boxes than it holds), every ray of such a station is near."""
+    rve = jw.build_rve(jw.preset("layer-to-layer"), path="spline")
+    grid = inf.node_grid(rve, 24)
+    (_, src, dst, ref, axis, period), = jw.rve.pair_batches(rve, np.array([[0, 12]]))  # a warp, a weft
+    src = jax.tree.map(lambda x: x[0], src)
+    dst = jax.tree.map(lambda x: x[0], inf._enlarged(dst, inf._default_offset(rve)))
+    n_u = grid.n_u[next(gi for gi, g in enumerate(rve.groups) if 0 in g.index)]
+    u, frames = inf._stations(src, n_u, 3)
+    counts = np.asarray(inf._near_stations(src, frames, dst, ref[0], axis, period))
+    st = jnp.asarray(counts > 0)
+    n_st = int(st.sum())
+    assert n_st > 0 and counts.max() > 1
+
+    def near(cap_box):
+        ist, m, d, _, out = inf._near_candidates(src, u, frames, st, 72, dst, ref[0], axis, period, n_st, cap_box)
+        return np.asarray(ist), np.asarray(m), np.asarray(d), np.asarray(out)
+
+    ist, m, d, exact = near(int(counts.max()))
+    lo, hi = np.minimum(m, m + d), np.maximum(m, m + d)
+    shift = np.zeros_like(m)
+    shift[:, axis] = -period * np.round((m[:, axis] - float(ref[0])) / period)
+    n_seg = dst.spine.points.shape[0] - 1
+    boxes = np.asarray(inf._chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16))))
+    run, run_period = dst.spine.axis, float(dst.spine.period[dst.spine.axis])
+    brute = np.zeros(len(m), bool)
+    for k in range(-2, 3):
+        step = np.zeros(3)
+        step[run] = k * run_period
+        b_lo, b_hi = boxes[:, 0] + step, boxes[:, 1] + step
+        brute |= np.any(np.all((lo + shift)[:, None] <= b_hi[None], -1) & np.all(b_lo[None] <= (hi + shift)[:, None], -1), 1)
+    np.testing.assert_array_equal(exact, brute)
+    assert 0 < brute.sum() < len(brute)
+    _, _, _, cut = near(1)
+    crowded = np.repeat(counts[ist] > 1, 72)
+    assert crowded.any() and np.all(cut[crowded]) and np.array_equal(cut[~crowded], brute[~crowded])
+
+
 @pytest.mark.slow  # about 30 s; the default profile's clean-clone CI run took 9:52 with it (session 18)
 def test_a_batch_that_overflows_its_buffers_runs_again_and_gives_the_same_fields(monkeypatch):
     """The neighbour-list pattern's rerun: with the node meeting-ray and violation buffers
@@ -305,7 +346,7 @@ def test_a_batch_that_overflows_its_buffers_runs_again_and_gives_the_same_fields
     original = inf._batch_scales
 
     def counted(*args):
-        calls.append(args[3][-1])
+        calls.append(args[3][4])  # the buffer sizes
         return original(*args)
 
     monkeypatch.setattr(inf, "_MEETING_GUESS", 0.01)

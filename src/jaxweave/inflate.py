@@ -283,61 +283,94 @@ def _chunk_boxes(yarn, offset, chunk: int = 8):
     return jnp.stack([p.min(axis=1) - grow, p.max(axis=1) + grow], axis=1)
 
 
-def _near_boxes(lo, hi, m, dst, ref, axis, period):
-    """(N,) bool: the boxes ``[lo, hi]`` (of rays from the spine points ``m``) meet one of
-    ``dst``'s grown spine-chunk boxes, in the nearest periodic images."""
+def _box_images(dst):
+    """``dst``'s grown spine-chunk boxes (:func:`_chunk_boxes`) and their images one period of
+    its run either way: (3 n_boxes, 2, 3)."""
     n_seg = dst.spine.points.shape[0] - 1
     boxes = _chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16)))  # short spines: box per segment
+    step = jnp.zeros(3).at[dst.spine.axis].set(dst.spine.period[dst.spine.axis])
+    return jnp.concatenate([boxes, boxes - step, boxes + step])
+
+
+def _box_shift(m, dst, ref, axis, period):
+    """(N, 3): the shift that brings a query box around the spine point ``m`` (N, 3) to the
+    images :func:`_box_images` covers: the nearest transverse image, and along ``dst``'s run the
+    period that starts at its first spine point. One shift for every box around ``m`` (a
+    station's and its rays')."""
     run = dst.spine.axis
     run_period = dst.spine.period[run]
-    shift = jax.vmap(lambda q: _proj.wrap_transverse(q, ref, axis, period))(m) - m  # same for the whole box
-    lo = lo + shift
-    hi = hi + shift
+    shift = jax.vmap(lambda q: _proj.wrap_transverse(q, ref, axis, period))(m) - m
     start = dst.spine.points[0, run]
-    base = start + run_period * jnp.floor((lo[:, run] - start) / run_period)
-    lo = lo.at[:, run].add(-(base - start))
-    hi = hi.at[:, run].add(-(base - start))
+    return shift.at[:, run].add(-run_period * jnp.floor((m[:, run] + shift[:, run] - start) / run_period))
 
-    def near(lo_i, hi_i):
-        def meets(offset_run):
-            lo_s, hi_s = lo_i.at[run].add(offset_run), hi_i.at[run].add(offset_run)
-            return jnp.any(jnp.all((lo_s <= boxes[:, 1, :]) & (boxes[:, 0, :] <= hi_s), axis=-1))
 
-        return meets(0.0) | meets(-run_period) | meets(run_period)
+def _meets(lo, hi, boxes):
+    """(K,) bool: the box ``[lo, hi]`` (3,) meets each of ``boxes`` (K, 2, 3)."""
+    return jnp.all((lo <= boxes[:, 1, :]) & (boxes[:, 0, :] <= hi), axis=-1)
 
-    return _chunked(near)(lo, hi)
+
+def _box_counts(lo, hi, m, dst, ref, axis, period):
+    """(N,) int: how many of ``dst``'s box images (:func:`_box_images`) the boxes ``[lo, hi]``
+    (around the spine points ``m``) meet; 0: the box cannot reach ``dst``."""
+    boxes = _box_images(dst)
+    shift = _box_shift(m, dst, ref, axis, period)
+    return _chunked(lambda lo_i, hi_i: jnp.sum(_meets(lo_i, hi_i, boxes)))(lo + shift, hi + shift)
 
 
 def _near_rays(m, d, dst, ref, axis, period):
     """(N,) bool: the ray segment ``[M, M + d]`` may reach ``dst`` (its bounding box meets one
     of ``dst``'s grown spine-chunk boxes, in the nearest periodic images)."""
-    return _near_boxes(jnp.minimum(m, m + d), jnp.maximum(m, m + d), m, dst, ref, axis, period)
+    return _box_counts(jnp.minimum(m, m + d), jnp.maximum(m, m + d), m, dst, ref, axis, period) > 0
+
+
+def _station_boxes(yarn, frames):
+    """The section boxes of the stations ``frames`` (:func:`_stations`): the section's extent
+    along each world axis, ``sqrt((a e1_c)^2 + (b e3_c)^2)`` times the largest nominal scale,
+    around the spine point; they hold every ray of their station. ``(lo, hi)``, (S, 3) each."""
+    m, e1, e3, a, b = frames
+    grow = jnp.max(yarn.section.scale) * _section_extent(e1, e3, a, b)
+    return m - grow, m + grow
 
 
 def _near_stations(yarn, frames, dst, ref, axis, period):
-    """(S,) bool: whether any ray of a spine station may reach ``dst``: the station's section box
-    (the section's extent along each world axis, ``sqrt((a e1_c)^2 + (b e3_c)^2)`` times the
-    largest nominal scale, around the spine point) meets one of ``dst``'s chunk boxes."""
-    m, e1, e3, a, b = frames
-    grow = jnp.max(yarn.section.scale) * _section_extent(e1, e3, a, b)
-    return _near_boxes(m - grow, m + grow, m, dst, ref, axis, period)
+    """(S,) int: per spine station, how many of ``dst``'s box images its section box meets
+    (:func:`_station_boxes`); a station with none has no ray that may reach ``dst``."""
+    return _box_counts(*_station_boxes(yarn, frames), frames[0], dst, ref, axis, period)
 
 
-def _near_candidates(src, u, frames, st, n_angles, dst, ref, axis, period, cap_st: int):
+def _near_candidates(src, u, frames, st, n_angles, dst, ref, axis, period, cap_st: int, cap_box: int):
     """The rays of the near stations ``st`` only (at most ``cap_st`` of them; ``u``, ``frames``
     from :func:`_stations`), so that the cost follows the contact, not the length of the source
     yarn. Returns ``(ist, m, d, nominal, near)``: the near stations' indices (padded with the
     station count), their rays (cap_st T, 3) each and nominal scales (cap_st T,), and per ray
-    whether its box meets ``dst`` (the rays of padding stations never do)."""
+    whether its box meets ``dst`` (the rays of padding stations never do).
+
+    A ray's box lies in its station's box, so it is tested against the boxes that its station's
+    box meets only (at most ``cap_box``; a station that meets more has all its rays near: more
+    work, the same fields, see :func:`_pair_scales`)."""
     n_st = u.shape[0]
     ist = _compact(st, cap_st)
     valid = ist < n_st
     pick = jnp.minimum(ist, n_st - 1)
-    m, d, nominal = _station_rays(src, u[pick], _take(frames, pick), n_angles)
-    m = m.reshape(-1, 3)
-    d = d.reshape(-1, 3)
-    near = _near_rays(m, d, dst, ref, axis, period) & jnp.repeat(valid, n_angles)
-    return ist, m, d, nominal.reshape(-1), near
+    fr = _take(frames, pick)
+    m, d, nominal = _station_rays(src, u[pick], fr, n_angles)
+    boxes = _box_images(dst)
+    cap_box = min(cap_box, boxes.shape[0])
+    shift = _box_shift(fr[0], dst, ref, axis, period)
+    lo, hi = (x + shift for x in _station_boxes(src, fr))
+    empty = jnp.stack([jnp.full(3, jnp.inf), jnp.full(3, -jnp.inf)])[None]  # the list's padding meets nothing
+    listed = jnp.concatenate([boxes, empty])
+
+    def station(m_s, d_s, shift_s, lo_s, hi_s):
+        hit = _meets(lo_s, hi_s, boxes)
+        own = listed[_compact(hit, cap_box)]
+        ray_lo, ray_hi = jnp.minimum(m_s, m_s + d_s) + shift_s, jnp.maximum(m_s, m_s + d_s) + shift_s
+        rays = jax.vmap(lambda lo_r, hi_r: jnp.any(_meets(lo_r, hi_r, own)))(ray_lo, ray_hi)
+        return rays | (jnp.sum(hit) > cap_box)
+
+    near = _chunked(station, count=jnp.sum(valid), chunk=max(1, _CHUNK // n_angles))(m, d, shift, lo, hi)
+    near = near & valid[:, None]
+    return ist, m.reshape(-1, 3), d.reshape(-1, 3), nominal.reshape(-1), near.reshape(-1)
 
 
 def _node_stations(st, refine: int):
@@ -353,30 +386,46 @@ def _node_stations(st, refine: int):
 #: (one vmap over a pair's thousands of rays is several times slower on a CPU: memory-bound).
 _CHUNK = 256
 
+#: Rays per step where a buffer holds few real rays (those that meet the neighbour, the
+#: violations): each of its steps runs its root solve until the step's slowest ray is done.
+_SMALL_CHUNK = 32
 
-def _chunked(fn, valid=None):
-    """``jax.vmap(fn)`` evaluated :data:`_CHUNK` rows at a time (a loop over the chunks). With
-    ``valid`` (N,) bool, a chunk without a valid row is skipped and its rows hold zeros (the
-    buffers of :func:`_compact` keep their padding at the end)."""
+
+def _chunked(fn, valid=None, count=None, chunk: int = _CHUNK):
+    """``jax.vmap(fn)`` evaluated ``chunk`` rows at a time (a loop over the chunks).
+
+    With ``valid`` (N,) bool, a chunk without a valid row is skipped and its rows hold zeros.
+    With ``count`` (a traced int) instead, the valid rows are the first ``count`` (the buffers of
+    :func:`_compact` keep their padding at the end): the loop stops after the chunk that holds
+    the last of them, the rows after it hold zeros. That loop is a ``while_loop``: forward-mode
+    differentiable only (the smooth variant runs the hard rule on inputs without gradients)."""
 
     def run(*args):
         n = args[0].shape[0]
-        n_chunks = -(-n // _CHUNK)
-        pad = n_chunks * _CHUNK - n
-        ok = jnp.ones(n, bool) if valid is None else valid
+        n_chunks = -(-n // chunk)
+        pad = n_chunks * chunk - n
         cut = lambda x: jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1), mode="edge").reshape(  # noqa: E731
-            (n_chunks, _CHUNK) + x.shape[1:]
+            (n_chunks, chunk) + x.shape[1:]
         )
-        chunks = jax.tree.map(cut, (args, ok))
-        shapes = jax.eval_shape(jax.vmap(fn), *jax.tree.map(lambda x: x[0], chunks[0]))
+        flat = lambda out: jax.tree.map(lambda x: x.reshape((n_chunks * chunk,) + x.shape[2:])[:n], out)  # noqa: E731
+        rows = jax.tree.map(cut, args)
+        shapes = jax.eval_shape(jax.vmap(fn), *jax.tree.map(lambda x: x[0], rows))
+        zeros = lambda lead=(): jax.tree.map(lambda z: jnp.zeros(lead + z.shape, z.dtype), shapes)  # noqa: E731
+        if count is not None:
+            n_run = (jnp.minimum(count, n) + chunk - 1) // chunk
 
-        def step(chunk):
-            rows, rows_ok = chunk
-            skip = lambda: jax.tree.map(lambda z: jnp.zeros(z.shape, z.dtype), shapes)  # noqa: E731
-            return jax.lax.cond(jnp.any(rows_ok), lambda: jax.vmap(fn)(*rows), skip)
+            def body(i, out):
+                res = jax.vmap(fn)(*jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), rows))
+                return jax.tree.map(lambda o, r: jax.lax.dynamic_update_index_in_dim(o, r, i, 0), out, res)
 
-        out = jax.lax.map(step, chunks)
-        return jax.tree.map(lambda x: x.reshape((n_chunks * _CHUNK,) + x.shape[2:])[:n], out)
+            return flat(jax.lax.fori_loop(0, n_run, body, zeros((n_chunks,))))
+        ok = cut(jnp.ones(n, bool) if valid is None else valid)
+
+        def step(chunk_rows):
+            part, part_ok = chunk_rows
+            return jax.lax.cond(jnp.any(part_ok), lambda: jax.vmap(fn)(*part), zeros)
+
+        return flat(jax.lax.map(step, (rows, ok)))
 
     return run
 
@@ -418,8 +467,10 @@ def _ladder_limits(full, warm, m, d, valid, levels, gap, cap_hit: int):
     f_full, u_full = _chunked(lambda mi, di: full(mi, di, probes[-1]), valid)(m, d)
     hit = valid & (f_full <= 0)
     j = _compact(hit, cap_hit)
+    n_hit = jnp.minimum(jnp.sum(hit), cap_hit)  # the first n_hit of j are real
     real = j < n
-    f_below, u_below = _chunked(lambda mi, di: jax.vmap(lambda s: full(mi, di, s))(probes[:-1]), real)(
+    small = dict(count=n_hit, chunk=_SMALL_CHUNK)
+    f_below, u_below = _chunked(lambda mi, di: jax.vmap(lambda s: full(mi, di, s))(probes[:-1]), **small)(
         m_pad[j], d_pad[j]
     )
     fs = jnp.concatenate([f_below, _take_padded(f_full, j, 1.0)[:, None]], axis=1)
@@ -434,7 +485,7 @@ def _ladder_limits(full, warm, m, d, valid, levels, gap, cap_hit: int):
         root, foot = _bracket_root(warm, mi, di, lo, probes[k], jnp.maximum(f_lo, 1e-300), fi[k], ui[km], ui[k], gap)
         return jnp.minimum(root, 1.0), foot
 
-    limit, foot = _chunked(resolve, real)(m_pad[j], d_pad[j], fs, us, k_p)
+    limit, foot = _chunked(resolve, **small)(m_pad[j], d_pad[j], fs, us, k_p)
     # The first increment level at or above the meeting point (0 if it meets at the lowest).
     k = jnp.where(k_p == 0, 0, jnp.clip(jnp.searchsorted(levels, limit - 1e-12), 1, n_lev - 1))
     f_low = jnp.min(jnp.where(real, fs[:, 0], jnp.inf))
@@ -444,7 +495,7 @@ def _ladder_limits(full, warm, m, d, valid, levels, gap, cap_hit: int):
     return limits, feet, u_full, first, f_low, jnp.sum(hit)
 
 
-def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, caps):
+def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels, caps, cap_box: int):
     """Hard stop rule for one ordered pair (source nodes against ``dst``, already enlarged), on
     the node grid refined ``refine`` times, in two passes.
 
@@ -478,7 +529,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     n_lev = levels.shape[0]
     gap = jnp.min(jnp.diff(dst.spine.knots))
     u, frames = _stations(src, n_u, refine)
-    st = _near_stations(src, frames, dst, ref, axis, period) & (mode != 2)  # a master source never stops
+    st = (_near_stations(src, frames, dst, ref, axis, period) > 0) & (mode != 2)  # a master source never stops
 
     # Pass 1: the node rays, in full, and the pair's node fields (limits and feet).
     node_near = _node_stations(st, refine)
@@ -496,7 +547,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     )
 
     # Pass 2: the near refined rays, one warm evaluation each at the bilinear value.
-    ist, m, d, nom, near = _near_candidates(src, u, frames, st, n_angles, dst, ref, axis, period, cap_st)
+    ist, m, d, nom, near = _near_candidates(src, u, frames, st, n_angles, dst, ref, axis, period, cap_st, cap_box)
     n = m.shape[0]
     i1 = _compact(near, cap_near)
     real = i1 < n
@@ -523,7 +574,9 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     guess, lower, upper = interpolated(node_foot)
     s_b = jnp.minimum(jnp.sum(w * corner, axis=1), 1.0)
     m1, d1 = _take_padded(m, i1), _take_padded(d, i1)
-    f_b, u_b = _chunked(warm, real)(m1, d1, s_b, guess, lower, upper)
+    f_b, u_b = _chunked(warm, count=jnp.minimum(jnp.sum(near), cap_near))(
+        m1, d1, s_b, guess, lower, upper
+    )
     on_node = (wu == 0) & (wt == 0)
     value = jnp.where(on_node, node_limit[cu, ct], s_b)
     viol = real & ~on_node & (f_b < 0)
@@ -543,7 +596,8 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
         root, _ = _bracket_root(warm, m_i, d_i, s_lo_i, s_b_i, jnp.maximum(f_lo, 1e-300), f_b_i, u_lo, u_b_i, gap)
         return f_one <= 0, f_lo > 0, root
 
-    meets, bracketed, root = _chunked(violation, j2 < cap_near)(
+    n_viol = jnp.minimum(jnp.sum(viol), cap_viol)  # the first n_viol of j2 are real
+    meets, bracketed, root = _chunked(violation, count=n_viol, chunk=_SMALL_CHUNK)(
         *(pad(x) for x in (m1, d1, guess, lower, upper)), tuple(pad(x) for x in interpolated(node_foot_full)),
         s_lo, *(pad(x) for x in (s_b, f_b, u_b))
     )
@@ -645,27 +699,29 @@ def _batch_scales(src, dst, sel, key, ref, period, modes, levels):
     """The stop rule for the pairs ``sel`` of a batch (selected inside the compiled call), one
     pair after the other (each pair's evaluations run in :data:`_CHUNK`-ray steps; a vmap over the
     pairs would make them one large step again)."""
-    n_u, n_theta, axis, refine, caps = key
+    n_u, n_theta, axis, refine, caps, cap_box = key
 
     def one(args):
         s, d, r, m = args
-        return _pair_scales(s, d, r, axis, period, m, n_u, n_theta, refine, levels, caps)
+        return _pair_scales(s, d, r, axis, period, m, n_u, n_theta, refine, levels, caps, cap_box)
 
     return jax.lax.map(one, (_take(src, sel), _take(dst, sel), ref[sel], modes[sel]))
 
 
 @jax.jit(static_argnums=3)
 def _batch_near_counts(src, dst, sel, key, ref, period):
-    """Per pair of ``sel``: the near refined stations and the near node stations (``key``
-    without a station buffer), or the near rays (``key`` ending with the station buffer size)."""
+    """Per pair of ``sel``: the near refined stations, the near node stations and the most box
+    images a station's box meets (``key`` without buffer sizes), or the near rays (``key``
+    ending with the station and the box buffer sizes)."""
     n_u, n_theta, axis, refine = key[:4]
 
     def one(s, d, r):
         u, frames = _stations(s, n_u, refine)
-        st = _near_stations(s, frames, d, r, axis, period)
+        boxes = _near_stations(s, frames, d, r, axis, period)
+        st = boxes > 0
         if len(key) == 4:
-            return jnp.stack([jnp.sum(st), jnp.sum(_node_stations(st, refine))])
-        return jnp.sum(_near_candidates(s, u, frames, st, n_theta * refine, d, r, axis, period, key[4])[4])
+            return jnp.stack([jnp.sum(st), jnp.sum(_node_stations(st, refine)), jnp.max(boxes)])
+        return jnp.sum(_near_candidates(s, u, frames, st, n_theta * refine, d, r, axis, period, *key[4:])[4])
 
     # One pair at a time inside the call: the box test holds rays x boxes booleans.
     return jax.lax.map(lambda x: one(*x), (_take(src, sel), _take(dst, sel), ref[sel]))
@@ -689,6 +745,13 @@ def _node_scales(fine_limit, n_u, n_theta, refine):
     return (scale * _corner_min(lam, refine)).reshape(n, -1)
 
 
+@jax.jit
+def _scatter_min(field, li, ist, vals):
+    """``field`` (n, S, T) lowered to ``vals`` (B, S', T) at the yarns ``li`` (B,) and stations
+    ``ist`` (B, S'): repeated yarns combine, stations past the end (padding) are dropped."""
+    return field.at[li[:, None], ist].min(vals, mode="drop")
+
+
 def _assemble(rve: RVE, grid: NodeGrid, ordered, per_pair_scale, refine: int):
     """Per group, the limits on the (refined) grid: the minimum over the pairs (1 where none).
     ``per_pair_scale`` yields ``(rows, (ist, vals))`` per batch: the pairs' station indices
@@ -698,8 +761,7 @@ def _assemble(rve: RVE, grid: NodeGrid, ordered, per_pair_scale, refine: int):
     for rows, (ist, vals) in per_pair_scale:  # one batch: sources from a single group
         gi = locate[int(ordered[rows[0], 0])][0]
         li = np.array([locate[int(ordered[r, 0])][1] for r in rows])
-        # Scatter-min: repeated sources combine; padding stations fall outside and are dropped.
-        scales[gi] = scales[gi].at[li[:, None], ist].min(vals, mode="drop")
+        scales[gi] = _scatter_min(scales[gi], li, ist, vals)
     return [x.reshape(x.shape[0], -1) for x in scales]
 
 
@@ -751,9 +813,10 @@ def _batch_results(rows, src, big, ref, axis, period, modes, grid: NodeGrid, gi:
     shape = (grid.n_u[gi], grid.n_theta, axis, refine)
     everything = np.arange(len(rows))
     n_u, n_t = grid.n_u[gi], grid.n_theta
-    n_st, n_nst = (int(x) for x in jnp.max(_batch_near_counts(src, big, everything, shape, ref, period), axis=0))
+    n_st, n_nst, n_box = (int(x) for x in jnp.max(_batch_near_counts(src, big, everything, shape, ref, period), axis=0))
     cap_st = min(n_u * refine, _bucket(n_st))
-    n_near = int(jnp.max(_batch_near_counts(src, big, everything, shape + (cap_st,), ref, period)))
+    cap_box = _bucket(n_box)
+    n_near = int(jnp.max(_batch_near_counts(src, big, everything, shape + (cap_st, cap_box), ref, period)))
     guess = lambda x: _bucket(max(1, int(x)))  # noqa: E731
     caps = _fit_caps(
         (guess(n_nst), guess(n_near * _MEETING_GUESS / refine**2), cap_st, guess(n_near),
@@ -766,7 +829,7 @@ def _batch_results(rows, src, big, ref, axis, period, modes, grid: NodeGrid, gi:
     for sel, n_real in _pair_chunks(len(rows), per_call):
         start = int(sel[0])
         while True:
-            out = _batch_scales(src, big, sel, shape + (caps,), ref, period, batch_modes, levels)
+            out = _batch_scales(src, big, sel, shape + (caps, cap_box), ref, period, batch_modes, levels)
             need = tuple(int(jnp.max(c)) for c in out[3])
             if all(x <= c for x, c in zip(need, caps)):
                 break
@@ -990,8 +1053,12 @@ def _smooth_pair(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     ``E(t) = (t - 1)^2 / 2 + mu (w softplus(-f(t) / w))^2 / 2`` (stay at nominal size, penalise
     meeting ``dst``), found as the root of ``E'(t)`` by optimistix Newton from the hard limit;
     differentiable through the solve (implicit adjoint)."""
-    m, d, hard = _exact_limits(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels)
-    hard = jax.lax.stop_gradient(hard[0])
+    # The hard limits start the solve and carry no derivative: their loops run on inputs
+    # without gradients (their chunk loops are forward-mode differentiable only).
+    fixed = jax.lax.stop_gradient((src, dst, ref, period))
+    hard = _exact_limits(fixed[0], fixed[1], fixed[2], axis, fixed[3], mode, n_u, n_theta, refine, levels)[2][0]
+    m, d, _ = _rays(src, n_u, n_theta, refine)
+    m, d = m.reshape(-1, 3), d.reshape(-1, 3)
     f = _meet_function(dst, ref, axis, period, mode == 1)
     weight = jnp.where(mode == 2, 0.0, mu)
 
