@@ -326,7 +326,8 @@ def test_near_rays_from_the_station_box_lists_are_those_of_every_box():
         step = np.zeros(3)
         step[run] = k * run_period
         b_lo, b_hi = boxes[:, 0] + step, boxes[:, 1] + step
-        brute |= np.any(np.all((lo + shift)[:, None] <= b_hi[None], -1) & np.all(b_lo[None] <= (hi + shift)[:, None], -1), 1)
+        meets = np.all((lo + shift)[:, None] <= b_hi[None], -1) & np.all(b_lo[None] <= (hi + shift)[:, None], -1)
+        brute |= np.any(meets, axis=1)
     np.testing.assert_array_equal(exact, brute)
     assert 0 < brute.sum() < len(brute)
     _, _, _, cut = near(1)

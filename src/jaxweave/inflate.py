@@ -386,8 +386,8 @@ def _node_stations(st, refine: int):
 #: (one vmap over a pair's thousands of rays is several times slower on a CPU: memory-bound).
 _CHUNK = 256
 
-#: Rays per step where a buffer holds few real rays (those that meet the neighbour, the
-#: violations): each of its steps runs its root solve until the step's slowest ray is done.
+#: Rays per step where a pair's buffer holds a few real rays only (the node rays that meet the
+#: neighbour, the violations: a handful per pair on a 3D weave), so that a step is mostly real.
 _SMALL_CHUNK = 32
 
 
@@ -574,9 +574,7 @@ def _pair_scales(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
     guess, lower, upper = interpolated(node_foot)
     s_b = jnp.minimum(jnp.sum(w * corner, axis=1), 1.0)
     m1, d1 = _take_padded(m, i1), _take_padded(d, i1)
-    f_b, u_b = _chunked(warm, count=jnp.minimum(jnp.sum(near), cap_near))(
-        m1, d1, s_b, guess, lower, upper
-    )
+    f_b, u_b = _chunked(warm, count=jnp.minimum(jnp.sum(near), cap_near))(m1, d1, s_b, guess, lower, upper)
     on_node = (wu == 0) & (wt == 0)
     value = jnp.where(on_node, node_limit[cu, ct], s_b)
     viol = real & ~on_node & (f_b < 0)
