@@ -293,6 +293,28 @@ def test_meeting_points_are_roots_on_a_binder():
     assert float(jnp.min(f(m[other], d[other], jnp.asarray(s[other])))) > -1e-9
 
 
+def test_chunked_loops_give_the_vmap_on_their_valid_rows():
+    """The evaluation loops: in steps of a few rows, the skip mode (chunks without a valid row
+    hold zeros) and the count mode (rows past the chunk of the last valid one hold zeros) give
+    ``vmap(fn)`` on every row they evaluate, the real rows among them."""
+    fn = lambda x, y: (jnp.sin(x) * y, x > 0.5)  # noqa: E731
+    x = jnp.linspace(0.0, 1.0, 23)
+    y = jnp.arange(23.0)
+    ref = jax.vmap(fn)(x, y)
+    for count in (0, 1, 7, 8, 9, 23, 40):
+        got = jax.jit(lambda c: inf._chunked(fn, count=c, chunk=8)(x, y))(count)
+        run = min(23, -(-count // 8) * 8)  # rows of the chunks the loop ran
+        for g, r in zip(got, ref):
+            np.testing.assert_array_equal(g[:run], r[:run])
+            assert not np.any(np.asarray(g[run:]))
+    valid = jnp.zeros(23, bool).at[jnp.array([2, 17])].set(True)  # chunks 0 and 2 of 0..2
+    got = jax.jit(lambda v: inf._chunked(fn, valid=v, chunk=8)(x, y))(valid)
+    kept = np.r_[0:8, 16:23]
+    for g, r in zip(got, ref):
+        np.testing.assert_array_equal(np.asarray(g)[kept], np.asarray(r)[kept])
+        assert not np.any(np.asarray(g)[8:16])
+
+
 def test_near_rays_from_the_station_box_lists_are_those_of_every_box():
     """Pass 2 tests a ray's box against the boxes its station's box meets only (a ray's box lies
     in its station's): the near rays are those of a brute-force test against every box image of

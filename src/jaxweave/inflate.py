@@ -48,6 +48,7 @@ from . import _jit_memory
 from . import projection as _proj
 from .contact import candidate_pairs
 from .rve import RVE, pair_batches
+from .rve import take_rows as _take
 from .section import EllipseSection
 from .weave import FAMILIES
 
@@ -686,10 +687,6 @@ def _both_ways(pairs):
 def _ordered_pairs(rve: RVE, offset: float, pairs=None):
     cand = candidate_pairs(rve, margin=2 * offset) if pairs is None else np.asarray(pairs).reshape(-1, 2)
     return cand, _both_ways(cand)
-
-
-def _take(tree, sel):
-    return jax.tree.map(lambda x: x[sel], tree)
 
 
 @jax.jit(static_argnums=3)

@@ -273,11 +273,14 @@ class RVE(eqx.Module):
         return jnp.where(jnp.min(rho, axis=0) <= 1.0, k + 1, 0)
 
 
-@jax.jit
-def _take_rows(tree, idx):
-    """The rows ``idx`` of every leaf of ``tree``: one compiled gather for the whole tree (one
-    dispatch per leaf costs about a millisecond each, a tenth of a 100-yarn inflate)."""
+def take_rows(tree, idx):
+    """The rows ``idx`` of every leaf of ``tree`` (a batch of yarns, or of anything)."""
     return jax.tree.map(lambda x: x[idx], tree)
+
+
+#: :func:`take_rows` in one compiled gather for the whole tree (one dispatch per leaf costs
+#: about a millisecond each, a tenth of a 100-yarn inflate).
+_take_rows = jax.jit(take_rows)
 
 
 def pair_batches(rve: RVE, pairs):
