@@ -146,8 +146,9 @@ def test_projection_converges_where_the_residual_slope_vanishes():
 
 @pytest.mark.parametrize("name", ["plain", pytest.param("layer-to-layer-32", marks=pytest.mark.slow)])
 def test_rve_inside_against_brute_force(rves, name):
-    """RVE.inside (projection, periodic images, far-point shortcut) against a brute-force test:
-    the point is inside yarn k iff some dense section sample contains it."""
+    """RVE.inside (projection, periodic images, far-point shortcut) against a brute-force test,
+    both ways: the point is inside yarn k iff its nearest dense spine sample's section contains
+    it (up to a margin of 1e-3 in the radial measure, the dense sampling's error)."""
     _, rve = rves[name]
     key = jax.random.PRNGKey(11)
     n = 1500
@@ -165,7 +166,8 @@ def test_rve_inside_against_brute_force(rves, name):
         m = np.asarray(jax.vmap(y.spine.evaluate)(du))
         e1, _, e3 = (np.asarray(x) for x in jax.vmap(y.spine.frame)(du))
         a, b = (float(x[0]) for x in (y.section.a, y.section.b))
-        brute = np.zeros(n, dtype=bool)
+        brute = np.zeros(n, dtype=bool)  # inside with a margin: must be inside
+        brute_near = np.zeros(n, dtype=bool)  # inside or just outside: everything inside must be
         for shift in (-1, 0, 1):
             for per in (-1, 0, 1):
                 q = np.asarray(pts).copy()
@@ -176,8 +178,12 @@ def test_rve_inside_against_brute_force(rves, name):
                 rel = q - mm[j]
                 rho = (np.einsum("ij,ij->i", rel, e1[j]) / a) ** 2 + (np.einsum("ij,ij->i", rel, e3[j]) / b) ** 2
                 brute |= (rho <= 1.0 - 1e-3)
-        # brute force with a small margin must be contained in the exact answer
+                brute_near |= (rho <= 1.0 + 1e-3)
+        # Both ways: brute-force inside (with a margin) is inside, and inside is brute-force
+        # inside up to the margin (an inside test that says "inside" too often fails here).
         assert not (brute & ~ins[k]).any(), (name, k)
+        assert not (ins[k] & ~brute_near).any(), (name, k)
+        assert brute.sum() > 0, (name, k)
 
 
 @pytest.mark.slow

@@ -26,7 +26,7 @@ from jaxtyping import Array, Bool, Scalar
 
 from .yarn import Yarn
 
-__all__ = ["DEFAULT_SOLVER", "BracketedNewton", "project", "project_near", "local_coordinates", "inside",
+__all__ = ["DEFAULT_SOLVER", "N_CANDIDATES", "N_FINE", "N_SAMPLES", "BracketedNewton", "distance_bracket", "project", "project_near", "local_coordinates", "inside",
            "radial_measure", "radial_measure_at", "signed_distance", "wrap_transverse"]
 
 
@@ -37,18 +37,22 @@ class _BracketState(eqx.Module):
     bracketed: Bool[Array, ""]  # f changes sign over [lower, upper]
     f: Scalar  # f at the last iterate
     diff: Scalar  # the last step
+    diff_old: Scalar  # the step before it
 
 
 class BracketedNewton(optx.AbstractRootFinder):
     """Newton's method for a scalar root, safeguarded by a bracket (the classic ``rtsafe``).
 
     Needs ``options=dict(lower=..., upper=...)``. Where ``f`` changes sign over ``[lower,
-    upper]``, every iterate keeps a sign-change bracket: a Newton step that would leave it (or a
-    zero or non-finite slope) is replaced by bisection, so the solve converges from any start,
-    including one where ``f' = 0`` (a point near a spine's centre of curvature, whose plain
-    Newton step flies off). Without a sign change (the root, if any, lies outside), plain
-    Newton steps, kept within the interval widened by its width on either side.
-    Stops when both the step and ``|f|`` are below the tolerances (optimistix's Cauchy test)."""
+    upper]``, every iterate keeps a sign-change bracket, in the orientation it was given: with
+    ``f(lower) > 0 >= f(upper)`` the limit is a point where ``f`` goes from + to -. A Newton step
+    that would leave the bracket, or that is not under half the step before the last one (a
+    stalled or oscillating Newton, as where ``f' = 0``), is replaced by bisection; a Newton step
+    below the tolerance goes on by the tolerance, to close the bracket. The solve stops when the
+    bracket is below twice ``atol + rtol |y|``: bisection alone gets there within
+    ``log2(width / tol)`` steps, Newton's steps only make it sooner. Without a sign change,
+    plain Newton steps kept within the interval widened by its width on either side, stopped when
+    both the step and ``|f|`` are below the tolerances."""
 
     rtol: float
     atol: float
@@ -62,7 +66,7 @@ class BracketedNewton(optx.AbstractRootFinder):
         f_upper, _ = fn(upper, args)
         bracketed = (f_lower > 0) != (f_upper > 0)
         inf = jnp.array(jnp.inf, f_struct.dtype)
-        return _BracketState(lower, upper, f_lower, bracketed, inf, inf)
+        return _BracketState(lower, upper, f_lower, bracketed, inf, inf, inf)
 
     def step(self, fn, y, args, options, state, tags):
         del options, tags
@@ -72,21 +76,33 @@ class BracketedNewton(optx.AbstractRootFinder):
         upper = jnp.where(state.bracketed & ~same_as_lower, y, state.upper)
         f_lower = jnp.where(state.bracketed & same_as_lower, f, state.f_lower)
         ok = jnp.isfinite(df) & (df != 0)
-        y_newton = y - f / jnp.where(ok, df, 1.0)
-        # Closed bracket: at the root the step is 0 and the iterate is its own end of the bracket.
+        newton_step = -f / jnp.where(ok, df, 1.0)
+        # A Newton step below the tolerance goes on by the tolerance towards the bracket's other
+        # end: past a simple root that closes the bracket; at a root where f does not change
+        # sign (f touches 0, a degenerate stationary point) it does not, and the solve goes on
+        # to the sign change.
+        tol = self.atol + self.rtol * jnp.abs(y)
+        other = jnp.where(same_as_lower, upper, lower)
+        probe = jnp.where(jnp.abs(newton_step) < tol, jnp.sign(other - y) * tol, 0.0)
+        y_newton = y + newton_step + jnp.where(state.bracketed, probe, 0.0)
         inside = ok & (y_newton >= jnp.minimum(lower, upper)) & (y_newton <= jnp.maximum(lower, upper))
+        fast = jnp.abs(newton_step) <= 0.5 * jnp.abs(state.diff_old)
         y_new = jnp.where(
             state.bracketed,
-            jnp.where(inside, y_newton, 0.5 * (lower + upper)),
+            jnp.where(inside & fast, y_newton, 0.5 * (lower + upper)),
             jnp.clip(jnp.where(ok, y_newton, y), 2 * lower - upper, 2 * upper - lower),
         )
-        return y_new, _BracketState(lower, upper, f_lower, state.bracketed, f, y_new - y), aux
+        new_state = _BracketState(lower, upper, f_lower, state.bracketed, f, y_new - y, state.diff)
+        return y_new, new_state, aux
 
     def terminate(self, fn, y, args, options, state, tags):
         del fn, args, options, tags
-        small_step = jnp.abs(state.diff) < self.atol + self.rtol * jnp.abs(y)
-        small_f = jnp.abs(state.f) < self.atol
-        return small_step & small_f, optx.RESULTS.successful
+        tol = self.atol + self.rtol * jnp.abs(y)
+        # Bracketed: only when the bracket has closed (to twice the tolerance: a Newton step and
+        # its probe); otherwise when both the step and |f| are small.
+        closed = jnp.abs(state.upper - state.lower) < 2 * tol
+        small = (jnp.abs(state.diff) < tol) & (jnp.abs(state.f) < self.atol)
+        return jnp.where(state.bracketed, closed, small), optx.RESULTS.successful
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
         return y, aux, {}
@@ -94,17 +110,109 @@ class BracketedNewton(optx.AbstractRootFinder):
 
 DEFAULT_SOLVER = BracketedNewton(rtol=1e-11, atol=1e-11)
 
+#: The projection's search (:func:`distance_bracket`): samples over the whole range, samples
+#: over each refined part (three coarse intervals), and the number of coarse intervals refined.
+N_SAMPLES = 48
+N_FINE = 12
+N_CANDIDATES = 3
+
 
 def _residual(u, args):
     spine, p = args
-    return jnp.dot(p - spine.evaluate(u), spine.derivative(u))
+    m, dm = spine.point_and_derivative(u)
+    return jnp.dot(p - m, dm)
+
+
+def _dip(d2, g, h):
+    """Least value over each sample interval of the cubic Hermite interpolant of the squared
+    distance (values ``d2`` at its ends, slopes ``-2 g`` since ``g`` is ``-1/2`` its derivative,
+    interval lengths ``h`` in u): an estimate of the depth of a minimum inside the interval,
+    accurate to ``O(h^4)`` where the smaller end value is only ``O(h^2)``."""
+    y0, y1 = d2[:-1], d2[1:]
+    s0, s1 = -2 * g[:-1] * h, -2 * g[1:] * h
+    # H(t) = y0 + s0 t + c t^2 + e t^3 on [0, 1], H'(t) = s0 + 2 c t + 3 e t^2.
+    c = 3 * (y1 - y0) - 2 * s0 - s1
+    e = 2 * (y0 - y1) + s0 + s1
+    root = jnp.sqrt(jnp.maximum(c * c - 3 * e * s0, 0.0))
+    # The root of H' with H'' = 2 c + 6 e t >= 0, as (-c + root) / (3 e) = -s0 / (c + root)
+    # (the second form has no cancellation, and holds as e -> 0).
+    t = jnp.clip(-s0 / jnp.where(c + root > 0, c + root, 1.0), 0.0, 1.0)
+    t = jnp.where(c + root > 0, t, 0.0)
+    inner = y0 + t * (s0 + t * (c + t * e))
+    return jnp.minimum(jnp.minimum(y0, y1), inner)
+
+
+def _samples(spine, p, n, s_lo, s_hi, count):
+    """Samples at ``count + 1`` points uniform in knot index over ``[s_lo, s_hi]`` (a real knot
+    index ``s`` is the point at ``t = s - floor(s)`` of segment ``floor(s)`` of period ``n``:
+    samples fall densest where the spine's knots are, at its bends). Returns the knot indices,
+    parameters, residuals ``g``, squared distances and per-interval estimates of the least squared
+    distance (:func:`_dip`)."""
+    s = s_lo + (s_hi - s_lo) * jnp.linspace(0.0, 1.0, count + 1)
+    j = jnp.floor(s)
+    u, m, dm = jax.vmap(spine.segment_point, in_axes=(0, 0, None))(j.astype(jnp.int32), s - j, n)
+    r = p - m
+    g = jnp.sum(r * dm, axis=-1)
+    d2 = jnp.sum(r * r, axis=-1)
+    return s, u, g, d2, _dip(d2, g, jnp.diff(u))
+
+
+def distance_bracket(spine, p, reach, n_samples: int = N_SAMPLES, n_fine: int = N_FINE):
+    """Guess and bracket of the foot point of ``p`` on a curved spine (Eq. 4).
+
+    The residual ``g(u) = (P - M(u)) . M'(u)`` is ``-1/2`` the derivative of ``|P - M(u)|^2``,
+    so an interval where ``g`` goes from ``> 0`` to ``<= 0`` holds a local minimum of the
+    distance. The distance and ``g`` are sampled at ``n_samples + 1`` points over a search
+    range (uniform in knot index: densest at the bends, where the knots are), then at
+    ``n_fine + 1`` over the three coarse intervals around each of the :data:`N_CANDIDATES`
+    that dip lowest (:func:`_dip`): near a centre of curvature the distance is flat, and
+    minima can share a coarse interval or nearly tie. The brackets are the fine intervals of that
+    kind that dip lowest: a solve kept in one (:class:`BracketedNewton`) ends on a distance
+    minimum, never on a maximum. On a monotone spine the range holds every spine point within
+    ``reach`` of ``p`` along the running axis, so it holds the nearest spine point of any ``p``
+    within ``reach`` of the spine; other spines search the five segments around the nearest
+    knot. Without such an interval (``g`` of one sign at every fine sample: the nearest point is
+    at the end of the range) the bracket is the fine interval that dips lowest, with no sign
+    change.
+
+    Returns ``(u0, lower, upper)``, each of shape (2,): the guesses (where the chord of ``g``
+    over the bracket crosses zero) and the brackets of the two intervals that dip lowest (two
+    minima can nearly tie: :func:`project` solves both and keeps the nearer)."""
+    if spine.monotone:
+        x = p[spine.axis]
+        n, j_lo, j_hi = spine.knot_range(x - reach, x + reach)
+    else:
+        _, n, kb = spine.nearest_knot(p)
+        j_lo, j_hi = kb - 2, kb + 3
+    s, _, _, _, est = _samples(spine, p, n, j_lo.astype(p.dtype), j_hi.astype(p.dtype), n_samples)
+    # The N_CANDIDATES coarse intervals that dip lowest, two or more intervals apart, each
+    # refined over its neighbours too.
+    picks = []
+    for _ in range(N_CANDIDATES):
+        i = jnp.argmin(est)
+        picks.append(i)
+        est = jnp.where(jnp.abs(jnp.arange(n_samples) - i) <= 1, jnp.inf, est)
+    i = jnp.clip(jnp.stack(picks), 1, n_samples - 2)
+    fine = jax.vmap(lambda a, b: _samples(spine, p, n, a, b, n_fine))(s[i - 1], s[i + 2])
+    u, g, d2 = (x.reshape(-1) for x in fine[1:4])
+    # The seams between the refined ranges are no intervals.
+    est = jnp.concatenate([fine[4], jnp.full((N_CANDIDATES, 1), jnp.inf)], axis=1).reshape(-1)[:-1]
+    down_up = (g[:-1] > 0) & (g[1:] <= 0) & jnp.isfinite(est)
+    # The two fine intervals that dip lowest, those where g goes from + to - first.
+    order = jnp.argsort(jnp.where(down_up, est, jnp.inf + est))
+    k = order[:2]
+    found = down_up[k]
+    lower, upper = u[k], u[k + 1]
+    chord = lower + g[k] / jnp.where(found, g[k] - g[k + 1], 1.0) * (upper - lower)
+    u0 = jnp.where(found, jnp.clip(chord, lower, upper), jnp.where(d2[k] <= d2[k + 1], lower, upper))
+    return u0, lower, upper
 
 
 def project(
     yarn: Yarn,
     p,
     solver=DEFAULT_SOLVER,
-    max_steps: int = 8,
+    max_steps: int = 64,
     adjoint=optx.ImplicitAdjoint(),
     far: float | None = 3.0,
 ):
@@ -113,41 +221,49 @@ def project(
     Args:
         yarn: the yarn whose spine is used.
         p: the point, shape (3,).
-        solver: an optimistix root finder for ``g(u) = (P - M(u)) . M'(u) = 0``.
-        max_steps, adjoint: as for ``optimistix.root_find``.
+        solver: an optimistix root finder for ``g(u) = (P - M(u)) . M'(u) = 0``, given the
+            bracket of :func:`distance_bracket` as ``options=dict(lower=..., upper=...)``.
+        max_steps, adjoint: as for ``optimistix.root_find``. The default solver needs at most
+            about ``2 log2(width / tol)`` steps from a bracket one fine sample interval wide
+            (about 40), far fewer where Newton converges (about 4); under ``vmap`` the solve
+            ends with its slowest lane.
         far: points farther than ``far`` times the largest radius from the spine's bounding box,
             or from the spine point of the initial guess, skip the solve and keep the guess:
-            they are outside the yarn whatever the exact ``u`` (the guess is the closest of
-            several spine samples, checked against brute force in the tests). Under ``vmap``
-            the solve runs until its slowest lane converges, so this keeps distant points from
-            setting the pace. ``None`` solves every point.
+            they are outside the yarn whatever the exact ``u``. Under ``vmap`` the solve runs
+            until its slowest lane converges, so this keeps distant points from setting the
+            pace. ``None`` solves every point.
 
-    Returns ``(u, ok)``: ``ok`` is False where the solver did not converge (the caller decides;
-    nothing is raised inside jit). ``u`` is a real number; the spine is periodic, so there are no
-    spine ends to clamp."""
+    Returns ``(u, ok)``: ``ok`` is False where the solver did not converge within ``max_steps``
+    (the caller decides; nothing is raised inside jit). ``u`` is a real number; the spine is
+    periodic, so there are no spine ends to clamp."""
     spine = yarn.spine
-    u0, lo, hi = spine.initial_parameter(p)
     if spine.n_segments == 1:
         # A straight spine (one linear segment): the guess is the exact foot point, in closed form.
-        return u0, jnp.ones((), dtype=bool)
+        return spine.initial_parameter(p)[0], jnp.ones((), dtype=bool)
+    r_max = jnp.maximum(jnp.max(yarn.section.a), jnp.max(yarn.section.b)) * jnp.max(yarn.section.scale)
+    u0, lo, hi = distance_bracket(spine, p, (3.0 if far is None else far) * r_max)
     target = p
     if far is not None:
         pts = spine.points
         gap = jnp.maximum(jnp.maximum(pts.min(axis=0) - p, p - pts.max(axis=0)), 0.0)
         gap = gap.at[spine.axis].set(0.0)
-        r_max = jnp.maximum(jnp.max(yarn.section.a), jnp.max(yarn.section.b)) * jnp.max(yarn.section.scale)
-        m0 = spine.evaluate(u0)
+        m0 = spine.evaluate(u0[0])
         is_far = (jnp.sum(gap * gap) > (far * r_max) ** 2) | (jnp.sum((p - m0) ** 2) > (far * r_max) ** 2)
         # A far point is replaced by a point whose projection is u0 exactly (residual zero).
         target = jnp.where(is_far, m0, p)
-    # The bracket [lo, hi] holds the foot point of any point within the yarn; the default
-    # solver keeps the iterate inside it (a step from a guess on a sharp bend cannot jump to a
-    # distant stationary point, nor fly off where the residual's slope vanishes).
-    sol = optx.root_find(
-        _residual, solver, u0, args=(spine, target), options=dict(lower=lo, upper=hi), max_steps=max_steps,
-        adjoint=adjoint, throw=False,
-    )
-    return sol.value, sol.result == optx.RESULTS.successful
+
+    def solve(guess, lower, upper):
+        sol = optx.root_find(
+            _residual, solver, guess, args=(spine, target), options=dict(lower=lower, upper=upper),
+            max_steps=max_steps, adjoint=adjoint, throw=False,
+        )
+        m = spine.evaluate(sol.value)
+        return sol.value, sol.result == optx.RESULTS.successful, jnp.sum((target - m) ** 2)
+
+    u, ok, d2 = jax.vmap(solve)(u0, lo, hi)
+    # The nearer of the two minima; a solve that did not converge counts only if both did not.
+    best = jnp.argmin(jnp.where(ok, d2, jnp.inf + d2))
+    return u[best], ok[best]
 
 
 def project_near(yarn: Yarn, p, u0, lower, upper, n_steps: int = 2):
@@ -189,13 +305,13 @@ def _measure(yarn, p, solver, max_steps):
     return u, ok, x1, x3
 
 
-def inside(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
+def inside(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 64):
     """Eq. 5: True where ``p`` lies inside (or on) the yarn. Returns ``(inside, u, ok)``."""
     u, ok, x1, x3 = _measure(yarn, p, solver, max_steps)
     return yarn.section.measure(u, x1, x3) <= 1.0, u, ok
 
 
-def radial_measure(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
+def radial_measure(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 64):
     """``|PM| / |EM|`` of Eq. 5 (1 on the surface, < 1 inside): smooth, cheap."""
     return radial_measure_at(yarn, p, project(yarn, p, solver, max_steps)[0])
 
@@ -207,7 +323,7 @@ def radial_measure_at(yarn: Yarn, p, u):
     return yarn.section.measure(u, x1, x3)
 
 
-def signed_distance(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 8):
+def signed_distance(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 64):
     """Shortest distance from ``p`` to the section contour in its normal plane, negative inside."""
     u, _, x1, x3 = _measure(yarn, p, solver, max_steps)
     return yarn.section.signed_distance(u, x1, x3)

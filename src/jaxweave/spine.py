@@ -113,29 +113,64 @@ class Spine(eqx.Module):
         return e1, e2, e3
 
     # -- derived quantities -----------------------------------------------------------------
-    def initial_parameter(self, p: Float[Array, " 3"], window: int = 32):
-        """Initial guess and trust bracket for the projection of ``p`` (Eq. 4).
+    def segment_point(self, j, t, n):
+        """``(u, M(u), dM/du(u))`` at local parameter ``t`` in [0, 1] of segment ``j`` of period
+        ``n`` (``j`` any integer: ``j < 0`` or ``j >= K`` are segments of neighbouring periods)."""
+        nk = self.n_segments
+        wrap = jnp.floor_divide(j, nk)
+        k = j - wrap * nk
+        h = self.knots[k + 1] - self.knots[k]
+        m, dm = self._point_and_derivative(k, t, h)
+        return n + wrap + self.knots[k] + t * h, m + (n + wrap) * self.period, dm
+
+    def point_and_derivative(self, u):
+        """``(M(u), dM/du(u))`` with one segment search."""
+        k, t, h, n = self._locate(u)
+        m, dm = self._point_and_derivative(k, t, h)
+        return m + n * self.period, dm
+
+    def _point_and_derivative(self, k, t, h):
+        p0, p1, d0, d1 = self._coeffs(k, h)
+        t2, t3 = t * t, t * t * t
+        m = (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * d0 + (-2 * t3 + 3 * t2) * p1 + (t3 - t2) * d1
+        dm = ((6 * t2 - 6 * t) * p0 + (3 * t2 - 4 * t + 1) * d0 + (-6 * t2 + 6 * t) * p1 + (3 * t2 - 2 * t) * d1) / h
+        return m, dm
+
+    def knot_range(self, x_lo, x_hi):
+        """For a monotone spine: ``(n, j_lo, j_hi)``, knot indices of period ``n`` (possibly
+        outside ``[0, K]``: knots of neighbouring periods) with running coordinate at most
+        ``x_lo`` and at least ``x_hi``, so that every spine point with running coordinate in
+        ``[x_lo, x_hi]`` lies between them."""
+        x = self.points[:, self.axis]
+        length = self.period[self.axis]
+        nk = self.n_segments
+        n = jnp.floor((x_lo - x[0]) / length)
+
+        def knot_below(xq):
+            m = jnp.floor((xq - x[0]) / length)
+            k = jnp.clip(jnp.searchsorted(x, xq - m * length, side="right") - 1, 0, nk - 1)
+            return k + (m - n).astype(k.dtype) * nk
+
+        return n, knot_below(x_lo), knot_below(x_hi) + 1
+
+    def nearest_knot(self, p: Float[Array, " 3"], window: int = 32):
+        """Initial guess for the projection of ``p`` (Eq. 4) and the knot it sits at.
 
         A monotone spine inverts its running coordinate (exact for a straight spine), then keeps
         the closest of that point and the ``2 window + 1`` knots around it (steep pieces of a
         path carry few knots but span a large height); other spines take the nearest knot.
 
-        Returns ``(u0, lo, hi)``: the guess and a bracket two knots either side of it, inside
-        which the foot point lies for any point within the yarn (the distance along the spine
-        is unimodal there)."""
+        Returns ``(u0, n, kb)``: the guess, the period index ``n`` of ``p`` and the index of the
+        nearest knot (or of the segment holding the guess) in period ``n``, which may lie outside
+        ``[0, K)`` (a knot of a neighbouring period). Needs ``K >= 2`` segments."""
         x = self.points[:, self.axis]
         length = self.period[self.axis]
         n = jnp.floor((p[self.axis] - x[0]) / length)
         nk = self.n_segments
-        knots_ext = lambda j: jnp.floor_divide(j, nk) + self.knots[j - jnp.floor_divide(j, nk) * nk]  # noqa: E731
-        if nk == 1:
-            r = p[self.axis] - n * length
-            u0 = n + (r - x[0]) / (x[1] - x[0])
-            return u0, u0 - 1.0, u0 + 1.0
         if not self.monotone:
             q = p - n * self.period
             kb = jnp.argmin(jnp.sum((self.points[:-1] - q) ** 2, axis=-1))
-            return n + self.knots[kb], n + knots_ext(kb - 2), n + knots_ext(kb + 3)
+            return n + self.knots[kb], n, kb
         r = p[self.axis] - n * length
         k = jnp.clip(jnp.searchsorted(x, r, side="right") - 1, 0, nk - 1)
         w = (r - x[k]) / (x[k + 1] - x[k])
@@ -153,8 +188,20 @@ class Spine(eqx.Module):
         kb, d_best = nearest(kc + jnp.arange(-4, 5))
         use_knot = d_best < jnp.sum((self.evaluate(u_lin) - p) ** 2)
         kb = jnp.where(use_knot, kb, k)
-        u0 = jnp.where(use_knot, n + knots_ext(kb), u_lin)
-        return u0, n + knots_ext(kb - 2), n + knots_ext(kb + 3)
+        u0 = jnp.where(use_knot, self.segment_point(kb, 0.0, n)[0], u_lin)
+        return u0, n, kb
+
+    def initial_parameter(self, p: Float[Array, " 3"], window: int = 32):
+        """``(u0, lo, hi)``: the guess of :meth:`nearest_knot` and the window of the
+        projection's search, from two knots before the nearest knot to three after it."""
+        if self.n_segments == 1:
+            x = self.points[:, self.axis]
+            length = self.period[self.axis]
+            n = jnp.floor((p[self.axis] - x[0]) / length)
+            u0 = n + (p[self.axis] - n * length - x[0]) / (x[1] - x[0])
+            return u0, u0 - 1.0, u0 + 1.0
+        u0, n, kb = self.nearest_knot(p, window)
+        return u0, self.segment_point(kb - 2, 0.0, n)[0], self.segment_point(kb + 3, 0.0, n)[0]
 
     def length(self, n_gauss: int = 4) -> Float[Array, ""]:
         """Arc length of one period (Gauss-Legendre per segment)."""
