@@ -26,8 +26,9 @@ from jaxtyping import Array, Bool, Scalar
 
 from .yarn import Yarn
 
-__all__ = ["DEFAULT_SOLVER", "N_CANDIDATES", "N_FINE", "N_SAMPLES", "BracketedNewton", "distance_bracket", "project", "project_near", "local_coordinates", "inside",
-           "radial_measure", "radial_measure_at", "signed_distance", "wrap_transverse"]
+__all__ = ["DEFAULT_SOLVER", "N_CANDIDATES", "N_FINE", "N_SAMPLES", "BracketedNewton", "distance_bracket",
+           "project", "project_near", "local_coordinates", "inside", "radial_measure", "radial_measure_at",
+           "signed_distance", "wrap_transverse"]
 
 
 class _BracketState(eqx.Module):
@@ -38,6 +39,7 @@ class _BracketState(eqx.Module):
     f: Scalar  # f at the last iterate
     diff: Scalar  # the last step
     diff_old: Scalar  # the step before it
+    best: Scalar  # the root estimate: the last iterate, or the Newton point behind a probe
 
 
 class BracketedNewton(optx.AbstractRootFinder):
@@ -66,7 +68,7 @@ class BracketedNewton(optx.AbstractRootFinder):
         f_upper, _ = fn(upper, args)
         bracketed = (f_lower > 0) != (f_upper > 0)
         inf = jnp.array(jnp.inf, f_struct.dtype)
-        return _BracketState(lower, upper, f_lower, bracketed, inf, inf, inf)
+        return _BracketState(lower, upper, f_lower, bracketed, inf, inf, inf, jnp.asarray(y, f_struct.dtype))
 
     def step(self, fn, y, args, options, state, tags):
         del options, tags
@@ -87,12 +89,15 @@ class BracketedNewton(optx.AbstractRootFinder):
         y_newton = y + newton_step + jnp.where(state.bracketed, probe, 0.0)
         inside = ok & (y_newton >= jnp.minimum(lower, upper)) & (y_newton <= jnp.maximum(lower, upper))
         fast = jnp.abs(newton_step) <= 0.5 * jnp.abs(state.diff_old)
+        newton = state.bracketed & inside & fast
         y_new = jnp.where(
             state.bracketed,
-            jnp.where(inside & fast, y_newton, 0.5 * (lower + upper)),
+            jnp.where(newton, y_newton, 0.5 * (lower + upper)),
             jnp.clip(jnp.where(ok, y_newton, y), 2 * lower - upper, 2 * upper - lower),
         )
-        new_state = _BracketState(lower, upper, f_lower, state.bracketed, f, y_new - y, state.diff)
+        # What the solve returns if the probe closes the bracket: the Newton point, not the probe.
+        best = jnp.where(newton & (probe != 0), y + newton_step, y_new)
+        new_state = _BracketState(lower, upper, f_lower, state.bracketed, f, y_new - y, state.diff, best)
         return y_new, new_state, aux
 
     def terminate(self, fn, y, args, options, state, tags):
@@ -105,7 +110,14 @@ class BracketedNewton(optx.AbstractRootFinder):
         return jnp.where(state.bracketed, closed, small), optx.RESULTS.successful
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
-        return y, aux, {}
+        # A closed bracket holds the root to its width (2 tol); one Newton step from the best
+        # estimate, kept in the bracket, gives it to rounding (what finite differences of the
+        # solution, and the implicit derivative, need).
+        f, df = jax.jvp(lambda x: fn(x, args)[0], (state.best,), (jnp.ones_like(state.best),))
+        ok = state.bracketed & jnp.isfinite(df) & (df != 0)
+        polished = jnp.clip(state.best - f / jnp.where(ok, df, 1.0), jnp.minimum(state.lower, state.upper),
+                            jnp.maximum(state.lower, state.upper))
+        return jnp.where(ok, polished, state.best), aux, {}
 
 
 DEFAULT_SOLVER = BracketedNewton(rtol=1e-11, atol=1e-11)
