@@ -11,7 +11,7 @@ PRESET ?= layer-to-layer-32
 MESH_PRESET ?= $(PRESET)
 MESH_OPTS ?=
 
-.PHONY: demo test test-all bench lint docs clean
+.PHONY: demo test test-contract test-all bench lint docs clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -32,7 +32,14 @@ demo: $(STAMP)
 # Two pytest-xdist workers, one test file each at a time (module fixtures stay in one worker):
 # the suite is bound by single-threaded XLA compiles, so two workers use both cores.
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow" -n 2 --dist loadfile
+	$(PY) -m pytest -q -m "not slow and not contract" -n 2 --dist loadfile
+
+# The contract of the stages (CI runs it after `make test`): the projection against brute force
+# on every preset (10,000 points each), four presets made contact-free and checked by dense
+# sampling, master/slave contacts, the smooth variant's gradients, two presets meshed and checked.
+# A few long tests: spread test by test over the two workers.
+test-contract: $(STAMP)
+	$(PY) -m pytest -q -m contract -n 2 --dist load
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile

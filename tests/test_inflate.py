@@ -71,13 +71,46 @@ def test_cylinders_meet_on_the_mid_plane(refine):
         assert depth.max() == 0.0 and 0.0 < dmin.min() < 0.02
 
 
-@pytest.mark.slow
-def test_master_family_keeps_its_shape():
-    """With a master family nothing of it moves; here both are warps, so the contact is balanced
-    anyway, and a weft master leaves the warp-warp contact balanced too."""
-    a = inf.inflate_until_contact(_cylinders(1.5), offset=0.0, n_theta=16)
-    b = inf.inflate_until_contact(_cylinders(1.5), offset=0.0, n_theta=16, master="weft")
-    np.testing.assert_array_equal(np.asarray(a.rve.yarn(0).section.scale), np.asarray(b.rve.yarn(0).section.scale))
+def _crossing(height, radius=1.0, length=4.0):
+    """A warp along x1 at x3 = 0 and a weft along x2 crossing over it at x3 = ``height``
+    (circular sections of ``radius``): they overlap where ``height < 2 radius``."""
+    def group(start, period, width_axis, axis, index, family):
+        spine = jax.vmap(lambda s: straight_spine(s, jnp.asarray(period), jnp.asarray(width_axis), axis=axis))(
+            jnp.asarray([start]))
+        r = jnp.full((1, 1), radius)
+        section = EllipseSection(jnp.zeros((1, 1)), r, r, jnp.zeros((1, 1)), jnp.ones((1, 1, 1)))
+        return YarnGroup(Yarn(spine, section), jnp.full(1, 0.7), index=(index,), family=(family,),
+                         transverse_axis=1 - axis)
+
+    warp = group([0.0, 0.0, 0.0], [length, 0.0, 0.0], [0.0, -1.0, 0.0], 0, 0, 1)
+    weft = group([length / 2, -length / 2, height], [0.0, length, 0.0], [1.0, 0.0, 0.0], 1, 1, 2)
+    return RVE(jnp.array([0.0, -length / 2, -radius]), jnp.array([length, length / 2, height + radius]), (warp, weft))
+
+
+@pytest.mark.contract
+@pytest.mark.parametrize("master", ["warp", "weft"])
+def test_master_family_keeps_its_shape(master):
+    """A warp and a weft that overlap (Fig. 33 b): the master family's section is unchanged to
+    1e-12, the slave's is cut down where it meets the master, and the slave's surface then
+    stays outside the master's nominal section. Balanced (Fig. 33 c), both give way."""
+    height, radius = 1.6, 1.0
+    res = inf.inflate_until_contact(_crossing(height, radius), offset=0.0, n_theta=16, master=master)
+    k_master, k_slave = (0, 1) if master == "warp" else (1, 0)
+    master_scale = np.asarray(res.rve.yarn(k_master).section.scale)
+    slave_scale = np.asarray(res.rve.yarn(k_slave).section.scale)
+    assert np.max(np.abs(master_scale - 1.0)) <= 1e-12
+    assert slave_scale.min() < 0.95
+    # Every slave surface node is outside the master's nominal (circular) section, up to the
+    # bilinear error between the nodes where the refined pass pulled it back.
+    pts, _ = _node_points(res.rve, k_slave)
+    if master == "warp":
+        dist = np.hypot(pts[..., 1], pts[..., 2])  # the warp's axis: x2 = x3 = 0
+    else:
+        dist = np.hypot(pts[..., 0] - 2.0, pts[..., 2] - height)  # the weft's: x1 = 2, x3 = height
+    assert dist.min() >= radius * (1 - 1e-9)
+    balanced = inf.inflate_until_contact(_crossing(height, radius), offset=0.0, n_theta=16)
+    for k in (0, 1):
+        assert np.asarray(balanced.rve.yarn(k).section.scale).min() < 0.95
 
 
 @pytest.mark.slow  # kept out of the default profile (CI budget)
@@ -126,8 +159,14 @@ def test_spline_plain_weave_is_made_contact_free():
     assert float(yarn_volume_fraction(res.rve)) < float(yarn_volume_fraction(rve))
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", jw.preset_names())
+#: The presets made contact-free in CI (``make test-contract``): a 2D weave, the 3D orthogonal,
+#: layer-to-layer and angle interlock; twill, satin and layer-to-layer-32 (the same families,
+#: 80-210 s each) are in the slow profile.
+CONTRACT_PRESETS = ("plain", "orthogonal", "layer-to-layer", "angle-interlock")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.contract if n in CONTRACT_PRESETS
+                                                 else pytest.mark.slow) for n in jw.preset_names()])
 def test_every_preset_contact_free(name):
     _check_contact_free(jw.preset(name), "offset")
 
@@ -137,7 +176,7 @@ def test_spline_layer_to_layer_contact_free():
     _check_contact_free(jw.preset("layer-to-layer"), "spline")
 
 
-@pytest.mark.slow
+@pytest.mark.contract
 def test_smooth_variant_gradients_match_finite_differences():
     w = jw.preset("plain")
     res = inf.inflate_until_contact(jw.build_rve(w, path="spline"))

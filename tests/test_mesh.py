@@ -209,8 +209,13 @@ def test_mesh_cli_writes_the_output_contract(tmp_path):
     assert len(inp["equations"]) == 3 * report["periodic_equations"]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", jw.preset_names())
+#: The presets whose meshes CI checks (``make test-contract``); the others (orthogonal: about
+#: 8 minutes) are in the slow profile.
+CONTRACT_MESHES = ("plain", "twill")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.contract if n in CONTRACT_MESHES
+                                                 else pytest.mark.slow) for n in jw.preset_names()])
 def test_every_preset_meshes_validly_at_its_defaults(name):
     out = mesh_weave(jw.preset(name), threads=2)
     r = _assert_valid(out, vf_rtol=0.01)
