@@ -20,6 +20,9 @@ from jaxweave.batch import add_arguments, run_cli  # noqa: E402
 
 
 def main(argv=None) -> int:
+    from jaxweave._cache import enable_compilation_cache
+
+    enable_compilation_cache()  # the persistent compilation cache (jaxweave._cache)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_arguments(ap)
     args = ap.parse_args(argv)

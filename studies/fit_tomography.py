@@ -510,6 +510,9 @@ def run(preset: str = "plain", voxels_per_b: float = 10.0, n_slices: int = 16, j
 
 
 def main(argv=None) -> int:
+    from jaxweave._cache import enable_compilation_cache
+
+    enable_compilation_cache()  # the persistent compilation cache (jaxweave._cache)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sections", help="fit this sections file (NPZ or CSV) instead of the synthetic case")
     ap.add_argument("--period", type=float, nargs=2, help="box lengths L1 L2 (CSV input)")

@@ -212,6 +212,9 @@ def solve_targets(problem: Problem, targets, tol: float = 1e-5, min_scale: float
 
 
 def main(argv=None) -> int:
+    from jaxweave._cache import enable_compilation_cache
+
+    enable_compilation_cache()  # the persistent compilation cache (jaxweave._cache)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="cross-ply", help="a jaxweave preset, or cross-ply (default, small)")
     ap.add_argument("--packing", type=float, default=0.8, help="fibre packing fraction of every tow (default 0.8)")

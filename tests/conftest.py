@@ -10,7 +10,11 @@ os.environ.setdefault("JAXWEAVE_THREADS", "1")
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+from jaxweave._cache import enable_compilation_cache  # noqa: E402
+
 jax.config.update("jax_enable_x64", True)
+# The persistent compilation cache, shared by the two workers (and kept for the next run).
+enable_compilation_cache()
 
 import jaxweave as jw  # noqa: E402
 from jaxweave import _jit_memory  # noqa: E402

@@ -13,9 +13,13 @@ import time
 
 
 def _enable_x64():
+    """float64 for the geometry, and the persistent compilation cache (``jaxweave._cache``)."""
     import jax
 
+    from ._cache import enable_compilation_cache
+
     jax.config.update("jax_enable_x64", True)
+    enable_compilation_cache()
 
 
 def _write_atomic(path: str, text: str) -> None:
@@ -459,6 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
     from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, DEFAULT_SIZE, MESH_OFFSET
 
     parser = argparse.ArgumentParser(prog="jaxweave", description="Differentiable geometry of 3D woven composites.")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="do not read or write the persistent compilation cache (JAXWEAVE_CACHE_DIR=off)")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("presets", help="list the preset weaves")
     p.add_argument("--json", action="store_true", help="machine-readable list")
@@ -569,6 +575,8 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: 2 on bad usage, 0 on --help
         return int(exc.code or 0)
+    if args.no_cache:
+        os.environ["JAXWEAVE_CACHE_DIR"] = "off"  # this process and the mesher's children
     try:
         return args.func(args)
     except ValueError as exc:
