@@ -9,7 +9,7 @@ refined by golden-section search on the squared distance. The projection must co
 from __future__ import annotations
 
 import os
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import jax
@@ -27,7 +27,7 @@ CASES = tuple(jw.preset_names()) + ("texgen-orthogonal",)
 CONTRACT_POINTS = int(os.environ.get("JAXWEAVE_PROJECTION_POINTS", "10000"))
 
 
-@lru_cache(maxsize=None)
+@cache
 def _rve(name):
     if name == "texgen-orthogonal":
         from jaxweave.texgen import read_texgen
