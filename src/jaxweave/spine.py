@@ -72,24 +72,11 @@ class Spine(eqx.Module):
 
     def evaluate(self, u: Float[Array, ""]) -> Float[Array, " 3"]:
         """Point ``M(u)`` for a scalar ``u`` (any real; periodic extension)."""
-        k, t, h, n = self._locate(u)
-        p0, p1, d0, d1 = self._coeffs(k, h)
-        t2, t3 = t * t, t * t * t
-        return (
-            (2 * t3 - 3 * t2 + 1) * p0
-            + (t3 - 2 * t2 + t) * d0
-            + (-2 * t3 + 3 * t2) * p1
-            + (t3 - t2) * d1
-            + n * self.period
-        )
+        return self.point_and_derivative(u)[0]
 
     def derivative(self, u: Float[Array, ""]) -> Float[Array, " 3"]:
         """``dM/du`` at a scalar ``u``."""
-        k, t, h, _ = self._locate(u)
-        p0, p1, d0, d1 = self._coeffs(k, h)
-        t2 = t * t
-        dt = (6 * t2 - 6 * t) * p0 + (3 * t2 - 4 * t + 1) * d0 + (-6 * t2 + 6 * t) * p1 + (3 * t2 - 2 * t) * d1
-        return dt / h
+        return self.point_and_derivative(u)[1]
 
     def second_derivative(self, u: Float[Array, ""]) -> Float[Array, " 3"]:
         """``d2M/du2`` at a scalar ``u`` (piecewise linear, discontinuous at knots)."""
@@ -192,8 +179,9 @@ class Spine(eqx.Module):
         return u0, n, kb
 
     def initial_parameter(self, p: Float[Array, " 3"], window: int = 32):
-        """``(u0, lo, hi)``: the guess of :meth:`nearest_knot` and the window of the
-        projection's search, from two knots before the nearest knot to three after it."""
+        """``(u0, lo, hi)``: the guess of :meth:`nearest_knot` and the parameters two knots
+        before the nearest knot and three after it (the projection's search window on a spine
+        that is not monotone); a straight spine's closed-form foot and that foot +- 1."""
         if self.n_segments == 1:
             x = self.points[:, self.axis]
             length = self.period[self.axis]
