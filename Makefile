@@ -36,7 +36,7 @@ test: $(STAMP)
 
 # The contract of the stages (CI runs it after `make test`): the projection against brute force
 # on every preset (10,000 points each), four presets made contact-free and checked by dense
-# sampling, master/slave contacts, the smooth variant's gradients, two presets meshed and checked.
+# sampling, master/slave contacts, the smooth variant's gradients, plain and orthogonal meshed and checked.
 # A few long tests: spread test by test over the two workers.
 test-contract: $(STAMP)
 	$(PY) -m pytest -q -m contract -n 2 --dist load

@@ -209,9 +209,9 @@ def test_mesh_cli_writes_the_output_contract(tmp_path):
     assert len(inp["equations"]) == 3 * report["periodic_equations"]
 
 
-#: The presets whose meshes CI checks (``make test-contract``); the others (orthogonal: about
-#: 8 minutes) are in the slow profile.
-CONTRACT_MESHES = ("plain", "twill")
+#: The presets whose meshes CI checks (``make test-contract``: a 2D weave and a 3D one, about
+#: 2.5 and 8 minutes); the others are in the slow profile.
+CONTRACT_MESHES = ("plain", "orthogonal")
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.contract if n in CONTRACT_MESHES
