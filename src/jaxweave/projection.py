@@ -148,8 +148,8 @@ def _dip(d2, g, h):
     root = jnp.sqrt(jnp.maximum(c * c - 3 * e * s0, 0.0))
     # The root of H' with H'' = 2 c + 6 e t >= 0, as (-c + root) / (3 e) = -s0 / (c + root)
     # (the second form has no cancellation, and holds as e -> 0).
-    t = jnp.clip(-s0 / jnp.where(c + root > 0, c + root, 1.0), 0.0, 1.0)
-    t = jnp.where(c + root > 0, t, 0.0)
+    has_min = c + root > 0
+    t = jnp.where(has_min, jnp.clip(-s0 / jnp.where(has_min, c + root, 1.0), 0.0, 1.0), 0.0)
     inner = y0 + t * (s0 + t * (c + t * e))
     return jnp.minimum(jnp.minimum(y0, y1), inner)
 
@@ -169,14 +169,15 @@ def _samples(spine, p, n, s_lo, s_hi, count):
     return s, u, g, d2, _dip(d2, g, jnp.diff(u))
 
 
-def distance_bracket(spine, p, reach, n_samples: int = N_SAMPLES, n_fine: int = N_FINE):
+def distance_bracket(spine, p, reach, n_samples: int = N_SAMPLES, n_fine: int = N_FINE,
+                     n_candidates: int = N_CANDIDATES):
     """Guess and bracket of the foot point of ``p`` on a curved spine (Eq. 4).
 
     The residual ``g(u) = (P - M(u)) . M'(u)`` is ``-1/2`` the derivative of ``|P - M(u)|^2``,
     so an interval where ``g`` goes from ``> 0`` to ``<= 0`` holds a local minimum of the
     distance. The distance and ``g`` are sampled at ``n_samples + 1`` points over a search
     range (uniform in knot index: densest at the bends, where the knots are), then at
-    ``n_fine + 1`` over the three coarse intervals around each of the :data:`N_CANDIDATES`
+    ``n_fine + 1`` over the three coarse intervals around each of the ``n_candidates``
     that dip lowest (:func:`_dip`): near a centre of curvature the distance is flat, and
     minima can share a coarse interval or nearly tie. The brackets are the fine intervals of that
     kind that dip lowest: a solve kept in one (:class:`BracketedNewton`) ends on a distance
@@ -197,10 +198,10 @@ def distance_bracket(spine, p, reach, n_samples: int = N_SAMPLES, n_fine: int = 
         _, n, kb = spine.nearest_knot(p)
         j_lo, j_hi = kb - 2, kb + 3
     s, _, _, _, est = _samples(spine, p, n, j_lo.astype(p.dtype), j_hi.astype(p.dtype), n_samples)
-    # The N_CANDIDATES coarse intervals that dip lowest, two or more intervals apart, each
+    # The n_candidates coarse intervals that dip lowest, two or more intervals apart, each
     # refined over its neighbours too.
     picks = []
-    for _ in range(N_CANDIDATES):
+    for _ in range(n_candidates):
         i = jnp.argmin(est)
         picks.append(i)
         est = jnp.where(jnp.abs(jnp.arange(n_samples) - i) <= 1, jnp.inf, est)
@@ -208,7 +209,7 @@ def distance_bracket(spine, p, reach, n_samples: int = N_SAMPLES, n_fine: int = 
     fine = jax.vmap(lambda a, b: _samples(spine, p, n, a, b, n_fine))(s[i - 1], s[i + 2])
     u, g, d2 = (x.reshape(-1) for x in fine[1:4])
     # The seams between the refined ranges are no intervals.
-    est = jnp.concatenate([fine[4], jnp.full((N_CANDIDATES, 1), jnp.inf)], axis=1).reshape(-1)[:-1]
+    est = jnp.concatenate([fine[4], jnp.full((n_candidates, 1), jnp.inf)], axis=1).reshape(-1)[:-1]
     down_up = (g[:-1] > 0) & (g[1:] <= 0) & jnp.isfinite(est)
     # The two fine intervals that dip lowest, those where g goes from + to - first.
     order = jnp.argsort(jnp.where(down_up, est, jnp.inf + est))
