@@ -2,7 +2,7 @@
 
 The weaves of ``bench_inflate.py`` (plain n x n by default, or the layered family); the second
 call is timed per compiled stage (the near-station/near-ray counts, the stop rule per pair batch, the node scales), and the
-work is counted from the stop rule's own counters (``jaxweave.inflate._pair_scales``): in
+work is counted from the stop rule's own counters (``jaxweave.inflate.stop_rule.pair_scales``): in
 pass 1 the near node stations and their rays that meet the neighbour; in pass 2 the near
 refined stations, their near rays (whose box meets the neighbour), the candidate violations
 (past the meeting point at the bilinear value) and the fallbacks (pairs then solved again from
@@ -28,11 +28,14 @@ import numpy as np  # noqa: E402
 import jaxweave as jw  # noqa: E402
 import jaxweave.inflate as inf  # noqa: E402
 from bench_inflate import weave  # noqa: E402
+from jaxweave.inflate import driver, grid  # noqa: E402
 
 
 def main(family, sizes):
-    stages = {"near_counts": "_batch_near_counts", "stop_rule": "_batch_scales", "node_scales": "_node_scales"}
-    originals = {name: getattr(inf, attr) for name, attr in stages.items()}
+    # The compiled calls, patched where their callers look them up.
+    stages = {"near_stations": (driver, "batch_near_stations"), "near_rays": (driver, "batch_near_rays"),
+              "stop_rule": (driver, "batch_scales"), "node_scales": (grid, "node_scales")}
+    originals = {name: getattr(mod, attr) for name, (mod, attr) in stages.items()}
     seconds, calls = {}, []
 
     def timed(name, fn):
@@ -42,13 +45,13 @@ def main(family, sizes):
             out = jax.block_until_ready(fn(*args, **kwargs))
             seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t
             if name == "stop_rule":
-                calls.append((args[3][4], [np.asarray(c) for c in out[3]], len(args[2]), np.asarray(out[4])))
+                calls.append((kwargs["caps"], [np.asarray(c) for c in out[3]], len(args[2]), np.asarray(out[4])))
             return out
 
         return run
 
-    for name, attr in stages.items():
-        setattr(inf, attr, timed(name, originals[name]))
+    for name, (mod, attr) in stages.items():
+        setattr(mod, attr, timed(name, originals[name]))
     try:
         for total in sizes:
             rve = jw.build_rve(weave(family, total), path="spline")
@@ -72,8 +75,8 @@ def main(family, sizes):
                   f"{slots[3]:,}, violations {slots[4]:,}: {full:,} full evaluations, "
                   f"{slots[3] + 3 * slots[4]:,} warm ones, and the roots' warm steps")
     finally:
-        for name, attr in stages.items():
-            setattr(inf, attr, originals[name])
+        for name, (mod, attr) in stages.items():
+            setattr(mod, attr, originals[name])
 
 
 if __name__ == "__main__":

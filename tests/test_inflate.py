@@ -10,9 +10,12 @@ import numpy as np
 import pytest
 
 import jaxweave as jw
+from jaxweave import buffers
 from jaxweave import inflate as inf
+from jaxweave.inflate import broadphase, driver, stop_rule
+from jaxweave.inflate import grid as ngrid
 from jaxweave.properties import yarn_volume_fraction
-from jaxweave.rve import RVE, YarnGroup, default_params
+from jaxweave.rve import RVE, YarnGroup, default_params, take_rows
 from jaxweave.section import EllipseSection
 from jaxweave.spine import straight_spine
 from jaxweave.yarn import Yarn
@@ -205,7 +208,7 @@ def test_batches_in_threads_give_the_fields_of_one_thread(plain_contact_free, mo
     """The suite runs inflate with one thread (``JAXWEAVE_THREADS=1``, conftest); the batches in
     two threads give the same fields, bit for bit, and the same threshold."""
     monkeypatch.setenv("JAXWEAVE_THREADS", "2")
-    assert inf._cpu_count() == 2
+    assert driver.cpu_count() == 2
     res = inf.inflate_until_contact(jw.build_rve(jw.preset("plain")))
     assert res.threshold == plain_contact_free.threshold
     for a, b in zip(res.rve.groups, plain_contact_free.rve.groups):
@@ -217,13 +220,18 @@ def test_pair_chunks_cover_every_pair_once_and_buffers_fit():
     missed contact), chunks of one size within the limit; buffers hold what they are sized for
     with at most a third of padding."""
     for n_rows, per_call in ((256, 42), (128, 85), (5, 100), (10, 3), (1, 1), (7, 7)):
-        chunks = list(inf._pair_chunks(n_rows, per_call))
+        chunks = list(buffers.even_chunks(n_rows, per_call))
         assert len({len(sel) for sel, _ in chunks}) == 1 and len(chunks[0][0]) <= per_call
         real = np.concatenate([sel[:k] for sel, k in chunks])
         np.testing.assert_array_equal(real, np.arange(n_rows))
     for n in range(1, 5000):
-        size = inf._bucket(n)
+        size = buffers.bucket(n)
         assert size >= n and (size <= 8 or (size - n) < size / 3)
+        size = buffers.bucket(n, minimum=16, halves=False)
+        assert size >= max(n, 16) and size & (size - 1) == 0 and (size == 16 or size < 2 * n)
+    assert [buffers.padded_size(n, (8, 64)) for n in (1, 8, 9, 64)] == [8, 8, 64, 64]
+    with pytest.raises(ValueError, match="padded_size"):
+        buffers.padded_size(65, (8, 64))
 
 
 def test_meeting_root_converges_where_illinois_is_slow():
@@ -234,7 +242,7 @@ def test_meeting_root_converges_where_illinois_is_slow():
 
     def root(c):
         f = lambda s, u: (jnp.exp(20.0 * (c - s)) - 1.0, u)  # noqa: E731  root s = c
-        return inf._root_in_bracket(f, 0.5, 1.0, f(0.5, 0.0)[0], f(1.0, 0.0)[0], 0.0, 0.0)[0]
+        return stop_rule.root_in_bracket(f, 0.5, 1.0, f(0.5, 0.0)[0], f(1.0, 0.0)[0], 0.0, 0.0)[0]
 
     for c in (0.95, 0.93, 0.6):
         assert abs(float(jax.jit(root)(c)) - c) < 1e-10
@@ -243,20 +251,21 @@ def test_meeting_root_converges_where_illinois_is_slow():
 
 def _exact_fields(rve, res, refine=3):
     """The node fields from the stop rule solved from scratch on every refined ray of every
-    pair (``inf._batch_exact``, one pair per call: bounded memory), then the same conforming
+    pair (``stop_rule.batch_exact``, one pair per call: bounded memory), then the same conforming
     step."""
-    ordered = inf._both_ways(res.pairs)
-    levels = inf._levels(0.1, 0.1)
+    ordered = driver.both_ways(res.pairs)
+    levels = driver.shrink_levels(0.1, 0.1)
     gindex = {k: gi for gi, g in enumerate(rve.groups) for k in g.index}
     modes = jnp.zeros(len(ordered), dtype=int)
     per_pair = []
     for rows, src, dst, ref, axis, period in jw.rve.pair_batches(rve, ordered):
-        key = (res.grid.n_u[gindex[int(ordered[rows[0], 0])]], res.grid.n_theta, axis, refine)
-        big = inf._enlarged(dst, res.offset)
+        key = stop_rule.PairKey(res.grid.n_u[gindex[int(ordered[rows[0], 0])]], res.grid.n_theta, axis, refine)
+        big = ngrid.enlarged(dst, res.offset)
         for i in range(len(rows)):
-            limits = inf._batch_exact(src, big, np.array([i]), key, ref, period, modes, levels)[0]
+            limits = stop_rule.batch_exact(src, big, np.array([i]), ref, period, modes, levels, key=key,
+                                           options=inf.InflateOptions())[0]
             per_pair.append((rows[i : i + 1], limits))
-    return inf._node_fields(rve, res.grid, inf._assemble(rve, res.grid, ordered, per_pair, refine), refine)
+    return ngrid.node_fields(rve, res.grid, ngrid.assemble_limits(rve, res.grid, ordered, per_pair, refine), refine)
 
 
 def _texgen_orthogonal():
@@ -287,14 +296,9 @@ def test_a_violation_without_a_bracket_falls_back_to_the_full_solve(monkeypatch)
     rve = jw.build_rve(jw.preset("plain"), path="spline")
     a = inf.inflate_until_contact(rve)
     exact = []
-    original = inf._batch_exact
-    monkeypatch.setattr(inf, "_batch_exact", lambda *args: exact.append(len(args[2])) or original(*args))
-    monkeypatch.setattr(inf, "_BRACKET_MARGIN", -10.0)
-    inf._batch_scales.clear_cache()  # the margin is read when the stop rule is traced
-    try:
-        b = inf.inflate_until_contact(rve)
-    finally:
-        inf._batch_scales.clear_cache()
+    original = driver.batch_exact
+    monkeypatch.setattr(driver, "batch_exact", lambda *args, **kw: exact.append(len(args[2])) or original(*args, **kw))
+    b = inf.inflate_until_contact(rve, options=inf.InflateOptions(bracket_margin=-10.0))
     assert len(exact) == 2 * len(a.pairs)  # every ordered pair has a violation
     assert a.threshold == b.threshold
     for g, h in zip(a.rve.groups, b.rve.groups):
@@ -308,22 +312,22 @@ def test_meeting_points_are_roots_on_a_binder():
     scale returned (the iterations use warm-started projections); every refined ray's stored
     value is at or before its meeting point."""
     rve = jw.build_rve(jw.preset("layer-to-layer"), path="spline")
-    offset = inf._default_offset(rve)
+    offset = driver.default_offset(rve)
     grid = inf.node_grid(rve, 24)
     ordered = np.array([[8, 14]])
-    levels = inf._levels(0.1, 0.1)
-    out = list(inf._evaluate_pairs(rve, ordered, np.zeros(1, dtype=np.int64), grid, offset, levels, refine=3))
+    levels = driver.shrink_levels(0.1, 0.1)
+    out = list(driver.evaluate_pairs(rve, ordered, np.zeros(1, dtype=np.int64), grid, offset, levels, refine=3))
     (_, (ist, scale), _, _), = out
     (_, src, dst, ref, axis, period), = jw.rve.pair_batches(rve, ordered)
-    src, big = jax.tree.map(lambda x: x[0], src), jax.tree.map(lambda x: x[0], inf._enlarged(dst, offset))
+    src, big = jax.tree.map(lambda x: x[0], src), jax.tree.map(lambda x: x[0], ngrid.enlarged(dst, offset))
     n_u = grid.n_u[next(gi for gi, g in enumerate(rve.groups) if 8 in g.index)]
     keep = np.asarray(ist[0]) < n_u * 3
     u = jnp.asarray(np.asarray(ist[0])[keep]) / (n_u * 3)
-    _, frames = inf._stations(src, n_u, 3)
-    m, d, _ = inf._station_rays(src, u, inf._take(frames, jnp.asarray(np.asarray(ist[0])[keep])), grid.n_theta * 3)
+    _, frames = ngrid.station_frames(src, n_u, 3)
+    m, d, _ = ngrid.station_rays(src, u, take_rows(frames, jnp.asarray(np.asarray(ist[0])[keep])), grid.n_theta * 3)
     s = np.asarray(scale[0])[keep]
     on_node = (np.asarray(ist[0])[keep] % 3 == 0)[:, None] & (np.arange(s.shape[1]) % 3 == 0)[None, :]
-    f = jax.vmap(inf._meet_function(big, ref[0], axis, period, False))
+    f = jax.vmap(stop_rule.meet_function(big, ref[0], axis, period, False))
     node_hit = on_node & (s < 1.0)
     assert node_hit.sum() > 10
     assert float(jnp.max(jnp.abs(f(m[node_hit], d[node_hit], jnp.asarray(s[node_hit]))))) < 1e-9
@@ -341,13 +345,13 @@ def test_chunked_loops_give_the_vmap_on_their_valid_rows():
     y = jnp.arange(23.0)
     ref = jax.vmap(fn)(x, y)
     for count in (0, 1, 7, 8, 9, 23, 40):
-        got = jax.jit(lambda c: inf._chunked(fn, count=c, chunk=8)(x, y))(count)
+        got = jax.jit(lambda c: buffers.chunked(fn, count=c, chunk=8)(x, y))(count)
         run = min(23, -(-count // 8) * 8)  # rows of the chunks the loop ran
         for g, r in zip(got, ref):
             np.testing.assert_array_equal(g[:run], r[:run])
             assert not np.any(np.asarray(g[run:]))
     valid = jnp.zeros(23, bool).at[jnp.array([2, 17])].set(True)  # chunks 0 and 2 of 0..2
-    got = jax.jit(lambda v: inf._chunked(fn, valid=v, chunk=8)(x, y))(valid)
+    got = jax.jit(lambda v: buffers.chunked(fn, valid=v, chunk=8)(x, y))(valid)
     kept = np.r_[0:8, 16:23]
     for g, r in zip(got, ref):
         np.testing.assert_array_equal(np.asarray(g)[kept], np.asarray(r)[kept])
@@ -363,16 +367,16 @@ def test_near_rays_from_the_station_box_lists_are_those_of_every_box():
     grid = inf.node_grid(rve, 24)
     (_, src, dst, ref, axis, period), = jw.rve.pair_batches(rve, np.array([[0, 12]]))  # a warp, a weft
     src = jax.tree.map(lambda x: x[0], src)
-    dst = jax.tree.map(lambda x: x[0], inf._enlarged(dst, inf._default_offset(rve)))
+    dst = jax.tree.map(lambda x: x[0], ngrid.enlarged(dst, driver.default_offset(rve)))
     n_u = grid.n_u[next(gi for gi, g in enumerate(rve.groups) if 0 in g.index)]
-    u, frames = inf._stations(src, n_u, 3)
-    counts = np.asarray(inf._near_stations(src, frames, dst, ref[0], axis, period))
+    u, frames = ngrid.station_frames(src, n_u, 3)
+    counts = np.asarray(broadphase.near_stations(src, frames, dst, ref[0], axis, period))
     st = jnp.asarray(counts > 0)
     n_st = int(st.sum())
     assert n_st > 0 and counts.max() > 1
 
     def near(cap_box):
-        ist, m, d, _, out = inf._near_candidates(src, u, frames, st, 72, dst, ref[0], axis, period, n_st, cap_box)
+        ist, m, d, _, out = broadphase.near_candidates(src, u, frames, st, 72, dst, ref[0], axis, period, n_st, cap_box)
         return np.asarray(ist), np.asarray(m), np.asarray(d), np.asarray(out)
 
     ist, m, d, exact = near(int(counts.max()))
@@ -380,7 +384,7 @@ def test_near_rays_from_the_station_box_lists_are_those_of_every_box():
     shift = np.zeros_like(m)
     shift[:, axis] = -period * np.round((m[:, axis] - float(ref[0])) / period)
     n_seg = dst.spine.points.shape[0] - 1
-    boxes = np.asarray(inf._chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16))))
+    boxes = np.asarray(broadphase.chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16))))
     run, run_period = dst.spine.axis, float(dst.spine.period[dst.spine.axis])
     brute = np.zeros(len(m), bool)
     for k in range(-2, 3):
@@ -405,16 +409,14 @@ def test_a_batch_that_overflows_its_buffers_runs_again_and_gives_the_same_fields
     kw = dict(offset=0.0, n_theta=16, refine=2)
     a = inf.inflate_until_contact(rve, **kw)
     calls = []
-    original = inf._batch_scales
+    original = driver.batch_scales
 
-    def counted(*args):
-        calls.append(args[3][4])  # the buffer sizes
-        return original(*args)
+    def counted(*args, **kw):
+        calls.append(kw["caps"])  # the buffer sizes
+        return original(*args, **kw)
 
-    monkeypatch.setattr(inf, "_MEETING_GUESS", 0.01)
-    monkeypatch.setattr(inf, "_VIOLATION_GUESS", 0.001)
-    monkeypatch.setattr(inf, "_batch_scales", counted)
-    b = inf.inflate_until_contact(rve, **kw)
+    monkeypatch.setattr(driver, "batch_scales", counted)
+    b = inf.inflate_until_contact(rve, **kw, options=inf.InflateOptions(meeting_guess=0.01, violation_guess=0.001))
     assert len(calls) >= 2 and calls[0][1] < calls[-1][1] and calls[0][4] < calls[-1][4]
     assert a.threshold == b.threshold
     for k in range(2):

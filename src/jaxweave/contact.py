@@ -19,6 +19,7 @@ Contact types (Wendling et al., as in the paper's introduction):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -78,7 +79,7 @@ def candidate_pairs(rve: RVE, margin: float = 0.0, chunk: int = 8, capacity: int
         cap = count  # overflow: reallocate to fit, update again
 
 
-@jax.jit(static_argnums=2)
+@partial(jax.jit, static_argnums=2)
 def _pairs_update(boxes, shifts, capacity: int):
     """Flat indices ``i * n + j`` (``i < j``) of the overlapping box sets, in a buffer of
     ``capacity`` (padded with -1), and their true count (> capacity means overflow)."""
@@ -103,7 +104,7 @@ def _surface_grid(n_u: int, n_v: int):
     return uu.ravel(), vv.ravel()
 
 
-@jax.jit(static_argnums=4)
+@partial(jax.jit, static_argnums=4)
 def _batched_pair_distances(ys, yd, ref, period, axis: int, uu, vv):
     n_s = uu.shape[0]
 

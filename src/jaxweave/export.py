@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -43,7 +44,7 @@ class atomic_path:
         return False
 
 
-@jax.jit(static_argnums=(1, 2))
+@partial(jax.jit, static_argnums=(1, 2))
 def _tube_points(rve: RVE, n_u: int, n_v: int, u_range=(0.0, 1.0)):
     u = u_range[0] + (u_range[1] - u_range[0]) * jnp.arange(n_u + 1) / n_u
     v = jnp.arange(n_v) / n_v

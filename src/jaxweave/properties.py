@@ -5,6 +5,8 @@ the RVE's arrays are built from)."""
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -69,7 +71,7 @@ def _surface_samples(yarn, n_u: int, n_v: int):
     return jax.vmap(yarn.surface)(uu.ravel(), vv.ravel())
 
 
-@jax.jit(static_argnums=(4, 5, 6, 7))
+@partial(jax.jit, static_argnums=(4, 5, 6, 7))
 def _pair_min_distance(ys, yd, ref, period, axis: int, n_u: int, n_v: int, n_refine: int):
     """For each pair (batched source yarn, batched target yarn), the minimum signed distance of
     the source's surface samples to the target (nearest periodic image).

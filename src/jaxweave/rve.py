@@ -8,6 +8,9 @@ x1 and x2; it spans the yarns in x3.
 
 from __future__ import annotations
 
+from functools import partial
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -283,13 +286,24 @@ def take_rows(tree, idx):
 _take_rows = jax.jit(take_rows)
 
 
+class PairBatch(NamedTuple):
+    """Ordered yarn pairs of one (source group, target group) combination, batched: the pair
+    rows, the source and target yarns (batched pytrees), the targets' transverse references,
+    their transverse periodic axis and its period."""
+
+    rows: np.ndarray
+    sources: object
+    targets: object
+    refs: object
+    axis: int
+    period: object
+
+
 def pair_batches(rve: RVE, pairs):
     """Group ordered yarn pairs ``(source, target)`` (global indices, shape (n, 2)) by their
     (source group, target group) combination, for one vectorised evaluation per combination.
 
-    Yields ``(rows, sources, targets, target_refs, axis, period)``: the pair rows, the batched
-    source and target yarns, the targets' transverse references, their periodic axis and its
-    period."""
+    Yields a :class:`PairBatch` per combination."""
     locate = {k: (gi, li) for gi, g in enumerate(rve.groups) for li, k in enumerate(g.index)}
     combos: dict = {}
     for row, (i, j) in enumerate(np.asarray(pairs)):
@@ -301,7 +315,7 @@ def pair_batches(rve: RVE, pairs):
         sources = _take_rows(rve.groups[gs].yarns, si)
         targets, ref = _take_rows((g_dst.yarns, g_dst.transverse_reference()), di)
         axis = g_dst.transverse_axis
-        yield rows, sources, targets, ref, axis, rve.lengths[axis]
+        yield PairBatch(rows, sources, targets, ref, axis, rve.lengths[axis])
 
 
 #: Surface samples per compiled call of :func:`pair_chunks` (its default budget).
@@ -311,23 +325,24 @@ SAMPLES_PER_CALL = 1 << 17
 def pair_chunks(rve: RVE, pairs, n_samples: int, samples_per_call: int | None = None):
     """:func:`pair_batches` in chunks of a fixed number of pairs: a power of two near
     ``samples_per_call / n_samples``, so that a call evaluating ``n_samples`` points per pair
-    holds bounded memory whatever the number of pairs (a 90-yarn RVE's contact check once took
-    more than 23 GB in one call). A combination with more pairs than a chunk has its last chunk
-    padded with copies of its first pair (one compiled shape); yields ``(rows, sources, targets,
-    target_refs, axis, period)`` as :func:`pair_batches` does, the batched arrays possibly longer
+    holds bounded memory whatever the number of pairs (one call over every pair of a 90-yarn
+    RVE's contact check takes more than 23 GB). A combination with more pairs than a chunk has its last chunk
+    padded with copies of its first pair (one compiled shape); yields :class:`PairBatch` es as
+    :func:`pair_batches` does, the batched arrays possibly longer
     than ``rows`` (keep the first ``len(rows)`` results). ``samples_per_call`` defaults to
     :data:`SAMPLES_PER_CALL`."""
     budget = SAMPLES_PER_CALL if samples_per_call is None else int(samples_per_call)
     per = 1 << max(0, int(np.floor(np.log2(max(1, budget // max(1, n_samples))))))
-    for rows, ys, yd, ref, axis, period in pair_batches(rve, pairs):
+    for batch in pair_batches(rve, pairs):
+        rows, ys, yd, ref, axis, period = batch
         if len(rows) <= per:
-            yield rows, ys, yd, ref, axis, period
+            yield batch
             continue
         for start in range(0, len(rows), per):
             sel = np.arange(start, min(start + per, len(rows)))
             take = np.concatenate([sel, np.full(per - len(sel), sel[0])])
             ys_part, yd_part, ref_part = _take_rows((ys, yd, ref), take)
-            yield rows[sel], ys_part, yd_part, ref_part, axis, period
+            yield PairBatch(rows[sel], ys_part, yd_part, ref_part, axis, period)
 
 
 def _check_float(name, value):
@@ -405,7 +420,7 @@ def build_rve(
     return rve
 
 
-@jax.jit(static_argnums=(0, 3, 4, 5))
+@partial(jax.jit, static_argnums=(0, 3, 4, 5))
 def _build(key, p: WeaveParams, factors, n_arc: int, n_line: int, path: str = "offset") -> RVE:
     coding_t, nl, stack_t, n_stacks, fam_t = key
     coding = np.asarray(coding_t)
@@ -481,7 +496,7 @@ def _profiled_sections(factors, a, b) -> EllipseSection:
     return EllipseSection(stations, a[:, None] * fw, b[:, None] * fh, jnp.zeros((n, 1)), jnp.ones((n, 1, 1)))
 
 
-@jax.jit(static_argnums=1)
+@partial(jax.jit, static_argnums=1)
 def weft_warp_clearance(rve: RVE, n_samples: int = 2048):
     """For every weft yarn, the smallest ``distance(spine, warp ellipse) - b_weft(u)`` over dense
     samples of its spine against every warp section in its plane (and their x2 images).

@@ -14,11 +14,9 @@ import functools
 
 import numpy as np
 
+from ..buffers import bucket
+
 __all__ = ["fibre_frames", "angle_ranges"]
-
-
-def _bucket(n: int) -> int:
-    return 1 << max(4, int(np.ceil(np.log2(max(n, 1)))))
 
 
 @functools.cache
@@ -89,7 +87,7 @@ def fibre_frames(rve, centroids: np.ndarray, region: np.ndarray, n_bins: int = 8
     dtheta = angle_ranges(rve)
     for g in rve.groups:
         members = [np.where(region == k + 1)[0] for k in g.index]
-        cap = _bucket(max(len(x) for x in members))
+        cap = bucket(max(len(x) for x in members), minimum=16, halves=False)
         idx = np.stack([np.concatenate([x, np.full(cap - len(x), x[0] if len(x) else 0)]) for x in members])
         period = float(rve.hi[g.transverse_axis] - rve.lo[g.transverse_axis])
         pts = centroids[idx]  # (in a box periodic in x3: moved to their yarn's copy)

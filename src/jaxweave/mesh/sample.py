@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import projection as _proj
+from ..buffers import padded_size
 from ..section import EllipseSection
 
 __all__ = ["surface_points", "contact_measure", "surface_feet", "perimeter", "enlarged"]
@@ -28,11 +29,6 @@ _N_THETA = 256
 
 
 _SIZES = (2048, 16384)  # the padded lengths: few shapes, so few compilations
-
-
-def _padded(n: int) -> int:
-    """The padded length for a chunk of ``n <= _SIZES[-1]`` items."""
-    return next(m for m in _SIZES if n <= m)
 
 
 def _spine_table(yarn):
@@ -84,7 +80,7 @@ def surface_points(yarn, u_frac, v_frac):
     chunk = _SIZES[-1]
     for start in range(0, n, chunk):
         k = min(chunk, n - start)
-        m = _padded(k)
+        m = padded_size(k, _SIZES)
         uf, vf = np.zeros(m), np.zeros(m)
         uf[:k], vf[:k] = u_frac[start : start + k], v_frac[start : start + k]
         x, th, centre, u = _surface(yarn, jnp.asarray(uf), jnp.asarray(vf))
@@ -132,7 +128,7 @@ def contact_measure(rve, points, own):
     chunk = _SIZES[-1]
     for start in range(0, n, chunk):
         part = points[start : start + chunk]
-        m = _padded(len(part))
+        m = padded_size(len(part), _SIZES)
         padded = np.repeat(part[:1], m, axis=0)
         padded[: len(part)] = part
         rho = np.array(_measures(rve, jnp.asarray(padded)))[:, : len(part)]  # (n_yarns, len(part))
