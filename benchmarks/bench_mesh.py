@@ -25,8 +25,8 @@ jax.config.update("jax_enable_x64", True)
 
 import jaxweave as jw
 from jaxweave.config import resolve
-from jaxweave.mesh.pipeline import mesh_weave
-from jaxweave.mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER
+from jaxweave.mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, TetWild
+from jaxweave.pipeline import mesh_weave
 
 
 def main(argv=None):
@@ -58,8 +58,8 @@ def main(argv=None):
             extra["offset"] = args.offset * r_min
         if args.mesher == "gmsh":
             extra.update(mesher="gmsh", surfaces={"ns": args.surface_ns, "levels": args.surface_levels})
-        out = mesh_weave(weave, envelope=frac * r_min, threads=args.threads, opt_iter=args.opt_iter,
-                         time_limit=args.time_limit, fit=args.fit, **extra)
+        extra.setdefault("mesher", TetWild(envelope=frac * r_min, opt_iter=args.opt_iter, fit=args.fit))
+        out = mesh_weave(weave, threads=args.threads, time_limit=args.time_limit, **extra)
         wall = time.perf_counter() - t0
         r = out.report
         own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -15,8 +15,9 @@ import pytest
 from jaxweave.io import write_mesh_dir
 from jaxweave.mesh import MeshError
 from jaxweave.mesh.periodic import node_partners
-from jaxweave.mesh.pipeline import mesh_rve
-from jaxweave.mesh.volume import _FACES, tetrahedralize_box, tetrahedralize_surface
+from jaxweave.mesh.volume import tetrahedralize_box, tetrahedralize_surface
+from jaxweave.mesh.volume.tetmesh import FACES
+from jaxweave.pipeline import mesh_rve
 
 from .helpers import assert_valid_mesh
 
@@ -54,7 +55,7 @@ def test_gmsh_mesh_is_valid_and_keeps_the_surface(gmsh_plain, plain_surface):
     node = np.array([index.get(p.tobytes(), -1) for p in s.points])
     used = np.unique(s.triangles)
     assert np.all(node[used] >= 0), "every surface node is a mesh node, bit for bit"
-    faces = np.sort(m.tets[:, _FACES].reshape(-1, 3), axis=1)
+    faces = np.sort(m.tets[:, FACES].reshape(-1, 3), axis=1)
     owner = np.repeat(m.region, 4)
     sides = {}
     for f, reg in zip(map(tuple, faces.tolist()), owner.tolist()):

@@ -16,13 +16,14 @@ import pytest
 import jaxweave as jw
 from jaxweave.cli import main
 from jaxweave.mesh import MeshError, tetrahedralize_box
-from jaxweave.mesh.pipeline import mesh_rve, mesh_weave
+from jaxweave.mesh.volume import TetWild
+from jaxweave.pipeline import mesh_rve, mesh_weave
 
 from .helpers import assert_valid_mesh as _assert_valid
 from .helpers import process_running
 
 # Coarse enough for the default profile (about 30 s of meshing on 2 cores).
-COARSE = {"size": 0.4, "envelope": 0.012, "n_u": 48, "n_v": 24, "threads": 2}
+COARSE = {"size": 0.4, "mesher": TetWild(envelope=0.012, n_u=48, n_v=24), "threads": 2}
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +42,7 @@ def test_coarse_plain_mesh_is_valid(coarse_plain):
 
 def test_interfaces_fitted_onto_the_yarn_surfaces(coarse_plain):
     from jaxweave.mesh.sample import surface_feet
-    from jaxweave.mesh.volume import _interface_vertices
+    from jaxweave.mesh.volume.fit import interface_vertices
 
     info, m, rve = coarse_plain.report["mesher"], coarse_plain.mesh, coarse_plain.rve
     # As fTetWild left them, the coarse envelope (16% of the smallest radius) costs 2.5-3.5% of
@@ -49,7 +50,7 @@ def test_interfaces_fitted_onto_the_yarn_surfaces(coarse_plain):
     assert -0.05 < info["yarn_volume_error_unfitted"] < info["yarn_volume_error_fitted"] < 0
     assert abs(info["yarn_volume_error"]) < 1e-9
     assert info["fitted_vertices"] > 0.8 * info["interface_vertices"]
-    verts, yarn, _ = _interface_vertices(m.points, m.tets, m.region, m.lo, m.hi)
+    verts, yarn, _ = interface_vertices(m.points, m.tets, m.region, m.lo, m.hi)
     feet, dist = surface_feet(rve, m.points[verts], yarn - 1)
     # The foot is p - distance x gradient of the distance: in one CI run one vertex of 1,185 was
     # off by 1e-5 relative (the gradient's length not exactly 1 there); the rest to 1e-6.
@@ -229,8 +230,7 @@ def test_plain_meshes_from_the_conforming_surface(plain_contact_free):
     rve = plain_contact_free.rve
     surf = build_surfaces(rve, ns=3, levels=1)
     assert surf.info["interfaces"]["conforming"] == 4
-    options = {k: v for k, v in COARSE.items() if k not in ("n_u", "n_v")}
-    out = mesh_rve(rve, surface=surf, **options)
+    out = mesh_rve(rve, surface=surf, **COARSE)
     np.testing.assert_array_equal(out.mesh.lo, surf.lo)  # the surface stage's box
     np.testing.assert_array_equal(out.mesh.hi, surf.hi)
     r = _assert_valid(out, vf_rtol=0.05)

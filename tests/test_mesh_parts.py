@@ -102,15 +102,15 @@ def test_surface_feet_are_the_nearest_contour_points(rves):
 
 
 def test_safe_moves_never_take_a_tet_below_the_floor():
-    from jaxweave.mesh.volume import _safe_move, _signed_quality
+    from jaxweave.mesh.volume.fit import safe_move, signed_quality
 
     m = box_mesh(n=(6, 5, 4), jitter=0.3)
     rng = np.random.default_rng(1)
     inner = np.flatnonzero(np.all((m.points > m.lo + 1e-9) & (m.points < m.hi - 1e-9), axis=1))
     step = rng.normal(scale=0.1, size=(len(inner), 3))  # a third of the cell size: some would invert
-    before = _signed_quality(m.points, m.tets)
-    moved, scale = _safe_move(m.points, m.tets, inner, step, threshold=0.2, rounds=4)
-    after = _signed_quality(moved, m.tets)
+    before = signed_quality(m.points, m.tets)
+    moved, scale = safe_move(m.points, m.tets, inner, step, threshold=0.2, rounds=4)
+    after = signed_quality(moved, m.tets)
     assert np.all(after >= np.minimum(0.2, before))
     assert set(np.unique(scale)) <= {0.0, 1.0, 0.5, 0.25, 0.125, 0.0625}
     assert 0 < np.sum(scale == 1.0) < len(inner), "some moves made whole, some cut back"
@@ -118,7 +118,7 @@ def test_safe_moves_never_take_a_tet_below_the_floor():
 
 
 def test_conserve_volume_reaches_the_target_volume():
-    from jaxweave.mesh.volume import _conserve_volume, _signed_quality
+    from jaxweave.mesh.volume.fit import conserve_volume, signed_quality
 
     m = box_mesh(n=(8, 8, 8), lo=(0, 0, 0), hi=(1, 1, 1))
     c = m.centroids()
@@ -128,11 +128,11 @@ def test_conserve_volume_reaches_the_target_volume():
     region[np.all((c > [0.0, 0.625, 0.25]) & (c < [0.5, 0.875, 0.5]), axis=1)] = 2
     vol = np.bincount(region, weights=m.volumes())
     target = np.array([0.0, 1.04 * vol[1], 0.97 * vol[2]])
-    moved, info = _conserve_volume(m.points, m.tets, region, m.lo, m.hi, target)
+    moved, info = conserve_volume(m.points, m.tets, region, m.lo, m.hi, target)
     got = np.bincount(region, weights=tet_volumes(moved, m.tets))
     np.testing.assert_allclose(got[1:], target[1:], rtol=1e-9)
     assert got.sum() == pytest.approx(1.0, abs=1e-12), "the box keeps its volume"
-    assert np.all(_signed_quality(moved, m.tets) >= np.minimum(0.2, _signed_quality(m.points, m.tets)))
+    assert np.all(signed_quality(moved, m.tets) >= np.minimum(0.2, signed_quality(m.points, m.tets)))
     on_plane = (m.points == m.lo) | (m.points == m.hi)
     assert np.all(moved[on_plane] == m.points[on_plane]), "box-plane vertices stay on their planes"
     assert info["volume_offset_max"] > 0
@@ -301,14 +301,19 @@ def test_mesh_stage_not_imported_by_the_core():
 
 def test_bad_mesh_options(rves):
     from jaxweave.mesh import tetrahedralize_box
+    from jaxweave.mesh.volume import TetWild
 
     _, rve = rves["plain"]
     with pytest.raises(ValueError, match="size"):
         tetrahedralize_box(rve, size=-1.0)
     with pytest.raises(ValueError, match="envelope"):
-        tetrahedralize_box(rve, envelope=10.0)
+        tetrahedralize_box(rve, mesher=TetWild(envelope=10.0))
     with pytest.raises(ValueError, match="x3_margin"):
-        tetrahedralize_box(rve, x3_margin=0.0)
+        tetrahedralize_box(rve, mesher=TetWild(x3_margin=0.0))
+    with pytest.raises(ValueError, match="opt_iter"):
+        TetWild(opt_iter=-1)
+    with pytest.raises(ValueError, match="fit"):
+        TetWild(fit="exact")
     assert jw.preset_names()  # the presets are importable alongside
 
 
@@ -331,12 +336,12 @@ def test_mesh_picture(tmp_path):
 
 def test_mesher_input_is_deterministic_and_covers_the_box(rves):
     """fTetWild itself is not deterministic (see docs/mesh.md); what jaxweave feeds it is."""
-    from jaxweave.mesh.volume import _yarn_soup
+    from jaxweave.mesh.volume.tetwild import yarn_soup
 
     _, rve = rves["plain"]
     lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
-    a = _yarn_soup(rve, lo, hi, 0.1, 32, 16)
-    b = _yarn_soup(rve, lo, hi, 0.1, 32, 16)
+    a = yarn_soup(rve, lo, hi, 0.1, 32, 16)
+    b = yarn_soup(rve, lo, hi, 0.1, 32, 16)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
     points, tri, yarn = a
@@ -364,9 +369,9 @@ def test_mesh_weave_ties_the_contact_gaps_to_the_envelope(monkeypatch):
     """For fTetWild the contact-free geometry is made with gaps of MESH_OFFSET x the envelope
     (fTetWild did not finish layer-to-layer-32 with gaps 20 times thinner than its envelope);
     an offset given, or the gmsh route, is left alone. Stopped right at the inflate call."""
-    import jaxweave.inflate
-    from jaxweave.mesh.pipeline import mesh_weave
-    from jaxweave.mesh.volume import DEFAULT_ENVELOPE, MESH_OFFSET
+    import jaxweave.pipeline
+    from jaxweave.mesh.volume import DEFAULT_ENVELOPE, MESH_OFFSET, TetWild
+    from jaxweave.pipeline import mesh_weave
 
     seen = []
 
@@ -374,14 +379,14 @@ def test_mesh_weave_ties_the_contact_gaps_to_the_envelope(monkeypatch):
         seen.append(offset)
         raise RuntimeError("stopped at the inflate")
 
-    monkeypatch.setattr(jaxweave.inflate, "inflate_until_contact", stop)
+    monkeypatch.setattr(jaxweave.pipeline, "inflate_until_contact", stop)
     w = jw.preset("plain")
     r = jw.build_rve(w).min_radius()
-    for kwargs in ({}, {"envelope": 0.01}, {"offset": 0.002}, {"mesher": "gmsh"}):
+    for kwargs in ({}, {"mesher": TetWild(envelope=0.01)}, {"offset": 0.002}, {"mesher": "gmsh"}):
         with pytest.raises(RuntimeError, match="stopped at the inflate"):
             mesh_weave(w, **kwargs)
     assert seen[0] == pytest.approx(MESH_OFFSET * DEFAULT_ENVELOPE * r, rel=1e-12)
     assert seen[1:] == [pytest.approx(MESH_OFFSET * 0.01, rel=1e-12), 0.002, None]
     with pytest.raises(ValueError, match=r"envelope: must be in \(0, smallest section radius"):
-        mesh_weave(w, envelope=-1.0)
+        mesh_weave(w, mesher=TetWild(envelope=-1.0))
     assert len(seen) == 4  # refused before the inflate

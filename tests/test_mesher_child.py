@@ -1,4 +1,4 @@
-"""A mesher child never outlives the jaxweave process that started it (volume._run_child).
+"""A mesher child never outlives the jaxweave process that started it (volume.child.run_child).
 
 The mesher is replaced by a sleeping worker that starts like the real ones (``_mesher_child``:
 tie to the parent, load IN under the memory limit) and writes its pid and working folder, so
@@ -15,7 +15,9 @@ import time
 
 import pytest
 
-import jaxweave.mesh.volume as volume
+import jaxweave
+from jaxweave.mesh.volume import MeshError
+from jaxweave.mesh.volume import child as supervisor
 
 from .helpers import process_running as _alive
 
@@ -35,16 +37,16 @@ time.sleep(120)
 PARENT = """
 import sys
 sys.path.insert(0, {src!r})
-from jaxweave.mesh.volume import _run_child
-_run_child({worker!r}, "sleeper", {{"x": 1.0}}, 120.0, None)
+from jaxweave.mesh.volume.child import run_child
+run_child({worker!r}, "sleeper", {{"x": 1.0}}, 120.0, None)
 """
 
 
 def _start_parent(tmp_path):
     report = str(tmp_path / "child.txt")
     worker = tmp_path / "sleeper.py"
-    worker.write_text(SLEEPER.format(here=os.path.dirname(volume.__file__), report=report))
-    src = os.path.dirname(os.path.dirname(os.path.dirname(volume.__file__)))
+    worker.write_text(SLEEPER.format(here=os.path.dirname(supervisor.__file__), report=report))
+    src = os.path.dirname(os.path.dirname(jaxweave.__file__))
     parent = subprocess.Popen([sys.executable, "-c", PARENT.format(src=src, worker=str(worker))],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
@@ -88,9 +90,9 @@ def test_sigkill_to_the_parent_still_ends_the_child(tmp_path):
 def test_time_limit_kills_the_child_group(tmp_path):
     report = str(tmp_path / "child.txt")
     worker = tmp_path / "sleeper.py"
-    worker.write_text(SLEEPER.format(here=os.path.dirname(volume.__file__), report=report))
-    with pytest.raises(volume.MeshError, match="sleeper: ran past its time limit of 3 s"):
-        volume._run_child(str(worker), "sleeper", {"x": 1.0}, 3.0, None)
+    worker.write_text(SLEEPER.format(here=os.path.dirname(supervisor.__file__), report=report))
+    with pytest.raises(MeshError, match="sleeper: ran past its time limit of 3 s"):
+        supervisor.run_child(str(worker), "sleeper", {"x": 1.0}, 3.0, None)
     with open(report) as f:
         child, cwd = f.read().split(" ", 1)
     assert _gone(int(child))

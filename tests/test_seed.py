@@ -5,22 +5,23 @@ import numpy as np
 import pytest
 
 from jaxweave.mesh import seed
-from jaxweave.mesh.volume import _box_triangles, _run_tetwild
+from jaxweave.mesh.volume.tetmesh import box_triangles
+from jaxweave.mesh.volume.tetwild import run_tetwild
 
 needs_library = pytest.mark.skipif(seed.seed_library() is None, reason="no C++ compiler to build the seed library")
 
 
 def _nested_boxes():
     """A unit box around a smaller box off its centre: a small input fTetWild meshes in seconds."""
-    p1, t1 = _box_triangles(np.zeros(3), np.ones(3))
-    p2, t2 = _box_triangles(np.array([0.2, 0.3, 0.25]), np.array([0.7, 0.6, 0.8]))
+    p1, t1 = box_triangles(np.zeros(3), np.ones(3))
+    p2, t2 = box_triangles(np.array([0.2, 0.3, 0.25]), np.array([0.7, 0.6, 0.8]))
     return np.concatenate([p1, p2]), np.concatenate([t1, t2 + len(p1)])
 
 
 @needs_library
 def test_pinned_seeds_repeat_the_mesh():
     points, tri = _nested_boxes()
-    runs = [_run_tetwild(points, tri, 0.08, 1e-3, 120.0, 1, 10.0, False, opt_iter=10) for _ in range(2)]
+    runs = [run_tetwild(points, tri, 0.08, 1e-3, 120.0, 1, 10.0, False, opt_iter=10) for _ in range(2)]
     assert runs[0][2] and runs[1][2]  # pinned
     assert len(runs[0][1]) > 500
     np.testing.assert_array_equal(runs[0][0], runs[1][0])

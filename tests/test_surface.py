@@ -363,16 +363,16 @@ def test_a_plane_cut_contact_keeps_its_gap_on_both_sides(plain_contact_free, mon
     """Where one piece of a contact cut by a periodic plane cannot be made an interface (here:
     every piece that reaches x1 = lo is refused), its continuation at the opposite face is
     undone too, so that the two faces still match."""
-    import jaxweave.mesh.surface as surface
+    from jaxweave.mesh.surface import contacts
 
-    contour = surface._contour
+    contour = contacts.contour
 
     def refuse_at_lo(points, patch_tris, cut_keys, lo, hi):
         if np.any(points[patch_tris.ravel(), 0] == lo[0]):
             return None
         return contour(points, patch_tris, cut_keys, lo, hi)
 
-    monkeypatch.setattr(surface, "_contour", refuse_at_lo)
+    monkeypatch.setattr(contacts, "contour", refuse_at_lo)
     s = build_surfaces(plain_contact_free.rve, ns=NS, levels=1, shift=None)
     check_surface(s)  # the x1 faces are still copies of each other
     assert not _interface_edges_on(s, 0, s.lo[0]) and not _interface_edges_on(s, 0, s.hi[0])
@@ -419,13 +419,13 @@ def test_every_preset_gets_a_valid_surface(name):
 
 
 def test_contour_smoothing_fills_notches_and_keeps_the_patch():
-    from jaxweave.mesh.surface import _smooth_patch
+    from jaxweave.mesh.surface.contacts import smooth_patch
 
     # A fan of four triangles around vertex 0; the patch holds the 1st and 3rd: the 2nd shares
     # two edges with them (a notch) and joins; the 4th and the triangle on edge 1-2 share one
     # edge with the patch each and do not.
     fan = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5], [1, 6, 2]])
-    grown = _smooth_patch(fan, np.arange(5), np.array([True, False, True, False, False]))
+    grown = smooth_patch(fan, np.arange(5), np.array([True, False, True, False, False]))
     assert set(grown.tolist()) == {0, 1, 2}, "the notch joins; a one-edge neighbour does not"
     assert {0, 2} <= set(grown.tolist()), "no patch triangle (hence no contour node) is removed"
 
@@ -499,10 +499,10 @@ def test_render_surfaces_shows_the_trim_plane(plain_trimmed, tmp_path):
 
 
 def test_snapping_rules_keep_the_cut_simple():
-    """_grazing: a vertex snapped onto the plane at a saddle (neighbours alternating sides, four
+    """grazing: a vertex snapped onto the plane at a saddle (neighbours alternating sides, four
     branches of the cut) or with every neighbour on one side is not snapped; one on a plain
     crossing (two branches) is."""
-    from jaxweave.mesh.surface import _grazing
+    from jaxweave.mesh.surface.trim import grazing
 
     fan = np.array([[0, k, k % 6 + 1] for k in range(1, 7)])  # vertex 0 and a ring of 6
     on = np.zeros(7, dtype=bool)
@@ -510,7 +510,7 @@ def test_snapping_rules_keep_the_cut_simple():
     crossing = np.array([0.0, 1, 1, 1, -1, -1, -1])
     saddle = np.array([0.0, 1, 1, -1, -1, 1, -1])  # + + - - + -: four sign changes
     touching = np.array([0.0, 1, 1, 1, 1, 1, 1])
-    assert not _grazing(fan, crossing, on)[0]
-    assert _grazing(fan, saddle, on)[0]
-    assert _grazing(fan, touching, on)[0]
-    assert _grazing(fan, -saddle, on)[0] and not _grazing(fan, -crossing, on)[0]  # either side kept
+    assert not grazing(fan, crossing, on)[0]
+    assert grazing(fan, saddle, on)[0]
+    assert grazing(fan, touching, on)[0]
+    assert grazing(fan, -saddle, on)[0] and not grazing(fan, -crossing, on)[0]  # either side kept

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .volume import MeshError, TetMesh, _plane_of_faces, _row_index, boundary_faces
+from .volume.tetmesh import MeshError, TetMesh, boundary_faces, plane_of_faces, row_index
 
 __all__ = ["PeriodicConstraints", "node_partners", "periodic_constraints"]
 
@@ -98,7 +98,7 @@ def node_partners(mesh: TetMesh, axes=(0, 1), tol: float = 1e-12) -> dict:
         if len(low) and len(high):
             # the high node in the same cell of a grid 100 tolerances wide, then the exact distance
             cell = 100.0 * tol * scale
-            j = _row_index(np.round(high / cell).astype(np.int64), np.round(image / cell).astype(np.int64))
+            j = row_index(np.round(high / cell).astype(np.int64), np.round(image / cell).astype(np.int64))
             close = np.linalg.norm(high[np.maximum(j, 0)] - image, axis=1) <= tol * scale
             matched = int(np.sum((j >= 0) & close))
         out[f"x{a + 1}"] = [matched, int(len(low))]
@@ -112,7 +112,7 @@ def periodic_constraints(mesh: TetMesh, axes=(0, 1)) -> PeriodicConstraints:
         raise ValueError(f"axes: expected a subset of (0, 1, 2), got {axes}")
     pts, lo, hi = mesh.points, mesh.lo, mesh.hi
     faces = boundary_faces(mesh.tets)
-    f_axis, f_side, dist = _plane_of_faces(pts, faces, lo, hi)
+    f_axis, f_side, dist = plane_of_faces(pts, faces, lo, hi)
     if np.any(dist > 0):
         raise MeshError("periodic: boundary faces must lie exactly on the box planes (snap the mesh first)")
     on_box = np.zeros(len(pts), dtype=bool)

@@ -7,7 +7,7 @@ stay free of package imports for the same reason.
 - :func:`die_with_parent` asks the kernel to kill the child when the jaxweave process that
   started it dies (Linux ``prctl(PR_SET_PDEATHSIG)``), so that a mesher is not left running
   after its parent was killed, even by SIGKILL. The parent also kills the child's process group
-  on its own way out (``jaxweave.mesh.volume._run_child``); this covers what the parent cannot.
+  on its own way out (``jaxweave.mesh.volume.child.run_child``); this covers what the parent cannot.
 - :func:`load_input` reads IN and caps the address space at ``memory_limit`` (GiB), after the
   mesher's own imports, so that an allocation past it ends the run with :data:`OUT_OF_MEMORY`.
 """

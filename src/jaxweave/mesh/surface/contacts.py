@@ -1,0 +1,331 @@
+"""Step 5: conforming interfaces (Figs. 19-20). Where two yarns touch, the slave's triangles in the
+contact are replaced by the master's, so that the interface is one set of triangles with a yarn
+on each side, joined to the slave's remaining surface by a strip.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..sample import contact_measure, enlarged
+from .base import STRIP, SurfaceError, boundary_edges, components, directed_edges, triangle_angles
+from .check import periodic_agree, periodic_pairs
+from .faces import face_paths
+
+__all__ = ["tube_contacts", "smooth_patch", "contour", "conform_contacts"]
+
+
+def tube_contacts(rve, offset, points, tris, own_tri):
+    """Per yarn surface triangle, the yarn (1-based) all three of its vertices touch on the offset
+    geometry, else 0."""
+    if not len(tris):
+        return np.zeros(0, dtype=np.int64)
+    own = np.full(len(points), -1, dtype=np.int64)
+    own[tris.ravel()] = np.repeat(own_tri, 3)
+    rho, other = contact_measure(enlarged(rve, offset), points, own)
+    touch = np.where(rho <= 1.0, other + 1, 0)[tris]
+    same = (touch[:, 0] == touch[:, 1]) & (touch[:, 1] == touch[:, 2])
+    return np.where(same, touch[:, 0], 0)
+
+
+def smooth_patch(tris, candidates: np.ndarray, patch: np.ndarray, rounds: int = 4) -> np.ndarray:
+    """Break the 90-degree steps of a patch contour (Fig. 19) by adding, a few rounds, every
+    triangle that has two of its edges on the patch (a notch): the contour loses its staircase
+    corners and no node of the patch is removed. ``candidates`` are the indices of the
+    triangles that may join (the yarn's free ones), ``patch`` a mask over them. Returns the
+    indices of the grown patch."""
+    sub = tris[candidates]
+    if not len(sub):
+        return candidates[:0]
+    e = np.sort(directed_edges(sub), axis=1)
+    n = int(sub.max()) + 1
+    key = (e[:, 0] * n + e[:, 1]).reshape(3, -1).T  # (T, 3) undirected edge keys
+    patch = patch.copy()
+    for _ in range(rounds):
+        add = (np.isin(key, key[patch].ravel()).sum(axis=1) >= 2) & ~patch
+        if not add.any():
+            break
+        patch |= add
+    return candidates[patch]
+
+
+def _zip_loops(points, P, Q):
+    """Triangulate the strip between two closed loops walked in the same direction: the
+    triangles contain every edge ``P[i] -> P[i+1]`` and every edge ``Q[j+1] -> Q[j]``. Greedy: at
+    each step advance the loop whose new diagonal is shorter."""
+    n, m = len(P), len(Q)
+    j0 = int(np.argmin(np.linalg.norm(points[Q] - points[P[0]], axis=1)))
+    Q = np.roll(Q, -j0)
+    out = []
+    i = j = 0
+    while i < n or j < m:
+        pi, pn = P[i % n], P[(i + 1) % n]
+        qj, qn = Q[j % m], Q[(j + 1) % m]
+        if j == m or (i < n and np.linalg.norm(points[pn] - points[qj]) <= np.linalg.norm(points[qn] - points[pi])):
+            out.append((pi, pn, qj))
+            i += 1
+        else:
+            out.append((pi, qn, qj))
+            j += 1
+    return np.array(out, dtype=np.int64)
+
+
+def _zip_chains(points, P, Q):
+    """Triangulate the strip between two open chains walked in the same direction, from the
+    segment ``P[0] Q[0]`` to the segment ``P[-1] Q[-1]``: the triangles contain every edge
+    ``P[i] -> P[i+1]`` and every edge ``Q[j+1] -> Q[j]``. Greedy, as :func:`_zip_loops`."""
+    out = []
+    i = j = 0
+    n, m = len(P) - 1, len(Q) - 1
+    while i < n or j < m:
+        if j == m or (i < n and np.linalg.norm(points[P[i + 1]] - points[Q[j]])
+                      <= np.linalg.norm(points[Q[j + 1]] - points[P[i]])):
+            out.append((P[i], P[i + 1], Q[j]))
+            i += 1
+        else:
+            out.append((P[i], Q[j + 1], Q[j]))
+            j += 1
+    return np.array(out, dtype=np.int64)
+
+
+def _planes_of(points, ids, lo, hi) -> list[set]:
+    """The box planes ``(axis, 0 lo / 1 hi)`` each vertex lies on."""
+    return [{(a, s_) for a in range(3) for s_, v in ((0, lo[a]), (1, hi[a])) if points[i, a] == v} for i in ids]
+
+
+def contour(points, patch_tris, cut_keys, lo, hi):
+    """The contour of a contact patch: its boundary edges less those where the yarn ends on a
+    box plane, as ``(paths, closed)``: one closed loop, or chains whose ends all lie on box
+    planes (a patch cut by a plane: one chain where the plane cuts off one side of it, two
+    where it cuts a band out of it); ``None`` otherwise."""
+    e = boundary_edges(patch_tris)
+    n = len(points)
+    e = e[~np.isin(e[:, 0] * n + e[:, 1], cut_keys)]
+    try:
+        paths = face_paths(e)
+    except SurfaceError:
+        return None
+    if not paths:
+        return None
+    if paths[0][1]:
+        return ([paths[0][0]], True) if len(paths) == 1 else None
+    if any(closed or not all(_planes_of(points, [ids[0], ids[-1]], lo, hi)) for ids, closed in paths):
+        return None
+    return [ids for ids, _ in paths], False
+
+
+def _zip_contours(points, P, Q, lo, hi):
+    """The strip from the slave's contour ``P`` to the master's ``Q`` (reversed, so that both run
+    the same way), as :func:`contour` gives them: between the two loops, or between each slave
+    chain and the master chain whose ends are nearest (ends on the same box planes); ``None``
+    where the chains do not pair up."""
+    (P, closed), Q = P, [q[::-1] for q in Q[0]]
+    if closed:
+        return _zip_loops(points, P[0], Q[0])
+    if len(P) != len(Q):
+        return None
+    out, used = [], set()
+    for p in P:
+        d = [np.linalg.norm(points[[p[0], p[-1]]] - points[[q[0], q[-1]]], axis=1).sum() for q in Q]
+        j = int(np.argmin(d))
+        q = Q[j]
+        ends = _planes_of(points, [p[0], q[0], p[-1], q[-1]], lo, hi)
+        if (j in used or d[j] > np.linalg.norm(points[[p[0], p[-1]]] - points[[q[-1], q[0]]], axis=1).sum()
+                or not ends[0] & ends[1] or not ends[2] & ends[3]):
+            return None
+        used.add(j)
+        out.append(_zip_chains(points, p, q))
+    return np.concatenate(out)
+
+
+def _plane_touches(tris, idx, at_plane, plane_v):
+    """The slave triangles ``idx`` to remove, less those that touch a periodic plane at a vertex
+    only where no removed triangle has an edge on the plane: the removed region then reaches a
+    plane along its edges or not at all, and its contour does not zigzag along the plane (on it,
+    off it, on it), which would give a strip with an edge in the plane, folded onto the box
+    face. (The triangles kept are not paired across the period: only the edges on the plane
+    are, so both faces stay alike.)"""
+    if not len(idx):
+        return idx
+    edge_v = _plane_edge_vertices(tris, idx, at_plane, plane_v)
+    lone = ~at_plane[idx] & (plane_v[idx] & ~edge_v[tris[idx]]).any(axis=1)
+    return idx[~lone]
+
+
+def _plane_edge_vertices(tris, idx, at_plane, plane_v):
+    """Mask over the vertices: those on a periodic plane of the triangles ``idx`` that have an
+    edge on it (``at_plane``), i.e. the ends of their plane edges."""
+    mask = np.zeros(int(tris.max()) + 1, dtype=bool)
+    sub = idx[at_plane[idx]]
+    mask[tris[sub][plane_v[sub]]] = True
+    return mask
+
+
+def _improve_strip(points, strip, first_loop, passes: int = 8):
+    """Lawson flips inside a zipped strip: an edge shared by two strip triangles is flipped when
+    that raises the smaller of their smallest angles, keeps both normals on the same side (no
+    fold) and leaves every triangle with nodes on both loops (a triangle of three nodes of one
+    contour could lie on that contour's own surface). The strip's boundary edges, hence its
+    orientation and neighbours, do not change. ``first_loop`` holds the nodes of one loop."""
+    strip = [tuple(int(v) for v in t) for t in strip]
+    on_first = set(int(v) for v in first_loop)
+
+    def spans(t):
+        k = sum(v in on_first for v in t)
+        return 0 < k < 3
+
+    def min_angle(t):
+        return triangle_angles(points, np.array([t])).min()
+
+    def normal(t):
+        p = points[list(t)]
+        return np.cross(p[1] - p[0], p[2] - p[0])
+
+    for _ in range(passes):
+        edges = {}
+        for ti, t in enumerate(strip):
+            for k in range(3):
+                edges.setdefault((t[k], t[(k + 1) % 3]), ti)
+        flipped = False
+        for (u, v), ti in list(edges.items()):
+            tj = edges.get((v, u))
+            if tj is None or ti > tj:
+                continue
+            t1, t2 = strip[ti], strip[tj]
+            if u not in t1 or v not in t1 or u not in t2 or v not in t2:
+                continue  # changed by an earlier flip in this pass
+            w1 = next(x for x in t1 if x not in (u, v))  # t1 has u -> v, t2 has v -> u
+            w2 = next(x for x in t2 if x not in (u, v))
+            if w1 == w2 or (w1, w2) in edges or (w2, w1) in edges:
+                continue
+            n1, n2 = (u, w2, w1), (v, w1, w2)
+            if not (spans(n1) and spans(n2)):
+                continue
+            if np.dot(normal(n1), normal(n2)) <= 0 or np.dot(normal(n1), normal(t1) + normal(t2)) <= 0:
+                continue
+            if min(min_angle(n1), min_angle(n2)) > min(min_angle(t1), min_angle(t2)) + 1e-9:
+                strip[ti], strip[tj] = n1, n2
+                edges[(w2, w1)], edges[(w1, w2)] = ti, tj
+                flipped = True
+        if not flipped:
+            break
+    return np.array(strip, dtype=np.int64)
+
+
+def conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
+    """Make each contact a shared interface (Fig. 20). The master yarn keeps its contact patch,
+    its contour smoothed (Fig. 19, :func:`smooth_patch`), as the interface (side_a master,
+    side_b slave); the slave's own patch is removed and the hole is closed by a strip zipped from
+    its edge to the master patch's contour. The master of a pair is the yarn of the lower family
+    code (warp, then weft, then binder), then of the lower index.
+
+    A patch cut by a box plane has an open contour, chains from plane to plane, and the strip
+    joins each slave chain to its master chain. At the periodic planes (normal to ``axes``: x1,
+    x2, and x3 in a box periodic in x3) the piece at the lo face and its continuation at the hi
+    face must agree where they meet the plane (the hi face is the lo face moved by the period):
+    of two triangles ending on the same edge up to the period, both or neither are in a patch
+    (:func:`periodic_agree`; the slave's ring along the plane follows the same rule on both
+    faces, and leaves the triangles that touch the plane at a lone vertex,
+    :func:`_plane_touches`), and where one of the two pieces is skipped, the other is undone
+    too. Patches next to an interface already made, or whose contours do not pair up, keep
+    their resin gap (counted as skipped).
+
+    Returns the tube triangles with ``side_b``, ``contact``, ``side_a`` and ``kind`` (all new
+    arrays; the strips are :data:`STRIP`) and the counts ``{"conforming": n, "skipped": m}``."""
+    side_b = np.zeros(len(tris), dtype=np.int64)
+    drop = np.zeros(len(tris), dtype=bool)
+    strips = {}  # piece number -> (slave, strip triangles)
+    applied = {}  # piece number -> (master patch, slave patch): the interfaces made
+    # The edges where a yarn surface ends on a box plane (its cap boundary): a patch cut by a
+    # plane has an open contour, from the plane to the plane.
+    cut = boundary_edges(tris)
+    cut_keys = np.concatenate([cut[:, 0] * len(points) + cut[:, 1], cut[:, 1] * len(points) + cut[:, 0]])
+    periodic = periodic_pairs(points, tris, lo, hi, axes)
+    at_plane = np.zeros(len(tris), dtype=bool)  # the triangles with an edge on a periodic plane
+    at_plane[periodic.ravel()] = True
+    on = np.zeros(len(points), dtype=bool)
+    for ax in axes:
+        on |= (points[:, ax] == lo[ax]) | (points[:, ax] == hi[ax])
+    plane_v = on[tris]  # (T, 3): which vertices of each triangle lie on a periodic plane
+    counts = {"conforming": 0, "skipped": 0}
+    touched = np.zeros(len(points), dtype=bool)
+    pairs = {(int(o), int(c) - 1) for o, c in zip(own[contact > 0], contact[contact > 0])}
+    n_pieces = 0
+    for a, b in sorted(pairs):
+        if (family[a], a) > (family[b], b) or (b, a) not in pairs:
+            continue  # visit each pair once, from its master
+        free = ~drop & (side_b == 0)
+        cand_a, cand_b = np.nonzero((own == a) & free)[0], np.nonzero((own == b) & free)[0]
+        ia = periodic_agree(smooth_patch(tris, cand_a, contact[cand_a] == b + 1), periodic)
+        # The slave's nodes close to the contour go too (one ring of triangles around its
+        # patch), so that the strip to the master's contour is not a wall as thin as the gap.
+        # Along a periodic plane the ring is the triangles whose edge on the plane touches the
+        # patch's own edges on it, the same rule on both faces.
+        ib = periodic_agree(smooth_patch(tris, cand_b, contact[cand_b] == a + 1), periodic)
+        edge_v = _plane_edge_vertices(tris, ib, at_plane, plane_v)
+        ring = np.where(at_plane[cand_b], (edge_v[tris[cand_b]] & plane_v[cand_b]).any(axis=1),
+                        np.isin(tris[cand_b], tris[ib]).any(axis=1))
+        ib = _plane_touches(tris, np.union1d(ib, cand_b[ring]), at_plane, plane_v)
+        if not len(ia) or not len(ib):
+            counts["skipped"] += 1
+            continue
+        ca, cb = components(tris[ia]), components(tris[ib])
+        cent_b = [points[tris[ib[cb == k]]].mean(axis=(0, 1)) for k in range(cb.max() + 1)]
+        for k in range(ca.max() + 1):
+            pa = ia[ca == k]
+            centre = points[tris[pa]].mean(axis=(0, 1))
+            kb = int(np.argmin([np.linalg.norm(c - centre) for c in cent_b]))
+            pb = ib[cb == kb]
+            # A patch next to an interface or hole already made (their contours would share
+            # nodes) keeps its gap.
+            if touched[tris[pa]].any() or touched[tris[pb]].any() or drop[pb].any():
+                counts["skipped"] += 1
+                continue
+            contour_a = contour(points, tris[pa], cut_keys, lo, hi)
+            contour_b = contour(points, tris[pb], cut_keys, lo, hi)
+            if contour_a is None or contour_b is None or contour_a[1] != contour_b[1]:
+                counts["skipped"] += 1
+                continue
+            strip = _zip_contours(points, contour_b, contour_a, lo, hi)
+            if strip is None:
+                counts["skipped"] += 1
+                continue
+            strips[n_pieces] = (b, _improve_strip(points, strip, np.concatenate(contour_b[0])))
+            applied[n_pieces] = (pa, pb)
+            side_b[pa] = b + 1
+            drop[pb] = True
+            touched[tris[pa]] = True
+            touched[tris[pb]] = True
+            n_pieces += 1
+    # Two triangles that end on the same periodic edge must end up alike (both plain yarn
+    # surface, both interface with the same yarn, or both replaced by a strip): otherwise undo
+    # the interfaces that made them differ, until none does (each round undoes at least one).
+    piece_of = np.full(len(tris), -1, dtype=np.int64)
+    for k, (pa, pb) in applied.items():
+        piece_of[pa] = piece_of[pb] = k
+    while len(periodic):
+        status = np.where(drop, -1, side_b)
+        bad = periodic[status[periodic[:, 0]] != status[periodic[:, 1]]].ravel()
+        undo = np.unique(piece_of[bad])
+        undo = undo[undo >= 0]
+        if not len(undo):
+            if len(bad):
+                raise AssertionError("surfaces: a periodic edge differs with no interface to undo")  # pragma: no cover
+            break
+        for k in undo.tolist():
+            pa, pb = applied.pop(k)
+            side_b[pa], drop[pb] = 0, False
+            piece_of[pa] = piece_of[pb] = -1
+            del strips[k]
+            counts["skipped"] += 1
+    counts["conforming"] = len(applied)
+    keep = ~drop
+    new_t = [tris[keep]] + [t for _, t in strips.values()]
+    new_a = [own[keep] + 1] + [np.full(len(t), k + 1) for k, t in strips.values()]
+    new_b = [side_b[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips.values()]
+    new_c = [contact[keep]] + [np.zeros(len(t), dtype=np.int64) for _, t in strips.values()]
+    new_k = [np.zeros(int(keep.sum()), dtype=np.int64)] + [np.full(len(t), STRIP) for _, t in strips.values()]
+    return (
+        np.concatenate(new_t), np.concatenate(new_b), np.concatenate(new_c), np.concatenate(new_a),
+        np.concatenate(new_k), counts,
+    )

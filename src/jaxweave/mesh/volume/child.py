@@ -1,0 +1,109 @@
+"""The mesher child-process supervisor: a worker script run on ``.npz`` input with a time and a memory
+limit, killed with its process group when it overruns or when the parent goes; a crash in C++
+becomes a :class:`MeshError`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+
+import numpy as np
+
+from ._mesher_child import OUT_OF_MEMORY
+from .tetmesh import MeshError
+
+__all__ = ["default_memory_limit", "TETWILD_WORKER", "GMSH_WORKER", "run_child"]
+
+
+def default_memory_limit() -> float:
+    """The mesher's default memory limit in GiB: 80% of this machine's physical memory."""
+    return 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+
+
+# The child's own exit status for a MemoryError, and what a C++ allocation failure prints.
+_OUT_OF_MEMORY = ("bad_alloc", "MemoryError", "Cannot allocate memory", "out of memory")
+
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+TETWILD_WORKER = os.path.join(_HERE, "_tetwild_worker.py")
+
+
+GMSH_WORKER = os.path.join(_HERE, "_gmsh_worker.py")
+
+
+def run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_limit: float | None,
+               env: dict | None = None) -> dict:
+    """Run a mesher worker script on ``arrays`` in a child process; its output arrays, or a
+    :class:`MeshError` saying why there are none (time limit, memory limit, crash).
+
+    The child runs in its own process group and never outlives this call: on its time limit, on
+    any exception here (KeyboardInterrupt included) and on SIGTERM to this process (turned into
+    ``SystemExit`` while the child runs, when called from the main thread with SIGTERM at its
+    default) the group is killed and the temporary folder removed; if this process is killed
+    outright, the child's tie to its parent (``_mesher_child.die_with_parent``) ends it. ``env``:
+    the child's environment (default this process's)."""
+    memory_limit = default_memory_limit() if memory_limit is None else float(memory_limit)
+    with tempfile.TemporaryDirectory(prefix=f"jaxweave-{name}-") as tmp, _sigterm_as_exit():
+        src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
+        np.savez(src, memory_limit=memory_limit, **arrays)
+        cmd = [sys.executable, worker, src, dst, str(os.getpid())]
+        # cwd: fTetWild drops debug files (__tracked_surface.stl, ...) where it runs.
+        with subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True, env=env
+        ) as proc:
+            try:
+                stdout, stderr = proc.communicate(timeout=time_limit)
+            except subprocess.TimeoutExpired as exc:
+                _kill_group(proc)
+                raise MeshError(
+                    f"{name}: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)"
+                ) from exc
+            except BaseException:
+                _kill_group(proc)
+                raise
+        if proc.returncode != 0 or not os.path.exists(dst):
+            text = (stderr or "") + (stdout or "")
+            if proc.returncode == OUT_OF_MEMORY or any(word in text for word in _OUT_OF_MEMORY):
+                raise MeshError(
+                    f"{name}: ran out of its memory limit of {memory_limit:.3g} GiB (raise memory_limit, or "
+                    f"coarsen the mesh: fewer surface triangles or a larger size give fewer tets)"
+                )
+            tail = text.strip().splitlines()[-3:]
+            raise MeshError(f"{name}: failed with exit status {proc.returncode}: {' | '.join(tail)}")
+        with np.load(dst) as out:
+            return dict(out)
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    """SIGKILL the child's process group (the mesher and anything it started) and reap it."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+@contextlib.contextmanager
+def _sigterm_as_exit():
+    """While a mesher child runs, SIGTERM to this process raises ``SystemExit(143)`` instead of
+    ending it on the spot, so that the child is killed and the temporary folder removed on the
+    way out. Only from the main thread and only over the default action: a handler the
+    application installed itself is left alone."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+        yield
+        return
+
+    def _exit(signum, frame):
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, _exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)

@@ -1,0 +1,237 @@
+"""The fTetWild route's post-processing: boundary vertices snapped onto the box planes, flat boundary
+tets dropped and the boundary layer repaired, and the yarn/resin interface vertices fitted onto
+the exact yarn surfaces (and out to each yarn's geometric volume), no move taking a tet below
+quality 0.2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .tetmesh import FACES, MeshError, boundary_faces, plane_of_faces, tet_quality, tet_volumes
+
+__all__ = [
+    "snap_to_box",
+    "drop_flat_on_box",
+    "improve_boundary",
+    "signed_quality",
+    "interface_vertices",
+    "safe_move",
+    "fit_interfaces",
+    "conserve_volume",
+    "geometric_volumes",
+    "volume_error",
+]
+
+
+def snap_to_box(points, tets, lo, hi, tol):
+    """Move the boundary vertices exactly onto the box planes their faces lie on."""
+    bnd = boundary_faces(tets)
+    axis, side, dist = plane_of_faces(points, bnd, lo, hi)
+    if np.any(dist > tol):
+        raise MeshError(
+            f"tetwild: {int(np.sum(dist > tol))} boundary faces lie farther than {tol:.3g} from the box planes "
+            f"(max {dist.max():.3g})"
+        )
+    snapped = points.copy()
+    planes = np.where(side == 1, hi[axis], lo[axis])
+    for c in range(3):
+        snapped[bnd[:, c], axis] = planes
+    moved = float(np.abs(snapped - points).max()) if len(bnd) else 0.0
+    return snapped, moved
+
+
+def drop_flat_on_box(points, tets, lo, hi):
+    """Drop the tets that snapping flattened into a box plane (all four vertices on it): slivers
+    along the boundary whose removal leaves their inner faces, on the plane, as boundary."""
+    vol = tet_volumes(points, tets)
+    p = points[tets]
+    flat_on = np.zeros(len(tets), dtype=bool)
+    for a in range(3):
+        flat_on |= np.all(p[:, :, a] == lo[a], axis=1) | np.all(p[:, :, a] == hi[a], axis=1)
+    drop = flat_on & (vol <= 0)
+    return tets[~drop], int(drop.sum())
+
+
+def improve_boundary(points, tets, lo, hi, max_move: float, threshold: float = 0.2, rounds: int = 10):
+    """Repair what snapping did to the boundary layer: tets that are inverted or below
+    ``threshold`` in Eq. 6 quality get their vertices moved towards the centroid of their
+    neighbours, each move at most ``max_move`` (so interfaces stay within the mesher's envelope),
+    accepted only when the worst tet around the vertex gets better. A vertex on one box plane
+    moves within it; one on a box edge or corner stays. Returns (points, moved vertex count);
+    raises :class:`MeshError` when an inverted tet is left."""
+    flat = tets.ravel()
+    order = np.argsort(flat, kind="stable")
+    starts = np.searchsorted(flat[order], np.arange(len(points) + 1))
+    ring_of = lambda v: order[starts[v] : starts[v + 1]] // 4  # noqa: E731
+    on_plane = (points == lo) | (points == hi)  # (N, 3): exact after snapping
+    n_planes = on_plane.sum(axis=1)
+    moved = set()
+    for _ in range(rounds):
+        q = tet_quality(points, tets) * np.sign(tet_volumes(points, tets))
+        bad = np.where(q < threshold)[0]
+        candidates = [v for v in np.unique(tets[bad]) if n_planes[v] <= 1]
+        changed = False
+        for v in candidates:
+            ring = ring_of(v)
+            before = (tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))).min()
+            step = points[tets[ring]].reshape(-1, 3).mean(axis=0) - points[v]
+            step[on_plane[v]] = 0.0
+            norm = np.linalg.norm(step)
+            if norm == 0:
+                continue
+            step *= min(1.0, max_move / norm)
+            start = points[v].copy()
+            for scale in (1.0, 0.5, 0.25, 0.125):
+                points[v] = start + scale * step
+                after = (tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))).min()
+                if after > before:
+                    moved.add(int(v))
+                    changed = True
+                    break
+            else:
+                points[v] = start
+        if not changed:
+            break
+    n_bad = int(np.sum(tet_volumes(points, tets) <= 0))
+    if n_bad:
+        raise MeshError(
+            f"snap: moving the boundary vertices onto the box planes inverted {n_bad} tets that could not be repaired"
+        )
+    return points, len(moved)
+
+
+def signed_quality(points, tets):
+    """Eq. 6 quality with the sign of the volume (negative: an inverted tet)."""
+    return tet_quality(points, tets) * np.sign(tet_volumes(points, tets))
+
+
+def interface_vertices(points, tets, region, lo, hi):
+    """The vertices free to move onto a yarn surface: those whose tets are the resin and one yarn
+    k only, and that lie on at most one box plane. Returns (vertices, k (1-based), on_plane (N, 3))."""
+    flat = tets.ravel()
+    pairs = np.unique(np.stack([flat, np.repeat(region, 4)], axis=1), axis=0)  # distinct (vertex, region)
+    n_regions = np.bincount(pairs[:, 0], minlength=len(points))
+    with_resin = np.zeros(len(points), dtype=bool)
+    with_resin[pairs[pairs[:, 1] == 0, 0]] = True
+    yarn_of = np.zeros(len(points), dtype=np.int64)
+    yarn_pairs = pairs[pairs[:, 1] > 0]
+    yarn_of[yarn_pairs[:, 0]] = yarn_pairs[:, 1]
+    on_plane = (points == lo) | (points == hi)
+    cand = np.flatnonzero((n_regions == 2) & with_resin & (on_plane.sum(axis=1) <= 1))
+    return cand, yarn_of[cand], on_plane
+
+
+def safe_move(points, tets, verts, step, threshold: float, rounds: int):
+    """``points[verts] += scale * step`` with the largest ``scale`` in {1, 1/2, ..., 2^-rounds, 0}
+    per vertex that keeps every tet at or above ``min(threshold, its quality before)`` in Eq. 6
+    (so nothing inverts). Moves are tried together; the vertices of a tet that falls below get
+    their move halved, then dropped, until none does. Returns (points, scale)."""
+    ring = np.flatnonzero(np.isin(tets, verts).any(axis=1))
+    floor = np.minimum(threshold, signed_quality(points, tets[ring]))
+    slot = np.full(len(points), -1)
+    slot[verts] = np.arange(len(verts))
+    scale = np.ones(len(verts))
+    it = 0
+    while True:  # ends: after `rounds` halvings a hit move is dropped, so the moved set shrinks
+        moved = points.copy()
+        moved[verts] += scale[:, None] * step
+        bad = signed_quality(moved, tets[ring]) < floor
+        if not bad.any():
+            return moved, scale
+        hit = slot[tets[ring][bad].ravel()]
+        hit = np.unique(hit[hit >= 0])
+        scale[hit] = 0.0 if it >= rounds else 0.5 * scale[hit]
+        it += 1
+
+
+def fit_interfaces(rve, points, tets, region, lo, hi, max_move: float, threshold: float = 0.2, rounds: int = 6):
+    """Move the yarn/resin interface vertices onto the exact yarn surfaces.
+
+    fTetWild keeps the interfaces within its envelope of the input tubes, and the tubes are
+    polygons inscribed in the sections: both cut the convex sections, so the meshed yarns come out
+    smaller than the geometry. Each vertex of :func:`interface_vertices` goes to the nearest
+    point of its yarn's section contour in its section plane (within its box plane if it lies
+    on one) through :func:`safe_move`; moves longer than ``max_move`` are not made.
+    Returns (points, info)."""
+    from ..sample import surface_feet
+
+    cand, yarn, on_plane = interface_vertices(points, tets, region, lo, hi)
+    info = {"interface_vertices": int(len(cand)), "fitted_vertices": 0, "max_fit_move": 0.0}
+    if len(cand) == 0:
+        return points, info
+    target, _ = surface_feet(rve, points[cand], yarn - 1)
+    step = target - points[cand]
+    step[on_plane[cand]] = 0.0
+    length = np.linalg.norm(step, axis=1)
+    keep = np.isfinite(length) & (length > 0) & (length <= max_move)
+    moved, scale = safe_move(points, tets, cand[keep], step[keep], threshold, rounds)
+    info["fitted_vertices"] = int(np.sum(scale > 0))
+    info["max_fit_move"] = float((scale * length[keep]).max(initial=0.0))
+    return moved, info
+
+
+def _interface_normals(points, tets, region):
+    """Per vertex, one third of the area-weighted outward normals of its yarn/resin faces (the
+    derivative of its yarn's volume with respect to the vertex position), shape (N, 3)."""
+    f = tets[:, FACES].reshape(-1, 3)
+    side = np.repeat(region, 4)
+    key = np.sort(f, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    order = np.argsort(inverse, kind="stable")
+    shared = counts[inverse[order]] == 2
+    first, second = order[shared][0::2], order[shared][1::2]  # the two sides of each interior face
+    yarn_face = np.concatenate([first[(side[first] > 0) & (side[second] == 0)],
+                                second[(side[second] > 0) & (side[first] == 0)]])
+    tri = points[f[yarn_face]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) / 6.0  # (area x unit normal) / 3
+    out = np.zeros_like(points)
+    for c in range(3):
+        np.add.at(out, f[yarn_face, c], n)
+    return out
+
+
+def conserve_volume(points, tets, region, lo, hi, target, threshold: float = 0.2, rounds: int = 6, passes: int = 3):
+    """Offset each yarn's interface vertices along their normals by one distance per yarn, so that
+    its meshed volume equals ``target[k]`` (its geometric volume in the box; index 0 unused).
+
+    The vertices fitted onto the exact surface bound a polyhedron inscribed in the convex yarn:
+    it misses the segments between the chords (sag ~ h^2 / 8R per edge h). This moves them out
+    by about a third of the sag, to the placement whose enclosed volume is the yarn's, as a
+    volume-conserving discretisation does. The volume derivative is exact (a vertex's area
+    normal), so a few Newton passes through :func:`safe_move` reach it. Returns (points, info);
+    ``info["volume_offset_max"]`` is the largest per-yarn offset asked (moves that
+    :func:`safe_move` cut back are covered by the next pass)."""
+    n_reg = len(target)
+    cand, yarn, on_plane = interface_vertices(points, tets, region, lo, hi)
+    offset = np.zeros(n_reg)
+    for _ in range(passes):
+        deficit = np.asarray(target) - np.bincount(region, weights=tet_volumes(points, tets), minlength=n_reg)
+        normal = _interface_normals(points, tets, region)[cand]
+        length = np.linalg.norm(normal, axis=1)
+        direction = normal / np.where(length > 0, length, 1.0)[:, None]
+        direction[on_plane[cand]] = 0.0
+        rate = np.bincount(yarn, weights=np.einsum("ij,ij->i", normal, direction), minlength=n_reg)
+        step_k = np.where(rate > 0, deficit / np.where(rate > 0, rate, 1.0), 0.0)
+        step_k[0] = 0.0
+        points, scale = safe_move(points, tets, cand, step_k[yarn][:, None] * direction, threshold, rounds)
+        offset += step_k
+    return points, {"volume_offset_max": float(np.abs(offset[1:]).max(initial=0.0))}
+
+
+def geometric_volumes(rve, lo, hi) -> np.ndarray:
+    """Each yarn's geometric volume in the box ``[lo, hi]``, index k for yarn k (0: unused)."""
+    import jax.numpy as jnp
+
+    from ...properties import yarn_volumes
+    from ...rve import RVE
+
+    box = RVE(jnp.asarray(lo), jnp.asarray(hi), rve.groups, trimmed=rve.trimmed, periodic_x3=rve.periodic_x3)
+    return np.concatenate([[0.0], np.asarray(yarn_volumes(box))])
+
+
+def volume_error(points, tets, region, target) -> float:
+    """(meshed - geometric) / geometric yarn volume, all yarns together."""
+    meshed = np.bincount(region, weights=tet_volumes(points, tets), minlength=len(target))[1:]
+    return float(meshed.sum() / np.sum(target[1:]) - 1.0)

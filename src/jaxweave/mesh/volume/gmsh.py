@@ -1,0 +1,129 @@
+"""The periodic route (the paper's 2.3-2.4): gmsh fills the surface stage's conforming surface node for
+node, so opposite box faces match and the same input gives the same mesh. :class:`Gmsh` holds its
+options.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from .child import GMSH_WORKER, run_child
+from .tetmesh import FACES, MeshError, TetMesh, row_index, tet_volumes
+
+__all__ = ["Gmsh", "tetrahedralize_surface"]
+
+
+@dataclass(frozen=True)
+class Gmsh:
+    """The periodic route's options: gmsh's HXT fills the surface stage's conforming surface
+    without adding or moving a surface node (:func:`tetrahedralize_surface`).
+
+    Attributes:
+        optimize_thresholds: gmsh's ``Mesh.OptimizeThreshold`` of each pass (see
+            :func:`tetrahedralize_surface`).
+    """
+
+    optimize_thresholds: tuple = (0.3, 0.5)
+
+    name: ClassVar[str] = "gmsh"
+
+    def __post_init__(self):
+        th = tuple(self.optimize_thresholds)
+        if not th or not all(0 < x < 1 for x in th):
+            raise ValueError(f"optimize_thresholds: need one or more values in (0, 1), got {self.optimize_thresholds}")
+        object.__setattr__(self, "optimize_thresholds", th)
+
+
+def tetrahedralize_surface(
+    surface,
+    size: float,
+    time_limit: float = 600.0,
+    threads: int = 1,
+    memory_limit: float | None = None,
+    optimize_thresholds=(0.3, 0.5),
+) -> TetMesh:
+    """The labelled tetrahedral mesh that keeps a conforming surface exactly (periodic route, gmsh).
+
+    ``surface`` is a :class:`jaxweave.mesh.surface.SurfaceMesh` (the surface stage's output: every
+    triangle once, with the regions on its two sides, periodic box faces). gmsh's HXT fills each
+    region without adding or moving a surface node, so the yarn/resin and yarn/yarn interfaces
+    are the surface's triangles, the region of every tet is the volume it fills (no inside test),
+    and the nodes of opposite box faces match as the surface's do.
+
+    Args:
+        size: largest tet edge away from the surfaces (near them gmsh grades from the surface
+            triangles).
+        time_limit: seconds before the mesher is stopped with a :class:`MeshError`.
+        threads: gmsh threads (default 1: the same surface then gives the same mesh).
+        memory_limit: GiB of address space of the mesher child (see :func:`tetrahedralize_box`).
+        optimize_thresholds: gmsh's ``Mesh.OptimizeThreshold`` of each pass: its optimiser works
+            on the tets below it (in its own quality measure). The first pass meshes every
+            region; each later one meshes again the yarns still holding a tet below Eq. 6
+            quality 0.2. gmsh's default, 0.3, leaves a few zero-volume slivers inside straight
+            yarn parts, whose section rings are translates of each other, so that their surface
+            nodes are coplanar four by four; 0.5 removes them, at many times the run time
+            (hence only where needed).
+
+    Returns a :class:`TetMesh` whose ``info`` holds the counts and timings.
+    """
+    if not np.isfinite(size) or size <= 0:
+        raise ValueError(f"size: must be a positive finite edge length, got {size}")
+    thresholds = np.asarray(optimize_thresholds, dtype=float).ravel()
+    if len(thresholds) == 0 or not np.all(np.isfinite(thresholds) & (thresholds > 0) & (thresholds < 1)):
+        raise ValueError(f"optimize_thresholds: must be numbers in (0, 1), got {optimize_thresholds}")
+    try:
+        import gmsh  # noqa: F401  (imported here only to fail early with a clear message)
+    except ImportError as exc:
+        raise MeshError("gmsh: not installed; `pip install gmsh` (or jaxweave[gmsh]) for the periodic route") from exc
+    t0 = time.perf_counter()
+    lo, hi = np.asarray(surface.lo, dtype=float), np.asarray(surface.hi, dtype=float)
+    exact = np.asarray(surface.points, dtype=np.float64)
+    arrays = dict(
+        points=exact,
+        triangles=np.asarray(surface.triangles, dtype=np.int64),
+        side_a=np.asarray(surface.side_a, dtype=np.int64),
+        side_b=np.asarray(surface.side_b, dtype=np.int64),
+        size_max=float(size),
+        threads=int(threads or (os.cpu_count() or 1)),
+        optimize_thresholds=thresholds,
+        floor=0.2,
+    )
+    out = run_child(GMSH_WORKER, "gmsh", arrays, time_limit, memory_limit)
+    t1 = time.perf_counter()
+
+    points, tets, region = out["points"], out["tets"].astype(np.int64), out["region"].astype(np.int32)
+    used = np.unique(surface.triangles)
+    where = row_index(points, exact[used])
+    if np.any(where < 0):
+        raise MeshError(f"gmsh: {int(np.sum(where < 0))} surface nodes are missing from its mesh")
+    # Conformity: every surface triangle is a face of the tet mesh.
+    node = np.full(len(exact), -1)
+    node[used] = where
+    tri_keys = np.sort(node[surface.triangles], axis=1)
+    face_keys = np.unique(np.sort(tets[:, FACES].reshape(-1, 3), axis=1), axis=0)
+    both = np.concatenate([face_keys, tri_keys])
+    _, first, counts = np.unique(both, axis=0, return_index=True, return_counts=True)
+    n_kept = int(np.sum((counts > 1) & (first < len(face_keys))))
+    if n_kept != len(tri_keys):
+        raise MeshError(f"gmsh: {len(tri_keys) - n_kept} surface triangles are not faces of its mesh")
+    neg = tet_volumes(points, tets) < 0
+    tets[neg] = tets[neg][:, [0, 1, 3, 2]]
+    info = {
+        "mesher": "gmsh",
+        "size": float(size),
+        "input": "surface stage",
+        "input_triangles": int(len(surface.triangles)),
+        "surface_nodes": int(len(used)),
+        "interior_nodes": int(len(points) - len(used)),
+        "optimize_thresholds": thresholds.tolist(),
+        "yarns_meshed_again": out["redone"].tolist(),
+        "threads": arrays["threads"],
+        "fit": "none",
+        "timings_s": {"gmsh": t1 - t0, "cleanup": time.perf_counter() - t1},
+    }
+    return TetMesh(points, tets, region, lo.copy(), hi.copy(), info=info)

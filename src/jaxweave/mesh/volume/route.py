@@ -1,0 +1,77 @@
+"""The choice of volume mesher: :func:`tetrahedralize_box` checks the common arguments and runs the
+route that the mesher options object names (:class:`TetWild` or :class:`Gmsh`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .gmsh import Gmsh, tetrahedralize_surface
+from .tetmesh import TetMesh
+from .tetwild import DEFAULT_SIZE, TetWild, tetrahedralize_tubes
+
+__all__ = ["MESHERS", "as_mesher", "tetrahedralize_box"]
+
+#: The volume meshers by name: fTetWild (robust, any input) and gmsh (keeps a conforming surface).
+MESHERS = {"tetwild": TetWild, "gmsh": Gmsh}
+
+
+def as_mesher(mesher) -> TetWild | Gmsh:
+    """A mesher options object from ``mesher``: one already (returned as it is), a name of
+    :data:`MESHERS` (its defaults), or ``None`` (fTetWild's defaults)."""
+    if mesher is None:
+        return TetWild()
+    if isinstance(mesher, (TetWild, Gmsh)):
+        return mesher
+    if isinstance(mesher, str) and mesher in MESHERS:
+        return MESHERS[mesher]()
+    raise ValueError(f"mesher: must be one of {', '.join(MESHERS)} or a TetWild(...) / Gmsh(...) object, "
+                     f"got {mesher!r}")
+
+
+def tetrahedralize_box(
+    rve,
+    size: float | None = None,
+    mesher: TetWild | Gmsh | str | None = None,
+    surface=None,
+    time_limit: float = 600.0,
+    threads: int = 1,
+    memory_limit: float | None = None,
+) -> TetMesh:
+    """The labelled tetrahedral mesh of the RVE box.
+
+    Args:
+        rve: the (contact-free) RVE.
+        size: target tet edge length away from the surfaces (default :data:`DEFAULT_SIZE`, 4,
+            times the smallest section radius; near the surfaces the envelope, or the surface
+            triangles, set the size).
+        mesher: the route and its options: :class:`TetWild` (default; the robust route, any
+            input) or :class:`Gmsh` (the periodic route: ``surface``, required, is kept node for
+            node, so opposite box faces match and the same input gives the same mesh); a name of
+            :data:`MESHERS` takes that route's defaults.
+        surface: a :class:`jaxweave.mesh.surface.SurfaceMesh` of the RVE (the surface stage) to
+            mesh instead of sampled yarn tubes: its box and its conforming surface, shared contact
+            interfaces included, are the mesher's input.
+        time_limit: seconds before the mesher is stopped with a :class:`MeshError`.
+        threads: mesher threads (default 1: fTetWild with its seeds pinned,
+            :mod:`jaxweave.mesh.seed`, and gmsh are deterministic on one thread; 0 takes all cores).
+        memory_limit: GiB of address space the mesher child may take (default
+            :func:`default_memory_limit`, 80% of the physical memory); past it the run stops with
+            a :class:`MeshError` instead of exhausting the machine's memory.
+
+    Returns a :class:`TetMesh` (region labels, no fibre frames yet) with ``info`` holding the
+    counts, the route's settings and the seconds spent per step.
+    """
+    options = as_mesher(mesher)
+    size = DEFAULT_SIZE * rve.min_radius() if size is None else float(size)
+    if not np.isfinite(size) or size <= 0:
+        raise ValueError(f"size: must be a positive finite edge length, got {size}")
+    if memory_limit is not None and not (np.isfinite(memory_limit) and memory_limit > 0):
+        raise ValueError(f"memory_limit: must be a positive number of GiB, got {memory_limit}")
+    if isinstance(options, Gmsh):
+        if surface is None:
+            raise ValueError("mesher: 'gmsh' keeps a given conforming surface; pass surface= (the surface stage)")
+        return tetrahedralize_surface(surface, size, time_limit=time_limit, threads=threads, memory_limit=memory_limit,
+                                      optimize_thresholds=options.optimize_thresholds)
+    return tetrahedralize_tubes(rve, size, options, surface=surface, time_limit=time_limit, threads=threads,
+                                memory_limit=memory_limit)
