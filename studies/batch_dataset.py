@@ -16,7 +16,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxweave.batch import add_arguments, run_cli  # noqa: E402
+from jaxweave.cli import add_batch_arguments, run_batch  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -24,10 +24,10 @@ def main(argv=None) -> int:
 
     enable_compilation_cache()  # the persistent compilation cache (jaxweave._cache)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    add_arguments(ap)
+    add_batch_arguments(ap)
     args = ap.parse_args(argv)
     try:
-        return run_cli(args)
+        return run_batch(args)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

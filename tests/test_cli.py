@@ -152,7 +152,7 @@ def test_progress_lines_and_live_display(monkeypatch):
     main() stops; nothing with --quiet."""
     import io
 
-    from jaxweave import cli
+    from jaxweave import _progress as cli
 
     class Terminal(io.StringIO):
         def isatty(self):
@@ -160,17 +160,17 @@ def test_progress_lines_and_live_display(monkeypatch):
 
     for stream in (io.StringIO(), Terminal()):
         monkeypatch.setattr("sys.stderr", stream)
-        report = cli._progress(quiet=False)
+        report = cli.progress_reporter(quiet=False)
         report("geometry")
         report("tetrahedra")
-        assert bool(cli._LIVE) == stream.isatty()
-        cli._stop_progress()
-        assert not cli._LIVE
+        assert bool(cli.LIVE) == stream.isatty()
+        cli.stop_progress()
+        assert not cli.LIVE
         text = stream.getvalue()
         assert "s] geometry ..." in text and "s] tetrahedra ..." in text
     quiet = io.StringIO()
     monkeypatch.setattr("sys.stderr", quiet)
-    cli._progress(quiet=True)("geometry")
+    cli.progress_reporter(quiet=True)("geometry")
     assert quiet.getvalue() == ""
 
 

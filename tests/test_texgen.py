@@ -234,12 +234,13 @@ def test_import_texgen_refuses_to_mesh_overlapping_yarns(tmp_path, monkeypatch, 
     import stops before meshing (exit 1), naming the depth left, and writes no mesh."""
     from types import SimpleNamespace
 
-    from jaxweave import cli
+    from jaxweave import cli, pipeline
 
     def still_overlapping(rve, offset, master, samples):
-        return SimpleNamespace(rve=rve, to_dict=dict), np.array([0.01]), np.array([-0.01])
+        result = SimpleNamespace(rve=rve, to_dict=dict)
+        return pipeline.ContactFree(result, np.array([0.01]), np.array([-0.01]))
 
-    monkeypatch.setattr(cli, "_contact_free", still_overlapping)
+    monkeypatch.setattr(pipeline, "contact_free", still_overlapping)
     path = write_tg3(tmp_path / "p.tg3", _plain_model())
     assert cli.main(["import-texgen", path, "--out", str(tmp_path / "o"), "--mesh", "--no-png", "--quiet"]) == 1
     assert "0.01 of penetration left" in capsys.readouterr().err

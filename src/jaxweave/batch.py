@@ -29,10 +29,8 @@ the ``studies`` extra (scipy for the Latin hypercube, dask for a cluster).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import sys
 import time
 import traceback
 from dataclasses import replace
@@ -44,7 +42,7 @@ import numpy as np
 
 from . import properties as props
 from .export import atomic_path
-from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_SIZE
+from .mesh.volume import TetWild
 from .rve import WeaveParams, build_rve, default_params, weft_warp_clearance
 from .weave import Weave, preset
 
@@ -227,7 +225,7 @@ def mesh_sample(name: str, m, out_dir: str, mesh_options: dict, fail: bool = Fal
     """Mesh one sample into ``out_dir`` (a fresh process or Dask worker calls this)."""
     jax.config.update("jax_enable_x64", True)
     from .io import write_mesh_dir
-    from .mesh.pipeline import mesh_weave
+    from .pipeline import mesh_weave
 
     if fail:
         raise RuntimeError("injected failure (--fail-sample)")
@@ -292,49 +290,7 @@ def mesh_batch(name: str, multipliers, indices, out_dir: str, mesh_options: dict
     }
 
 
-def add_arguments(ap: argparse.ArgumentParser) -> None:
-    """The batch options (shared by ``jaxweave batch`` and ``studies/batch_dataset.py``)."""
-    ap.add_argument("preset", nargs="?", default="layer-to-layer", help="preset name (default layer-to-layer)")
-    ap.add_argument("--n", type=int, default=200, help="number of samples (default 200)")
-    ap.add_argument("--seed", type=int, default=0, help="Latin hypercube seed")
-    ap.add_argument("--chunk", type=int, default=100, help="samples per vmapped call")
-    ap.add_argument("--out", default="out/batch", help="output folder (default out/batch)")
-    ap.add_argument("--mesh", type=int, default=0, help="also mesh the first MESH valid samples")
-    ap.add_argument("--workers", type=int, default=2, help="local meshing processes")
-    ap.add_argument("--scheduler", help="mesh on this dask.distributed scheduler (tcp://host:port)")
-    ap.add_argument("--size", type=float, default=DEFAULT_SIZE,
-                    help=f"mesh size in smallest radii (default {DEFAULT_SIZE:g})")
-    ap.add_argument("--envelope", type=float, default=DEFAULT_ENVELOPE,
-                    help=f"fTetWild envelope in smallest radii (default {DEFAULT_ENVELOPE:g})")
-    ap.add_argument("--quiet", action="store_true", help="no progress lines")
-
-
-def run_cli(args) -> int:
-    """Run a parsed batch command line; raises ``ValueError`` on bad input."""
-    progress = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
-    weave = preset(args.preset)
-    if args.n < 1:
-        raise ValueError(f"--n: need at least one sample, got {args.n}")
-    if args.chunk < 1:
-        raise ValueError(f"--chunk: need at least one sample per call, got {args.chunk}")
-    from .cli import check_out
-
-    check_out(args.out)
-    ms = latin_hypercube(args.n, args.seed)
-    res = evaluate_batch(weave, ms, args.out, args.chunk, progress)
-    print(f"{args.preset}: {res['n']} samples, {res['ok']} valid, {res['evaluated']} evaluated "
-          f"({res['skipped']} from an earlier run) in {res['wall_s']:.1f} s; table {args.out}/samples.npz")
-    if args.mesh:
-        options = weave_mesh_options(weave, args.size, args.envelope)
-        valid = np.flatnonzero(res["table"]["ok"])[: args.mesh]
-        out = mesh_batch(args.preset, ms, valid, args.out, options, args.workers, args.scheduler, progress=progress)
-        print(f"meshes: {out['meshed']} meshed, {out['skipped']} already there, failed {out['failed']}, "
-              f"{out['wall_s']:.1f} s; in {args.out}/meshes")
-        return 1 if out["failed"] else 0
-    return 0
-
-
 def weave_mesh_options(weave: Weave, size: float, envelope: float) -> dict:
     """Mesher options (absolute lengths) from ``size`` and ``envelope`` in smallest section radii."""
     r = build_rve(weave).min_radius()
-    return {"size": size * r, "envelope": envelope * r, "threads": 1}
+    return {"size": size * r, "mesher": TetWild(envelope=envelope * r), "threads": 1}

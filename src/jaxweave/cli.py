@@ -9,7 +9,8 @@ import argparse
 import json
 import os
 import sys
-import time
+
+from ._progress import progress_reporter, stop_progress
 
 
 def _enable_x64():
@@ -65,6 +66,7 @@ def cmd_presets(args) -> int:
 
 def cmd_show(args) -> int:
     _enable_x64()
+    from ._timing import StageTimes
     from .config import dump_config, resolve
     from .properties import summary
     from .rve import build_rve
@@ -78,14 +80,18 @@ def cmd_show(args) -> int:
         return 0
     if args.out is not None:
         check_out(args.out)
-    progress = _progress(args.quiet or args.json, lines=False)
+    progress = progress_reporter(args.quiet or args.json, lines=False)
     progress("geometry")
-    t0 = time.perf_counter()
+    times = StageTimes()
     weave = config.weave
-    rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
-    info = summary(rve, weave)
+    with times.stage("build"):
+        rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
+    with times.stage("summary"):
+        info = summary(rve, weave)
     info["coding"] = weave.coding_strings()
-    info["timings_s"] = {"geometry": round(time.perf_counter() - t0, 3)}
+    stages = times.to_dict()
+    info["timings_s"] = {"geometry": round(stages["build"]["wall"] + stages["summary"]["wall"], 3)}
+    info["stages_s"] = stages
     files = {}
     summary_path = None
     if args.out is not None:
@@ -94,7 +100,7 @@ def cmd_show(args) -> int:
         if not args.no_png:
             progress("pictures")
             files.update(_rve_pictures(rve, weave, args.out))
-    _stop_progress()
+    stop_progress()
     if _finish(info, files, summary_path, args.json):
         return 0
     box = info["box"]
@@ -139,7 +145,7 @@ def cmd_render(args) -> int:
     _enable_x64()
     check_out(args.out)
     files = {}
-    progress = _progress(args.quiet or args.json, lines=False)
+    progress = progress_reporter(args.quiet or args.json, lines=False)
     progress("pictures")
     if os.path.isdir(args.source):
         from .io import read_mesh_vtu
@@ -162,7 +168,7 @@ def cmd_render(args) -> int:
         rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
         os.makedirs(args.out, exist_ok=True)
         files.update(_rve_pictures(rve, weave, args.out))
-    _stop_progress()
+    stop_progress()
     if args.json:
         print(json.dumps({"files": files}, indent=2))
         return 0
@@ -175,65 +181,27 @@ def cmd_geometry(args) -> int:
     _enable_x64()
 
     from .config import resolve
-    from .contact import detect_contacts
     from .export import write_yarns_vtu
-    from .properties import fibre_volume_fraction, yarn_volume_fraction
-    from .rve import build_rve
+    from .pipeline import geometry
 
     check_out(args.out)
     config = resolve(args.preset)
     _cli_overrides(args, config)
-    progress = _progress(args.quiet or args.json, lines=False)
-    progress("geometry")
-    t0 = time.perf_counter()
+    progress = progress_reporter(args.quiet or args.json, lines=False)
     weave = config.weave
-    rve = build_rve(weave, path=args.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
-    t1 = time.perf_counter()
-    progress("contact-free geometry (inflate until contact)")
-    res, depth, dmin = _contact_free(rve, args.offset, args.master, args.samples)
-    t2 = time.perf_counter()
-    progress("contacts of the nominal geometry")
-    nominal = detect_contacts(rve, weave)
-    r_min = rve.min_radius()
-    info = {
-        "preset": weave.name,
-        "path": args.path,
-        "n_yarns": rve.n_yarns,
-        "box": [[float(a), float(b)] for a, b in zip(rve.lo, rve.hi)],
-        "nominal": {
-            "yarn_volume_fraction": float(yarn_volume_fraction(rve)),
-            "fibre_volume_fraction": float(fibre_volume_fraction(rve)),
-            "max_penetration": nominal.to_dict()["max_penetration"],
-            "contacts": nominal.counts,
-        },
-        "contact_free": {
-            "yarn_volume_fraction": float(yarn_volume_fraction(res.rve)),
-            "fibre_volume_fraction": float(fibre_volume_fraction(res.rve)),
-            "max_penetration": float(depth.max()) if len(depth) else 0.0,
-            "max_penetration_over_min_radius": float(depth.max() / r_min) if len(depth) else 0.0,
-            "min_distance": float(dmin.min()) if len(dmin) else None,
-            "check_samples_per_yarn": args.samples,
-        },
-        "inflate": res.to_dict(),
-        "contacts": nominal.to_dict()["pairs"],
-        "timings_s": {"build": round(t1 - t0, 3), "inflate": round(t2 - t1, 3)},
-    }
+    surfaces = None if args.no_surfaces else {"ns": args.surface_ns, "levels": args.surface_levels}
+    geo = geometry(weave, path=args.path, offset=args.offset, master=args.master, samples=args.samples,
+                   trim_x3=config.trim_x3, periodic_x3=config.periodic_x3, surfaces=surfaces, progress=progress)
+    rve, res, info, surf = geo.rve, geo.contact_free.result, geo.info, geo.surface
     os.makedirs(args.out, exist_ok=True)
     files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
     if not args.no_png:
         progress("picture of the contact-free yarns")
         files["yarns_3d"] = _contact_free_picture(res, args.out, weave.name)
-    if not args.no_surfaces:
-        progress("surface meshes")
+    if surf is not None:
         from .io import write_surface_vtu
-        from .mesh.surface import build_surfaces, check_surface
 
-        t3 = time.perf_counter()
-        surf = build_surfaces(res.rve, ns=args.surface_ns, levels=args.surface_levels)
-        stats = check_surface(surf)
-        info["surfaces"] = {**surf.info, **stats}
         files["surfaces"] = write_surface_vtu(os.path.join(args.out, "surfaces.vtu"), surf)
-        info["timings_s"]["surfaces"] = round(time.perf_counter() - t3, 3)
         if not args.no_png:
             from .plot import render_surfaces
 
@@ -241,7 +209,7 @@ def cmd_geometry(args) -> int:
             files["surface_picture"] = render_surfaces(
                 surf, busiest, os.path.join(args.out, "surfaces.png"), title=f"{weave.name}: surface stage"
             )
-    _stop_progress()
+    stop_progress()
     if _finish(info, files, os.path.join(args.out, "geometry.json"), args.json):
         return 0
     cf = info["contact_free"]
@@ -256,16 +224,6 @@ def cmd_geometry(args) -> int:
     for what, path in files.items():
         print(f"  {what:<12} {os.path.abspath(path)}")
     return 0
-
-
-def _contact_free(rve, offset, master, samples):
-    """Inflate until contact (2.6) and check the result by random surface sampling:
-    ``(InflateResult, penetration depths, min distances)`` per candidate pair."""
-    from .inflate import inflate_until_contact, surface_penetration
-
-    res = inflate_until_contact(rve, offset=offset, master=master)
-    depth, dmin = surface_penetration(res.rve, res.pairs, n_samples=samples)
-    return res, depth, dmin
 
 
 def _cli_overrides(args, config) -> None:
@@ -284,51 +242,12 @@ def _cli_overrides(args, config) -> None:
         args.periodic = config.mesh["periodic"] and not args.no_periodic
 
 
-_LIVE = []  # live progress displays of the running command, stopped by main()
-
-
-def _progress(quiet: bool, lines: bool = True):
-    """Progress on stderr: a line per stage with the seconds since the start, and on a terminal
-    also a live line (spinner, the stage running, its elapsed time: rich) that keeps moving
-    while a long stage, such as fTetWild in its child process, runs.
-
-    ``lines=False`` (the shorter commands: show, geometry, render) keeps only the live line, which
-    vanishes when the command ends, so that their stderr holds nothing but an error line."""
-    start = time.perf_counter()
-    line = lambda stage: f"[{time.perf_counter() - start:7.1f} s] {stage} ..."  # noqa: E731
-    if quiet:
-        return lambda stage: None
-    if not sys.stderr.isatty():  # a log or a pipe: plain lines only
-        if not lines:
-            return lambda stage: None
-        return lambda stage: print(line(stage), file=sys.stderr, flush=True)
-    from rich.console import Console
-    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-
-    live = Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
-                    console=Console(stderr=True), transient=True)
-    task = live.add_task("starting", total=None)
-    live.start()
-    _LIVE.append(live)
-
-    def report(stage: str) -> None:
-        if lines:
-            live.console.print(line(stage), markup=False, highlight=False)
-        live.reset(task, description=stage)
-
-    return report
-
-
-def _stop_progress() -> None:
-    while _LIVE:
-        _LIVE.pop().stop()
-
-
 def cmd_mesh(args) -> int:
     _enable_x64()
     from .config import check_formats, resolve
     from .io import write_mesh_dir
-    from .mesh.pipeline import mesh_weave
+    from .mesh.volume import Gmsh, TetWild
+    from .pipeline import mesh_weave
     from .rve import build_rve
 
     check_out(args.out)
@@ -343,17 +262,18 @@ def cmd_mesh(args) -> int:
     else:
         formats = check_formats([f.strip() for f in args.formats.split(",") if f.strip()], "--formats")
     weave = config.weave
-    progress = _progress(args.quiet or args.json)
+    progress = progress_reporter(args.quiet or args.json)
     r_min = build_rve(weave, path=args.path).min_radius()  # profiles included
+    if args.mesher == "gmsh":
+        mesher = Gmsh()
+    else:
+        mesher = TetWild(envelope=args.envelope * r_min, opt_iter=args.opt_iter, fit=args.fit)
     options = {
         "size": args.size * r_min,
-        "envelope": args.envelope * r_min,
         "time_limit": args.time_limit,
         "threads": args.threads,
-        "opt_iter": args.opt_iter,
         "memory_limit": args.memory_limit,
-        "fit": args.fit,
-        "mesher": args.mesher,
+        "mesher": mesher,
     }
     use_surfaces = args.from_surfaces or args.mesher == "gmsh"
     surfaces = {"ns": args.surface_ns, "levels": args.surface_levels} if use_surfaces else None
@@ -390,23 +310,31 @@ def cmd_mesh(args) -> int:
 
 def cmd_import_texgen(args) -> int:
     _enable_x64()
+    from ._timing import StageTimes
     from .contact import detect_contacts
     from .export import write_yarns_vtu
-    from .mesh.volume import MESH_OFFSET, _envelope_length
+    from .mesh.volume import MESH_OFFSET
+    from .mesh.volume.tetwild import envelope_length
+    from .pipeline import contact_free
     from .properties import yarn_volume_fraction
     from .texgen import read_texgen
 
     check_out(args.out)
-    progress = _progress(args.quiet or args.json)
-    model = read_texgen(args.model, packing=args.packing)
+    progress = progress_reporter(args.quiet or args.json)
+    times = StageTimes()
+    with times.stage("read"):
+        model = read_texgen(args.model, packing=args.packing)
     rve = model.rve
     progress("contacts of the TexGen geometry")
-    nominal = detect_contacts(rve)
+    with times.stage("contacts"):
+        nominal = detect_contacts(rve)
     progress("contact-free geometry")
     # Meshing: contact gaps tied to fTetWild's envelope, as `jaxweave mesh` ties them.
     r_min = rve.min_radius()
-    offset = MESH_OFFSET * _envelope_length(args.envelope * r_min, r_min) if args.mesh else None
-    res, depth, _ = _contact_free(rve, offset, None, args.samples)
+    offset = MESH_OFFSET * envelope_length(args.envelope * r_min, r_min) if args.mesh else None
+    with times.stage("inflate"):
+        cf = contact_free(rve, offset, None, args.samples)
+    res, depth = cf.result, cf.depth
     info = {
         "model": os.path.abspath(args.model),
         "textile": model.name,
@@ -426,19 +354,21 @@ def cmd_import_texgen(args) -> int:
         files["yarns_3d"] = _contact_free_picture(res, args.out, model.name or "TexGen model")
     if args.mesh:
         from .io import write_mesh_dir
-        from .mesh.pipeline import mesh_rve
-        from .mesh.volume import MeshError
+        from .mesh.volume import MeshError, TetWild
+        from .pipeline import mesh_rve
 
         left = info["contact_free"]["max_penetration"]
         if left > 1e-6 * r_min:  # a mesh of overlapping yarns would be wrong: say so, write none
             raise MeshError(f"contact-free check: {left:.3g} of penetration left after inflate until contact "
                             f"(tolerance {1e-6 * r_min:.3g}); not meshing this model (yarns.vtu shows the surfaces)")
-        out = mesh_rve(res.rve, progress=progress, size=args.size * r_min, envelope=args.envelope * r_min,
-                       threads=args.threads, time_limit=args.time_limit)
+        out = mesh_rve(res.rve, progress=progress, size=args.size * r_min,
+                       mesher=TetWild(envelope=args.envelope * r_min), threads=args.threads, time_limit=args.time_limit)
         progress("writing files")
         mesh_dir = os.path.join(args.out, "mesh")
         files.update(write_mesh_dir(mesh_dir, out.mesh, out.quality, out.report, rve.n_yarns, out.periodic))
         info["mesh"] = {k: out.report[k] for k in ("n_tets", "quality") if k in out.report}
+        info["mesh"]["stages_s"] = out.report["stages_s"]
+    info["stages_s"] = times.to_dict()
     if _finish(info, files, os.path.join(args.out, "geometry.json"), args.json):
         return 0
     tg, cf = info["texgen"], info["contact_free"]
@@ -454,9 +384,54 @@ def cmd_import_texgen(args) -> int:
 
 def cmd_batch(args) -> int:
     _enable_x64()
-    from .batch import run_cli
+    return run_batch(args)
 
-    return run_cli(args)
+
+def add_batch_arguments(ap: argparse.ArgumentParser) -> None:
+    """The batch options (shared by ``jaxweave batch`` and ``studies/batch_dataset.py``)."""
+    from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_SIZE
+
+    ap.add_argument("preset", nargs="?", default="layer-to-layer", help="preset name (default layer-to-layer)")
+    ap.add_argument("--n", type=int, default=200, help="number of samples (default 200)")
+    ap.add_argument("--seed", type=int, default=0, help="Latin hypercube seed")
+    ap.add_argument("--chunk", type=int, default=100, help="samples per vmapped call")
+    ap.add_argument("--out", default="out/batch", help="output folder (default out/batch)")
+    ap.add_argument("--mesh", type=int, default=0, help="also mesh the first MESH valid samples")
+    ap.add_argument("--workers", type=int, default=2, help="local meshing processes")
+    ap.add_argument("--scheduler", help="mesh on this dask.distributed scheduler (tcp://host:port)")
+    ap.add_argument("--size", type=float, default=DEFAULT_SIZE,
+                    help=f"mesh size in smallest radii (default {DEFAULT_SIZE:g})")
+    ap.add_argument("--envelope", type=float, default=DEFAULT_ENVELOPE,
+                    help=f"fTetWild envelope in smallest radii (default {DEFAULT_ENVELOPE:g})")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def run_batch(args) -> int:
+    """Run a parsed batch command line; raises ``ValueError`` on bad input."""
+    progress = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+    import numpy as np
+
+    from .batch import evaluate_batch, latin_hypercube, mesh_batch, weave_mesh_options
+    from .weave import preset
+
+    weave = preset(args.preset)
+    if args.n < 1:
+        raise ValueError(f"--n: need at least one sample, got {args.n}")
+    if args.chunk < 1:
+        raise ValueError(f"--chunk: need at least one sample per call, got {args.chunk}")
+    check_out(args.out)
+    ms = latin_hypercube(args.n, args.seed)
+    res = evaluate_batch(weave, ms, args.out, args.chunk, progress)
+    print(f"{args.preset}: {res['n']} samples, {res['ok']} valid, {res['evaluated']} evaluated "
+          f"({res['skipped']} from an earlier run) in {res['wall_s']:.1f} s; table {args.out}/samples.npz")
+    if args.mesh:
+        options = weave_mesh_options(weave, args.size, args.envelope)
+        valid = np.flatnonzero(res["table"]["ok"])[: args.mesh]
+        out = mesh_batch(args.preset, ms, valid, args.out, options, args.workers, args.scheduler, progress=progress)
+        print(f"meshes: {out['meshed']} meshed, {out['skipped']} already there, failed {out['failed']}, "
+              f"{out['wall_s']:.1f} s; in {args.out}/meshes")
+        return 1 if out["failed"] else 0
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -561,10 +536,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=cmd_import_texgen)
-    from .batch import add_arguments
-
     p = sub.add_parser("batch", help="sample a preset's parameters (Latin hypercube), evaluate, optionally mesh")
-    add_arguments(p)
+    add_batch_arguments(p)
     p.set_defaults(func=cmd_batch)
     return parser
 
@@ -580,15 +553,15 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except ValueError as exc:
-        _stop_progress()
+        stop_progress()
         print(f"jaxweave: error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - the CLI reports, never shows a traceback
-        _stop_progress()
+        stop_progress()
         print(f"jaxweave: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
     finally:
-        _stop_progress()
+        stop_progress()
 
 
 if __name__ == "__main__":

@@ -11,11 +11,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
 from ._numerics import safe_normalise
-from .spine import Spine
+
+if TYPE_CHECKING:  # spine builds its frames with this module: no import back at run time
+    from .spine import Spine
 
 __all__ = ["frenet_frame", "signed_curvature", "rotation_minimising_refs"]
 

@@ -23,6 +23,7 @@ import optimistix as optx
 from jaxtyping import Array, Float
 
 from ._numerics import cross2, safe_norm, safe_normalise
+from .frame import rotation_minimising_refs
 
 __all__ = ["Spine", "straight_spine", "spline_spine", "weft_spine", "TRANSITION_KINDS"]
 
@@ -248,7 +249,6 @@ def spline_spine(
             the closed-form projection guess); by default read from concrete control points, and
             False under ``jit`` where they are traced.
     """
-    from .frame import rotation_minimising_refs  # frame builds on spine
 
     pts = jnp.asarray(control_points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 3:

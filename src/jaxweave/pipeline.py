@@ -1,0 +1,259 @@
+"""The whole chain, weave -> RVE -> contact-free -> surfaces -> volume mesh, as the CLI, the batch
+runner and the studies call it.
+
+Each stage lives in its own module and knows nothing of the others' callers: :func:`jaxweave.build_rve`
+(geometry), :func:`jaxweave.inflate.inflate_until_contact` (contact-free, 2.6),
+:func:`jaxweave.mesh.surface.build_surfaces` (the surface stage, 2.3-2.4.1) and
+:func:`jaxweave.mesh.volume.tetrahedralize_box` (tetrahedra, 2.4.2). This module chains them and
+gathers what each reports; writing files is left to :mod:`jaxweave.io` and the CLI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ._timing import StageTimes
+from .contact import detect_contacts
+from .inflate import InflateResult, inflate_until_contact, surface_penetration
+from .mesh.material import fibre_frames
+from .mesh.periodic import PeriodicConstraints, node_partners, periodic_constraints
+from .mesh.surface import SurfaceMesh, build_surfaces, check_surface
+from .mesh.volume import (
+    MESH_OFFSET,
+    Gmsh,
+    TetMesh,
+    TetWild,
+    as_mesher,
+    check_mesh,
+    quality_summary,
+    tetrahedralize_box,
+)
+from .mesh.volume.fit import geometric_volumes
+from .mesh.volume.tetwild import envelope_length
+from .properties import fibre_volume_fraction, yarn_volume_fraction
+from .rve import build_rve
+
+__all__ = ["ContactFree", "Geometry", "MeshResult", "contact_free", "geometry", "mesh_rve", "mesh_weave"]
+
+
+@dataclass
+class ContactFree:
+    """Inflate until contact (2.6) and its check: the result, and per candidate pair the deepest
+    penetration and the smallest distance found by random surface sampling."""
+
+    result: InflateResult
+    depth: np.ndarray
+    min_distance: np.ndarray
+
+
+def contact_free(rve, offset=None, master=None, samples: int = 2000) -> ContactFree:
+    """Inflate until contact (2.6) and check the result by random surface sampling (``samples``
+    per yarn)."""
+    res = inflate_until_contact(rve, offset=offset, master=master)
+    depth, dmin = surface_penetration(res.rve, res.pairs, n_samples=samples)
+    return ContactFree(res, depth, dmin)
+
+
+@dataclass
+class Geometry:
+    """The geometry stage of a weave: the nominal RVE, its contact-free version, the surface
+    stage's mesh (or None) and the summary that ``geometry.json`` holds."""
+
+    rve: object
+    contact_free: ContactFree
+    surface: SurfaceMesh | None
+    info: dict
+
+
+def _noop(stage: str) -> None:
+    pass
+
+
+def geometry(weave, path: str = "offset", offset=None, master=None, samples: int = 4000, trim_x3=None,
+             periodic_x3: bool = False, surfaces: dict | None = None, progress=_noop) -> Geometry:
+    """Build the RVE of ``weave``, make it contact-free and check it, count the nominal contacts,
+    and (with ``surfaces``, the options of :func:`build_surfaces`) run the surface stage."""
+    times = StageTimes()
+    progress("geometry")
+    with times.stage("build"):
+        rve = build_rve(weave, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
+    progress("contact-free geometry (inflate until contact)")
+    with times.stage("inflate"):
+        cf = contact_free(rve, offset, master, samples)
+    res, depth, dmin = cf.result, cf.depth, cf.min_distance
+    progress("contacts of the nominal geometry")
+    with times.stage("contacts"):
+        nominal = detect_contacts(rve, weave)
+    r_min = rve.min_radius()
+    info = {
+        "preset": weave.name,
+        "path": path,
+        "n_yarns": rve.n_yarns,
+        "box": [[float(a), float(b)] for a, b in zip(rve.lo, rve.hi)],
+        "nominal": {
+            "yarn_volume_fraction": float(yarn_volume_fraction(rve)),
+            "fibre_volume_fraction": float(fibre_volume_fraction(rve)),
+            "max_penetration": nominal.to_dict()["max_penetration"],
+            "contacts": nominal.counts,
+        },
+        "contact_free": {
+            "yarn_volume_fraction": float(yarn_volume_fraction(res.rve)),
+            "fibre_volume_fraction": float(fibre_volume_fraction(res.rve)),
+            "max_penetration": float(depth.max()) if len(depth) else 0.0,
+            "max_penetration_over_min_radius": float(depth.max() / r_min) if len(depth) else 0.0,
+            "min_distance": float(dmin.min()) if len(dmin) else None,
+            "check_samples_per_yarn": samples,
+        },
+        "inflate": res.to_dict(),
+        "contacts": nominal.to_dict()["pairs"],
+    }
+    surf = None
+    if surfaces is not None:
+        progress("surface meshes")
+        with times.stage("surfaces"):
+            surf = build_surfaces(res.rve, **surfaces)
+            stats = check_surface(surf)
+        info["surfaces"] = {**surf.info, **stats}
+    stages = times.to_dict()
+    info["timings_s"] = {k: stages[k]["wall"] for k in ("build", "inflate", "surfaces") if k in stages}
+    info["stages_s"] = stages
+    return Geometry(rve, cf, surf, info)
+
+
+class MeshResult:
+    """The mesh, its per-tet quality, the periodic constraints (or None), the report and the
+    (contact-free) RVE it was made from."""
+
+    def __init__(self, mesh: TetMesh, quality: np.ndarray, periodic: PeriodicConstraints | None, report: dict, rve):
+        self.mesh, self.quality, self.periodic, self.report, self.rve = mesh, quality, periodic, report, rve
+
+
+def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volume_options) -> MeshResult:
+    """Mesh a (contact-free) RVE: :func:`tetrahedralize_box`, fibre frames and material bins,
+    quality, validity checks, periodic constraints. ``volume_options`` are
+    :func:`tetrahedralize_box`'s (``size``, ``mesher``, ``surface``, ``time_limit``, ``threads``,
+    ``memory_limit``). ``progress(stage)`` is called before each stage. Returns a
+    :class:`MeshResult` whose ``report`` is what ``report.json`` holds (docs/mesh.md)."""
+    timings = {}
+    times = StageTimes()
+    progress("tetrahedra")
+    with times.stage("tetrahedra"):
+        mesh = tetrahedralize_box(rve, **volume_options)
+    timings.update(mesh.info["timings_s"])
+    progress("fibre frames")
+    with times.stage("fibre_frames"):
+        family, frame, material = fibre_frames(rve, mesh.centroids(), mesh.region, n_bins)
+    mesh = replace(mesh, family=family, frame=frame, material=material)
+    progress("checks")
+    with times.stage("checks_and_periodic"):
+        checks = check_mesh(mesh)
+        quality = mesh.quality()
+        axes = (0, 1, 2) if rve.periodic_x3 else (0, 1)
+        constraints = periodic_constraints(mesh, axes) if periodic else None
+    stages = times.to_dict()
+    timings["fibre_frames"] = stages["fibre_frames"]["wall"]
+    timings["checks_and_periodic"] = stages["checks_and_periodic"]["wall"]
+
+    box = float(np.prod(mesh.hi - mesh.lo))
+    geo = geometric_volumes(rve, mesh.lo, mesh.hi)[1:]
+    packing = np.zeros(rve.n_yarns)
+    for g in rve.groups:
+        packing[list(g.index)] = np.asarray(g.packing)
+    meshed = mesh.region_volumes(rve.n_yarns + 1)[1:]
+    report = {
+        "box": [[float(a), float(b)] for a, b in zip(mesh.lo, mesh.hi)],
+        "n_points": mesh.n_points,
+        "n_tets": mesh.n_tets,
+        "n_tets_per_region": np.bincount(mesh.region, minlength=rve.n_yarns + 1).tolist(),
+        "volume_fraction": {
+            "yarn": float(geo.sum() / box),
+            "fibre": float((packing * geo).sum() / box),
+            "yarn_meshed": float(meshed.sum() / box),
+            "fibre_meshed": float((packing * meshed).sum() / box),
+        },
+        "yarn_volume": {"geometric": geo.tolist(), "meshed": meshed.tolist()},
+        "quality": quality_summary(quality),
+        "checks": checks,
+        "periodic_equations": 0 if constraints is None else int(len(constraints.slave)),
+        "periodic_node_partners": node_partners(mesh, axes),
+        "material_bins": int(n_bins),
+        "mesher": {k: v for k, v in mesh.info.items() if k != "timings_s"},
+        "timings_s": {k: round(float(v), 3) for k, v in timings.items()},
+        "stages_s": stages,
+    }
+    return MeshResult(mesh, quality, constraints, report, rve)
+
+
+def mesh_weave(
+    weave,
+    params=None,
+    path: str = "offset",
+    offset=None,
+    master=None,
+    trim_x3=None,
+    periodic_x3: bool = False,
+    check_samples: int = 2000,
+    progress=_noop,
+    surfaces: dict | None = None,
+    **mesh_options,
+) -> MeshResult:
+    """Build the RVE of ``weave``, make it contact-free (2.6), mesh it; the report also holds the
+    contact counts, the contact-free penetration check and the geometry stage timings.
+
+    ``offset`` is the detection offset of the contact-free geometry (2.2), the resin gap left at
+    each contact. Default: for fTetWild (``mesher=TetWild(...)``, the default) :data:`MESH_OFFSET`
+    (0.75) times its envelope, since a gap much thinner than the envelope is what fTetWild
+    cannot resolve in reasonable time; for gmsh the contact-free default (2% of the smallest
+    radius).
+
+    ``surfaces`` (options of :func:`jaxweave.mesh.surface.build_surfaces`, e.g. ``{"ns": 3,
+    "levels": 1}``) meshes the surface stage's conforming surface, shared contact interfaces
+    included, instead of the sampled tubes; ``{}`` takes its defaults. ``mesher=Gmsh()`` (the
+    periodic route: the surface kept node for node) implies it. ``mesh_options`` are those of
+    :func:`mesh_rve`."""
+    times = StageTimes()
+    progress("geometry")
+    mesher = mesh_options["mesher"] = as_mesher(mesh_options.get("mesher"))
+    with times.stage("build"):
+        rve = build_rve(weave, params, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
+    if offset is None and isinstance(mesher, TetWild):
+        offset = MESH_OFFSET * envelope_length(mesher.envelope, rve.min_radius())
+    progress("contact-free geometry")
+    with times.stage("inflate"):
+        res = inflate_until_contact(rve, offset=offset, master=master)
+    progress("contacts")
+    with times.stage("contacts"):
+        contacts = detect_contacts(rve, weave)
+        depth, _ = surface_penetration(res.rve, res.pairs, n_samples=check_samples)
+    if isinstance(mesher, Gmsh) and surfaces is None:
+        surfaces = {}
+    surface_info = None
+    with times.stage("surface_stage"):
+        if surfaces is not None:
+            progress("surface stage")
+            surf = build_surfaces(res.rve, **surfaces)
+            check_surface(surf)
+            mesh_options["surface"] = surf
+            surface_info = {k: surf.info[k] for k in ("ns", "levels", "box", "shift", "interfaces", "timings_s")}
+            surface_info["n_triangles"] = int(len(surf.triangles))
+    out = mesh_rve(res.rve, progress=progress, **mesh_options)
+    out.report = {
+        "preset": weave.name,
+        "n_yarns": rve.n_yarns,
+        "families": rve.families(),
+        **out.report,
+        "contacts": contacts.counts,
+        "max_penetration": float(depth.max()) if len(depth) else 0.0,
+        "inflate": res.to_dict(),
+    }
+    if surface_info is not None:
+        out.report["surfaces"] = surface_info
+    stages = times.to_dict()
+    out.report["timings_s"] = {
+        **{k: stages[k]["wall"] for k in ("build", "inflate", "contacts", "surface_stage")},
+        **out.report["timings_s"],
+    }
+    out.report["stages_s"] = {**stages, **out.report["stages_s"]}
+    return out
