@@ -1,5 +1,7 @@
 """jaxweave: a differentiable JAX geometry engine for mesoscale models of 3D woven composites."""
 
+from importlib import metadata as _metadata
+
 from .frame import frenet_frame, rotation_minimising_refs, signed_curvature
 from .inflate import InflateResult, contact_area, inflate_until_contact, smooth_contact_free, surface_penetration
 from .projection import DEFAULT_SOLVER, inside, local_coordinates, project, signed_distance
@@ -9,7 +11,10 @@ from .spine import Spine, spline_spine, straight_spine, weft_spine
 from .weave import PRESETS, Weave, preset, preset_names
 from .yarn import Yarn
 
-__version__ = "0.1.0"
+try:
+    __version__ = _metadata.version("jaxweave")
+except _metadata.PackageNotFoundError:  # run from a source tree that was never installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "DEFAULT_SOLVER",

@@ -5,7 +5,7 @@ carries one element set per yarn, per family, per material bin and for the resin
 fibre frames as an ``*ORIENTATION`` over a ``*DISTRIBUTION``, and optionally the periodic
 ``*EQUATION`` constraints with their reference nodes.
 
-:func:`write_mesh_dir` writes the whole output contract of DESIGN.md section 3 into a staging
+:func:`write_mesh_dir` writes the whole output folder (docs/mesh.md) into a staging
 folder and moves the files into place only when every one of them is complete."""
 
 from __future__ import annotations
