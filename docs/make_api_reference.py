@@ -51,7 +51,7 @@ MODULES = (
     ("jaxweave.mesh.volume.tetmesh", "the mesh type, its metrics, checks and labels"),
     ("jaxweave.mesh.volume.child", "the mesher child-process supervisor"),
     ("jaxweave.mesh.volume.fit", "boundary repair and interface fit of the fTetWild route"),
-    ("jaxweave.mesh.volume.gmsh", "the periodic route (gmsh)"),
+    ("jaxweave.mesh.volume.gmsh_route", "the periodic route (gmsh)"),
     ("jaxweave.mesh.volume.tetwild", "the robust route (fTetWild)"),
     ("jaxweave.mesh.volume.route", "the choice of mesher"),
     ("jaxweave.mesh.seed", "fTetWild's random seeds pinned in the mesher child (determinism)"),

@@ -139,3 +139,23 @@ def test_no_module_over_600_lines(path):
 def test_argparse_only_in_the_cli():
     users = [str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py") if "argparse" in p.read_text()]
     assert users == ["cli.py"]
+
+
+def test_no_module_beside_a_worker_script_shadows_what_the_worker_imports():
+    """A mesher worker runs as a script, its folder first on sys.path: a sibling module named
+    like a package it imports (a ``gmsh.py`` beside ``_gmsh_worker.py``) would be imported
+    instead of that package."""
+    workers = sorted(PACKAGE.rglob("_*_worker.py"))
+    assert len(workers) == 2
+    for worker in workers:
+        siblings = {p.stem for p in worker.parent.glob("*.py")}
+        siblings |= {p.name for p in worker.parent.iterdir() if p.is_dir()}
+        imported = set()
+        for node in ast.walk(ast.parse(worker.read_text())):
+            if isinstance(node, ast.Import):
+                imported.update(a.name.split(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                imported.add(node.module.split(".")[0])
+        assert "gmsh" in imported or "pytetwild" in imported
+        own = {"_mesher_child"}  # the workers' shared sibling, meant to be found there
+        assert (imported - own) & siblings == set(), worker.name

@@ -23,7 +23,7 @@ are sets of tet faces. Then, here:
 pytetwild is imported only in a child process (:mod:`.child` runs ``_tetwild_worker.py``), so a run past its time
 limit can be killed and a crash in C++ becomes a :class:`MeshError`.
 
-The periodic route (``mesher="gmsh"``, :mod:`.gmsh`) fills the surface stage's conforming surface
+The periodic route (``mesher="gmsh"``, :mod:`.gmsh_route`) fills the surface stage's conforming surface
 node for node instead.
 
 The package's modules, each importing only those before it in this list:
@@ -31,13 +31,13 @@ The package's modules, each importing only those before it in this list:
 - :mod:`.tetmesh`: :class:`TetMesh`, its metrics (volumes, Eq. 6 quality), checks and labels;
 - :mod:`.child`: the child-process supervisor that runs a mesher worker script;
 - :mod:`.fit`: the boundary snap and repair, and the interface fit of the fTetWild route;
-- :mod:`.gmsh`: the periodic route, :class:`Gmsh` and :func:`tetrahedralize_surface`;
+- :mod:`.gmsh_route`: the periodic route, :class:`Gmsh` and :func:`tetrahedralize_surface`;
 - :mod:`.tetwild`: the robust route, :class:`TetWild`;
 - :mod:`.route`: :func:`tetrahedralize_box`, which runs the route its mesher options name.
 """
 
 from .child import default_memory_limit
-from .gmsh import Gmsh, tetrahedralize_surface
+from .gmsh_route import Gmsh, tetrahedralize_surface
 from .route import MESHERS, as_mesher, tetrahedralize_box
 from .tetmesh import (
     ALPHA,

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .gmsh import Gmsh, tetrahedralize_surface
+from .gmsh_route import Gmsh, tetrahedralize_surface
 from .tetmesh import TetMesh
 from .tetwild import DEFAULT_SIZE, TetWild, tetrahedralize_tubes
 
