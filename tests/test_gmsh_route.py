@@ -88,7 +88,7 @@ def test_the_same_surface_gives_the_same_files(gmsh_plain, tmp_path):
     dirs = []
     for k, out in enumerate((a, b)):
         d = tmp_path / f"run{k}"
-        report = {key: v for key, v in out.report.items() if key != "timings_s"}
+        report = {key: v for key, v in out.report.items() if key not in ("timings_s", "stages_s")}
         report["mesher"] = {key: v for key, v in report["mesher"].items() if key != "timings_s"}
         write_mesh_dir(str(d), out.mesh, out.quality, report, out.rve.n_yarns, out.periodic)
         dirs.append(d)
