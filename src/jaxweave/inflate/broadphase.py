@@ -16,6 +16,7 @@ from .. import projection as _proj
 from ..buffers import chunked, compact_indices
 from ..rve import take_rows as _take
 from .grid import station_rays
+from .options import DEFAULT_OPTIONS
 
 __all__ = [
     "section_extent",
@@ -84,7 +85,7 @@ def boxes_meet(lo, hi, boxes):
     return jnp.all((lo <= boxes[:, 1, :]) & (boxes[:, 0, :] <= hi), axis=-1)
 
 
-def box_counts(lo, hi, m, dst, ref, axis, period, chunk: int = 256):
+def box_counts(lo, hi, m, dst, ref, axis, period, chunk: int = DEFAULT_OPTIONS.chunk):
     """(N,) int: how many of ``dst``'s box images (:func:`box_images`) the boxes ``[lo, hi]``
     (around the spine points ``m``) meet; 0: the box cannot reach ``dst``."""
     boxes = box_images(dst)
@@ -92,7 +93,7 @@ def box_counts(lo, hi, m, dst, ref, axis, period, chunk: int = 256):
     return chunked(lambda lo_i, hi_i: jnp.sum(boxes_meet(lo_i, hi_i, boxes)), chunk=chunk)(lo + shift, hi + shift)
 
 
-def near_rays(m, d, dst, ref, axis, period, chunk: int = 256):
+def near_rays(m, d, dst, ref, axis, period, chunk: int = DEFAULT_OPTIONS.chunk):
     """(N,) bool: the ray segment ``[M, M + d]`` may reach ``dst`` (its bounding box meets one
     of ``dst``'s grown spine-chunk boxes, in the nearest periodic images)."""
     return box_counts(jnp.minimum(m, m + d), jnp.maximum(m, m + d), m, dst, ref, axis, period, chunk) > 0
@@ -107,14 +108,14 @@ def station_boxes(yarn, frames):
     return m - grow, m + grow
 
 
-def near_stations(yarn, frames, dst, ref, axis, period, chunk: int = 256):
+def near_stations(yarn, frames, dst, ref, axis, period, chunk: int = DEFAULT_OPTIONS.chunk):
     """(S,) int: per spine station, how many of ``dst``'s box images its section box meets
     (:func:`station_boxes`); a station with none has no ray that may reach ``dst``."""
     return box_counts(*station_boxes(yarn, frames), frames[0], dst, ref, axis, period, chunk)
 
 
 def near_candidates(src, u, frames, st, n_angles, dst, ref, axis, period, cap_st: int, cap_box: int,
-                    chunk: int = 256):
+                    chunk: int = DEFAULT_OPTIONS.chunk):
     """The rays of the near stations ``st`` only (at most ``cap_st`` of them; ``u``, ``frames``
     from :func:`station_frames`), so that the cost follows the contact, not the length of the source
     yarn. Returns ``(ist, m, d, nominal, near)``: the near stations' indices (padded with the
