@@ -90,3 +90,17 @@ def test_pair_distances_in_chunks_equal_one_call(monkeypatch):
     d2, a2 = pair_distances(rve, both, n_u=8, n_v=4)
     np.testing.assert_array_equal(d1, d2)
     np.testing.assert_array_equal(a1, a2)
+
+
+def test_report_min_gap_is_the_least_distance_over_every_pair():
+    """Warp yarns 0.9 wide at spacing 1.0 and the weft lifted far above them: no contact, and the
+    report's gap (found by growing the candidates' margin) is the 0.1 gap between neighbouring
+    warps, which the first candidates (margin 2 x tolerance) leave out."""
+    w = jw.Weave(coding=[["0+", "0+"]], warp_width=0.9, weft_width=0.7)
+    rve = jw.build_rve(w)
+    lifted = rve.groups[1].yarns.spine.points.at[:, :, 2].add(2.0)
+    rve = eqx.tree_at(lambda r: r.groups[1].yarns.spine.points, rve, lifted)
+    rep = detect_contacts(rve, w)
+    assert sum(rep.counts.values()) == 0 and rep.n_candidates == 0
+    assert abs(rep.min_gap - 0.1) < 1e-9
+    assert rep.to_dict()["min_gap"] == rep.min_gap

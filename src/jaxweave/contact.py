@@ -1,10 +1,9 @@
 """Contact detection between yarns (paper 2.2, the four contact types of the introduction).
 
-Two steps, as a neighbour list: :func:`candidate_pairs` finds the yarn pairs whose spine-chunk
-bounding boxes (grown by the radii and a margin) overlap in the periodic cell (a buffer
-allocated in Python, filled by a jitted update that reports overflow); :func:`pair_distances`
-then evaluates, jitted and vectorised, the
-signed distance (Eq. 4-5 queries) of every sampled surface point of one yarn of a pair to the
+Two steps, as a neighbour list: :func:`candidate_pairs` (from :mod:`jaxweave.neighbours`, the
+broad phase it shares with the surface stage) finds the yarn pairs whose spine-chunk bounding
+boxes (grown by the radii and a margin) overlap in the periodic cell; :func:`pair_distances`
+then evaluates, jitted and vectorised, the signed distance (Eq. 4-5 queries) of every sampled surface point of one yarn of a pair to the
 other. :func:`detect_contacts` combines them into a :class:`ContactReport`.
 
 Contact types (Wendling et al., as in the paper's introduction):
@@ -26,75 +25,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import projection as _proj
+from .neighbours import candidate_pairs
 from .rve import RVE, pair_chunks
 
 __all__ = ["ContactReport", "candidate_pairs", "pair_distances", "detect_contacts", "interference", "CONTACT_TYPES"]
 
 CONTACT_TYPES = ("weaving", "intermediate", "lateral", "longitudinal")
-
-
-def _chunk_boxes(rve: RVE, chunk: int, margin: float):
-    """Per yarn, boxes of consecutive spine chunks: list of (n_chunks, 2, 3) arrays, global order."""
-    boxes = {}
-    for g in rve.groups:
-        pts = np.asarray(jax.lax.stop_gradient(g.yarns.spine.points))
-        sec = g.yarns.section
-        r = np.maximum(np.asarray(sec.a).max(axis=1), np.asarray(sec.b).max(axis=1))
-        r = r * np.asarray(sec.scale).max(axis=(1, 2))
-        for i, k in enumerate(g.index):
-            p = pts[i]
-            starts = np.arange(0, len(p) - 1, chunk)
-            lo = np.stack([p[s : s + chunk + 1].min(axis=0) for s in starts]) - r[i] - margin
-            hi = np.stack([p[s : s + chunk + 1].max(axis=0) for s in starts]) + r[i] + margin
-            boxes[k] = np.stack([lo, hi], axis=1)
-    return [boxes[k] for k in range(rve.n_yarns)]
-
-
-def candidate_pairs(rve: RVE, margin: float = 0.0, chunk: int = 8, capacity: int | None = None) -> np.ndarray:
-    """Pairs ``(i, j)``, ``i < j``, whose spine-chunk boxes overlap in the periodic cell
-    (boxes of ``chunk`` spine segments grown by the section's largest radius and ``margin``).
-
-    A neighbour list's allocate/update split: the boxes and a buffer of ``capacity`` pairs
-    (default 8 per yarn) are allocated here; :func:`_pairs_update`, jitted, fills the buffer and
-    reports the true count; on overflow the buffer grows to fit and the update runs again.
-    Returns an int array (n_pairs, 2) in row-major order of (i, j)."""
-    per_yarn = _chunk_boxes(rve, chunk, margin)
-    n = len(per_yarn)
-    if n < 2:
-        return np.zeros((0, 2), dtype=np.int64)
-    c = max(len(b) for b in per_yarn)
-    boxes = np.empty((n, c, 2, 3))
-    boxes[:, :, 0], boxes[:, :, 1] = np.inf, -np.inf  # padding boxes overlap nothing
-    for k, b in enumerate(per_yarn):
-        boxes[k, : len(b)] = b
-    lengths = np.asarray(jax.lax.stop_gradient(rve.lengths))
-    shifts = np.array([[s1 * lengths[0], s2 * lengths[1], 0.0] for s1 in (-1, 0, 1) for s2 in (-1, 0, 1)])
-    cap = 8 * n if capacity is None else max(1, int(capacity))
-    while True:
-        idx, count = _pairs_update(jnp.asarray(boxes), jnp.asarray(shifts), cap)
-        count = int(count)
-        if count <= cap:
-            flat = np.asarray(idx)[:count]
-            return np.stack([flat // n, flat % n], axis=1).astype(np.int64)
-        cap = count  # overflow: reallocate to fit, update again
-
-
-@partial(jax.jit, static_argnums=2)
-def _pairs_update(boxes, shifts, capacity: int):
-    """Flat indices ``i * n + j`` (``i < j``) of the overlapping box sets, in a buffer of
-    ``capacity`` (padded with -1), and their true count (> capacity means overflow)."""
-    n = boxes.shape[0]
-
-    def row(bi):  # bi (c, 2, 3) against every yarn's boxes under every periodic shift
-        bj = boxes[None, :, :, :, :] + shifts[:, None, None, None, :]  # (9, n, c, 2, 3)
-        lo_ok = bi[None, None, :, None, 0, :] <= bj[:, :, None, :, 1, :]
-        hi_ok = bj[:, :, None, :, 0, :] <= bi[None, None, :, None, 1, :]
-        return jnp.any(jnp.all(lo_ok & hi_ok, axis=-1), axis=(0, 2, 3))  # (n,)
-
-    overlap = jax.lax.map(row, boxes)  # (n, n)
-    mask = overlap & (jnp.arange(n)[None, :] > jnp.arange(n)[:, None])
-    flat = mask.ravel()
-    return jnp.nonzero(flat, size=capacity, fill_value=-1)[0], jnp.sum(flat)
 
 
 def _surface_grid(n_u: int, n_v: int):
@@ -170,6 +106,10 @@ class ContactReport:
         max_penetration: deepest sampled penetration per pair (0 when only touching).
         min_distance: smallest sampled signed distance per pair.
         tolerance: the distance below which a sample counts as in contact.
+        n_candidates: the candidate pairs measured for contact.
+        counts: the number of pairs of each contact type.
+        min_gap: the least sampled signed distance between any two yarns of the cell (negative:
+            the deepest penetration).
     """
 
     pairs: np.ndarray
@@ -180,12 +120,14 @@ class ContactReport:
     tolerance: float
     n_candidates: int = 0
     counts: dict = field(default_factory=dict)
+    min_gap: float = np.inf
 
     def to_dict(self) -> dict:
         return {
             "counts": dict(self.counts),
             "n_candidate_pairs": int(self.n_candidates),
             "tolerance": self.tolerance,
+            "min_gap": float(self.min_gap),
             "max_penetration": float(self.max_penetration.max()) if len(self.pairs) else 0.0,
             "pairs": [
                 {
@@ -224,30 +166,53 @@ def classify(rve: RVE, i: int, j: int, weave=None) -> str:
 
 
 def detect_contacts(rve: RVE, weave=None, tolerance: float | None = None, n_u: int = 96, n_v: int = 32):
-    """Find the yarn pairs in contact or overlapping and classify them.
+    """Find the yarn pairs in contact or overlapping and classify them, and the smallest gap.
 
     ``tolerance`` is the signed distance below which a surface sample counts as touching (the
     offset of 2.2, "tied to the smallest mesh size"); samples below zero penetrate. The default,
     5% of the smallest section radius, lets the sampling grid catch point contacts between
-    crossing yarns, whose gap grows only quadratically away from the contact point."""
+    crossing yarns, whose gap grows only quadratically away from the contact point.
+
+    The report's ``min_gap`` is the least sampled signed distance over every pair of the cell:
+    the candidates' boxes are grown by a margin ``m`` (first ``2 * tolerance``), and a pair left
+    out is more than ``2 m`` apart, so where the least distance found is at most ``2 m`` it is the
+    cell's; otherwise the margin grows fourfold and the new candidates are measured too."""
     radii = np.concatenate(
         [np.minimum(np.asarray(g.yarns.section.a).min(1), np.asarray(g.yarns.section.b).min(1)) for g in rve.groups]
     )
     tol = 0.05 * float(radii.min()) if tolerance is None else float(tolerance)
-    cand = candidate_pairs(rve, margin=2 * tol)
-    if len(cand) == 0:
-        return ContactReport(np.zeros((0, 2), int), [], np.zeros(0), np.zeros(0), np.zeros(0), tol, 0, {})
-    both = np.concatenate([cand, cand[:, ::-1]])
-    d, a = pair_distances(rve, both, n_u, n_v)
-    d, a = np.asarray(d), np.asarray(a)
+    margin = 2 * tol
+    cand = candidate_pairs(rve, margin=margin)
     n = len(cand)
-    touch = d <= tol
-    area = (np.where(touch, a, 0.0).sum(axis=1)[:n] + np.where(touch, a, 0.0).sum(axis=1)[n:]) / 2
-    min_d = np.minimum(d.min(axis=1)[:n], d.min(axis=1)[n:])
+    min_d, area = _pair_minima(rve, cand, tol, n_u, n_v)
+    gap = float(min_d.min(initial=np.inf))
+    all_pairs = rve.n_yarns * (rve.n_yarns - 1) // 2
+    seen = set(map(tuple, cand.tolist()))
+    while not gap <= 2 * margin and len(seen) < all_pairs:
+        margin *= 4
+        wider = [p for p in candidate_pairs(rve, margin=margin).tolist() if tuple(p) not in seen]
+        seen.update(map(tuple, wider))
+        if wider:
+            gap = min(gap, float(_pair_minima(rve, np.array(wider), tol, n_u, n_v)[0].min()))
+    if n == 0:
+        return ContactReport(np.zeros((0, 2), int), [], np.zeros(0), np.zeros(0), np.zeros(0), tol, 0, {}, gap)
     keep = np.flatnonzero(min_d <= tol)
     pairs = cand[keep]
     types = [classify(rve, int(i), int(j), weave) for i, j in pairs]
     counts = {t: types.count(t) for t in CONTACT_TYPES}
     return ContactReport(
-        pairs, types, area[keep], np.maximum(0.0, -min_d[keep]), min_d[keep], tol, n, counts
+        pairs, types, area[keep], np.maximum(0.0, -min_d[keep]), min_d[keep], tol, n, counts, gap
     )
+
+
+def _pair_minima(rve, pairs, tol, n_u, n_v):
+    """Per pair, the least signed distance of either yarn's surface samples to the other, and the
+    contact area (the mean of the two sides' sampled areas within ``tol``)."""
+    n = len(pairs)
+    if n == 0:
+        return np.zeros(0), np.zeros(0)
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    d, a = pair_distances(rve, both, n_u, n_v)
+    touch = d <= tol
+    side_area = np.where(touch, a, 0.0).sum(axis=1)
+    return np.minimum(d.min(axis=1)[:n], d.min(axis=1)[n:]), (side_area[:n] + side_area[n:]) / 2

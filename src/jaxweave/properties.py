@@ -113,13 +113,14 @@ def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int =
 
 def summary(rve: RVE, weave=None) -> dict:
     """Plain-Python summary: yarns, families, box, volume fractions, crimp, minimum gap and the
-    contact report (:func:`jaxweave.contact.detect_contacts`)."""
+    contact report (:func:`jaxweave.contact.detect_contacts`, whose surface samples also give the
+    minimum gap: one compiled distance kernel, not two)."""
     from .contact import detect_contacts
 
     vf = float(yarn_volume_fraction(rve))
     ff = float(fibre_volume_fraction(rve))
-    gap, _ = min_gap(rve)
-    contacts = detect_contacts(rve, weave)
+    contacts = detect_contacts(rve, weave)  # its samples give the minimum gap too
+    gap = contacts.min_gap
     cr = np.asarray(crimp(rve))
     lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
     return {

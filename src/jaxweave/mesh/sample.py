@@ -20,6 +20,7 @@ import numpy as np
 
 from .. import projection as _proj
 from ..buffers import padded_size
+from ..neighbours import point_candidates
 from ..section import EllipseSection
 
 __all__ = ["surface_points", "contact_measure", "surface_feet", "perimeter", "enlarged"]
@@ -110,8 +111,15 @@ def enlarged(rve, offset: float):
 
 
 @eqx.filter_jit
-def _measures(rve, points):
-    return rve.radial_measures(points)
+def _pair_measures(yarns, refs, axis, period, rows, points):
+    """Eq. 5's radial measure of each point against the yarn ``rows`` of a group (nearest
+    transverse image)."""
+
+    def one(i, p):
+        yarn = jax.tree.map(lambda x: x[i], yarns)
+        return _proj.radial_measure(yarn, _proj.wrap_transverse(p, refs[i], axis, period))
+
+    return jax.vmap(one)(rows, points)
 
 
 def contact_measure(rve, points, own):
@@ -119,24 +127,48 @@ def contact_measure(rve, points, own):
 
     ``rve`` is the geometry to test against (pass :func:`enlarged` for the offset geometry);
     ``own`` the 0-based yarn index of each point. A value <= 1 means inside or in contact.
-    Returns ``(measure (n,), other (n,))``: the measure and the yarn that attains it. Points go
-    through in chunks (two compiled shapes, bounded memory)."""
+    Returns ``(measure (n,), other (n,))``: the measure and the yarn that attains it; ``inf``
+    (and yarn 0) where no other yarn's box holds the point.
+
+    Only the (point, yarn) pairs of the broad phase (:func:`jaxweave.neighbours.point_candidates`:
+    the point in one of the yarn's spine-chunk boxes) are measured, a group's pairs in chunks of
+    two padded lengths (few compiled shapes, bounded memory): the cost follows the contacts, not
+    the number of yarns."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     own = np.asarray(own, dtype=np.int64).ravel()
     n = len(points)
     measure, other = np.full(n, np.inf), np.zeros(n, dtype=np.int64)
+    # A safety margin over the knots' boxes: a spine segment bows out of its knots' box a little.
+    margin = 0.05 * max(float(np.max(np.asarray(g.yarns.section.a))) for g in rve.groups)
+    pi, yi, shift = point_candidates(rve, points, exclude=own, margin=margin)
+    if not len(pi):
+        return measure, other
+    rho = np.full(len(pi), np.inf)
+    lift = np.zeros(3)
+    lift[2] = float(rve.lengths[2])
+    group_of = np.zeros(rve.n_yarns, dtype=np.int64)
+    local = np.zeros(rve.n_yarns, dtype=np.int64)
+    for gi, g in enumerate(rve.groups):
+        group_of[list(g.index)] = gi
+        local[list(g.index)] = np.arange(len(g.index))
     chunk = _SIZES[-1]
-    for start in range(0, n, chunk):
-        part = points[start : start + chunk]
-        m = padded_size(len(part), _SIZES)
-        padded = np.repeat(part[:1], m, axis=0)
-        padded[: len(part)] = part
-        rho = np.array(_measures(rve, jnp.asarray(padded)))[:, : len(part)]  # (n_yarns, len(part))
-        idx = np.arange(len(part))
-        rho[own[start : start + chunk], idx] = np.inf
-        best = np.argmin(rho, axis=0)
-        measure[start : start + chunk] = rho[best, idx]
-        other[start : start + chunk] = best
+    for gi, g in enumerate(rve.groups):
+        sel = np.flatnonzero(group_of[yi] == gi)
+        refs, period = g.transverse_reference(), rve.lengths[g.transverse_axis]
+        for start in range(0, len(sel), chunk):
+            part = sel[start : start + chunk]
+            m = padded_size(len(part), _SIZES)
+            rows = np.zeros(m, dtype=np.int64)
+            rows[: len(part)] = local[yi[part]]
+            q = np.repeat(points[pi[part[:1]]], m, axis=0)
+            q[: len(part)] = points[pi[part]] + shift[part, None] * lift
+            out = _pair_measures(g.yarns, refs, g.transverse_axis, period, jnp.asarray(rows), jnp.asarray(q))
+            rho[part] = np.asarray(out)[: len(part)]
+    # Per point, the least measure and its yarn: sorted by (point, measure), the first of each point.
+    order = np.lexsort((rho, pi))
+    first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
+    measure[pi[first]] = rho[first]
+    other[pi[first]] = yi[first]
     return measure, other
 
 
