@@ -45,7 +45,7 @@ def test_contact_measure_equals_the_dense_measure(rves):
     big = enlarged(rve, 0.02)
     pts, own = _surface_samples(rve, 400)
     rho, other = contact_measure(big, pts, own)
-    dense = np.asarray(eqx.filter_jit(lambda r, q: r.radial_measures(q))(big, jnp.asarray(pts)))
+    dense = np.array(eqx.filter_jit(lambda r, q: r.radial_measures(q))(big, jnp.asarray(pts)))
     dense[own, np.arange(len(pts))] = np.inf
     touch = dense.min(axis=0) <= 1.0
     assert touch.sum() > 100
@@ -55,14 +55,20 @@ def test_contact_measure_equals_the_dense_measure(rves):
 
 
 def test_contact_measure_in_a_box_periodic_in_x3_tests_the_copies_above_and_below():
-    """A stack of plain plies 0.05 apart in x3 (period = thickness + 0.05): on the geometry grown
-    by 0.1 the ply's top touches the copy above, a contact found only through the x3 images."""
+    """Plain plies stacked 0.2 apart in x3: a point 0.01 under the lowest surface point's copy one
+    period up (and one 0.01 over the highest point's copy one period down) lies in that yarn's
+    copy on the geometry grown by 0.02, which only the x3 images find; the single ply has no yarn
+    there."""
     rve = jw.build_rve(jw.preset("plain"))
-    z0, z1 = float(rve.lo[2]), float(rve.hi[2])
-    stacked = jw.RVE(rve.lo, rve.hi.at[2].set(z1 + 0.05), rve.groups, trimmed=True, periodic_x3=True)
     pts, own = _surface_samples(rve, 300)
-    top = pts[:, 2] > z1 - 0.02
-    flat = contact_measure(enlarged(rve, 0.1), pts, own)[0]
-    stack = contact_measure(enlarged(stacked, 0.1), pts, own)[0]
-    assert np.any(top & (stack <= 1.0) & (flat > 1.0))
-    assert z1 - z0 < float(stacked.lengths[2])
+    low, high = np.argmin(pts[:, 2]), np.argmax(pts[:, 2])
+    z0, z1 = float(pts[low, 2]), float(pts[high, 2])
+    period = z1 - z0 + 0.2
+    stacked = jw.RVE(rve.lo.at[2].set(z0), rve.hi.at[2].set(z0 + period), rve.groups, trimmed=True, periodic_x3=True)
+    q = np.stack([pts[low] + [0.0, 0.0, period - 0.01], pts[high] - [0.0, 0.0, period - 0.01]])
+    yarns = own[[low, high]]
+    others = (yarns + 1) % rve.n_yarns
+    flat = contact_measure(enlarged(rve, 0.02), q, others)[0]
+    stack, hit = contact_measure(enlarged(stacked, 0.02), q, others)
+    assert np.all(flat > 1.0) and np.all(stack <= 1.0)
+    np.testing.assert_array_equal(hit, yarns)

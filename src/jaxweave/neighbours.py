@@ -10,7 +10,7 @@ test, so the cost follows the contacts, not the number of yarns times the number
 * :func:`candidate_pairs`: yarn pairs whose boxes overlap (a neighbour list: a buffer allocated in
   Python, filled by a jitted update that reports overflow).
 * :func:`point_candidates`: (point, yarn) pairs where a point lies in one of the yarn's boxes
-  (NumPy: the points sorted along the box's thin in-plane axis, a slice per box).
+  (NumPy: the points binned in an in-plane grid, each box testing the points of the cells it meets).
 
 The inflate stage's own broad phase (:mod:`jaxweave.inflate.broadphase`) runs inside its jitted
 stop rule, on boxes grown by the section's extent along each axis.
@@ -97,6 +97,33 @@ def _pairs_update(boxes, shifts, capacity: int):
     return jnp.nonzero(flat, size=capacity, fill_value=-1)[0], jnp.sum(flat)
 
 
+class _PointGrid:
+    """Points binned in square in-plane (x1, x2) cells, sorted by cell (row-major): the points of
+    a row's run of cells are one slice of the sorted order."""
+
+    def __init__(self, points, cell: float):
+        self.lo = points[:, :2].min(axis=0)
+        extent = points[:, :2].max(axis=0) - self.lo
+        self.cell = max(float(cell), float(extent.max()) / 1024, 1e-12)  # at most 1024 x 1024 cells
+        self.shape = (np.floor(extent / self.cell).astype(np.int64) + 1).tolist()
+        ij = np.floor((points[:, :2] - self.lo) / self.cell).astype(np.int64)
+        cid = ij[:, 0] * self.shape[1] + ij[:, 1]
+        self.order = np.argsort(cid, kind="stable")
+        self.start = np.searchsorted(cid[self.order], np.arange(self.shape[0] * self.shape[1] + 1))
+
+    def near(self, box) -> np.ndarray:
+        """Indices of the points in the cells that meet ``box``'s in-plane extent."""
+        lo = np.floor((box[0, :2] - self.lo) / self.cell).astype(np.int64)
+        hi = np.floor((box[1, :2] - self.lo) / self.cell).astype(np.int64)
+        i0, j0 = max(lo[0], 0), max(lo[1], 0)
+        i1, j1 = min(hi[0], self.shape[0] - 1), min(hi[1], self.shape[1] - 1)
+        if i0 > i1 or j0 > j1:
+            return np.zeros(0, dtype=np.int64)
+        rows = [self.order[self.start[i * self.shape[1] + j0] : self.start[i * self.shape[1] + j1 + 1]]
+                for i in range(i0, i1 + 1)]
+        return np.concatenate(rows)
+
+
 def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int = 8):
     """The (point, yarn) pairs where a point lies in one of the yarn's :func:`chunk_boxes` in the
     periodic cell: every pair for which the yarn may hold the point.
@@ -122,19 +149,16 @@ def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int 
     shifts = np.concatenate([_in_plane_shifts(rve) + np.array([0.0, 0.0, c * lengths[2]]) for c in copies])
     image_of = np.repeat([-c for c in copies], 9)  # a point in the copy c is the yarn's at p - c L3
     lo_all, hi_all = points.min(axis=0), points.max(axis=0)
-    order = [np.argsort(points[:, a], kind="stable") for a in (0, 1)]
-    sorted_x = [points[o, a] for a, o in enumerate(order)]
+    per_yarn = chunk_boxes(rve, chunk, margin)
+    grid = _PointGrid(points, np.median(np.concatenate([b[:, 1, :2] - b[:, 0, :2] for b in per_yarn])))
     found_p, found_y, found_i = [], [], []
-    for k, boxes in enumerate(chunk_boxes(rve, chunk, margin)):
+    for k, boxes in enumerate(per_yarn):
         b = boxes[None, :, :, :] + shifts[:, None, None, :]  # (n_shifts, n_chunks, 2, 3)
         img = np.broadcast_to(image_of[:, None], b.shape[:2]).reshape(-1)
         b = b.reshape(-1, 2, 3)
         meets = np.all((b[:, 0] <= hi_all) & (b[:, 1] >= lo_all), axis=1)
         for box, im in zip(b[meets], img[meets]):
-            a = int(np.argmin(box[1, :2] - box[0, :2]))  # the box's thin in-plane axis
-            s0 = np.searchsorted(sorted_x[a], box[0, a], side="left")
-            s1 = np.searchsorted(sorted_x[a], box[1, a], side="right")
-            idx = order[a][s0:s1]
+            idx = grid.near(box)
             q = points[idx]
             hit = idx[np.all((q >= box[0]) & (q <= box[1]), axis=1)]
             if len(hit):
