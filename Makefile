@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= out/demo
 PRESET ?= layer-to-layer-32
 # The demo's tetrahedral mesh: the same interlock at the mesher's defaults (size 4 r, envelope
-# 0.4 r, contact gaps 0.3 r, 20 optimisation passes): about 6.5 minutes on 2 cores, 171k tets,
+# 0.4 r, contact gaps 0.3 r, 20 optimisation passes): about 8 minutes on 2 cores, 179k tets,
 # q min 0.200, yarn volume fraction exact (docs/mesh.md). A quicker look: `make demo MESH_PRESET=plain`.
 MESH_PRESET ?= $(PRESET)
 MESH_OPTS ?=
