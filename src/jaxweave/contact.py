@@ -3,8 +3,9 @@
 Two steps, as a neighbour list: :func:`candidate_pairs` (from :mod:`jaxweave.neighbours`, the
 broad phase it shares with the surface stage) finds the yarn pairs whose spine-chunk bounding
 boxes (grown by the radii and a margin) overlap in the periodic cell; :func:`pair_distances`
-then evaluates, jitted and vectorised, the signed distance (Eq. 4-5 queries) of every sampled surface point of one yarn of a pair to the
-other. :func:`detect_contacts` combines them into a :class:`ContactReport`.
+then evaluates, jitted and vectorised, the signed distance (Eq. 4-5 queries) of every sampled
+surface point of one yarn of a pair to the other. :func:`detect_contacts` combines them into a
+:class:`ContactReport`.
 
 Contact types (Wendling et al., as in the paper's introduction):
 
