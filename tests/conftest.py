@@ -1,9 +1,5 @@
 import os
 
-# The suite is bound by XLA compiles of small cases: LLVM's optimisation level 0 compiles them
-# about a quarter faster (`jaxweave show plain`: 33 s -> 25 s); the benchmarks run at the default
-# level. Child processes (the CLI tests) inherit it; a user's own XLA_FLAGS win.
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 # Two xdist workers keep both cores busy already: one thread each for inflate's batches.
 os.environ.setdefault("JAXWEAVE_THREADS", "1")
 

@@ -88,8 +88,11 @@ def test_pair_distances_in_chunks_equal_one_call(monkeypatch):
     monkeypatch.setattr(rve_module, "SAMPLES_PER_CALL", 3 * 32)  # chunks of 2 pairs
     assert max(len(r) for r, *_ in rve_module.pair_chunks(rve, both, 32)) == 2
     d2, a2 = pair_distances(rve, both, n_u=8, n_v=4)
-    np.testing.assert_array_equal(d1, d2)
-    np.testing.assert_array_equal(a1, a2)
+    # Equal to rounding, not bit for bit: XLA vectorises a batch of 2 pairs and one of all of
+    # them differently (16 of 1,024 distances differed by 8e-16 at the default optimisation).
+    scale = rve.min_radius()
+    np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(a1, a2, rtol=1e-12, atol=0)
 
 
 def test_report_min_gap_is_the_least_distance_over_every_pair():
