@@ -1,6 +1,22 @@
+import jax
 import numpy as np
 
 from jaxweave.mesh import TetMesh, tet_volumes
+
+# Jitted evaluations, the spine or yarn an argument (not a constant of the compiled code): run
+# eagerly, a vmap goes op by op and compiles each small op of the spine for every new shape.
+_spine_points = jax.jit(jax.vmap(lambda spine, u: spine.evaluate(u), in_axes=(None, 0)))
+_surface_points = jax.jit(jax.vmap(lambda yarn, u, v: yarn.surface(u, v), in_axes=(None, 0, 0)))
+
+
+def spine_points(spine, u) -> np.ndarray:
+    """``M(u)`` (n, 3) at the parameters ``u`` (n,)."""
+    return np.asarray(_spine_points(spine, np.asarray(u, dtype=float)))
+
+
+def surface_points(yarn, u, v) -> np.ndarray:
+    """Surface points (n, 3) at the parameters ``(u, v)`` (n,) each."""
+    return np.asarray(_surface_points(yarn, np.asarray(u, dtype=float), np.asarray(v, dtype=float)))
 
 
 def central_difference(f, x0: float, h: float = 1e-6) -> float:
@@ -14,11 +30,8 @@ def assert_close_rel(a, b, rtol, atol=0.0, what=""):
 
 
 def dense_spine(spine, n=20001):
-    import jax
-    import jax.numpy as jnp
-
-    u = jnp.linspace(0.0, 1.0, n)
-    return np.asarray(jax.vmap(spine.evaluate)(u)), np.asarray(u)
+    u = np.linspace(0.0, 1.0, n)
+    return spine_points(spine, u), u
 
 
 def assert_valid_mesh(out, vf_rtol):

@@ -34,8 +34,10 @@ def test_volume_fraction_gradient(l2l, field):
     def f(p):
         return props.fibre_volume_fraction(jw.build_rve(w, p))
 
-    g = jax.grad(f)(p0)
+    # Jitted, here and below: run eagerly, every small op compiles on its own.
+    g = jax.jit(jax.grad(f))(p0)
     x0 = float(getattr(p0, field))
+    f = jax.jit(f)
     fd = central_difference(lambda x: f(_with(p0, field, x)), x0, 1e-6)
     assert_close_rel(getattr(g, field), fd, 1e-6, what=field)
 
@@ -48,8 +50,8 @@ def test_weft_height_gradient_through_the_construction(l2l):
         p = eqx.tree_at(lambda q: q.weft_b, p0, p0.weft_b * s)
         return props.yarn_volume_fraction(jw.build_rve(w, p))
 
-    g = jax.grad(f)(1.0)
-    assert_close_rel(g, central_difference(f, 1.0, 1e-6), 1e-6, what="weft_b scale")
+    g = jax.jit(jax.grad(f))(1.0)
+    assert_close_rel(g, central_difference(jax.jit(f), 1.0, 1e-6), 1e-6, what="weft_b scale")
 
 
 def test_crimp_gradient(l2l):
@@ -59,7 +61,7 @@ def test_crimp_gradient(l2l):
         return props.crimp(jw.build_rve(w, _with(p0, "layer_spacing", x)))[-1]
 
     x0 = float(p0.layer_spacing)
-    assert_close_rel(jax.grad(f)(x0), central_difference(f, x0, 1e-6), 1e-6, what="crimp")
+    assert_close_rel(jax.jit(jax.grad(f))(x0), central_difference(jax.jit(f), x0, 1e-6), 1e-6, what="crimp")
 
 
 @pytest.mark.parametrize("field", ["warp_b", "layer_spacing", "warp_spacing"])
@@ -80,7 +82,9 @@ def test_signed_distance_and_projection_gradients(l2l, field):
 
     x0 = float(getattr(p0, field))
     for fn, name in ((sd, "signed distance"), (u, "projected parameter")):
-        g = getattr(jax.grad(fn)(p0), field)
+        # Jitted: run eagerly, every small op of the solve compiles on its own.
+        g = getattr(jax.jit(jax.grad(fn))(p0), field)
+        fn = jax.jit(fn)
         fd = central_difference(lambda x: fn(_with(p0, field, x)), x0, 1e-6)
         assert_close_rel(g, fd, 1e-6, atol=1e-10, what=f"{name} d/d{field}")
 
@@ -136,6 +140,7 @@ def test_min_gap_gradient_lateral_warp_pair():
         return props.min_gap(rve, pairs=pairs)[0]
 
     s0 = float(p0.warp_spacing)
+    gap, d_gap = jax.jit(gap), jax.jit(jax.grad(gap))
     assert_close_rel(gap(s0), s0 - w.warp_width, 1e-9, what="lateral gap")
-    assert_close_rel(jax.grad(gap)(s0), central_difference(gap, s0, 1e-6), 1e-6, what="d gap / d spacing")
-    assert_close_rel(jax.grad(gap)(s0), 1.0, 1e-6, what="d gap / d spacing")
+    assert_close_rel(d_gap(s0), central_difference(gap, s0, 1e-6), 1e-6, what="d gap / d spacing")
+    assert_close_rel(d_gap(s0), 1.0, 1e-6, what="d gap / d spacing")

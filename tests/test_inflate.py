@@ -190,11 +190,12 @@ def test_smooth_variant_gradients_match_finite_differences():
         out = inf.smooth_contact_free(rve, res.pairs, res.grid, res.offset)
         return jnp.stack([yarn_volume_fraction(out), jnp.sum(inf.contact_area(out))])
 
-    f = jax.jit(measures)
+    # One compiled function gives the values (for the differences) and the derivative.
+    value_and_tangent = jax.jit(lambda x: jax.jvp(measures, (x,), (jnp.ones_like(x),)))
     x0 = float(p0.warp_b)
-    grad = np.asarray(jax.jit(jax.jacfwd(measures))(jnp.asarray(x0)))
+    grad = np.asarray(value_and_tangent(jnp.asarray(x0))[1])
     for i in range(2):
-        fd = central_difference(lambda x, i=i: f(jnp.asarray(x))[i], x0)
+        fd = central_difference(lambda x, i=i: value_and_tangent(jnp.asarray(x))[0][i], x0)
         assert abs(grad[i] - fd) <= 1e-5 * abs(fd) + 1e-9, (i, grad[i], fd)
     depth, _ = inf.surface_penetration(
         inf.smooth_contact_free(jw.build_rve(w, path="spline"), res.pairs, res.grid, res.offset),
@@ -369,14 +370,17 @@ def test_near_rays_from_the_station_box_lists_are_those_of_every_box():
     src = jax.tree.map(lambda x: x[0], src)
     dst = jax.tree.map(lambda x: x[0], ngrid.enlarged(dst, driver.default_offset(rve)))
     n_u = grid.n_u[next(gi for gi, g in enumerate(rve.groups) if 0 in g.index)]
-    u, frames = ngrid.station_frames(src, n_u, 3)
-    counts = np.asarray(broadphase.near_stations(src, frames, dst, ref[0], axis, period))
+    # Jitted (run eagerly, each of their small ops would compile on its own).
+    u, frames = jax.jit(ngrid.station_frames, static_argnums=(1, 2))(src, n_u, 3)
+    near_stations = jax.jit(broadphase.near_stations, static_argnums=4)
+    counts = np.asarray(near_stations(src, frames, dst, ref[0], axis, period))
     st = jnp.asarray(counts > 0)
     n_st = int(st.sum())
     assert n_st > 0 and counts.max() > 1
+    candidates = jax.jit(broadphase.near_candidates, static_argnums=(4, 7, 9, 10))
 
     def near(cap_box):
-        ist, m, d, _, out = broadphase.near_candidates(src, u, frames, st, 72, dst, ref[0], axis, period, n_st, cap_box)
+        ist, m, d, _, out = candidates(src, u, frames, st, 72, dst, ref[0], axis, period, n_st, cap_box)
         return np.asarray(ist), np.asarray(m), np.asarray(d), np.asarray(out)
 
     ist, m, d, exact = near(int(counts.max()))

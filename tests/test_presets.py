@@ -8,7 +8,20 @@ import pytest
 import jaxweave as jw
 from jaxweave.section import ellipse_signed_distance
 
+from .helpers import spine_points, surface_points
+
 NAMES = jw.preset_names()
+
+# Jitted per-yarn evaluations (the yarn an argument, not a constant): called eagerly, a vmap
+# runs op by op and compiles every small op of the spine for every new shape.
+_point_and_derivative = jax.jit(jax.vmap(lambda s, u: s.point_and_derivative(u), in_axes=(None, 0)))
+_frames = jax.jit(jax.vmap(lambda y, u: y.spine.frame(u), in_axes=(None, 0)))
+_project = jax.jit(jax.vmap(lambda y, p: jw.project(y, p), in_axes=(None, 0)))
+_inside = jax.jit(jax.vmap(lambda y, p: jw.inside(y, p)[0], in_axes=(None, 0)))
+_residual = jax.jit(jax.vmap(lambda y, u, p: jnp.dot(p - y.spine.evaluate(u), y.spine.tangent(u)),
+                             in_axes=(None, 0, 0)))
+_project_near = jax.jit(jax.vmap(lambda y, p, g0, gap: jw.projection.project_near(y, p, g0, g0 - gap, g0 + gap),
+                                 in_axes=(None, 0, 0, None)))
 
 
 def _all_spines(rve):
@@ -22,19 +35,19 @@ def test_spines_are_c1_and_periodic(rves, name):
     _, rve = rves[name]
     eps = 1e-9
     for k, sp in _all_spines(rve):
-        knots = sp.knots
-        ev = jax.vmap(sp.evaluate)
-        de = jax.vmap(sp.derivative)
-        d_mid = de(knots)
-        jump_m = ev(knots + eps) - ev(knots - eps) - 2 * eps * d_mid
-        scale = float(jnp.max(jnp.abs(d_mid)))
-        assert float(jnp.max(jnp.abs(jump_m))) < 1e-12 * scale + 1e-14, (name, k)
-        jump_d = de(knots + eps) - de(knots - eps)
-        assert float(jnp.max(jnp.abs(jump_d))) < 1e-6 * scale, (name, k)
+        knots = np.asarray(sp.knots)
+        _, d_mid, m_hi, d_hi, m_lo, d_lo = (
+            np.asarray(x) for e in (0.0, eps, -eps) for x in _point_and_derivative(sp, knots + e)
+        )
+        jump_m = m_hi - m_lo - 2 * eps * d_mid
+        scale = np.max(np.abs(d_mid))
+        assert np.max(np.abs(jump_m)) < 1e-12 * scale + 1e-14, (name, k)
+        assert np.max(np.abs(d_hi - d_lo)) < 1e-6 * scale, (name, k)
         # Periodicity: M(u + 1) = M(u) + period, M'(u + 1) = M'(u).
-        for u in (0.0, 0.123, 0.77):
-            np.testing.assert_allclose(sp.evaluate(u + 1.0), sp.evaluate(u) + sp.period, atol=1e-12)
-            np.testing.assert_allclose(sp.derivative(u + 1.0), sp.derivative(u), atol=1e-9)
+        u = np.array([0.0, 0.123, 0.77])
+        (m0, d0), (m1, d1) = (_point_and_derivative(sp, x) for x in (u, u + 1.0))
+        np.testing.assert_allclose(m1, np.asarray(m0) + np.asarray(sp.period), atol=1e-12)
+        np.testing.assert_allclose(d1, d0, atol=1e-9)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -53,15 +66,15 @@ def test_weft_spine_clears_every_warp_by_dense_sampling(rves, name):
     w, rve = rves[name]
     warp, weft = rve.groups
     l2 = float(rve.lengths[1])
-    u = jnp.linspace(0, 1, 40001)
-    centres = warp.yarns.spine.points[:, 0, 1:]
+    u = np.linspace(0, 1, 40001)
+    centres = np.asarray(warp.yarns.spine.points[:, 0, 1:])
     dist_fn = jax.jit(ellipse_signed_distance)
     for i in range(weft.n):
         y = weft.yarn(i)
-        pts = jax.vmap(y.spine.evaluate)(u)[:, 1:]
+        pts = spine_points(y.spine, u)[:, 1:]
         b = float(y.section.b[0])
         d = pts[None, :, :] - centres[:, None, :]
-        dx = d[..., 0] - l2 * jnp.round(d[..., 0] / l2)
+        dx = d[..., 0] - l2 * np.round(d[..., 0] / l2)
         dist = dist_fn(dx, d[..., 1], w.warp_width / 2, w.warp_height / 2)
         assert float(dist.min()) >= b * (1 - 1e-7), (name, i, float(dist.min()), b)
 
@@ -76,27 +89,27 @@ def test_projection_optimality_and_brute_force(rves, name):
             u_true = rng.uniform(0, 1, 300)
             v = rng.uniform(0, 1, 300)
             scale = rng.uniform(0.0, 0.99, 300)
-            base = jax.vmap(y.spine.evaluate)(jnp.asarray(u_true))
-            surf = jax.vmap(y.surface)(jnp.asarray(u_true), jnp.asarray(v))
+            base = spine_points(y.spine, u_true)
+            surf = surface_points(y, u_true, v)
             pts = base + scale[:, None] * (surf - base)  # points inside the yarn
-            u, ok = jax.vmap(lambda p: jw.project(y, p))(pts)
+            u, ok = _project(y, pts)
             assert bool(ok.all())
-            res = jax.vmap(lambda uu, p: jnp.dot(p - y.spine.evaluate(uu), y.spine.tangent(uu)))(u, pts)
+            res = _residual(y, u, pts)
             assert float(jnp.max(jnp.abs(res))) < 1e-9
             # Brute force: the nearest of dense spine samples is the same foot point.
             dense_u = np.linspace(0, 1, 20001)
-            dense = np.asarray(jax.vmap(y.spine.evaluate)(jnp.asarray(dense_u)))
+            dense = spine_points(y.spine, dense_u)
             for p, uu in zip(np.asarray(pts)[:50], np.asarray(u)[:50]):
                 j = np.argmin(((dense - p) ** 2).sum(1))
                 du = (uu - dense_u[j] + 0.5) % 1.0 - 0.5
                 assert abs(du) < 2e-4, (name, g.index[i], uu, dense_u[j])
-            ins = jax.vmap(lambda p: jw.inside(y, p)[0])(pts)
+            ins = _inside(y, pts)
             assert bool(ins.all())
             # Warm-started (inflate's iterations): from a guess off by a hundredth of the local
             # knot gap, two Newton steps reach the same foot.
             gap = jnp.min(jnp.diff(y.spine.knots))
             guess = u + 0.01 * gap * jnp.asarray(rng.choice([-1.0, 1.0], len(u)))
-            near = jax.vmap(lambda p, g0: jw.projection.project_near(y, p, g0, g0 - gap, g0 + gap))(pts, guess)
+            near = _project_near(y, pts, guess, gap)
             assert float(jnp.max(jnp.abs(near - u))) < 1e-10
 
 
@@ -118,30 +131,36 @@ def test_projection_converges_where_the_residual_slope_vanishes():
     y = Yarn(sp, constant_section(0.2, 0.05))
     knots = sp.knots[:-1]
 
-    def centre(uk, eps):
-        d1, d2 = sp.derivative(uk), sp.second_derivative(uk)
-        return sp.evaluate(uk) + jnp.dot(d1, d1) / jnp.dot(d2, d2) * d2 + eps * d1 / jnp.linalg.norm(d1)
+    @jax.jit
+    def candidates(eps):
+        """Per knot: the point, its initial guess, the residual's slope there and |M'|^2."""
+
+        def one(uk):
+            d1, d2 = sp.derivative(uk), sp.second_derivative(uk)
+            q = sp.evaluate(uk) + jnp.dot(d1, d1) / jnp.dot(d2, d2) * d2 + eps * d1 / jnp.linalg.norm(d1)
+            slope = jax.grad(lambda u: jnp.dot(q - sp.evaluate(u), sp.derivative(u)))(uk)
+            return q, sp.initial_parameter(q)[0], slope, jnp.dot(d1, d1)
+
+        return jax.vmap(one)(knots)
 
     pts = []
     for eps in np.linspace(-0.05, 0.05, 11):
-        p = jax.vmap(lambda uk: centre(uk, eps))(knots)
-        u0 = jax.vmap(lambda q: sp.initial_parameter(q)[0])(p)
-        slope = jax.vmap(jax.grad(lambda u, q: jnp.dot(q - sp.evaluate(u), sp.derivative(u))))(knots, p)
-        speed2 = jax.vmap(lambda uk: jnp.dot(sp.derivative(uk), sp.derivative(uk)))(knots)
-        keep = (np.abs(np.asarray(u0 - knots)) < 1e-12) & (np.abs(np.asarray(slope / speed2)) < 0.05)
-        pts.append(np.asarray(p)[keep])
+        p, u0, slope, speed2 = (np.asarray(x) for x in candidates(eps))
+        keep = (np.abs(u0 - np.asarray(knots)) < 1e-12) & (np.abs(slope / speed2) < 0.05)
+        pts.append(p[keep])
     pts = jnp.asarray(np.concatenate(pts))
     assert len(pts) >= 8, len(pts)
-    u, ok = jax.vmap(lambda q: jw.project(y, q, far=None, max_steps=32))(pts)
+    u, ok = jax.jit(jax.vmap(lambda q: jw.project(y, q, far=None, max_steps=32)))(pts)
     assert bool(ok.all())
-    res = jax.vmap(lambda uu, q: jnp.dot(q - sp.evaluate(uu), sp.tangent(uu)))(u, pts)
+    res = _residual(y, u, pts)
     assert float(jnp.max(jnp.abs(res))) < 1e-9
-    assert not bool(jax.vmap(lambda q: jw.inside(y, q)[0])(pts).any())
-    for q, uu in zip(np.asarray(pts), np.asarray(u)):
-        _, lo, hi = sp.initial_parameter(jnp.asarray(q))
+    assert not bool(_inside(y, pts).any())
+    bracket = jax.jit(jax.vmap(sp.initial_parameter))(pts)
+    feet = spine_points(y.spine, u)
+    for q, foot, lo, hi in zip(np.asarray(pts), feet, np.asarray(bracket[1]), np.asarray(bracket[2])):
         dense = np.linspace(float(lo), float(hi), 4001)
-        dist = np.linalg.norm(np.asarray(jax.vmap(sp.evaluate)(jnp.asarray(dense))) - q, axis=1)
-        assert np.linalg.norm(np.asarray(sp.evaluate(uu)) - q) <= dist.min() + 1e-9
+        dist = np.linalg.norm(spine_points(y.spine, dense) - q, axis=1)
+        assert np.linalg.norm(foot - q) <= dist.min() + 1e-9
 
 
 @pytest.mark.parametrize("name", ["plain", pytest.param("layer-to-layer-32", marks=pytest.mark.slow)])
@@ -163,8 +182,8 @@ def test_rve_inside_against_brute_force(rves, name):
         g = next(g for g in rve.groups if k in g.index)
         ax = g.transverse_axis
         du = jnp.linspace(0, 1, 4001, endpoint=False)
-        m = np.asarray(jax.vmap(y.spine.evaluate)(du))
-        e1, _, e3 = (np.asarray(x) for x in jax.vmap(y.spine.frame)(du))
+        m = spine_points(y.spine, du)
+        e1, _, e3 = (np.asarray(x) for x in _frames(y, du))
         a, b = (float(x[0]) for x in (y.section.a, y.section.b))
         brute = np.zeros(n, dtype=bool)  # inside with a margin: must be inside
         brute_near = np.zeros(n, dtype=bool)  # inside or just outside: everything inside must be

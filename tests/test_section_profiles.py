@@ -13,7 +13,7 @@ from scipy.integrate import quad
 import jaxweave as jw
 from jaxweave import properties as props
 
-from .helpers import assert_close_rel, central_difference
+from .helpers import assert_close_rel, central_difference, surface_points
 
 WARP = {"u": [0.0, 0.5], "width": [1.0, 0.8], "height": [0.9, 1.0]}
 WEFT = {"u": [0.25, 0.75], "height": [1.0, 0.7]}
@@ -64,9 +64,9 @@ def test_profiled_weft_surfaces_stay_out_of_the_warp(profiled):
     pts = []
     for k in range(w.n_warp, w.n_yarns):
         y = rve.yarn(k)
-        pts.append(np.asarray(jax.vmap(y.surface)(jnp.asarray(uu.ravel()), jnp.asarray(vv.ravel()))))
+        pts.append(surface_points(y, uu.ravel(), vv.ravel()))
     warp_only = eqx.tree_at(lambda r: r.groups, rve, rve.groups[:1])  # distances to the warp yarns only
-    d = np.asarray(warp_only.signed_distances(jnp.asarray(np.concatenate(pts))))
+    d = np.asarray(jax.jit(lambda r, p: r.signed_distances(p))(warp_only, jnp.asarray(np.concatenate(pts))))
     assert d.min() > -1e-9
     # and the profiles do thin them: the volume fraction drops against the constant sections.
     assert props.yarn_volume_fraction(rve) < props.yarn_volume_fraction(jw.build_rve(jw.preset("layer-to-layer")))
@@ -80,7 +80,7 @@ def test_volume_fraction_gradient_with_profiles(profiled):
         p = dataclasses.replace(p0, warp_a=p0.warp_a * s, weft_b=p0.weft_b * s)
         return props.fibre_volume_fraction(jw.build_rve(w, p))
 
-    assert_close_rel(jax.grad(f)(1.0), central_difference(f, 1.0, 1e-6), 1e-6, what="radius scale")
+    assert_close_rel(jax.jit(jax.grad(f))(1.0), central_difference(jax.jit(f), 1.0, 1e-6), 1e-6, what="radius scale")
 
 
 def test_min_radius_counts_the_profiles(profiled):

@@ -11,6 +11,8 @@ import jaxweave as jw
 from jaxweave.properties import yarn_volume_fraction, yarn_volumes
 from jaxweave.texgen import power_ellipse_scale, read_texgen
 
+from .helpers import spine_points
+
 
 def _xyz(p):
     return ", ".join(repr(float(x)) for x in p)
@@ -88,7 +90,7 @@ def test_round_trip_paths_and_sections(tmp_path):
         nodes = np.asarray(spec["nodes"])
         # The spine passes through every master node, at its knots, to 1e-9.
         np.testing.assert_allclose(np.asarray(yarn.spine.points), nodes, atol=1e-9)
-        got = np.asarray(jax.vmap(yarn.spine.evaluate)(yarn.spine.knots))
+        got = spine_points(yarn.spine, yarn.spine.knots)
         np.testing.assert_allclose(got, nodes, atol=1e-9)
         secs = [spec["section"]] if "section" in spec else spec["node_sections"][:-1]
         a, b = (np.asarray(x) for x in jax.vmap(yarn.section.radii)(yarn.spine.knots[: len(secs)]))

@@ -45,7 +45,7 @@ def test_trimmed_volume_fraction_gradient():
 
     # z = 0.63 cuts weft paths and binders but no warp tangentially (the warp layer 2 starts at 0.7,
     # where the clipped area has a square-root kink).
-    assert_close_rel(jax.grad(f)(0.63), central_difference(f, 0.63, 1e-6), 1e-6, what="d vf / d trim")
+    assert_close_rel(jax.jit(jax.grad(f))(0.63), central_difference(jax.jit(f), 0.63, 1e-6), 1e-6, what="d vf / d trim")
 
 
 def test_bad_trim():
@@ -138,16 +138,18 @@ def test_trimmed_power_ellipse_against_a_pixel_count():
     scale = jnp.asarray(power_ellipse_scale(2 * a, 2 * b, 0.5, 0.0, 72))[None, :]
     sec = EllipseSection(jnp.zeros(1), jnp.array([a]), jnp.array([b]), jnp.zeros(1), scale)
     y = jw.Yarn(jw.straight_spine(jnp.zeros(3), jnp.array([length, 0.0, 0.0]), jnp.array([0.0, -1.0, 0.0])), sec)
-    full = float(y.volume())
-    assert abs(float(y.volume(z_range=(0.0, 1.0))) - full / 2) < 1e-12 * full
-    assert abs(float(y.volume(z_range=(-1.0, 1.0))) - full) < 1e-12 * full
+    # Jitted (run eagerly, each small op of the contour clipping compiles on its own).
+    sliced = jax.jit(lambda yarn, z: yarn.volume(z_range=z))
+    full = float(jax.jit(lambda yarn: yarn.volume())(y))
+    assert abs(float(sliced(y, (0.0, 1.0))) - full / 2) < 1e-12 * full
+    assert abs(float(sliced(y, (-1.0, 1.0))) - full) < 1e-12 * full
     n = 2000
     xs = (np.arange(n) + 0.5) / n * 2.2 * a - 1.1 * a
     zs = (np.arange(n // 2) + 0.5) / (n // 2) * 2.2 * b - 1.1 * b
     xx, zz = (jnp.asarray(c) for c in np.meshgrid(xs, zs))
     pixel = (2.2 * a / n) * (2.2 * b / (n // 2))
-    inside = np.asarray(sec.measure(0.0, xx, zz) <= 1.0)
+    inside = np.asarray(jax.jit(lambda c, x, z: c.measure(0.0, x, z))(sec, xx, zz) <= 1.0)
     assert abs(inside.sum() * pixel * length - full) < 2e-4 * full  # the pixel count itself
     z_lo, z_hi = -0.3 * b, 0.6 * b
     slab = inside & (np.asarray(zz) >= z_lo) & (np.asarray(zz) <= z_hi)
-    assert_close_rel(y.volume(z_range=(z_lo, z_hi)), slab.sum() * pixel * length, 5e-4, what="slab")
+    assert_close_rel(sliced(y, (z_lo, z_hi)), slab.sum() * pixel * length, 5e-4, what="slab")
