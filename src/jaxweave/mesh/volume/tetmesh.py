@@ -191,7 +191,6 @@ _CHUNK = 1 << 14
 
 
 @functools.cache
-@functools.cache
 def _region_fn():
     """The jitted inside test, made once (jax imported lazily: this module is NumPy)."""
     import jax
