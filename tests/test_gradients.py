@@ -34,7 +34,7 @@ def test_volume_fraction_gradient(l2l, field):
     def f(p):
         return props.fibre_volume_fraction(jw.build_rve(w, p))
 
-    # Jitted, here and below: run eagerly, every small op compiles on its own.
+    # Jitted, here and in the tests below: run eagerly, every small op compiles on its own.
     g = jax.jit(jax.grad(f))(p0)
     x0 = float(getattr(p0, field))
     f = jax.jit(f)
@@ -82,7 +82,6 @@ def test_signed_distance_and_projection_gradients(l2l, field):
 
     x0 = float(getattr(p0, field))
     for fn, name in ((sd, "signed distance"), (u, "projected parameter")):
-        # Jitted: run eagerly, every small op of the solve compiles on its own.
         g = getattr(jax.jit(jax.grad(fn))(p0), field)
         fn = jax.jit(fn)
         fd = central_difference(lambda x: fn(_with(p0, field, x)), x0, 1e-6)
