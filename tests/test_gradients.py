@@ -17,7 +17,8 @@ FIELDS = ["warp_b", "warp_a", "layer_spacing", "warp_spacing", "weft_spacing"]
 
 
 def _with(params, field, value):
-    return eqx.tree_at(lambda p: getattr(p, field), params, jnp.asarray(value))
+    # float64 like the defaults, not a weakly typed scalar (a new type would compile again).
+    return eqx.tree_at(lambda p: getattr(p, field), params, jnp.asarray(value, dtype=jnp.float64))
 
 
 @pytest.fixture(scope="module")
@@ -27,75 +28,79 @@ def l2l():
     return w, jw.default_params(w)
 
 
-@pytest.mark.parametrize("field", FIELDS)
-def test_volume_fraction_gradient(l2l, field):
-    w, p0 = l2l
-
-    def f(p):
-        return props.fibre_volume_fraction(jw.build_rve(w, p))
-
-    # Jitted, here and in the tests below: run eagerly, every small op compiles on its own.
-    g = jax.jit(jax.grad(f))(p0)
-    x0 = float(getattr(p0, field))
-    f = jax.jit(f)
-    fd = central_difference(lambda x: f(_with(p0, field, x)), x0, 1e-6)
-    assert_close_rel(getattr(g, field), fd, 1e-6, what=field)
+#: The rows of :func:`l2l_measures`.
+FIBRE_VF, YARN_VF, CRIMP, SIGNED_DISTANCE, FOOT = range(5)
 
 
-def test_weft_height_gradient_through_the_construction(l2l):
-    # weft_b moves the offset curves (Eq. 2), the tangent solve and the box height.
-    w, p0 = l2l
-
-    def f(s):
-        p = eqx.tree_at(lambda q: q.weft_b, p0, p0.weft_b * s)
-        return props.yarn_volume_fraction(jw.build_rve(w, p))
-
-    g = jax.jit(jax.grad(f))(1.0)
-    assert_close_rel(g, central_difference(jax.jit(f), 1.0, 1e-6), 1e-6, what="weft_b scale")
-
-
-def test_crimp_gradient(l2l):
-    w, p0 = l2l
-
-    def f(x):
-        return props.crimp(jw.build_rve(w, _with(p0, "layer_spacing", x)))[-1]
-
-    x0 = float(p0.layer_spacing)
-    assert_close_rel(jax.jit(jax.grad(f))(x0), central_difference(jax.jit(f), x0, 1e-6), 1e-6, what="crimp")
-
-
-@pytest.mark.parametrize("field", ["warp_b", "layer_spacing", "warp_spacing"])
-def test_signed_distance_and_projection_gradients(l2l, field):
-    """Through the Eq. 4 solve (implicit adjoint) and the weft construction."""
+@pytest.fixture(scope="module")
+def l2l_measures(l2l):
+    """The measures whose gradients the tests below check, as one jitted function of the weave
+    parameters, and its Jacobian (reverse mode, as ``jax.grad``) at the defaults: the fibre and
+    yarn volume fractions, the last binder's crimp, and the signed distance (Eq. 5) and projected
+    parameter (Eq. 4) of a fixed point inside that binder, near its surface on a curved part of
+    its path. One compile of each for the module: a jitted function per test compiled the whole
+    construction again (15 s each)."""
     w, p0 = l2l
     k = w.n_warp + w.n_weft - 1  # the last binder
-    # A point inside the binder, near its surface, on a curved part of its path.
     y0 = jw.build_rve(w, p0).yarn(k)
     m, s = y0.spine.evaluate(0.31), y0.surface(0.31, 0.2)
     point = m + 0.7 * (s - m)
 
-    def sd(p):
-        return jw.signed_distance(jw.build_rve(w, p).yarn(k), point)
+    def measures(p):
+        rve = jw.build_rve(w, p)
+        y = rve.yarn(k)
+        return jnp.stack([props.fibre_volume_fraction(rve), props.yarn_volume_fraction(rve), props.crimp(rve)[-1],
+                          jw.signed_distance(y, point), jw.project(y, point)[0]])
 
-    def u(p):
-        return jw.project(jw.build_rve(w, p).yarn(k), point)[0]
+    measures = jax.jit(measures)
+    return measures, jax.jit(jax.jacrev(measures))(p0)
 
+
+@pytest.mark.parametrize("field", FIELDS)
+def test_volume_fraction_gradient(l2l, l2l_measures, field):
+    _, p0 = l2l
+    f, jac = l2l_measures
+    fd = central_difference(lambda x: f(_with(p0, field, x))[FIBRE_VF], float(getattr(p0, field)), 1e-6)
+    assert_close_rel(getattr(jac, field)[FIBRE_VF], fd, 1e-6, what=field)
+
+
+def test_weft_height_gradient_through_the_construction(l2l, l2l_measures):
+    # weft_b moves the offset curves (Eq. 2), the tangent solve and the box height: the derivative
+    # of the yarn volume fraction along a common scale of every weft height.
+    _, p0 = l2l
+    f, jac = l2l_measures
+    g = jnp.dot(jac.weft_b[YARN_VF], p0.weft_b)
+    fd = central_difference(lambda s: f(_with(p0, "weft_b", p0.weft_b * s))[YARN_VF], 1.0, 1e-6)
+    assert_close_rel(g, fd, 1e-6, what="weft_b scale")
+
+
+def test_crimp_gradient(l2l, l2l_measures):
+    _, p0 = l2l
+    f, jac = l2l_measures
+    fd = central_difference(lambda x: f(_with(p0, "layer_spacing", x))[CRIMP], float(p0.layer_spacing), 1e-6)
+    assert_close_rel(jac.layer_spacing[CRIMP], fd, 1e-6, what="crimp")
+
+
+@pytest.mark.parametrize("field", ["warp_b", "layer_spacing", "warp_spacing"])
+def test_signed_distance_and_projection_gradients(l2l, l2l_measures, field):
+    """Through the Eq. 4 solve (implicit adjoint) and the weft construction."""
+    _, p0 = l2l
+    f, jac = l2l_measures
     x0 = float(getattr(p0, field))
-    for fn, name in ((sd, "signed distance"), (u, "projected parameter")):
-        g = getattr(jax.jit(jax.grad(fn))(p0), field)
-        fn = jax.jit(fn)
-        fd = central_difference(lambda x: fn(_with(p0, field, x)), x0, 1e-6)
-        assert_close_rel(g, fd, 1e-6, atol=1e-10, what=f"{name} d/d{field}")
+    for row, name in ((SIGNED_DISTANCE, "signed distance"), (FOOT, "projected parameter")):
+        fd = central_difference(lambda x, row=row: f(_with(p0, field, x))[row], x0, 1e-6)
+        assert_close_rel(getattr(jac, field)[row], fd, 1e-6, atol=1e-10, what=f"{name} d/d{field}")
 
 
 def test_projection_gradient_with_respect_to_the_point(l2l):
     w, p0 = l2l
     y = jw.build_rve(w).yarn(w.n_warp + 2)
     point = jnp.array([0.05, 1.3, 0.62])
-    g = jax.grad(lambda q: jw.project(y, q)[0])(point)
+    foot = jax.jit(lambda yarn, q: jw.project(yarn, q)[0])  # the yarn an argument: one compile
+    g = jax.jit(jax.grad(foot, argnums=1))(y, point)
     for i in range(3):
         e = jnp.zeros(3).at[i].set(1.0)
-        fd = central_difference(lambda t: jw.project(y, point + t * e)[0], 0.0, 1e-6)
+        fd = central_difference(lambda t: foot(y, point + t * e), 0.0, 1e-6)
         assert_close_rel(g[i], fd, 1e-6, atol=1e-10, what=f"du/dp{i}")
 
 
