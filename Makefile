@@ -29,10 +29,11 @@ demo: $(STAMP)
 	@find $(abspath $(OUT)) -maxdepth 2 -type f \( -name '*.png' -o -name '*.vtu' -o -name '*.inp' \
 		-o -name '*.msh' -o -name '*.json' \) | sort | sed 's/^/  /'
 
-# Two pytest-xdist workers, one test file each at a time (module fixtures stay in one worker):
-# the suite is bound by single-threaded XLA compiles, so two workers use both cores.
+# Two pytest-xdist workers, one test file each at a time (module fixtures stay in one worker),
+# in the order of tests/conftest.py (heaviest first): the suite is bound by single-threaded XLA
+# compiles, so two workers use both cores.
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow and not contract" -n 2 --dist loadfile
+	$(PY) -m pytest -q -m "not slow and not contract" -n 2 --dist loadfile --no-loadscope-reorder
 
 # The contract of the stages (CI runs it after `make test`): the projection against brute force
 # on every preset (10,000 points each), four presets made contact-free and checked by dense

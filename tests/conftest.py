@@ -23,14 +23,23 @@ def _code_mappings():
     _jit_memory.release_if_crowded()
 
 
+class _Presets(dict):
+    """name -> (weave, rve) of the presets, each built when first asked for: a worker builds
+    (and compiles the construction of) only those its tests use."""
+
+    def __missing__(self, name):
+        w = jw.preset(name)
+        self[name] = value = (w, jw.build_rve(w))
+        return value
+
+    def items(self):
+        return [(name, self[name]) for name in jw.preset_names()]
+
+
 @pytest.fixture(scope="session")
 def rves():
-    """Every preset built once: name -> (weave, rve)."""
-    out = {}
-    for name in jw.preset_names():
-        w = jw.preset(name)
-        out[name] = (w, jw.build_rve(w))
-    return out
+    """Every preset, built once per worker: name -> (weave, rve)."""
+    return _Presets()
 
 
 @pytest.fixture(scope="session")
@@ -41,11 +50,13 @@ def plain_contact_free():
     return inflate_until_contact(jw.build_rve(jw.preset("plain")))
 
 
-# The heaviest test files first (measured with --durations, 2026-12-13): pytest-xdist's loadfile
-# hands whole files to its two workers in collection order, so the long ones start at once and the
-# short ones fill in behind them, instead of a long file starting last and running alone.
-_HEAVY_FIRST = ("test_presets.py", "test_gradients.py", "test_surface.py", "test_cli.py", "test_mesh.py",
-                "test_fuzz.py", "test_contact.py", "test_section_profiles.py", "test_studies.py", "test_weave.py")
+# The heaviest test files first: pytest-xdist's loadfile (with --no-loadscope-reorder, Makefile;
+# by default it orders files by their number of tests) gives each worker one file, and the next
+# one in this order when it is nearly done, so the long ones start at once and the short ones fill
+# in behind them.
+_HEAVY_FIRST = ("test_surface.py", "test_gradients.py", "test_mesh.py", "test_presets.py", "test_cli.py",
+                "test_fuzz.py", "test_contact.py", "test_neighbours.py", "test_studies.py", "test_section_profiles.py",
+                "test_texgen.py", "test_projection.py", "test_weave.py")
 
 
 def pytest_collection_modifyitems(config, items):
