@@ -43,7 +43,7 @@ test-contract: $(STAMP)
 	$(PY) -m pytest -q -m contract -n 2 --dist load
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile
+	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_queries.py
