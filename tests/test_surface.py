@@ -216,11 +216,12 @@ def _face_caps_against_sampling(rve, s, a: int, value: float, n: int = 400):
 
 
 @pytest.fixture(scope="module")
-def plain_trimmed():
-    """The plain weave trimmed in x3 through its crossings (Figs. 23-25), made contact-free."""
-    from jaxweave.inflate import inflate_until_contact
-
-    rve = inflate_until_contact(jw.build_rve(jw.preset("plain"), trim_x3=(-0.05, 0.05))).rve
+def plain_trimmed(plain_contact_free):
+    """The plain weave made contact-free, in a box trimmed in x3 through its crossings (Figs.
+    23-25): the RVE of ``build_rve(..., trim_x3=(-0.05, 0.05))`` made contact-free, since inflate
+    does not read the box (and so without a second inflate)."""
+    rve = plain_contact_free.rve
+    rve = jw.RVE(rve.lo.at[2].set(-0.05), rve.hi.at[2].set(0.05), rve.groups, trimmed=True)
     return rve, build_surfaces(rve)
 
 
