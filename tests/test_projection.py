@@ -21,6 +21,8 @@ from hypothesis import strategies as st
 
 import jaxweave as jw
 
+from .helpers import spine_points
+
 DATA = Path(__file__).parent / "data" / "texgen"
 CASES = tuple(jw.preset_names()) + ("texgen-orthogonal",)
 #: Points per preset in the contract profile (issue 29: 10,000); the default profile draws fewer.
@@ -45,8 +47,9 @@ _evaluate = jax.jit(jax.vmap(lambda y, u: y.spine.point_and_derivative(u), in_ax
 _sq_dist = jax.jit(jax.vmap(lambda y, u, p: jnp.sum((y.spine.evaluate(u) - p) ** 2), in_axes=(None, 0, 0)))
 
 
-def _frames(y, u):
-    return jax.vmap(y.spine.frame)(jnp.asarray(u)), jax.vmap(y.section.radii)(jnp.asarray(u))
+# Jitted, the yarn an argument (run eagerly, a vmap compiles each small op for every new shape).
+_frames = jax.jit(jax.vmap(lambda y, u: (y.spine.frame(u), y.section.radii(u)), in_axes=(None, 0)))
+_derivatives = jax.jit(jax.vmap(lambda s, u: (s.derivative(u), s.second_derivative(u)), in_axes=(None, 0)))
 
 
 def sample_points(y, rng, n):
@@ -57,11 +60,9 @@ def sample_points(y, rng, n):
     knots = np.asarray(sp.knots[:-1])
     kind = rng.integers(0, 3, n)
     u = np.where(kind == 0, rng.uniform(0, 1, n), knots[rng.integers(0, len(knots), n)])
-    uj = jnp.asarray(u)
-    m = np.asarray(jax.vmap(sp.evaluate)(uj))
-    d1 = np.asarray(jax.vmap(sp.derivative)(uj))
-    d2 = np.asarray(jax.vmap(sp.second_derivative)(uj))
-    (e1, _, e3), (a, b) = (tuple(np.asarray(x) for x in f) for f in _frames(y, u))
+    m = spine_points(sp, u)
+    d1, d2 = (np.asarray(x) for x in _derivatives(sp, jnp.asarray(u)))
+    (e1, _, e3), (a, b) = (tuple(np.asarray(x) for x in f) for f in _frames(y, jnp.asarray(u)))
     theta, rho = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, 2.0, n)
     in_section = m + (rho * a * np.cos(theta))[:, None] * e1 + (rho * b * np.sin(theta))[:, None] * e3
     speed2 = np.sum(d1 * d1, axis=1)
@@ -84,7 +85,7 @@ def brute_force(y, pts, per_segment=32, golden_steps=60):
     kn = np.asarray(sp.knots)
     t = np.arange(per_segment) / per_segment
     u1 = (kn[:-1, None] + t[None] * np.diff(kn)[:, None]).ravel()
-    m1 = np.asarray(jax.vmap(sp.evaluate)(jnp.asarray(u1)))
+    m1 = spine_points(sp, u1)
     per, ax = np.asarray(sp.period), sp.axis
     n0 = np.floor((pts[:, ax] - float(sp.points[0, ax])) / per[ax])
     best, best_u = np.full(len(pts), np.inf), np.zeros(len(pts))
