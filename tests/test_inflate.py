@@ -359,6 +359,30 @@ def test_chunked_loops_give_the_vmap_on_their_valid_rows():
         assert not np.any(np.asarray(g)[8:16])
 
 
+_group_boxes = jax.jit(jax.vmap(broadphase.box_images))
+_group_surfaces = jax.jit(jax.vmap(lambda y, u, v: jax.vmap(y.surface)(u, v), in_axes=(0, None, None)))
+
+
+@pytest.mark.parametrize("name, path", [("layer-to-layer", "spline"), ("angle-interlock", "offset")])
+def test_chunk_boxes_hold_the_whole_surface(name, path):
+    """The broad phase's boxes (chunks of spine segments grown by 5% over the section's extent
+    at their knots, and their images a period either way) hold every point of the yarn's
+    surface, between the knots too: a surface point outside them would be a contact the stop rule
+    never looks at. Dense samples, 2,000 along the spine (about ten per knot interval of the
+    binders) times 36 around, on TexGen-style spline binders (tight bends) and offset paths."""
+    rve = jw.build_rve(jw.preset(name), path=path)
+    uu, vv = (x.ravel() for x in np.meshgrid(np.arange(2000) / 2000, np.arange(36) / 36, indexing="ij"))
+    for g in rve.groups:
+        boxes = np.asarray(_group_boxes(g.yarns))  # (n, n_boxes, 2, 3)
+        pts = np.asarray(_group_surfaces(g.yarns, jnp.asarray(uu), jnp.asarray(vv)))  # (n, N, 3)
+        for k in range(g.n):
+            lo, hi = boxes[k, :, 0], boxes[k, :, 1]
+            held = np.zeros(len(uu), dtype=bool)
+            for b in range(len(lo)):
+                held |= np.all((pts[k] >= lo[b]) & (pts[k] <= hi[b]), axis=1)
+            assert held.all(), (name, g.index[k], int((~held).sum()))
+
+
 def test_near_rays_from_the_station_box_lists_are_those_of_every_box():
     """Pass 2 tests a ray's box against the boxes its station's box meets only (a ray's box lies
     in its station's): the near rays are those of a brute-force test against every box image of
