@@ -188,20 +188,18 @@ def test_smooth_variant_gradients_match_finite_differences():
     def measures(warp_b):
         rve = jw.build_rve(w, eqx.tree_at(lambda q: q.warp_b, p0, warp_b), path="spline")
         out = inf.smooth_contact_free(rve, res.pairs, res.grid, res.offset)
-        return jnp.stack([yarn_volume_fraction(out), jnp.sum(inf.contact_area(out))])
+        return jnp.stack([yarn_volume_fraction(out), jnp.sum(inf.contact_area(out))]), out
 
-    # One compiled function gives the values (for the differences) and the derivative.
-    value_and_tangent = jax.jit(lambda x: jax.jvp(measures, (x,), (jnp.ones_like(x),)))
+    # One compiled function gives the values (for the differences), the derivative and the
+    # smooth RVE itself.
+    value_and_tangent = jax.jit(lambda x: jax.jvp(measures, (x,), (jnp.ones_like(x),), has_aux=True))
     x0 = float(p0.warp_b)
-    grad = np.asarray(value_and_tangent(jnp.asarray(x0))[1])
+    _, grad, smooth = value_and_tangent(jnp.asarray(x0))
+    grad = np.asarray(grad)
     for i in range(2):
         fd = central_difference(lambda x, i=i: value_and_tangent(jnp.asarray(x))[0][i], x0)
         assert abs(grad[i] - fd) <= 1e-5 * abs(fd) + 1e-9, (i, grad[i], fd)
-    depth, _ = inf.surface_penetration(
-        inf.smooth_contact_free(jw.build_rve(w, path="spline"), res.pairs, res.grid, res.offset),
-        res.pairs,
-        n_samples=2000,
-    )
+    depth, _ = inf.surface_penetration(smooth, res.pairs, n_samples=2000)
     assert depth.max() <= 1e-6 * _min_radius(jw.build_rve(w))
 
 
