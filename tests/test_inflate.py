@@ -20,7 +20,7 @@ from jaxweave.section import EllipseSection
 from jaxweave.spine import straight_spine
 from jaxweave.yarn import Yarn
 
-from .helpers import central_difference
+from .helpers import central_difference, surface_points
 
 
 def _cylinders(distance, radius=1.0, length=4.0, period=10.0):
@@ -358,7 +358,6 @@ def test_chunked_loops_give_the_vmap_on_their_valid_rows():
 
 
 _group_boxes = jax.jit(jax.vmap(broadphase.box_images))
-_group_surfaces = jax.jit(jax.vmap(lambda y, u, v: jax.vmap(y.surface)(u, v), in_axes=(0, None, None)))
 
 
 @pytest.mark.parametrize("name, path", [("layer-to-layer", "spline"), ("angle-interlock", "offset")])
@@ -372,12 +371,12 @@ def test_chunk_boxes_hold_the_whole_surface(name, path):
     uu, vv = (x.ravel() for x in np.meshgrid(np.arange(2000) / 2000, np.arange(36) / 36, indexing="ij"))
     for g in rve.groups:
         boxes = np.asarray(_group_boxes(g.yarns))  # (n, n_boxes, 2, 3)
-        pts = np.asarray(_group_surfaces(g.yarns, jnp.asarray(uu), jnp.asarray(vv)))  # (n, N, 3)
         for k in range(g.n):
+            pts = surface_points(g.yarn(k), uu, vv)
             lo, hi = boxes[k, :, 0], boxes[k, :, 1]
             held = np.zeros(len(uu), dtype=bool)
             for b in range(len(lo)):
-                held |= np.all((pts[k] >= lo[b]) & (pts[k] <= hi[b]), axis=1)
+                held |= np.all((pts >= lo[b]) & (pts <= hi[b]), axis=1)
             assert held.all(), (name, g.index[k], int((~held).sum()))
 
 
