@@ -5,7 +5,8 @@ the library. The folder is ``$JAXWEAVE_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxwe
 ``~/.cache/jaxweave/xla``; ``JAXWEAVE_CACHE_DIR=off`` (or the CLI's ``--no-cache``) turns it off.
 The cache is bounded (``$JAXWEAVE_CACHE_MAX_MB``, default 2048 MB; least recently used entries
 go first) and shared safely by concurrent processes: with a bound set, JAX reads and writes it
-under a file lock (the ``filelock`` package)."""
+under a file lock (the ``filelock`` package). Its subfolder ``programs/`` holds the traced programs
+of :mod:`jaxweave._programs`, so that a warm process skips tracing the heaviest kernels too."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ from pathlib import Path
 __all__ = ["cache_dir", "enable_compilation_cache", "DEFAULT_MAX_MB"]
 
 DEFAULT_MAX_MB = 2048
-#: Compiles shorter than this are not written (reading them back costs about as much).
-MIN_COMPILE_SECONDS = 0.2
+#: Compiles shorter than this are not written. Every compile is: the small ones add up (``show
+#: plain`` with a warm cache spent 1.5 s compiling the eager operations that 0.2 s left out).
+MIN_COMPILE_SECONDS = 0.0
 
 
 def cache_dir() -> Path | None:
@@ -35,15 +37,20 @@ def enable_compilation_cache(path: str | Path | None = None) -> Path | None:
     created leaves the cache off (a read-only home must not stop a run)."""
     import jax
 
+    from . import _programs
+
     folder = Path(path) if path is not None else cache_dir()
     if folder is None:
+        _programs.set_folder(None)
         return None
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError:
+        _programs.set_folder(None)
         return None
     max_mb = int(os.environ.get("JAXWEAVE_CACHE_MAX_MB", DEFAULT_MAX_MB))
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     jax.config.update("jax_compilation_cache_max_size", max_mb * 1024 * 1024)
+    _programs.set_folder(folder / "programs")
     return folder

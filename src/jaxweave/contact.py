@@ -19,13 +19,13 @@ Contact types (Wendling et al., as in the paper's introduction):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import projection as _proj
+from ._programs import cached_jit
 from .neighbours import candidate_pairs
 from .rve import RVE, pair_chunks
 
@@ -41,7 +41,7 @@ def _surface_grid(n_u: int, n_v: int):
     return uu.ravel(), vv.ravel()
 
 
-@partial(jax.jit, static_argnums=4)
+@cached_jit(static_argnums=4)
 def _batched_pair_distances(ys, yd, ref, period, axis: int, uu, vv):
     n_s = uu.shape[0]
 

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import projection as _proj
+from ._programs import cached_jit
 from .rve import RVE, pair_chunks
 
 __all__ = [
@@ -31,7 +32,7 @@ def _per_yarn(rve: RVE, fn):
     return jnp.concatenate(outs)[order]
 
 
-@jax.jit
+@cached_jit
 def yarn_volumes(rve: RVE):
     """Volume of every yarn in the cell (one period of it, between the trim planes if the box is
     trimmed in x3, whole if the box is also periodic in x3), shape (n_yarns,)."""
@@ -50,7 +51,7 @@ def fibre_volume_fraction(rve: RVE):
     return jnp.sum(packing * yarn_volumes(rve)) / rve.box_volume()
 
 
-@jax.jit
+@cached_jit
 def crimp(rve: RVE):
     """Crimp of every yarn: (spine length - straight length) / straight length, per period."""
 

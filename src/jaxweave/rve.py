@@ -8,7 +8,6 @@ x1 and x2; it spans the yarns in x3.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import equinox as eqx
@@ -19,6 +18,7 @@ from jaxtyping import Array, Float
 
 from . import projection as _proj
 from ._numerics import require_x64
+from ._programs import cached_jit
 from .section import EllipseSection, ellipse_signed_distance
 from .spine import spline_spine, straight_spine, weft_spine
 from .weave import FAMILIES, Weave, profile_factors, transition_kinds
@@ -429,7 +429,7 @@ def build_rve(
     return rve
 
 
-@partial(jax.jit, static_argnums=(0, 3, 4, 5))
+@cached_jit(static_argnums=(0, 3, 4, 5))
 def _build(key, p: WeaveParams, factors, n_arc: int, n_line: int, path: str = "offset") -> RVE:
     coding_t, nl, stack_t, n_stacks, fam_t = key
     coding = np.asarray(coding_t)
@@ -505,7 +505,7 @@ def _profiled_sections(factors, a, b) -> EllipseSection:
     return EllipseSection(stations, a[:, None] * fw, b[:, None] * fh, jnp.zeros((n, 1)), jnp.ones((n, 1, 1)))
 
 
-@partial(jax.jit, static_argnums=1)
+@cached_jit(static_argnums=1)
 def weft_warp_clearance(rve: RVE, n_samples: int = 2048):
     """For every weft yarn, the smallest ``distance(spine, warp ellipse) - b_weft(u)`` over dense
     samples of its spine against every warp section in its plane (and their x2 images).

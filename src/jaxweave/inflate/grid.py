@@ -10,13 +10,13 @@ found on the refined grid into node fields whose bilinear interpolant stays with
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._programs import cached_jit
 from ..rve import RVE
 from ..section import EllipseSection
 
@@ -63,7 +63,7 @@ def node_grid(rve: RVE, n_theta: int = 24, cell: float | None = None) -> NodeGri
     return NodeGrid(tuple(n_u), int(n_theta))
 
 
-@jax.jit
+@cached_jit
 def _group_lengths(rve: RVE):
     return [jax.vmap(lambda y: y.spine.length())(g.yarns) for g in rve.groups]
 
@@ -134,7 +134,7 @@ def enlarged(yarns, offset):
                        (yarns.section.a + offset, yarns.section.b + offset))
 
 
-@partial(jax.jit, static_argnums=(1, 2, 3))
+@cached_jit(static_argnums=(1, 2, 3))
 def node_scales(fine_limit, n_u, n_theta, refine):
     """Node scales (n, n_u n_t) from the limits on the refined grid (n, n_u n_t R^2): the limits
     at the nodes, lowered so that the bilinear field stays within every refined limit."""
@@ -145,7 +145,7 @@ def node_scales(fine_limit, n_u, n_theta, refine):
     return (scale * _corner_min(lam, refine)).reshape(n, -1)
 
 
-@jax.jit
+@cached_jit
 def _scatter_min(field, li, ist, vals):
     """``field`` (n, S, T) lowered to ``vals`` (B, S', T) at the yarns ``li`` (B,) and stations
     ``ist`` (B, S'): repeated yarns combine, stations past the end (padding) are dropped."""

@@ -9,13 +9,13 @@ counts it reports so that the driver can rerun a batch that overflowed.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from .. import projection as _proj
+from .._programs import cached_jit
 from ..buffers import bucket, chunked, compact_indices, take_padded
 from ..rve import take_rows as _take
 from .broadphase import near_candidates, near_rays, near_stations, node_stations
@@ -365,7 +365,7 @@ def exact_limits(src, dst, ref, axis, period, mode, n_u, n_theta, refine, levels
 # The compiled kernels: one call per chunk of a batch's pairs, the pairs selected inside the call.
 
 
-@partial(jax.jit, static_argnames=("key", "caps", "cap_box", "options"))
+@cached_jit(static_argnames=("key", "caps", "cap_box", "options"))
 def batch_scales(src, dst, sel, ref, period, modes, levels, *, key: PairKey, caps: Buffers, cap_box: int,
                  options: InflateOptions):
     """:func:`pair_scales` for the pairs ``sel`` of a batch, one pair after the other (each
@@ -380,7 +380,7 @@ def batch_scales(src, dst, sel, ref, period, modes, levels, *, key: PairKey, cap
     return jax.lax.map(one, (_take(src, sel), _take(dst, sel), ref[sel], modes[sel]))
 
 
-@partial(jax.jit, static_argnames=("key", "options"))
+@cached_jit(static_argnames=("key", "options"))
 def batch_near_stations(src, dst, sel, ref, period, *, key: PairKey, options: InflateOptions):
     """Per pair of ``sel`` (n, 3): the near refined stations, the near node stations and the most
     box images a station's box meets (the sizes of :func:`batch_near_rays`'s buffers)."""
@@ -395,7 +395,7 @@ def batch_near_stations(src, dst, sel, ref, period, *, key: PairKey, options: In
     return jax.lax.map(lambda x: one(*x), (_take(src, sel), _take(dst, sel), ref[sel]))
 
 
-@partial(jax.jit, static_argnames=("key", "cap_st", "cap_box", "options"))
+@cached_jit(static_argnames=("key", "cap_st", "cap_box", "options"))
 def batch_near_rays(src, dst, sel, ref, period, *, key: PairKey, cap_st: int, cap_box: int, options: InflateOptions):
     """Per pair of ``sel``: the near refined rays (the size of :func:`pair_scales`'s
     ``near_rays`` buffer), with ``cap_st`` near stations and ``cap_box`` boxes per station."""
@@ -410,7 +410,7 @@ def batch_near_rays(src, dst, sel, ref, period, *, key: PairKey, cap_st: int, ca
     return jax.lax.map(lambda x: one(*x), (_take(src, sel), _take(dst, sel), ref[sel]))
 
 
-@partial(jax.jit, static_argnames=("key", "options"))
+@cached_jit(static_argnames=("key", "options"))
 def batch_exact(src, dst, sel, ref, period, modes, levels, *, key: PairKey, options: InflateOptions):
     """The stop rule from scratch on every refined ray (:func:`exact_limits`) for the pairs
     ``sel``, in the form of :func:`batch_scales`'s results (every station near)."""
