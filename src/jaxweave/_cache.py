@@ -6,7 +6,8 @@ the library. The folder is ``$JAXWEAVE_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxwe
 The cache is bounded (``$JAXWEAVE_CACHE_MAX_MB``, default 2048 MB; least recently used entries
 go first) and shared safely by concurrent processes: with a bound set, JAX reads and writes it
 under a file lock (the ``filelock`` package). Its subfolder ``programs/`` holds the traced programs
-of :mod:`jaxweave._programs`, so that a warm process skips tracing the heaviest kernels too."""
+of :mod:`jaxweave._programs`, so that a warm process skips tracing the heaviest kernels too
+(``JAXWEAVE_PROGRAMS=off`` keeps the compiles only)."""
 
 from __future__ import annotations
 
@@ -52,5 +53,6 @@ def enable_compilation_cache(path: str | Path | None = None) -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     jax.config.update("jax_compilation_cache_max_size", max_mb * 1024 * 1024)
-    _programs.set_folder(folder / "programs")
+    programs = os.environ.get("JAXWEAVE_PROGRAMS", "on").strip().lower() not in ("", "off", "0", "none")
+    _programs.set_folder(folder / "programs" if programs else None)
     return folder
