@@ -27,7 +27,7 @@ MODULES = (
     ("jaxweave.projection", "point-to-spine projection (Eq. 4) and the inside/distance tests (Eq. 5)"),
     ("jaxweave.properties", "volume fractions, crimp, gaps"),
     ("jaxweave.contact", "contact detection and classification"),
-    ("jaxweave.neighbours", "the broad phase shared by the contact check and the surface stage"),
+    ("jaxweave.neighbours", "the broad phase shared by the contact check, inflate and the surface stage"),
     ("jaxweave.buffers", "fixed-size buffers and chunked loops for data-dependent kernels"),
     ("jaxweave.inflate", "the contact-free geometry: shrink, then inflate until contact (2.6)"),
     ("jaxweave.inflate.options", "the tuning constants of the stop rule"),

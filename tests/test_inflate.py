@@ -14,6 +14,7 @@ from jaxweave import buffers
 from jaxweave import inflate as inf
 from jaxweave.inflate import broadphase, driver, stop_rule
 from jaxweave.inflate import grid as ngrid
+from jaxweave.neighbours import chunk_boxes, spine_chunk_boxes
 from jaxweave.properties import yarn_volume_fraction
 from jaxweave.rve import RVE, YarnGroup, default_params, take_rows
 from jaxweave.section import EllipseSection
@@ -363,21 +364,24 @@ _group_boxes = jax.jit(jax.vmap(broadphase.box_images))
 @pytest.mark.parametrize("name, path", [("layer-to-layer", "spline"), ("angle-interlock", "offset")])
 def test_chunk_boxes_hold_the_whole_surface(name, path):
     """The broad phase's boxes (chunks of spine segments grown by 5% over the section's extent
-    at their knots, and their images a period either way) hold every point of the yarn's
-    surface, between the knots too: a surface point outside them would be a contact the stop rule
-    never looks at. Dense samples, 2,000 along the spine (about ten per knot interval of the
-    binders) times 36 around, on TexGen-style spline binders (tight bends) and offset paths."""
+    at their knots) hold every point of the yarn's surface, between the knots too: a surface
+    point outside them would be a contact never looked at. Both uses: inflate's (a box per few
+    segments, and its images a period either way) and contact detection's and the surface
+    stage's (:func:`jaxweave.neighbours.chunk_boxes`, 8 segments a box). Dense samples, 2,000
+    along the spine (about ten per knot interval of the binders) times 36 around, on
+    TexGen-style spline binders (tight bends) and offset paths."""
     rve = jw.build_rve(jw.preset(name), path=path)
     uu, vv = (x.ravel() for x in np.meshgrid(np.arange(2000) / 2000, np.arange(36) / 36, indexing="ij"))
+    shared = chunk_boxes(rve)
     for g in rve.groups:
-        boxes = np.asarray(_group_boxes(g.yarns))  # (n, n_boxes, 2, 3)
+        images = np.asarray(_group_boxes(g.yarns))  # (n, n_boxes, 2, 3)
         for k in range(g.n):
             pts = surface_points(g.yarn(k), uu, vv)
-            lo, hi = boxes[k, :, 0], boxes[k, :, 1]
-            held = np.zeros(len(uu), dtype=bool)
-            for b in range(len(lo)):
-                held |= np.all((pts >= lo[b]) & (pts <= hi[b]), axis=1)
-            assert held.all(), (name, g.index[k], int((~held).sum()))
+            for boxes in (images[k], shared[g.index[k]]):
+                held = np.zeros(len(uu), dtype=bool)
+                for lo, hi in boxes:
+                    held |= np.all((pts >= lo) & (pts <= hi), axis=1)
+                assert held.all(), (name, g.index[k], int((~held).sum()))
 
 
 def test_near_rays_from_the_station_box_lists_are_those_of_every_box():
@@ -409,7 +413,7 @@ def test_near_rays_from_the_station_box_lists_are_those_of_every_box():
     shift = np.zeros_like(m)
     shift[:, axis] = -period * np.round((m[:, axis] - float(ref[0])) / period)
     n_seg = dst.spine.points.shape[0] - 1
-    boxes = np.asarray(broadphase.chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16))))
+    boxes = np.asarray(spine_chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16))))
     run, run_period = dst.spine.axis, float(dst.spine.period[dst.spine.axis])
     brute = np.zeros(len(m), bool)
     for k in range(-2, 3):

@@ -2,18 +2,39 @@
 contact measure built on them equals the dense measure of every point against every yarn."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 import jaxweave as jw
 from jaxweave.mesh.sample import contact_measure, enlarged, surface_points
-from jaxweave.neighbours import chunk_boxes, point_candidates
+from jaxweave.neighbours import chunk_boxes, point_candidates, spine_chunk_boxes
+from jaxweave.section import EllipseSection
+from jaxweave.spine import straight_spine
+from jaxweave.yarn import Yarn
 
 
 def _surface_samples(rve, n, seed=0):
     rng = np.random.default_rng(seed)
     pts = [surface_points(rve.yarn(k), rng.random(n), rng.random(n))[0] for k in range(rve.n_yarns)]
     return np.concatenate(pts), np.repeat(np.arange(rve.n_yarns), n)
+
+
+def test_boxes_hold_a_section_that_swells_between_the_knots():
+    """A straight yarn has two knots, at u = 0 and 1; its width peaks between them (0.6 at
+    u = 0.5 against 0.2 at the knots, a tilted scale field on top): the boxes take the largest
+    radii of the stations within a chunk and the largest scale, so they still hold the surface."""
+    spine = straight_spine(jnp.zeros(3), jnp.array([4.0, 0.0, 0.0]), jnp.array([0.0, -1.0, 0.0]))
+    scale = jnp.ones((2, 8)).at[1, 0].set(1.3)  # theta = 0: along e1 = -x2, at u = 0.5
+    section = EllipseSection(jnp.array([0.0, 0.5]), jnp.array([0.2, 0.6]), jnp.array([0.1, 0.15]),
+                             jnp.array([0.0, 0.5]), scale)
+    yarn = Yarn(spine, section)
+    (box,) = np.asarray(jax.jit(spine_chunk_boxes)(yarn, 0.0))
+    uu, vv = (x.ravel() for x in np.meshgrid(np.arange(400) / 400, np.arange(72) / 72, indexing="ij"))
+    pts = np.asarray(jax.jit(jax.vmap(yarn.surface))(jnp.asarray(uu), jnp.asarray(vv)))
+    assert np.all((pts >= box[0]) & (pts <= box[1]))
+    widest = -pts[:, 1].min()
+    assert widest > 0.6 * 1.25 and -box[0, 1] < widest * 1.06  # held, and not by a wide margin
 
 
 def test_point_candidates_equal_a_brute_force_box_test(rves):

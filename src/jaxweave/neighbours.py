@@ -1,19 +1,19 @@
-"""The broad phase of the contact check and of the surface stage: which yarns may meet which yarns,
-and which yarns may hold which points.
+"""The broad phase of contact detection, inflate and the surface stage: which yarns may meet which
+yarns, which stations may reach a neighbour, and which yarns may hold which points.
 
-Both tests use the same boxes (:func:`chunk_boxes`): each yarn is covered by boxes of ``chunk``
-consecutive spine segments, grown by the section's largest radius (times its largest scale) and a
-margin, and tested in the periodic cell (the in-plane shifts by one period, and in a box periodic
-in x3 the copies above and below). Only what the boxes let through goes on to the exact (narrow)
-test, so the cost follows the contacts, not the number of yarns times the number of points.
+Every test uses the same boxes (:func:`spine_chunk_boxes`): each yarn is covered by boxes of
+``chunk`` consecutive spine segments, grown by the section's extent along each world axis (with
+the stretch's largest radii and the yarn's largest scale) and a margin, and tested in the periodic
+cell. Only what the boxes let through goes on to the exact (narrow) test, so the cost follows the
+contacts, not the number of yarns times the number of points.
 
-* :func:`candidate_pairs`: yarn pairs whose boxes overlap (a neighbour list: a buffer allocated in
-  Python, filled by a jitted update that reports overflow).
+* :func:`candidate_pairs`: yarn pairs whose boxes overlap (in the in-plane periodic images), a
+  neighbour list: a buffer allocated in Python, filled by a jitted update that reports overflow.
 * :func:`point_candidates`: (point, yarn) pairs where a point lies in one of the yarn's boxes
-  (NumPy: the points binned in an in-plane grid, each box testing the points of the cells it meets).
-
-The inflate stage's own broad phase (:mod:`jaxweave.inflate.broadphase`) runs inside its jitted
-stop rule, on boxes grown by the section's extent along each axis.
+  (NumPy: the points binned in an in-plane grid, each box testing the points of the cells it meets;
+  in a box periodic in x3 also the copies above and below).
+* The stop rule of inflate (:mod:`jaxweave.inflate.broadphase`) tests a source station's section
+  box against the same boxes of its neighbour, inside its jitted kernel.
 """
 
 from __future__ import annotations
@@ -24,25 +24,60 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["chunk_boxes", "candidate_pairs", "point_candidates"]
+from ._programs import cached_jit
+
+__all__ = ["section_extent", "spine_chunk_boxes", "BOX_GROWTH", "chunk_boxes", "candidate_pairs", "point_candidates"]
+
+
+def section_extent(e1, e3, a, b):
+    """Half the extent along each world axis of the ellipse ``(a e1, b e3)``:
+    ``sqrt((a e1_c)^2 + (b e3_c)^2)``, broadcasting ``a``, ``b`` (...) against the axes (..., 3)."""
+    return jnp.sqrt((a[..., None] * e1) ** 2 + (b[..., None] * e3) ** 2)
+
+
+#: How much the boxes grow past the sections' extent at the knots: the frames turn, and the spine
+#: bulges past its knots' hull, between two knots (tests/test_inflate.py: boxes grown by 0.97 or
+#: 1.00 instead miss surface points of spline binders and offset paths).
+BOX_GROWTH = 1.05
+
+
+def spine_chunk_boxes(yarn, offset=0.0, chunk: int = 8):
+    """The broad phase's boxes of one yarn: each holds ``chunk`` consecutive spine segments and
+    their sections, grown by the section's extent along each world axis at the knots
+    (``sqrt((a e1_c)^2 + (b e3_c)^2)``, with the largest radii of the chunk's stretch and the
+    largest scale of the yarn's scale field) times :data:`BOX_GROWTH`, plus ``offset``.
+    JAX (jittable, differentiable); ``(n_chunks, 2, 3)``: lower and upper corners."""
+    spine, sec = yarn.spine, yarn.section
+    pts, knots = spine.points, spine.knots
+    n_seg = pts.shape[0] - 1
+    n_chunks = -(-n_seg // chunk)
+    idx = jnp.minimum(jnp.arange(n_chunks)[:, None] * chunk + jnp.arange(chunk + 1)[None, :], n_seg)
+    a, b = jax.vmap(sec.radii)(knots)  # (K + 1,) each
+    # Radii are linear between their stations: a chunk's largest is at a knot or a station within.
+    within = (sec.stations[None, :] >= knots[idx[:, :1]]) & (sec.stations[None, :] <= knots[idx[:, -1:]])
+    a_max = jnp.maximum(a[idx].max(axis=1), jnp.max(jnp.where(within, sec.a, 0.0), axis=1))
+    b_max = jnp.maximum(b[idx].max(axis=1), jnp.max(jnp.where(within, sec.b, 0.0), axis=1))
+    e1, _, e3 = jax.vmap(spine.frame)(knots)
+    ext = section_extent(e1[idx], e3[idx], a_max[:, None], b_max[:, None])  # (n_chunks, chunk + 1, 3)
+    grow = jnp.max(ext, axis=1) * (BOX_GROWTH * jnp.max(sec.scale)) + offset
+    p = pts[idx]
+    return jnp.stack([p.min(axis=1) - grow, p.max(axis=1) + grow], axis=1)
+
+
+@cached_jit(static_argnums=2)
+def _group_boxes(yarns, margin, chunk: int):
+    return jax.vmap(lambda y: spine_chunk_boxes(y, margin, chunk))(yarns)
 
 
 def chunk_boxes(rve, chunk: int = 8, margin: float = 0.0) -> list:
-    """Per yarn (global order), the boxes of its consecutive ``chunk`` spine segments grown by the
-    section's largest radius times its largest scale and ``margin``: a list of (n_chunks, 2, 3)
-    NumPy arrays (lower corner, upper corner)."""
+    """Per yarn (global order), its :func:`spine_chunk_boxes` (``chunk`` spine segments each)
+    grown by ``margin`` besides: a list of (n_chunks, 2, 3) NumPy arrays (lower corner, upper
+    corner)."""
     boxes = {}
     for g in rve.groups:
-        pts = np.asarray(jax.lax.stop_gradient(g.yarns.spine.points))
-        sec = g.yarns.section
-        r = np.maximum(np.asarray(sec.a).max(axis=1), np.asarray(sec.b).max(axis=1))
-        r = r * np.asarray(sec.scale).max(axis=(1, 2))
+        per_yarn = np.asarray(_group_boxes(jax.lax.stop_gradient(g.yarns), jnp.asarray(margin, dtype=float), chunk))
         for i, k in enumerate(g.index):
-            p = pts[i]
-            starts = np.arange(0, len(p) - 1, chunk)
-            lo = np.stack([p[s : s + chunk + 1].min(axis=0) for s in starts]) - r[i] - margin
-            hi = np.stack([p[s : s + chunk + 1].max(axis=0) for s in starts]) + r[i] + margin
-            boxes[k] = np.stack([lo, hi], axis=1)
+            boxes[k] = per_yarn[i]
     return [boxes[k] for k in range(rve.n_yarns)]
 
 
@@ -52,8 +87,8 @@ def _in_plane_shifts(rve) -> np.ndarray:
 
 
 def candidate_pairs(rve, margin: float = 0.0, chunk: int = 8, capacity: int | None = None) -> np.ndarray:
-    """Pairs ``(i, j)``, ``i < j``, whose spine-chunk boxes overlap in the periodic cell
-    (boxes of ``chunk`` spine segments grown by the section's largest radius and ``margin``).
+    """Pairs ``(i, j)``, ``i < j``, whose spine-chunk boxes (:func:`chunk_boxes`) overlap in the
+    periodic cell.
 
     A neighbour list's allocate/update split: the boxes and a buffer of ``capacity`` pairs
     (default 8 per yarn) are allocated here; :func:`_pairs_update`, jitted, fills the buffer and

@@ -1,7 +1,8 @@
 """Which stations and rays of a source yarn may reach a neighbour: the broad phase of the stop rule.
 
-A neighbour is covered by boxes of a few consecutive spine segments, grown by the section's extent
-along each world axis; a source station's section box (which holds all its rays) is tested
+A neighbour is covered by the boxes of the other broad phases
+(:func:`jaxweave.neighbours.spine_chunk_boxes`: a few consecutive spine segments each, grown by the
+section's extent along each world axis); a source station's section box (which holds all its rays) is tested
 against them in the nearest periodic image, and only the rays of the stations that meet a box go
 on to the exact (narrow) phase of :mod:`.stop_rule`, so that the cost follows the contact, not
 the length of the yarns.
@@ -14,13 +15,12 @@ import jax.numpy as jnp
 
 from .. import projection as _proj
 from ..buffers import chunked, compact_indices
+from ..neighbours import section_extent, spine_chunk_boxes
 from ..rve import take_rows as _take
 from .grid import station_rays
 from .options import DEFAULT_OPTIONS
 
 __all__ = [
-    "section_extent",
-    "chunk_boxes",
     "box_images",
     "box_shift",
     "boxes_meet",
@@ -33,37 +33,11 @@ __all__ = [
 ]
 
 
-def section_extent(e1, e3, a, b):
-    """Half the extent along each world axis of the ellipse ``(a e1, b e3)``:
-    ``sqrt((a e1_c)^2 + (b e3_c)^2)``, broadcasting ``a``, ``b`` (...) against the axes (..., 3)."""
-    return jnp.sqrt((a[..., None] * e1) ** 2 + (b[..., None] * e3) ** 2)
-
-
-def chunk_boxes(yarn, offset, chunk: int = 8):
-    """Boxes of ``chunk`` consecutive spine segments, each grown by the section's extent along
-    each world axis at its knots (``sqrt((a e1_c)^2 + (b e3_c)^2)``) plus ``offset`` and a
-    safety margin: (n_chunks, 2, 3)."""
-    spine = yarn.spine
-    pts = spine.points
-    n_seg = pts.shape[0] - 1
-
-    def extent(u):
-        e1, _, e3 = spine.frame(u)
-        return section_extent(e1, e3, *yarn.section.radii(u))
-
-    ext = jax.vmap(extent)(spine.knots)  # (K + 1, 3)
-    n_chunks = -(-n_seg // chunk)
-    idx = jnp.minimum(jnp.arange(n_chunks)[:, None] * chunk + jnp.arange(chunk + 1)[None, :], n_seg)
-    p = pts[idx]  # (n_chunks, chunk + 1, 3)
-    grow = jnp.max(ext[idx], axis=1) * 1.05 + offset
-    return jnp.stack([p.min(axis=1) - grow, p.max(axis=1) + grow], axis=1)
-
-
 def box_images(dst):
-    """``dst``'s grown spine-chunk boxes (:func:`chunk_boxes`) and their images one period of
+    """``dst``'s grown spine-chunk boxes (:func:`jaxweave.neighbours.spine_chunk_boxes`) and their images one period of
     its run either way: (3 n_boxes, 2, 3)."""
     n_seg = dst.spine.points.shape[0] - 1
-    boxes = chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16)))  # short spines: box per segment
+    boxes = spine_chunk_boxes(dst, 0.0, chunk=max(1, min(8, n_seg // 16)))  # short spines: box per segment
     step = jnp.zeros(3).at[dst.spine.axis].set(dst.spine.period[dst.spine.axis])
     return jnp.concatenate([boxes, boxes - step, boxes + step])
 
