@@ -22,7 +22,7 @@ def _surface_samples(rve, n, seed=0):
 
 def test_boxes_hold_a_section_that_swells_between_the_knots():
     """A straight yarn has two knots, at u = 0 and 1; its width peaks between them (0.6 at
-    u = 0.5 against 0.2 at the knots, a tilted scale field on top): the boxes take the largest
+    u = 0.5 against 0.2 at the knots, a scale field of 1.3 on top): the boxes take the largest
     radii of the stations within a chunk and the largest scale, so they still hold the surface."""
     spine = straight_spine(jnp.zeros(3), jnp.array([4.0, 0.0, 0.0]), jnp.array([0.0, -1.0, 0.0]))
     scale = jnp.ones((2, 8)).at[1, 0].set(1.3)  # theta = 0: along e1 = -x2, at u = 0.5
