@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib.metadata
+import io
 import os
 import pickle
 import tempfile
@@ -109,16 +110,12 @@ def _equinox_missing():
 
 
 def _dumps(obj) -> bytes:
-    import io
-
     buf = io.BytesIO()
     _TreedefPickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
     return buf.getvalue()
 
 
 def _loads(data: bytes, package: str = "jaxweave"):
-    import io
-
     return _TreedefUnpickler(io.BytesIO(data), package).load()
 
 
