@@ -86,6 +86,27 @@ def test_safe_moves_never_take_a_tet_below_the_floor():
     np.testing.assert_array_equal(moved[inner], m.points[inner] + scale[:, None] * step)
 
 
+def test_improve_boundary_lengthens_a_short_edge_along_a_box_edge():
+    """Snapping can land two vertices near a box edge on it, a short edge apart (CI's orthogonal
+    preset: 0.002 against 0.06, q 0.056); the repair slides them along the box edge."""
+    from jaxweave.mesh.volume.fit import REPAIR_QUALITY, improve_boundary, signed_quality
+
+    m = box_mesh(n=(4, 4, 4), lo=(0, 0, 0), hi=(1, 1, 1))
+    pts = m.points.copy()
+    v = np.flatnonzero(np.all(pts == [1.0, 1.0, 0.5], axis=1))[0]
+    pts[v, 2] = 0.745  # 0.005 below its neighbour on the box edge
+    assert signed_quality(pts, m.tets).min() < 0.05
+    on_plane = (pts == m.lo) | (pts == m.hi)
+    fixed = on_plane.sum(axis=1) == 3
+    moved, n = improve_boundary(pts.copy(), m.tets, m.lo, m.hi, max_move=0.25, threshold=REPAIR_QUALITY)
+    q = signed_quality(moved, m.tets)
+    assert q.min() >= 0.2, q.min()
+    assert n > 0 and moved[v, 2] < 0.745
+    assert np.all(moved[on_plane] == pts[on_plane]), "box-plane vertices stay on their planes"
+    assert np.all(moved[fixed] == pts[fixed]), "corners stay"
+    assert np.abs(moved - pts).max() <= 0.25 + 1e-12
+
+
 def test_conserve_volume_reaches_the_target_volume():
     from jaxweave.mesh.volume.fit import conserve_volume, signed_quality
 

@@ -7,8 +7,7 @@ The cache is bounded (``$JAXWEAVE_CACHE_MAX_MB``, default 2048 MB; least recentl
 go first) and shared safely by concurrent processes: with a bound set, JAX reads and writes it
 under a file lock (the ``filelock`` package). Its subfolder ``programs/`` holds the traced programs
 of :mod:`jaxweave._programs`, so that a warm process skips tracing the heaviest kernels too
-where ``JAXWEAVE_PROGRAMS=on`` (opt-in: their compiled code rounds differently from the traced
-function's, and the fTetWild route is not yet robust to that)."""
+where ``JAXWEAVE_PROGRAMS=on`` (opt-in: a cold run pays for exporting and writing each program)."""
 
 from __future__ import annotations
 
@@ -54,8 +53,7 @@ def enable_compilation_cache(path: str | Path | None = None) -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     jax.config.update("jax_compilation_cache_max_size", max_mb * 1024 * 1024)
-    # Opt-in for now: a saved program compiles to code that rounds differently from the jitted
-    # function's, which changed a fTetWild mesh of the orthogonal preset (a sliver, q 0.056).
+    # Opt-in: exporting and writing each program costs a cold run (the test suite starts cold).
     programs = os.environ.get("JAXWEAVE_PROGRAMS", "off").strip().lower() in ("on", "1", "yes")
     _programs.set_folder(folder / "programs" if programs else None)
     return folder

@@ -13,6 +13,7 @@ from .tetmesh import FACES, MeshError, boundary_faces, plane_of_faces, tet_quali
 __all__ = [
     "snap_to_box",
     "drop_flat_on_box",
+    "REPAIR_QUALITY",
     "improve_boundary",
     "signed_quality",
     "interface_vertices",
@@ -53,44 +54,52 @@ def drop_flat_on_box(points, tets, lo, hi):
     return tets[~drop], int(drop.sum())
 
 
+#: The Eq. 6 quality :func:`improve_boundary` raises the poor tets towards on the fTetWild route: the
+#: bar is 0.2, but raising only the tets below it left the orthogonal preset's worst at 0.2006 (its
+#: neighbours, just above 0.2, left no room); raising all below 0.3 gives the worst ones room.
+REPAIR_QUALITY = 0.3
+
+
 def improve_boundary(points, tets, lo, hi, max_move: float, threshold: float = 0.2, rounds: int = 10):
-    """Repair what snapping did to the boundary layer: tets that are inverted or below
-    ``threshold`` in Eq. 6 quality get their vertices moved towards the centroid of their
-    neighbours, each move at most ``max_move`` (so interfaces stay within the mesher's envelope),
-    accepted only when the worst tet around the vertex gets better. A vertex on one box plane
-    moves within it; one on a box edge or corner stays. Returns (points, moved vertex count);
-    raises :class:`MeshError` when an inverted tet is left."""
+    """Repair what snapping did to the boundary layer (and any other tet fTetWild left poor): tets
+    that are inverted or below ``threshold`` in Eq. 6 quality get their vertices moved, each move at
+    most ``max_move`` (so interfaces stay within the mesher's envelope) and accepted only when the
+    worst tet around the vertex gets better. The moves tried: towards the centroid of the
+    neighbours, away from the nearest other vertex of each poor tet (which lengthens the short
+    edge that snapping makes where two vertices near a box edge land on it) and away from the
+    opposite face (which lifts a flat tet). A vertex on one box plane moves within it, one on a
+    box edge along it; a box corner stays. Returns (points, moved vertex count); raises
+    :class:`MeshError` when an inverted tet is left."""
     flat = tets.ravel()
     order = np.argsort(flat, kind="stable")
     starts = np.searchsorted(flat[order], np.arange(len(points) + 1))
     ring_of = lambda v: order[starts[v] : starts[v + 1]] // 4  # noqa: E731
-    on_plane = (points == lo) | (points == hi)  # (N, 3): exact after snapping
-    n_planes = on_plane.sum(axis=1)
+    free = ~((points == lo) | (points == hi))  # (N, 3): the axes a vertex may move along (exact after snapping)
     moved = set()
     for _ in range(rounds):
-        q = tet_quality(points, tets) * np.sign(tet_volumes(points, tets))
+        q = signed_quality(points, tets)
         bad = np.where(q < threshold)[0]
-        candidates = [v for v in np.unique(tets[bad]) if n_planes[v] <= 1]
+        candidates = [v for v in np.unique(tets[bad]) if free[v].any()]
         changed = False
         for v in candidates:
             ring = ring_of(v)
-            before = (tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))).min()
-            step = points[tets[ring]].reshape(-1, 3).mean(axis=0) - points[v]
-            step[on_plane[v]] = 0.0
-            norm = np.linalg.norm(step)
-            if norm == 0:
-                continue
-            step *= min(1.0, max_move / norm)
             start = points[v].copy()
-            for scale in (1.0, 0.5, 0.25, 0.125):
-                points[v] = start + scale * step
-                after = (tet_quality(points, tets[ring]) * np.sign(tet_volumes(points, tets[ring]))).min()
-                if after > before:
-                    moved.add(int(v))
-                    changed = True
-                    break
-            else:
-                points[v] = start
+            best, best_q = None, signed_quality(points, tets[ring]).min()
+            for step in _repair_steps(points, tets, ring[q[ring] < threshold], v, ring):
+                step = np.where(free[v], step, 0.0)
+                norm = np.linalg.norm(step)
+                if norm == 0:
+                    continue
+                step *= min(1.0, max_move / norm)
+                for scale in (1.0, 0.5, 0.25, 0.125):
+                    points[v] = start + scale * step
+                    after = signed_quality(points, tets[ring]).min()
+                    if after > best_q:
+                        best, best_q = points[v].copy(), after
+            points[v] = start if best is None else best
+            if best is not None:
+                moved.add(int(v))
+                changed = True
         if not changed:
             break
     n_bad = int(np.sum(tet_volumes(points, tets) <= 0))
@@ -99,6 +108,20 @@ def improve_boundary(points, tets, lo, hi, max_move: float, threshold: float = 0
             f"snap: moving the boundary vertices onto the box planes inverted {n_bad} tets that could not be repaired"
         )
     return points, len(moved)
+
+
+def _repair_steps(points, tets, poor, v, ring):
+    """The moves :func:`improve_boundary` tries for vertex ``v`` (unscaled directions): towards the
+    centroid of its ``ring`` of tets, and for each ``poor`` tet around it away from the nearest
+    other vertex of that tet and along the normal of the opposite face, away from it."""
+    steps = [points[tets[ring]].reshape(-1, 3).mean(axis=0) - points[v]]
+    for tet in tets[poor]:
+        others = points[tet[tet != v]]
+        away = points[v] - others
+        steps.append(away[np.argmin(np.linalg.norm(away, axis=1))])
+        normal = np.cross(others[1] - others[0], others[2] - others[0])
+        steps.append(normal * np.sign(np.dot(normal, points[v] - others[0])))
+    return steps
 
 
 def signed_quality(points, tets):

@@ -13,6 +13,7 @@ import numpy as np
 
 from .child import TETWILD_WORKER, run_child
 from .fit import (
+    REPAIR_QUALITY,
     conserve_volume,
     drop_flat_on_box,
     fit_interfaces,
@@ -246,10 +247,11 @@ def tetrahedralize_tubes(rve, size: float, options: TetWild, surface=None, time_
     neg = tet_volumes(points, tets) < 0
     tets[neg] = tets[neg][:, [0, 1, 3, 2]]
     # Near the lines where yarns cross the box faces, fTetWild's box faces stray farther than
-    # the envelope: allow up to 10 envelopes, and let improve_boundary mend the boundary layer.
+    # the envelope: allow up to 10 envelopes, and let improve_boundary mend the boundary layer
+    # (and any other poor tet fTetWild left).
     points, moved = snap_to_box(points, tets, lo, hi, tol=10.0 * envelope)
     tets, n_flat = drop_flat_on_box(points, tets, lo, hi)
-    points, n_repaired = improve_boundary(points, tets, lo, hi, max_move=envelope)
+    points, n_repaired = improve_boundary(points, tets, lo, hi, max_move=envelope, threshold=REPAIR_QUALITY)
     used, tets = np.unique(tets, return_inverse=True)
     tets, points = tets.reshape(-1, 4), points[used]
     timings["cleanup"] = time.perf_counter() - t0
