@@ -63,6 +63,7 @@ MODULES = (
     ("jaxweave.plot", "pictures (matplotlib)"),
     ("jaxweave.materials", "elastic constants, stiffness matrices, rotations, bounds"),
     ("jaxweave.homogenise", "effective stiffness of a meshed RVE (CalculiX)"),
+    ("jaxweave.spectral", "differentiable effective stiffness of the voxelised RVE (FFT, JAX)"),
     ("jaxweave.texgen", "reading TexGen .tg3 models"),
     ("jaxweave.batch", "batched evaluation and meshing of parameter samples"),
 )

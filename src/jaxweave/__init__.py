@@ -7,6 +7,7 @@ from .inflate import InflateResult, contact_area, inflate_until_contact, smooth_
 from .projection import DEFAULT_SOLVER, inside, local_coordinates, project, signed_distance
 from .rve import RVE, WeaveParams, YarnGroup, build_rve, check_clearance, default_params
 from .section import EllipseSection, ellipse_signed_distance
+from .spectral import homogenise_fft
 from .spine import Spine, spline_spine, straight_spine, weft_spine
 from .weave import PRESETS, Weave, preset, preset_names
 from .yarn import Yarn
@@ -33,6 +34,7 @@ __all__ = [
     "default_params",
     "ellipse_signed_distance",
     "frenet_frame",
+    "homogenise_fft",
     "inflate_until_contact",
     "inside",
     "local_coordinates",

@@ -1,0 +1,311 @@
+"""Effective stiffness of a periodic voxel field of stiffnesses by an FFT-based scheme, in JAX.
+
+The voxel grid is periodic with ``shape`` voxels over a box of side ``lengths``. The displacement
+fluctuation ``u`` lives on the voxel corners and its gradient in a voxel is the *rotated* finite
+difference: along each axis, the mean of the voxel's four edge differences (Willot 2015; the
+scheme of trilinear hexahedra with one integration point). In Fourier space that gradient ``D u``
+is ``u_hat (x) d`` with the symbol
+
+    d_j(theta) = (exp(i theta_j) - 1) / h_j * prod_{l != j} (1 + exp(i theta_l)) / 2,
+
+``theta_j = 2 pi m_j / n_j`` (Hermitian, so a real ``u`` gives a real gradient, Nyquist modes
+included). For a macroscopic strain ``E`` the fluctuation solves the discrete equilibrium
+
+    D^T C (E + D u) = 0,   i.e.   (D^T C D) u = -D^T C E,
+
+with ``D^T`` the divergence (symbol ``conj(d)``): a symmetric positive semi-definite system (its
+null space, the rigid translations and the modes where ``d = 0``, is never reached from ``u = 0``),
+solved by conjugate gradients (lineax ``CG``) preconditioned by ``(D^T D)^-1`` (the iteration count
+then follows the stiffness contrast, not the grid), each product two FFTs of the displacement and
+two of the strain and stress. This is the displacement form of the Galerkin scheme of Zeman et al.
+(2017) and de Geus et al. (2017). The effective stiffness's column k is the mean stress for the
+unit strain k. ``lineax.linear_solve`` differentiates by implicit differentiation (one more solve
+with the same operator), not through the iterations, so :func:`effective_stiffness` has the exact
+gradient of the discrete problem with respect to the stiffness field and the box sides, up to the
+solver tolerance. (In the strain form, which projects onto compatible strains, the space the
+solution lies in moves with the box sides, and the implicit derivative with respect to them is
+wrong; the displacement form has no such constraint.)
+
+Voigt notation as in :mod:`jaxweave.materials`: order (11, 22, 33, 23, 13, 12), engineering shear
+strains.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+
+from ._numerics import require_x64
+
+__all__ = [
+    "DEFAULT_RTOL",
+    "effective_stiffness",
+    "gradient_symbol",
+    "unit_strains",
+    "bond_matrix",
+    "fibre_stiffness",
+    "voxel_centres",
+    "VoxelField",
+    "voxelise",
+    "homogenise_fft",
+]
+
+#: The conjugate-gradient tolerance on each entry of the residual, in units of the field's mean
+#: stiffness (and on each entry of its step, a displacement in mean voxel sides): tight enough that
+#: a central finite difference of the effective stiffness agrees with its gradient.
+DEFAULT_RTOL = 1e-10
+
+_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+
+
+def _concrete(x) -> bool:
+    """No leaf of ``x`` is a tracer (so its values can be checked here)."""
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
+
+
+def gradient_symbol(shape, lengths):
+    """The Fourier symbol ``d`` (3, n1, n2, n3 // 2 + 1; complex) of the rotated finite-difference
+    gradient on the periodic grid of ``shape`` voxels over the box of side ``lengths`` (which may
+    be traced), on the half spectrum of a real field (``rfftn``'s layout)."""
+    h = jnp.asarray(lengths, dtype=jnp.float64) / jnp.asarray(shape)
+    freqs = [np.fft.fftfreq(shape[0]), np.fft.fftfreq(shape[1]), np.fft.rfftfreq(shape[2])]
+    e = np.meshgrid(*[np.exp(2j * np.pi * f) for f in freqs], indexing="ij")
+    mean = [(1 + ej) / 2 for ej in e]
+    d = [jnp.asarray((e[j] - 1) * np.prod([mean[k] for k in range(3) if k != j], axis=0)) / h[j] for j in range(3)]
+    return jnp.stack(d)
+
+
+def unit_strains() -> np.ndarray:
+    """The six unit macroscopic strains (Voigt basis vectors, engineering shears) as 3x3 tensors."""
+    out = np.zeros((6, 3, 3))
+    for k, (p, q) in enumerate(_PAIRS):
+        out[k, p, q] += 0.5 if p != q else 1.0
+        if p != q:
+            out[k, q, p] += 0.5
+    return out
+
+
+# Inside the solver the fields hold their tensor axes first: displacements (3, n1, n2, n3), strains
+# and stresses (3, 3, n1, n2, n3), stiffnesses (6, 6, n1, n2, n3), so that the FFTs run over the
+# trailing, contiguous axes.
+def _gradient(u, d):
+    """``D u``: the (3, 3, ...) displacement gradient ``[i, j] = D_j u_i`` of a (3, ...) field."""
+    uh = jnp.fft.rfftn(u, axes=(1, 2, 3))
+    return jnp.fft.irfftn(uh[:, None] * d[None, :], s=u.shape[1:], axes=(2, 3, 4))
+
+
+def _divergence(sigma, d):
+    """``D^T sigma``, the adjoint of :func:`_gradient`: ``sum_j D_j^T sigma_ij``."""
+    sh = jnp.fft.rfftn(sigma, axes=(2, 3, 4))
+    return jnp.fft.irfftn(jnp.einsum("ij...,j...->i...", sh, jnp.conj(d)), s=sigma.shape[2:], axes=(1, 2, 3))
+
+
+def _stress(stiffness, strain):
+    """``C : strain`` for ``C`` in Voigt form (6, 6, ...) and a (3, 3, ...) strain, whose symmetric
+    part counts."""
+    i, j = np.array(_PAIRS).T
+    v = 0.5 * (strain[i, j] + strain[j, i]) * np.array([1, 1, 1, 2, 2, 2]).reshape((6,) + (1,) * (strain.ndim - 2))
+    s = jnp.einsum("ab...,b...->a...", stiffness, v)
+    return jnp.stack([s[0], s[5], s[4], s[5], s[1], s[3], s[4], s[3], s[2]]).reshape((3, 3) + s.shape[1:])
+
+
+@partial(jax.jit, static_argnames=("rtol", "max_steps"))
+def _effective(stiffness, lengths, rtol, max_steps):
+    stiffness = jnp.moveaxis(stiffness, (3, 4), (0, 1))
+    grid = stiffness.shape[2:]
+    # Solved in units of the mean stiffness and the mean voxel side, so that the residual and the
+    # displacement are of order one: lineax's CG compares each entry of the residual with
+    # atol + rtol * |that entry of the right-hand side| (and each entry of its step with the
+    # same of the solution), which needs an atol in those units (entries of the right-hand side
+    # are zero wherever the field is uniform). The result does not depend on either scale, so
+    # they carry no gradient.
+    scale = jax.lax.stop_gradient(jnp.mean(jnp.trace(stiffness)) / 6.0)
+    h = jax.lax.stop_gradient(jnp.mean(lengths / jnp.asarray(grid)))
+    unit = stiffness / scale
+    d = gradient_symbol(grid, lengths / h)
+    structure = jax.ShapeDtypeStruct((3,) + grid, stiffness.dtype)
+    operator = lx.FunctionLinearOperator(lambda u: _divergence(_stress(unit, _gradient(u, d)), d), structure,
+                                         tags=(lx.symmetric_tag, lx.positive_semidefinite_tag))
+    # Preconditioned by the inverse of D^T D (a Laplacian per component: 1 / |d|^2 per
+    # frequency), which makes the iteration count depend on the stiffness contrast, not on the
+    # grid: the displacement form of the Galerkin projection scheme.
+    # It does not change the solution, so it carries no gradient (lineax takes none through it).
+    d2 = jax.lax.stop_gradient(jnp.sum(jnp.abs(d) ** 2, axis=0))
+    d2_inv = jnp.where(d2 > 1e-12, 1.0 / jnp.where(d2 > 1e-12, d2, 1.0), 0.0)
+    laplacian_inv = lx.FunctionLinearOperator(
+        lambda r: jnp.fft.irfftn(jnp.fft.rfftn(r, axes=(1, 2, 3)) * d2_inv, s=grid, axes=(1, 2, 3)), structure,
+        tags=(lx.symmetric_tag, lx.positive_semidefinite_tag))
+    solver = lx.CG(rtol=rtol, atol=rtol, max_steps=max_steps)
+
+    def one(strain):
+        macro = jnp.broadcast_to(strain[:, :, None, None, None], (3, 3) + grid)
+        rhs = -_divergence(_stress(unit, macro), d)
+        sol = lx.linear_solve(operator, rhs, solver, options={"preconditioner": laplacian_inv}, throw=False)
+        mean = jnp.mean(_stress(stiffness, macro + _gradient(sol.value, d)), axis=(2, 3, 4))
+        i, j = np.array(_PAIRS).T
+        return mean[i, j], sol.result == lx.RESULTS.successful
+
+    columns, ok = jax.vmap(one)(jnp.asarray(unit_strains()))
+    return columns.T, jnp.all(ok)
+
+
+def effective_stiffness(stiffness, lengths=(1.0, 1.0, 1.0), rtol: float = DEFAULT_RTOL, max_steps: int = 2000):
+    """The effective 6x6 (Voigt) stiffness of the periodic voxel field ``stiffness``
+    ((n1, n2, n3, 6, 6), each voxel's stiffness in the world frame) over a box of side
+    ``lengths``. Differentiable with respect to ``stiffness`` (``jax.grad``, ``jax.jvp``) and
+    jittable; under ``vmap`` it solves a batch of fields.
+
+    Raises ``ValueError`` for a field of the wrong shape, non-finite entries or non-positive
+    lengths (where the field is concrete), and ``RuntimeError`` when conjugate gradients do not
+    reach ``rtol`` in ``max_steps`` iterations (where the result is concrete: not under ``jit`` or
+    ``vmap``).
+    """
+    require_x64("effective_stiffness")
+    shape = tuple(np.shape(stiffness))
+    if len(shape) != 5 or shape[3:] != (6, 6) or min(shape[:3]) < 1:
+        raise ValueError(f"stiffness: expected a (n1, n2, n3, 6, 6) voxel field of Voigt stiffnesses, "
+                         f"got shape {shape}")
+    lengths = jnp.asarray(lengths, dtype=jnp.float64)
+    bad = _concrete(lengths) and not bool(jnp.all(jnp.isfinite(lengths) & (lengths > 0)))
+    if lengths.shape != (3,) or bad:
+        raise ValueError(f"lengths: expected three positive box sides, got {np.asarray(lengths).tolist()}")
+    if _concrete(stiffness) and not np.all(np.isfinite(np.asarray(stiffness))):
+        raise ValueError("stiffness: the field holds NaN or infinite entries")
+    c, ok = _effective(jnp.asarray(stiffness, dtype=jnp.float64), lengths, float(rtol), int(max_steps))
+    if _concrete(ok) and not bool(ok):
+        raise RuntimeError(f"effective_stiffness: conjugate gradients did not reach rtol {rtol:g} in {max_steps} "
+                           "iterations (a very high stiffness contrast, or a voxel stiffness that is not "
+                           "positive definite); raise max_steps or rtol")
+    return c
+
+
+# -- the RVE on a voxel grid ---------------------------------------------------------------------
+
+#: Voxels per call of the voxelisation (fixed, so that one compiled function serves every grid).
+VOXEL_CHUNK = 1024
+
+
+def bond_matrix(rotation):
+    """The 6x6 (Voigt) stress transformation of ``rotation`` (columns: the local axes in the world
+    frame): ``sigma_world = M @ sigma_local``, so a local stiffness ``c`` is ``M @ c @ M.T`` in the
+    world frame (engineering shear strains transform by ``M^-T``)."""
+    i, j = np.array(_PAIRS).T
+    shear = np.array([0, 0, 0, 1, 1, 1], dtype=float)
+    r = rotation
+    return r[i][:, i] * r[j][:, j] + shear * (r[i][:, j] * r[j][:, i])
+
+
+def fibre_stiffness(local, axis):
+    """The stiffness ``local`` (6x6, transversely isotropic about its axis 1) with its axis 1 turned
+    onto the unit vector ``axis``. The other two local axes follow from the world axis least
+    aligned with ``axis``; a transversely isotropic stiffness does not depend on that choice."""
+    helper = jnp.eye(3)[jnp.argmin(jnp.abs(jax.lax.stop_gradient(axis)))]
+    b = helper - jnp.dot(helper, axis) * axis
+    b = b / jnp.linalg.norm(b)
+    m = bond_matrix(jnp.stack([axis, b, jnp.cross(axis, b)], axis=1))
+    return m @ local @ m.T
+
+
+def voxel_centres(lo, hi, shape):
+    """The centres of the ``shape`` voxels of the box ``[lo, hi]``, shape + (3,)."""
+    lo, hi = jnp.asarray(lo, dtype=jnp.float64), jnp.asarray(hi, dtype=jnp.float64)
+    axes = [lo[a] + (jnp.arange(n) + 0.5) * (hi[a] - lo[a]) / n for a, n in enumerate(shape)]
+    return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
+
+
+class VoxelField(NamedTuple):
+    """The RVE on a voxel grid: ``stiffness`` (shape + (6, 6), world frame) and ``fraction``
+    (shape), the yarn fraction of each voxel."""
+
+    stiffness: jax.Array
+    fraction: jax.Array
+
+
+def _group_fields(rve, g, points, width, images):
+    """For the yarns of group ``g`` and each point: the yarn fraction (a linear ramp of the signed
+    distance over ``width``, 1/2 on the surface) and the fibre direction at the foot of the point,
+    from the nearest periodic image (transversely, and over the x3 ``images``)."""
+    from . import projection as proj
+
+    period = rve.lengths[g.transverse_axis]
+
+    def one_yarn(yarn, ref):
+        def one_point(p):
+            def one_image(shift):
+                q = proj.wrap_transverse(p + shift, ref, g.transverse_axis, period)
+                u, _ = proj.project(yarn, q)
+                x1, x3, _, _ = proj.local_coordinates(yarn, q, u)
+                return yarn.section.signed_distance(u, x1, x3), yarn.spine.tangent(u)
+
+            sd, t = jax.vmap(one_image)(images)
+            k = jnp.argmin(sd)
+            return jnp.clip(0.5 - sd[k] / width, 0.0, 1.0), t[k]
+
+        return jax.vmap(one_point)(points)
+
+    return jax.vmap(one_yarn)(g.yarns, g.transverse_reference())
+
+
+@jax.jit
+def _voxel_stiffness(rve, points, width, images, resin, yarn_stiffness):
+    """The stiffness (n, 6, 6) at ``points`` (n, 3): the resin where no yarn is, each yarn's
+    stiffness turned onto its fibre direction, mixed by the yarn fractions (scaled down to a
+    total of one where the ramps of two yarns overlap)."""
+    fields = [_group_fields(rve, g, points, width, images) for g in rve.groups]
+    total = sum(jnp.sum(f, axis=0) for f, _ in fields)
+    scale = jnp.where(total > 1.0, 1.0 / jnp.where(total > 1.0, total, 1.0), 1.0)
+    out = (1.0 - total * scale)[:, None, None] * resin
+    for (f, t), c in zip(fields, yarn_stiffness):
+        turned = jax.vmap(lambda ck, tk: jax.vmap(lambda tp: fibre_stiffness(ck, tp))(tk))(c, t)
+        out = out + jnp.einsum("kn,knab->nab", f * scale, turned)
+    return out, total * scale
+
+
+def voxelise(rve, materials, shape, lo=None, hi=None) -> VoxelField:
+    """The RVE's stiffness on the periodic grid of ``shape`` voxels over the box ``[lo, hi]``
+    (default the RVE's box). Per voxel centre, each yarn's fraction is ``clip(1/2 - d / w, 0, 1)``
+    of its signed distance ``d`` (to Eq. 5's section contour, negative inside) over ``w``, the
+    geometric mean of the voxel sides (the share of a voxel that a plane interface along the
+    grid cuts off); the yarn stiffness of its family (``materials``,
+    :class:`jaxweave.materials.Materials`) is turned onto the spine tangent at the point's foot
+    and mixed with the resin by those fractions. Differentiable with respect to the RVE's
+    geometry (and its box). Returns a :class:`VoxelField`."""
+    shape = tuple(int(n) for n in shape)
+    if len(shape) != 3 or min(shape) < 1:
+        raise ValueError(f"shape: expected three positive voxel counts, got {shape}")
+    lo = jnp.asarray(rve.lo if lo is None else lo, dtype=jnp.float64)
+    hi = jnp.asarray(rve.hi if hi is None else hi, dtype=jnp.float64)
+    if _concrete((lo, hi)) and not bool(jnp.all(hi > lo)):
+        raise ValueError(f"lo, hi: the box must have positive sides, got {lo.tolist()} .. {hi.tolist()}")
+    width = jnp.prod((hi - lo) / jnp.asarray(shape)) ** (1.0 / 3.0)
+    shifts = (0.0, 1.0, -1.0) if rve.periodic_x3 else (0.0,)
+    images = jnp.stack([jnp.zeros(3).at[2].set(s * (hi[2] - lo[2])) for s in shifts])
+    yarn_stiffness = [jnp.asarray(np.stack([materials.of_family(int(f)).stiffness() for f in g.family]))
+                      for g in rve.groups]
+    resin = jnp.asarray(materials.resin.stiffness())
+    points = voxel_centres(lo, hi, shape).reshape(-1, 3)
+    n = points.shape[0]
+    points = jnp.concatenate([points, jnp.repeat(points[:1], (-n) % VOXEL_CHUNK, axis=0)])
+    parts = [_voxel_stiffness(rve, points[s : s + VOXEL_CHUNK], width, images, resin, yarn_stiffness)
+             for s in range(0, points.shape[0], VOXEL_CHUNK)]
+    stiffness = jnp.concatenate([p[0] for p in parts])[:n].reshape(shape + (6, 6))
+    fraction = jnp.concatenate([p[1] for p in parts])[:n].reshape(shape)
+    return VoxelField(stiffness, fraction)
+
+
+def homogenise_fft(rve, materials, shape=(32, 32, 16), lo=None, hi=None, rtol: float = DEFAULT_RTOL,
+                   max_steps: int = 2000):
+    """The effective 6x6 (Voigt) stiffness of the RVE by :func:`effective_stiffness` on its
+    :func:`voxelise` field: periodic in all three directions over the box ``[lo, hi]`` (default
+    the RVE's box; pass the mesh's box, which has a resin layer above and below an untrimmed RVE,
+    to compare with the CalculiX route). Differentiable with respect to the RVE's geometry, so
+    with respect to the weave parameters it is built from."""
+    lo = jnp.asarray(rve.lo if lo is None else lo, dtype=jnp.float64)
+    hi = jnp.asarray(rve.hi if hi is None else hi, dtype=jnp.float64)
+    field = voxelise(rve, materials, shape, lo, hi)
+    return effective_stiffness(field.stiffness, lengths=hi - lo, rtol=rtol, max_steps=max_steps)

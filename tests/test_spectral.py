@@ -1,0 +1,185 @@
+"""The FFT (Galerkin) homogenisation of voxel stiffness fields against analytic laminates, bounds,
+symmetry and finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxweave.materials import Isotropic, voigt_reuss
+from jaxweave.spectral import effective_stiffness, unit_strains
+
+IN_PLANE, OUT_OF_PLANE = [0, 1, 5], [2, 3, 4]  # Voigt rows for layers normal to x3
+
+
+def laminate(stiffnesses, fractions):
+    """The exact effective stiffness of layers normal to x3: the in-plane strains and the
+    out-of-plane stresses are the same in every layer."""
+    i, o = IN_PLANE, OUT_OF_PLANE
+    f = np.asarray(fractions) / np.sum(fractions)
+    inv_oo = [np.linalg.inv(c[np.ix_(o, o)]) for c in stiffnesses]
+    c_oo = np.linalg.inv(sum(w * a for w, a in zip(f, inv_oo)))
+    right = sum(w * a @ c[np.ix_(o, i)] for w, a, c in zip(f, inv_oo, stiffnesses))
+    left = sum(w * c[np.ix_(i, o)] @ a for w, a, c in zip(f, inv_oo, stiffnesses))
+    c_ii = sum(w * (c[np.ix_(i, i)] - c[np.ix_(i, o)] @ a @ c[np.ix_(o, i)]) for w, a, c in zip(f, inv_oo, stiffnesses))
+    out = np.zeros((6, 6))
+    out[np.ix_(o, o)] = c_oo
+    out[np.ix_(o, i)] = c_oo @ right
+    out[np.ix_(i, o)] = left @ c_oo
+    out[np.ix_(i, i)] = c_ii + left @ c_oo @ right
+    return out
+
+
+def layered_field(c_a, c_b, n=(4, 4, 32), split=16):
+    field = np.broadcast_to(c_b, n + (6, 6)).copy()
+    field[:, :, :split] = c_a
+    return field
+
+
+RESIN = Isotropic(3.5e3, 0.35).stiffness()
+STIFF = Isotropic(70e3, 0.22).stiffness()
+
+
+def test_unit_strains_are_the_voigt_basis():
+    e = unit_strains()
+    np.testing.assert_array_equal(e, np.swapaxes(e, 1, 2))
+    eng = np.stack([e[:, 0, 0], e[:, 1, 1], e[:, 2, 2], 2 * e[:, 1, 2], 2 * e[:, 0, 2], 2 * e[:, 0, 1]], axis=1)
+    np.testing.assert_array_equal(eng, np.eye(6))
+
+
+def test_a_homogeneous_field_returns_its_stiffness():
+    c = effective_stiffness(np.broadcast_to(STIFF, (3, 4, 5, 6, 6)), lengths=(1.0, 2.0, 0.5))
+    np.testing.assert_allclose(c, STIFF, rtol=1e-12, atol=1e-9 * STIFF.max())
+
+
+def test_two_isotropic_layers_equal_the_analytic_laminate():
+    """32 voxels through the thickness, a contrast of 20: the layered solution is exact on the grid."""
+    exact = laminate([STIFF, RESIN], [16, 16])
+    got = np.asarray(effective_stiffness(layered_field(STIFF, RESIN), lengths=(1.0, 1.0, 2.0)))
+    np.testing.assert_allclose(got, exact, rtol=1e-8, atol=1e-8 * exact.max())
+    # Unequal layers (5 of 32 stiff), and the same laminate turned to lie normal to x1.
+    exact = laminate([STIFF, RESIN], [5, 27])
+    got = np.asarray(effective_stiffness(layered_field(STIFF, RESIN, split=5)))
+    np.testing.assert_allclose(got, exact, rtol=1e-8, atol=1e-8 * exact.max())
+    turned = np.ascontiguousarray(np.transpose(layered_field(STIFF, RESIN, n=(4, 4, 32), split=5), (2, 1, 0, 3, 4)))
+    perm = [2, 1, 0, 5, 4, 3]  # x1 <-> x3 in Voigt order (11, 22, 33, 23, 13, 12)
+    got = np.asarray(effective_stiffness(turned))
+    np.testing.assert_allclose(got, exact[np.ix_(perm, perm)], rtol=1e-8, atol=1e-8 * exact.max())
+
+
+def test_a_cubic_inclusion_is_symmetric_cubic_and_within_the_bounds():
+    n = 12
+    field = np.broadcast_to(RESIN, (n, n, n, 6, 6)).copy()
+    field[3:9, 3:9, 3:9] = STIFF
+    c = np.asarray(effective_stiffness(field))
+    np.testing.assert_allclose(c, c.T, rtol=0, atol=1e-8 * c.max())
+    # Cubic symmetry: the three axes alike.
+    np.testing.assert_allclose(np.diag(c)[:3], c[0, 0], rtol=1e-8)
+    np.testing.assert_allclose(np.diag(c)[3:], c[3, 3], rtol=1e-8)
+    np.testing.assert_allclose([c[0, 1], c[0, 2], c[1, 2]], c[0, 1], rtol=1e-8)
+    f = 6**3 / n**3
+    voigt, reuss = voigt_reuss(np.stack([STIFF, RESIN]), np.array([f, 1 - f]))
+    for k in range(6):
+        assert reuss[k, k] < c[k, k] < voigt[k, k]
+    assert np.all(np.linalg.eigvalsh(voigt - c) > 0) and np.all(np.linalg.eigvalsh(c - reuss) > 0)
+
+
+def test_gradient_equals_central_differences():
+    """d C33 / d E of the inclusion and d C33 / d (box height), through the implicit solve."""
+
+    def c33(x):
+        iso = jnp.asarray(Isotropic(1.0, 0.22).stiffness())
+        f = jnp.broadcast_to(jnp.asarray(RESIN), (6, 6, 8, 6, 6))
+        f = f.at[1:4, 2:5, :3].set(x[0] * iso)
+        # The box's height: the voxels get flatter, and the displacement's symbol moves with them.
+        return effective_stiffness(f, lengths=jnp.array([1.0, 1.0, x[1]]))[2, 2]
+
+    x0 = np.array([40e3, 1.0])
+    grad = np.asarray(jax.jit(jax.grad(c33))(jnp.asarray(x0)))
+    step = np.array([1.0, 1e-5])
+    fd = [(float(c33(jnp.asarray(x0 + s))) - float(c33(jnp.asarray(x0 - s)))) / (2 * s.sum()) for s in np.diag(step)]
+    np.testing.assert_allclose(grad, fd, rtol=1e-5)
+    assert np.all(np.abs(fd) > 1e-3)
+
+
+def test_a_batch_under_vmap_equals_one_by_one():
+    fields = np.stack([layered_field(STIFF, RESIN, n=(2, 2, 16), split=s) for s in (3, 9)])
+    batch = np.asarray(jax.jit(jax.vmap(effective_stiffness))(jnp.asarray(fields)))
+    for f, c in zip(fields, batch):
+        np.testing.assert_allclose(c, np.asarray(effective_stiffness(f)), rtol=1e-9, atol=1e-9 * c.max())
+
+
+@pytest.mark.parametrize(
+    "field, lengths, match",
+    [
+        (np.zeros((4, 4, 6, 6)), (1, 1, 1), "stiffness: expected a"),
+        (np.full((2, 2, 2, 6, 6), np.nan), (1, 1, 1), "NaN"),
+        (np.broadcast_to(RESIN, (2, 2, 2, 6, 6)), (1, 0, 1), "lengths"),
+    ],
+)
+def test_bad_input_is_named(field, lengths, match):
+    with pytest.raises(ValueError, match=match):
+        effective_stiffness(field, lengths=lengths)
+
+
+def test_fibre_stiffness_turns_like_the_materials_module():
+    from jaxweave.materials import TransverselyIsotropic, rotate_stiffness, rotation_matrix
+    from jaxweave.spectral import fibre_stiffness
+
+    local = TransverselyIsotropic(200e3, 15e3, 0.25, 0.4, 10e3).stiffness()
+    axes = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.3, -0.2, 0.9], [-0.6, 0.7, 0.1]])
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    turned = np.asarray(jax.jit(jax.vmap(fibre_stiffness, in_axes=(None, 0)))(jnp.asarray(local), jnp.asarray(axes)))
+    for a, c in zip(axes, turned):
+        np.testing.assert_allclose(c, rotate_stiffness(local, rotation_matrix(a)), rtol=1e-12, atol=1e-9 * local.max())
+
+
+# The plain preset's yarns as voxels: coarse grids for the fast suite.
+MATERIALS_ARGS = dict(resin=(3.5e3, 0.35), yarn=(200e3, 15e3, 0.25, 0.4, 10e3))
+
+
+def _materials():
+    from jaxweave.materials import Materials, TransverselyIsotropic
+
+    return Materials.uniform(Isotropic(*MATERIALS_ARGS["resin"]), TransverselyIsotropic(*MATERIALS_ARGS["yarn"]))
+
+
+def test_voxel_yarn_fraction_converges_to_the_exact_volume_fraction():
+    import jaxweave as jw
+    from jaxweave.properties import yarn_volume_fraction
+    from jaxweave.spectral import voxelise
+
+    rve = jw.build_rve(jw.preset("plain"))
+    exact = float(yarn_volume_fraction(rve))
+    errors = [abs(float(voxelise(rve, _materials(), (n, n, n // 2)).fraction.mean()) / exact - 1) for n in (8, 16)]
+    assert errors[1] < 0.05 and errors[1] < errors[0] / 2, errors
+    f = voxelise(rve, _materials(), (8, 8, 4))
+    assert float(f.fraction.min()) >= 0 and float(f.fraction.max()) <= 1
+    resin = f.fraction == 0
+    in_resin = np.asarray(f.stiffness)[np.asarray(resin)]
+    np.testing.assert_allclose(in_resin, np.broadcast_to(RESIN, in_resin.shape))
+
+
+@pytest.mark.slow  # 90 s, most of it compiling the forward derivative of the whole chain
+def test_homogenise_fft_gradient_in_the_weave_parameters_equals_central_differences():
+    """E1 and E3 (C11 and C33) of the plain preset with respect to the warp height and the weft
+    spacing (which moves the box), through the projections, the voxels and the solve."""
+    import jaxweave as jw
+    from jaxweave.spectral import homogenise_fft
+
+    weave = jw.preset("plain")
+    p0 = jw.default_params(weave)
+
+    def moduli(x):
+        p = jw.WeaveParams(**{**{f: getattr(p0, f) for f in p0.__dataclass_fields__},
+                              "warp_b": p0.warp_b * x[0], "weft_spacing": p0.weft_spacing * x[1]})
+        c = homogenise_fft(jw.build_rve(weave, p), _materials(), shape=(8, 8, 4))
+        return jnp.stack([c[0, 0], c[2, 2]])
+
+    x0 = jnp.array([1.0, 1.0])
+    jac = np.asarray(jax.jacfwd(moduli)(x0))
+    h = 1e-5
+    fd = np.stack([(np.asarray(moduli(x0.at[k].add(h))) - np.asarray(moduli(x0.at[k].add(-h)))) / (2 * h)
+                   for k in range(2)], axis=1)
+    np.testing.assert_allclose(jac, fd, rtol=1e-4)
+    assert np.all(np.abs(fd) > 1.0), "both parameters move both moduli"
