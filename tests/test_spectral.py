@@ -47,6 +47,24 @@ def test_unit_strains_are_the_voigt_basis():
     np.testing.assert_array_equal(eng, np.eye(6))
 
 
+def test_gradient_symbol_is_the_rotated_difference():
+    """On a random periodic field: each voxel's gradient is the mean of its four edge differences
+    along each axis, the field's values taken at the voxel's corners (voxel index i: corner i)."""
+    from jaxweave.spectral import gradient_symbol
+
+    shape, lengths = (4, 5, 6), np.array([1.0, 2.0, 0.5])
+    u = np.random.default_rng(0).normal(size=shape)
+    d = np.asarray(gradient_symbol(shape, lengths))
+    got = [np.fft.irfftn(np.fft.rfftn(u) * d[j], s=shape, axes=(0, 1, 2)) for j in range(3)]
+    h = lengths / np.asarray(shape)
+    up = lambda f, a: np.roll(f, -1, axis=a)  # noqa: E731  the value at index + 1 along axis a
+    for j in range(3):
+        others = [a for a in range(3) if a != j]
+        edges = u, up(u, others[0]), up(u, others[1]), up(up(u, others[0]), others[1])
+        want = sum(up(e, j) - e for e in edges) / (4 * h[j])
+        np.testing.assert_allclose(got[j], want, atol=1e-12)
+
+
 def test_a_homogeneous_field_returns_its_stiffness():
     c = effective_stiffness(np.broadcast_to(STIFF, (3, 4, 5, 6, 6)), lengths=(1.0, 2.0, 0.5))
     np.testing.assert_allclose(c, STIFF, rtol=1e-12, atol=1e-9 * STIFF.max())
