@@ -21,8 +21,9 @@ import numpy as np  # noqa: E402
 
 import jaxweave as jw  # noqa: E402
 from jaxweave.materials import engineering_constants, read_materials  # noqa: E402
-from jaxweave.mesh.volume import DEFAULT_SIZE, MESH_OFFSET  # noqa: E402
+from jaxweave.mesh.volume import MESH_OFFSET  # noqa: E402
 from jaxweave.mesh.volume.tetwild import envelope_length  # noqa: E402
+from jaxweave.pipeline import mesh_box  # noqa: E402
 from jaxweave.properties import yarn_volume_fraction  # noqa: E402
 from jaxweave.spectral import effective_stiffness, voxelise  # noqa: E402
 
@@ -40,10 +41,7 @@ def main(argv=None):
     r_min = rve.min_radius()
     res = jw.inflate_until_contact(rve, offset=MESH_OFFSET * envelope_length(None, r_min))
     free = res.rve
-    lo, hi = np.asarray(free.lo, dtype=float).copy(), np.asarray(free.hi, dtype=float).copy()
-    if not free.trimmed:
-        lo[2] -= 0.5 * DEFAULT_SIZE * r_min
-        hi[2] += 0.5 * DEFAULT_SIZE * r_min
+    lo, hi = mesh_box(free)
     exact = float(yarn_volume_fraction(free)) * float(np.prod(free.hi - free.lo)) / float(np.prod(hi - lo))
     print(f"# {args.preset}: box {lo.round(4).tolist()} .. {hi.round(4).tolist()}, exact yarn VF {exact:.4f}, "
           f"materials {args.materials}")

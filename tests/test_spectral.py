@@ -201,3 +201,63 @@ def test_homogenise_fft_gradient_in_the_weave_parameters_equals_central_differen
                    for k in range(2)], axis=1)
     np.testing.assert_allclose(jac, fd, rtol=1e-4)
     assert np.all(np.abs(fd) > 1.0), "both parameters move both moduli"
+
+
+def test_grid_shape_takes_even_counts_of_voxels_no_larger_than_the_side():
+    from jaxweave.spectral import grid_shape
+
+    assert grid_shape([0, 0, -0.3], [4, 2, 1.1], 0.0625) == (64, 32, 24)  # 1.4 / 0.0625 = 22.4 -> 24
+    assert grid_shape([0, 0, 0], [1, 1, 0.01], 0.5) == (2, 2, 2)
+    with pytest.raises(ValueError, match="side"):
+        grid_shape([0, 0, 0], [1, 1, 1], 0.0)
+
+
+def test_homogenise_fft_cli_on_a_preset(tmp_path, capsys):
+    """``jaxweave homogenise plain --fft``: the constants of the geometry ``jaxweave mesh``
+    meshes, in the mesher's box (resin above and below), written to DIR/homogenised_fft.json."""
+    import json
+
+    from jaxweave.cli import main
+
+    toml = tmp_path / "m.toml"
+    toml.write_text('[resin]\nE = 3500.0\nnu = 0.35\n[yarn]\nE1 = 150000.0\nE2 = 10000.0\nnu12 = 0.3\n'
+                    'nu23 = 0.4\nG12 = 5000.0\n')
+    args = ["homogenise", "plain", "--fft", "--shape", "16,16,8", "--materials", str(toml), "--json"]
+    assert main(args + ["--out", str(tmp_path / "h")]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert json.loads((tmp_path / "h" / "homogenised_fft.json").read_text())["stiffness"] == res["stiffness"]
+    c, vf = np.array(res["stiffness"]), res["volume_fraction"]
+    np.testing.assert_allclose(c, c.T, rtol=0, atol=1e-8 * c.max())
+    assert res["shape"] == [16, 16, 8] and res["box"][2][0] < -0.225  # the resin layer below the yarns
+    assert abs(vf["yarn_voxels"] / vf["yarn_exact"] - 1) < 0.1
+    e = res["engineering_constants"]
+    assert 3500 < min(e["E1"], e["E2"], e["E3"]) and max(e["E1"], e["E2"]) < 150000 * vf["yarn_exact"]
+    assert main(["homogenise", "plain", "--fft", "--shape", "8,8", "--materials", str(toml)]) == 2
+    assert "--shape: expected three voxel counts" in capsys.readouterr().err
+    assert main(["homogenise", "plain", "--fft"]) == 2
+    assert "--materials: the FFT route needs" in capsys.readouterr().err
+    assert main(["homogenise", str(tmp_path), "--shape", "8,8,4"]) == 2
+    assert "options of the FFT route" in capsys.readouterr().err
+
+
+def test_batch_fft_columns_equal_each_sample_homogenised_alone(tmp_path):
+    """``jaxweave batch --homogenise fft``: the vmapped constants of each valid sample equal
+    those of the same sample's weave (built from its scaled dimensions) homogenised on its own."""
+    import jaxweave as jw
+    from jaxweave.batch import add_fft_columns, evaluate_batch, latin_hypercube, sample_weave
+    from jaxweave.materials import engineering_constants
+    from jaxweave.mesh.volume import DEFAULT_SIZE
+    from jaxweave.spectral import homogenise_fft
+
+    weave, shape = jw.preset("plain"), (8, 8, 4)
+    ms = latin_hypercube(2, seed=1)
+    evaluate_batch(weave, ms, str(tmp_path), chunk=2, progress=lambda s: None)
+    table = add_fft_columns(weave, str(tmp_path), _materials(), shape, chunk=2, progress=lambda s: None)
+    margin = np.array([0, 0, 0.5 * DEFAULT_SIZE * jw.build_rve(weave).min_radius()])
+    for i in np.flatnonzero(table["ok"]):
+        rve = jw.build_rve(sample_weave(weave, ms[i]))
+        alone = engineering_constants(np.asarray(homogenise_fft(rve, _materials(), shape, rve.lo - margin,
+                                                                rve.hi + margin)))
+        for k in ("E1", "E2", "E3", "G12", "nu12"):
+            assert abs(table[f"fft_{k}"][i] / alone[k] - 1) < 1e-6, (i, k)
+    assert table["ok"].sum() == 2

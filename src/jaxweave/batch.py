@@ -47,7 +47,8 @@ from .rve import WeaveParams, build_rve, default_params, weft_warp_clearance
 from .weave import Weave, preset
 
 __all__ = ["RANGES", "COLUMNS", "latin_hypercube", "sample_params", "sample_weave", "check_sample", "Evaluator",
-           "evaluate_batch", "mesh_sample", "mesh_batch", "weave_mesh_options"]
+           "evaluate_batch", "mesh_sample", "mesh_batch", "weave_mesh_options", "HOMOGENISED",
+           "add_homogenised_columns", "FFT_SHAPE", "add_fft_columns", "run_batch"]
 
 #: name -> (low, high) multiplier of the nominal value.
 RANGES = {
@@ -330,3 +331,106 @@ def weave_mesh_options(weave: Weave, size: float, envelope: float) -> dict:
     """Mesher options (absolute lengths) from ``size`` and ``envelope`` in smallest section radii."""
     r = build_rve(weave).min_radius()
     return {"size": size * r, "mesher": TetWild(envelope=envelope * r), "threads": 1}
+
+
+#: The voxel grid of ``--homogenise fft`` (samples of one weave share it, so one compiled program).
+FFT_SHAPE = (32, 32, 16)
+
+
+def add_fft_columns(weave: Weave, out_dir: str, materials, shape=FFT_SHAPE, chunk: int = 4, progress=print) -> dict:
+    """Add the engineering constants of every valid sample by the FFT scheme
+    (:func:`jaxweave.spectral.homogenise_fft`, no mesh) to ``samples.npz`` and ``samples.csv`` as
+    columns ``fft_E1`` ... ``fft_nu23`` (NaN for invalid samples), ``chunk`` samples per vmapped
+    call (resumable: ``fft/NNNN.npz``). The geometry is the sample's RVE as the other columns
+    describe it (not made contact-free; where yarns overlap, the voxel fractions share the overlap)
+    in the box of the mesher: a resin layer of half the default mesh size (of the nominal smallest
+    radius) above and below. Returns the table."""
+    from .materials import engineering_constants
+    from .mesh.volume import DEFAULT_SIZE
+    from .spectral import homogenise_fft
+
+    with np.load(os.path.join(out_dir, "samples.npz")) as z:
+        table = dict(z)
+    p0 = default_params(weave)
+    margin = jnp.asarray([0.0, 0.0, 0.5 * DEFAULT_SIZE * build_rve(weave).min_radius()])
+
+    def stiffness(m):
+        rve = build_rve(weave, sample_params(p0, m))
+        lo, hi = rve.lo, rve.hi
+        if not rve.trimmed:
+            lo, hi = lo - margin, hi + margin
+        return homogenise_fft(rve, materials, shape, lo, hi)
+
+    many = jax.jit(jax.vmap(stiffness))
+    names = [f"fft_{k}" for k in HOMOGENISED]
+    cols = np.full((len(table["index"]), len(names)), np.nan)
+    valid = np.flatnonzero(table["ok"])
+    os.makedirs(os.path.join(out_dir, "fft"), exist_ok=True)
+    t0 = time.perf_counter()
+    for start in range(0, len(valid), chunk):
+        idx = valid[start : start + chunk]
+        path = os.path.join(out_dir, "fft", f"{start // chunk:04d}.npz")
+        ms = np.stack([table[k][idx] for k in RANGES], axis=1)
+        if os.path.exists(path):
+            with np.load(path) as z:
+                if np.array_equal(z["index"], idx) and np.allclose(z["multipliers"], ms):
+                    cols[idx] = z["values"]
+                    continue
+        pad = np.concatenate([ms, np.repeat(ms[:1], chunk - len(ms), axis=0)])  # one shape
+        c = np.asarray(many(jnp.asarray(pad)))[: len(ms)]
+        cols[idx] = [[engineering_constants(ci)[k] for k in HOMOGENISED] for ci in c]
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, index=idx, multipliers=ms, values=cols[idx])
+        progress(f"FFT homogenised {min(len(valid), start + chunk)}/{len(valid)} "
+                 f"({time.perf_counter() - t0:.0f} s)")
+    table.update(dict(zip(names, cols.T)))
+    with atomic_path(os.path.join(out_dir, "samples.npz")) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **table)
+    _write_csv(os.path.join(out_dir, "samples.csv"), table)
+    return table
+
+
+def run_batch(name: str, n: int = 200, seed: int = 0, chunk: int = 100, out: str = "out/batch", mesh: int = 0,
+              workers: int = 2, scheduler: str | None = None, size: float | None = None,
+              envelope: float | None = None, homogenise: str | None = None, materials=None, shape=None,
+              progress=print) -> int:
+    """``jaxweave batch``: ``n`` Latin-hypercube samples of the preset ``name`` evaluated into
+    ``out`` (:func:`evaluate_batch`), the first ``mesh`` valid ones meshed (:func:`mesh_batch`),
+    and with ``homogenise`` (``"calculix"``: the meshed samples; ``"fft"``: every valid sample,
+    :func:`add_fft_columns`) their engineering constants added to the rows. Prints a summary;
+    returns the exit code (1 if a sample failed to mesh)."""
+    from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_SIZE
+
+    weave = preset(name)
+    if homogenise == "calculix" and not mesh:
+        raise ValueError("--homogenise: needs --mesh N (the samples to mesh) and --materials FILE")
+    if homogenise is not None and materials is None:
+        raise ValueError("--homogenise: needs --materials FILE")
+    if shape is not None and homogenise != "fft":
+        raise ValueError("--shape: the voxel grid of --homogenise fft")
+    if n < 1:
+        raise ValueError(f"--n: need at least one sample, got {n}")
+    if chunk < 1:
+        raise ValueError(f"--chunk: need at least one sample per call, got {chunk}")
+    ms = latin_hypercube(n, seed)
+    res = evaluate_batch(weave, ms, out, chunk, progress)
+    print(f"{name}: {res['n']} samples, {res['ok']} valid, {res['evaluated']} evaluated "
+          f"({res['skipped']} from an earlier run) in {res['wall_s']:.1f} s; table {out}/samples.npz")
+    if homogenise == "fft":
+        t0 = time.perf_counter()
+        add_fft_columns(weave, out, materials, FFT_SHAPE if shape is None else shape, progress=progress)
+        print(f"FFT engineering constants of the {res['ok']} valid samples in {time.perf_counter() - t0:.1f} s: "
+              f"columns fft_E1 ... fft_nu23 of {out}/samples.csv")
+    if not mesh:
+        return 0
+    options = weave_mesh_options(weave, DEFAULT_SIZE if size is None else size,
+                                 DEFAULT_ENVELOPE if envelope is None else envelope)
+    valid = np.flatnonzero(res["table"]["ok"])[:mesh]
+    calculix = materials if homogenise == "calculix" else None
+    done = mesh_batch(name, ms, valid, out, options, workers, scheduler, progress=progress, materials=calculix)
+    print(f"meshes: {done['meshed']} meshed, {done['skipped']} already there, failed {done['failed']}, "
+          f"{done['wall_s']:.1f} s; in {out}/meshes")
+    if calculix is not None:
+        add_homogenised_columns(out)
+        print(f"engineering constants of the homogenised samples: columns E1 ... nu23 of {out}/samples.csv")
+    return 1 if done["failed"] else 0

@@ -98,8 +98,10 @@ def cmd_show(args) -> int:
         os.makedirs(args.out, exist_ok=True)
         summary_path = os.path.join(args.out, "geometry.json")
         if not args.no_png:
+            from .plot import render_rve_pictures
+
             progress("pictures")
-            files.update(_rve_pictures(rve, weave, args.out))
+            files.update(render_rve_pictures(rve, weave, args.out))
     stop_progress()
     if _finish(info, files, summary_path, args.json):
         return 0
@@ -117,26 +119,6 @@ def cmd_show(args) -> int:
     for what, path in files.items():
         print(f"  {what:<16} {os.path.abspath(path)}")
     return 0
-
-
-def _rve_pictures(rve, weave, out: str) -> dict:
-    """``out/rve.png`` (centre lines, a section, the top view), ``out/yarns.png`` (the surfaces
-    in 3D, contacts highlighted), ``out/sections.png`` (yarns and resin in an x2-x3 and an x1-x3
-    plane, from the inside test) and ``out/coding.png`` (the weave diagram)."""
-    from .plot import render_coding, render_rve, render_sections, render_yarns
-
-    return {"picture": render_rve(rve, os.path.join(out, "rve.png"), title=weave.name),
-            "yarns_3d": render_yarns(rve, os.path.join(out, "yarns.png"), title=weave.name),
-            "sections": render_sections(rve, os.path.join(out, "sections.png"), title=weave.name),
-            "weave_diagram": render_coding(weave, os.path.join(out, "coding.png"))}
-
-
-def _contact_free_picture(res, out: str, name: str) -> str:
-    """``out/yarns.png``: the contact-free surfaces in 3D, where yarns meet (gap below two
-    detection offsets) highlighted."""
-    from .plot import render_yarns
-
-    return render_yarns(res.rve, os.path.join(out, "yarns.png"), title=f"{name}: contact-free", tol=2 * res.offset)
 
 
 def cmd_render(args) -> int:
@@ -161,13 +143,14 @@ def cmd_render(args) -> int:
         files["mesh_picture"] = render_mesh(mesh, quality, os.path.join(args.out, "mesh.png"), title=title)
     else:
         from .config import resolve
+        from .plot import render_rve_pictures
         from .rve import build_rve
 
         config = resolve(args.source)
         weave = config.weave
         rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
         os.makedirs(args.out, exist_ok=True)
-        files.update(_rve_pictures(rve, weave, args.out))
+        files.update(render_rve_pictures(rve, weave, args.out))
     stop_progress()
     if args.json:
         print(json.dumps({"files": files}, indent=2))
@@ -196,8 +179,10 @@ def cmd_geometry(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
     if not args.no_png:
+        from .plot import render_contact_free
+
         progress("picture of the contact-free yarns")
-        files["yarns_3d"] = _contact_free_picture(res, args.out, weave.name)
+        files["yarns_3d"] = render_contact_free(res, args.out, weave.name)
     if surf is not None:
         from .io import write_surface_vtu
 
@@ -316,21 +301,71 @@ def _materials(path):
     return None if path is None else read_materials(path)
 
 
-def cmd_homogenise(args) -> int:
-    from .homogenise import homogenise
+def _shape(text):
+    """``--shape N1,N2,N3`` -> a tuple of three voxel counts (None stays None)."""
+    if text is None:
+        return None
+    try:
+        shape = tuple(int(n) for n in text.split(","))
+    except ValueError:
+        shape = ()
+    if len(shape) != 3 or min(shape) < 2:
+        raise ValueError(f"--shape: expected three voxel counts >= 2 as N1,N2,N3, got {text!r}")
+    return shape
 
-    if not os.path.isdir(args.mesh_dir):
-        raise ValueError(f"MESHDIR: no such folder {args.mesh_dir!r}")
+
+def _homogenise_fft(args, progress) -> dict:
+    """``jaxweave homogenise SOURCE --fft``: the FFT route on the geometry ``jaxweave mesh`` meshes."""
+    _enable_x64()
+    from .config import resolve
+    from .pipeline import homogenise_weave_fft
+
+    if args.materials is None:
+        raise ValueError("--materials: the FFT route needs a materials file (TOML, docs/homogenise.md)")
+    shape = _shape(args.shape)
+    if args.voxel is not None and not args.voxel > 0:
+        raise ValueError(f"--voxel: must be > 0 (smallest section radii), got {args.voxel}")
+    if args.out is not None:
+        check_out(args.out)
+    config = resolve(args.source)
+    res = homogenise_weave_fft(config.weave, _materials(args.materials), shape, args.voxel, path=config.path,
+                               offset=config.offset, master=config.master, trim_x3=config.trim_x3,
+                               periodic_x3=config.periodic_x3, envelope=config.mesh["envelope"],
+                               size=config.mesh["size"], progress=progress)
+    res["files"] = {}
+    if args.out is not None:
+        os.makedirs(args.out, exist_ok=True)
+        res["files"]["json"] = os.path.join(args.out, "homogenised_fft.json")
+        _write_atomic(res["files"]["json"], json.dumps(res, indent=2) + "\n")
+    return res
+
+
+def cmd_homogenise(args) -> int:
     progress = progress_reporter(args.quiet or args.json)
-    res = homogenise(args.mesh_dir, _materials(args.materials), time_limit=args.time_limit, threads=args.threads,
-                     picture=not args.no_png, linear_solver=args.linear_solver, progress=progress)
+    if args.fft:
+        res = _homogenise_fft(args, progress)
+    else:
+        from .homogenise import homogenise
+
+        if not os.path.isdir(args.source):
+            raise ValueError(f"MESHDIR: no such folder {args.source!r} (give --fft for a preset or config)")
+        if args.shape is not None or args.voxel is not None or args.out is not None:
+            raise ValueError("--shape, --voxel, --out: options of the FFT route (--fft)")
+        res = homogenise(args.source, _materials(args.materials), time_limit=args.time_limit, threads=args.threads,
+                         picture=not args.no_png, linear_solver=args.linear_solver, progress=progress)
     stop_progress()
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
     e, vf = res["engineering_constants"], res["volume_fraction"]
-    print(f"{res['n_elements']} elements, {res['boundary']}; CalculiX {res['solver']['version']} "
-          f"in {res['solver']['wall_s']:.1f} s; yarn volume fraction {1 - vf['resin']:.4f}")
+    if args.fft:
+        t = res["timings_s"]
+        print(f"{res['preset']}: {'x'.join(map(str, res['shape']))} voxels, FFT in {t['solve']:.1f} s "
+              f"(voxels {t['voxelise']:.1f} s); yarn volume fraction {vf['yarn_voxels']:.4f} "
+              f"(geometry {vf['yarn_exact']:.4f})")
+    else:
+        print(f"{res['n_elements']} elements, {res['boundary']}; CalculiX {res['solver']['version']} "
+              f"in {res['solver']['wall_s']:.1f} s; yarn volume fraction {1 - vf['resin']:.4f}")
     print("  " + ", ".join(f"{k} {e[k]:.5g}" for k in ("E1", "E2", "E3", "G23", "G13", "G12")))
     print("  " + ", ".join(f"{k} {e[k]:.4f}" for k in ("nu12", "nu13", "nu23")))
     for what, path in res["files"].items():
@@ -350,7 +385,9 @@ def cmd_import_texgen(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
     if not args.no_png:
-        files["yarns_3d"] = _contact_free_picture(res, args.out, model.name or "TexGen model")
+        from .plot import render_contact_free
+
+        files["yarns_3d"] = render_contact_free(res, args.out, model.name or "TexGen model")
     if args.mesh:
         from .io import write_mesh_dir
 
@@ -371,11 +408,6 @@ def cmd_import_texgen(args) -> int:
     return 0
 
 
-def cmd_batch(args) -> int:
-    _enable_x64()
-    return run_batch(args)
-
-
 def add_batch_arguments(ap: argparse.ArgumentParser) -> None:
     """The batch options (shared by ``jaxweave batch`` and ``studies/batch_dataset.py``)."""
     from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_SIZE
@@ -392,45 +424,24 @@ def add_batch_arguments(ap: argparse.ArgumentParser) -> None:
                     help=f"mesh size in smallest radii (default {DEFAULT_SIZE:g})")
     ap.add_argument("--envelope", type=float, default=DEFAULT_ENVELOPE,
                     help=f"fTetWild envelope in smallest radii (default {DEFAULT_ENVELOPE:g})")
-    ap.add_argument("--homogenise", action="store_true",
-                    help="homogenise each meshed sample (CalculiX) and add E1 ... nu23 to its row")
+    ap.add_argument("--homogenise", nargs="?", const="calculix", choices=("calculix", "fft"),
+                    help="calculix (the default): homogenise each meshed sample and add E1 ... nu23 to its row; "
+                         "fft: every valid sample, unmeshed, by the FFT scheme (columns fft_E1 ... fft_nu23)")
+    ap.add_argument("--shape", metavar="N1,N2,N3", help="the voxel grid of --homogenise fft (default 32,32,16)")
     ap.add_argument("--materials", metavar="FILE", help="the materials for --homogenise (TOML, docs/homogenise.md)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
 def run_batch(args) -> int:
-    """Run a parsed batch command line; raises ``ValueError`` on bad input."""
-    progress = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
-    import numpy as np
+    """Run a parsed batch command line (:func:`jaxweave.batch.run_batch`); raises ``ValueError`` on bad input."""
+    from .batch import run_batch as run
 
-    from .batch import add_homogenised_columns, evaluate_batch, latin_hypercube, mesh_batch, weave_mesh_options
-    from .weave import preset
-
-    weave = preset(args.preset)
-    if args.homogenise and (not args.mesh or args.materials is None):
-        raise ValueError("--homogenise: needs --mesh N (the samples to mesh) and --materials FILE")
-    materials = _materials(args.materials) if args.homogenise else None
-    if args.n < 1:
-        raise ValueError(f"--n: need at least one sample, got {args.n}")
-    if args.chunk < 1:
-        raise ValueError(f"--chunk: need at least one sample per call, got {args.chunk}")
+    _enable_x64()
     check_out(args.out)
-    ms = latin_hypercube(args.n, args.seed)
-    res = evaluate_batch(weave, ms, args.out, args.chunk, progress)
-    print(f"{args.preset}: {res['n']} samples, {res['ok']} valid, {res['evaluated']} evaluated "
-          f"({res['skipped']} from an earlier run) in {res['wall_s']:.1f} s; table {args.out}/samples.npz")
-    if args.mesh:
-        options = weave_mesh_options(weave, args.size, args.envelope)
-        valid = np.flatnonzero(res["table"]["ok"])[: args.mesh]
-        out = mesh_batch(args.preset, ms, valid, args.out, options, args.workers, args.scheduler, progress=progress,
-                         materials=materials)
-        print(f"meshes: {out['meshed']} meshed, {out['skipped']} already there, failed {out['failed']}, "
-              f"{out['wall_s']:.1f} s; in {args.out}/meshes")
-        if materials is not None:
-            add_homogenised_columns(args.out)
-            print(f"engineering constants of the homogenised samples: columns E1 ... nu23 of {args.out}/samples.csv")
-        return 1 if out["failed"] else 0
-    return 0
+    progress = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+    return run(args.preset, args.n, args.seed, args.chunk, args.out, mesh=args.mesh, workers=args.workers,
+               scheduler=args.scheduler, size=args.size, envelope=args.envelope, homogenise=args.homogenise,
+               materials=_materials(args.materials), shape=_shape(args.shape), progress=progress)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -521,8 +532,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=cmd_mesh)
-    p = sub.add_parser("homogenise", help="effective stiffness of a meshed RVE: six load cases solved by CalculiX")
-    p.add_argument("mesh_dir", metavar="MESHDIR", help="a folder written by `jaxweave mesh` (its rve.inp)")
+    p = sub.add_parser("homogenise", help="effective stiffness: a meshed RVE by CalculiX, or a preset by FFT (--fft)")
+    p.add_argument("source", metavar="MESHDIR|PRESET",
+                   help="a folder written by `jaxweave mesh` (its rve.inp); with --fft a preset or config file")
     p.add_argument("--materials", metavar="FILE", help="materials (TOML, docs/homogenise.md) when rve.inp has none")
     p.add_argument("--solver", choices=("calculix",), default="calculix", help="the solver (CalculiX's ccx)")
     p.add_argument("--linear-solver", choices=("direct", "iterative"), default="direct",
@@ -530,6 +542,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=3600.0, help="seconds before the solver is stopped")
     p.add_argument("--threads", type=int, default=None, help="solver threads (default all cores)")
     p.add_argument("--no-png", action="store_true", help="skip MESHDIR/homogenised.png (the strain of case 11)")
+    p.add_argument("--fft", action="store_true",
+                   help="no mesh: the FFT scheme on voxels of the geometry `jaxweave mesh` would mesh")
+    p.add_argument("--shape", metavar="N1,N2,N3", help="--fft: the voxel grid (default from --voxel)")
+    p.add_argument("--voxel", type=float, help="--fft: voxel side in smallest radii (default 1.25)")
+    p.add_argument("--out", metavar="DIR", help="--fft: also write DIR/homogenised_fft.json")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_homogenise)
@@ -551,7 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_import_texgen)
     p = sub.add_parser("batch", help="sample a preset's parameters (Latin hypercube), evaluate, optionally mesh")
     add_batch_arguments(p)
-    p.set_defaults(func=cmd_batch)
+    p.set_defaults(func=run_batch)
     return parser
 
 

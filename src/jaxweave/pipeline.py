@@ -22,6 +22,7 @@ from .mesh.material import fibre_frames
 from .mesh.periodic import PeriodicConstraints, node_partners, periodic_constraints
 from .mesh.surface import SurfaceMesh, build_surfaces, check_surface
 from .mesh.volume import (
+    DEFAULT_SIZE,
     MESH_OFFSET,
     Gmsh,
     TetMesh,
@@ -37,7 +38,7 @@ from .properties import fibre_volume_fraction, yarn_volume_fraction
 from .rve import build_rve
 
 __all__ = ["ContactFree", "Geometry", "MeshResult", "TexGenImport", "contact_free", "geometry", "import_texgen",
-           "mesh_rve", "mesh_weave"]
+           "mesh_rve", "mesh_weave", "mesh_box", "homogenise_weave_fft"]
 
 
 @dataclass
@@ -259,6 +260,72 @@ def mesh_weave(
     }
     out.report["stages_s"] = {**stages, **out.report["stages_s"]}
     return out
+
+
+def mesh_box(rve, size: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The box the robust route meshes: the RVE's box, with a resin layer of half the mesh size
+    ``size`` (a length; default :data:`DEFAULT_SIZE` smallest radii) above and below an RVE not
+    trimmed in x3. Returns ``(lo, hi)``."""
+    lo, hi = np.asarray(rve.lo, dtype=float).copy(), np.asarray(rve.hi, dtype=float).copy()
+    if not rve.trimmed:
+        margin = 0.5 * (DEFAULT_SIZE * rve.min_radius() if size is None else float(size))
+        lo[2] -= margin
+        hi[2] += margin
+    return lo, hi
+
+
+def homogenise_weave_fft(weave, materials, shape=None, voxel: float | None = None, path: str = "offset", offset=None,
+                         master=None, trim_x3=None, periodic_x3: bool = False, envelope: float | None = None,
+                         size: float | None = None, progress=_noop) -> dict:
+    """The effective stiffness of the geometry that ``jaxweave mesh`` meshes with these options
+    (robust route), by the FFT scheme (:func:`jaxweave.spectral.homogenise_fft`) instead of a
+    mesh: the contact-free RVE with the route's contact gap (``offset``, default :data:`MESH_OFFSET`
+    times the envelope, ``envelope`` and ``size`` in smallest radii) in the box of
+    :func:`mesh_box`, on ``shape`` voxels (default :func:`jaxweave.spectral.grid_shape` with
+    voxels of ``voxel`` smallest radii, default :data:`jaxweave.spectral.DEFAULT_VOXEL_SIDE`).
+    Returns the stiffness, engineering constants, volume fractions and timings as a dict."""
+    import jax
+
+    from .materials import engineering_constants
+    from .spectral import DEFAULT_VOXEL_SIDE, effective_stiffness, grid_shape, voxelise
+
+    times = StageTimes()
+    progress("geometry")
+    with times.stage("build"):
+        rve = build_rve(weave, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
+    r_min = rve.min_radius()
+    if offset is None:
+        offset = MESH_OFFSET * envelope_length(None if envelope is None else envelope * r_min, r_min)
+    progress("contact-free geometry")
+    with times.stage("inflate"):
+        free = inflate_until_contact(rve, offset=offset, master=master).rve
+    lo, hi = mesh_box(free, None if size is None else size * r_min)
+    if shape is None:
+        shape = grid_shape(lo, hi, (DEFAULT_VOXEL_SIDE if voxel is None else voxel) * r_min)
+    progress(f"voxels ({'x'.join(map(str, shape))})")
+    with times.stage("voxelise"):
+        field = voxelise(free, materials, shape, lo, hi)
+        fraction = float(field.fraction.mean())
+    progress("six load cases (FFT)")
+    with times.stage("solve"):
+        c = np.asarray(jax.block_until_ready(effective_stiffness(field.stiffness, lengths=hi - lo)))
+    box_share = float(np.prod(free.hi - free.lo) / np.prod(hi - lo))
+    stages = times.to_dict()
+    return {
+        "preset": weave.name,
+        "method": "fft",
+        "n_yarns": rve.n_yarns,
+        "shape": list(shape),
+        "n_voxels": int(np.prod(shape)),
+        "box": [[float(a), float(b)] for a, b in zip(lo, hi)],
+        "offset": float(offset),
+        "stiffness": c.tolist(),
+        "engineering_constants": engineering_constants(c),
+        "volume_fraction": {"yarn_voxels": fraction, "resin": 1.0 - fraction,
+                            "yarn_exact": float(yarn_volume_fraction(free)) * box_share},
+        "timings_s": {k: stages[k]["wall"] for k in stages},
+        "stages_s": stages,
+    }
 
 
 @dataclass

@@ -11,7 +11,7 @@ import numpy as np
 from .rve import RVE
 
 __all__ = ["render_rve", "render_yarns", "render_sections", "render_mesh", "render_strain", "render_coding",
-           "render_surfaces",
+           "render_surfaces", "render_rve_pictures", "render_contact_free",
            "surface_gaps", "region_section", "section_planes", "tet_section", "FAMILY_COLOURS", "CONTACT_COLOUR",
            "RESIN_COLOUR"]
 
@@ -448,3 +448,23 @@ def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110)
         Patch(color=FAMILY_COLOURS[k], label=f"{FAMILY_NAMES[k]} caps") for k in present
     ]
     return _finish_figure(plt, fig, handles, title, path, dpi, bottom=0.08)
+
+
+def render_rve_pictures(rve: RVE, weave, out: str) -> dict:
+    """``out/rve.png`` (centre lines, a section, the top view), ``out/yarns.png`` (the surfaces
+    in 3D, contacts highlighted), ``out/sections.png`` (yarns and resin in an x2-x3 and an x1-x3
+    plane, from the inside test) and ``out/coding.png`` (the weave diagram): name -> path."""
+    import os
+
+    return {"picture": render_rve(rve, os.path.join(out, "rve.png"), title=weave.name),
+            "yarns_3d": render_yarns(rve, os.path.join(out, "yarns.png"), title=weave.name),
+            "sections": render_sections(rve, os.path.join(out, "sections.png"), title=weave.name),
+            "weave_diagram": render_coding(weave, os.path.join(out, "coding.png"))}
+
+
+def render_contact_free(res, out: str, name: str) -> str:
+    """``out/yarns.png``: the contact-free surfaces of ``res`` (an inflate result) in 3D, where
+    yarns meet (gap below two detection offsets) highlighted."""
+    import os
+
+    return render_yarns(res.rve, os.path.join(out, "yarns.png"), title=f"{name}: contact-free", tol=2 * res.offset)

@@ -50,6 +50,8 @@ __all__ = [
     "bond_matrix",
     "fibre_stiffness",
     "voxel_centres",
+    "DEFAULT_VOXEL_SIDE",
+    "grid_shape",
     "VoxelField",
     "voxelise",
     "homogenise_fft",
@@ -211,6 +213,22 @@ def fibre_stiffness(local, axis):
     return m @ local @ m.T
 
 
+#: The voxel side of the default grid (:func:`grid_shape`), in smallest section radii: the grid
+#: that the issue's cost figure names for layer-to-layer-32 (128 x 64 x 28 voxels), within about
+#: 3% of CalculiX on the orthogonal preset (docs/homogenise.md).
+DEFAULT_VOXEL_SIDE = 1.25
+
+
+def grid_shape(lo, hi, side: float) -> tuple:
+    """The voxel counts of a grid over the box ``[lo, hi]`` with voxels of about ``side`` (no
+    larger), each count even and at least 2 (the rotated scheme's checkerboard modes are then
+    the Nyquist modes, which it handles)."""
+    if not np.isfinite(side) or side <= 0:
+        raise ValueError(f"side: the voxel side must be > 0, got {side}")
+    lengths = np.asarray(hi, dtype=float) - np.asarray(lo, dtype=float)
+    return tuple(int(max(2, 2 * np.ceil(length / side / 2 - 1e-9))) for length in lengths)
+
+
 def voxel_centres(lo, hi, shape):
     """The centres of the ``shape`` voxels of the box ``[lo, hi]``, shape + (3,)."""
     lo, hi = jnp.asarray(lo, dtype=jnp.float64), jnp.asarray(hi, dtype=jnp.float64)
@@ -251,7 +269,6 @@ def _group_fields(rve, g, points, width, images):
     return jax.vmap(one_yarn)(g.yarns, g.transverse_reference())
 
 
-@jax.jit
 def _voxel_stiffness(rve, points, width, images, resin, yarn_stiffness):
     """The stiffness (n, 6, 6) at ``points`` (n, 3): the resin where no yarn is, each yarn's
     stiffness turned onto its fibre direction, mixed by the yarn fractions (scaled down to a
@@ -264,6 +281,21 @@ def _voxel_stiffness(rve, points, width, images, resin, yarn_stiffness):
         turned = jax.vmap(lambda ck, tk: jax.vmap(lambda tp: fibre_stiffness(ck, tp))(tk))(c, t)
         out = out + jnp.einsum("kn,knab->nab", f * scale, turned)
     return out, total * scale
+
+
+@partial(jax.jit, static_argnames=("shape",))
+def _field(rve, lo, hi, shape, resin, yarn_stiffness):
+    """:func:`voxelise`'s work in one compiled function: the voxel centres in chunks of
+    :data:`VOXEL_CHUNK` through ``lax.map`` (one chunk's program, whatever the grid)."""
+    width = jnp.prod((hi - lo) / jnp.asarray(shape)) ** (1.0 / 3.0)
+    shifts = (0.0, 1.0, -1.0) if rve.periodic_x3 else (0.0,)
+    images = jnp.stack([jnp.zeros(3).at[2].set(s * (hi[2] - lo[2])) for s in shifts])
+    points = voxel_centres(lo, hi, shape).reshape(-1, 3)
+    n = points.shape[0]
+    points = jnp.concatenate([points, jnp.repeat(points[:1], (-n) % VOXEL_CHUNK, axis=0)])
+    stiffness, fraction = jax.lax.map(lambda p: _voxel_stiffness(rve, p, width, images, resin, yarn_stiffness),
+                                      points.reshape(-1, VOXEL_CHUNK, 3))
+    return stiffness.reshape(-1, 6, 6)[:n].reshape(shape + (6, 6)), fraction.reshape(-1)[:n].reshape(shape)
 
 
 def voxelise(rve, materials, shape, lo=None, hi=None) -> VoxelField:
@@ -282,19 +314,10 @@ def voxelise(rve, materials, shape, lo=None, hi=None) -> VoxelField:
     hi = jnp.asarray(rve.hi if hi is None else hi, dtype=jnp.float64)
     if _concrete((lo, hi)) and not bool(jnp.all(hi > lo)):
         raise ValueError(f"lo, hi: the box must have positive sides, got {lo.tolist()} .. {hi.tolist()}")
-    width = jnp.prod((hi - lo) / jnp.asarray(shape)) ** (1.0 / 3.0)
-    shifts = (0.0, 1.0, -1.0) if rve.periodic_x3 else (0.0,)
-    images = jnp.stack([jnp.zeros(3).at[2].set(s * (hi[2] - lo[2])) for s in shifts])
     yarn_stiffness = [jnp.asarray(np.stack([materials.of_family(int(f)).stiffness() for f in g.family]))
                       for g in rve.groups]
     resin = jnp.asarray(materials.resin.stiffness())
-    points = voxel_centres(lo, hi, shape).reshape(-1, 3)
-    n = points.shape[0]
-    points = jnp.concatenate([points, jnp.repeat(points[:1], (-n) % VOXEL_CHUNK, axis=0)])
-    parts = [_voxel_stiffness(rve, points[s : s + VOXEL_CHUNK], width, images, resin, yarn_stiffness)
-             for s in range(0, points.shape[0], VOXEL_CHUNK)]
-    stiffness = jnp.concatenate([p[0] for p in parts])[:n].reshape(shape + (6, 6))
-    fraction = jnp.concatenate([p[1] for p in parts])[:n].reshape(shape)
+    stiffness, fraction = _field(rve, lo, hi, shape, resin, yarn_stiffness)
     return VoxelField(stiffness, fraction)
 
 
