@@ -179,3 +179,51 @@ def test_batch_cli_bad_input(capsys, tmp_path):
     assert main(["batch", "plain", "--out", str(tmp_path / "no" / "b")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and "--n" in err[0] and "unknown name" in err[1] and "--out" in err[2]
+
+
+# ------------------------------------------------------------------------------------------
+# Stiffness targeting
+# ------------------------------------------------------------------------------------------
+def test_stiffness_solvers_on_a_known_system():
+    """Newton (with the exact Jacobian) and Nelder-Mead reach the root of a smooth 2x2 system in
+    the box; Newton in fewer evaluations."""
+    from studies import target_stiffness as ts
+
+    root = np.array([0.9, 1.05])
+
+    def r(x):
+        return np.array([x[0] ** 2 / x[1] - root[0] ** 2 / root[1], x[0] + 2 * x[1] - root[0] - 2 * root[1]])
+
+    def rj(x):
+        return r(x), np.array([[2 * x[0] / x[1], -x[0] ** 2 / x[1] ** 2], [1.0, 2.0]])
+
+    x, res, n = ts.newton(rj, np.ones(2), 0.6, 1.1, 1e-10)
+    np.testing.assert_allclose(x, root, atol=1e-8)
+    xb, resb, nb = ts.nelder_mead(r, np.ones(2), 0.6, 1.1, 1e-6)
+    assert np.max(np.abs(resb)) <= 1e-6 and nb > n
+    ends = ts.fixed_fraction_ends(np.array([0.4, 0.6]), 0.6, 1.1)  # keep 0.4 x0 + 0.6 x1
+    for e in ends:
+        assert abs(0.4 * (e[0] - 1) + 0.6 * (e[1] - 1)) < 1e-12 and np.any(np.isclose(e, 0.6) | np.isclose(e, 1.1))
+    with pytest.raises(ValueError, match="x_min, x_max"):
+        ts.make_problem(ts.cross_ply(), None, x_min=1.2)
+
+
+@pytest.mark.slow  # about a minute: compiling the FFT homogenisation and its forward derivative
+def test_stiffness_targets_hit_with_fewer_evaluations_than_nelder_mead(tmp_path, capsys):
+    """The cross-ply on 8^3 voxels: E1/E2 reaches each target at the nominal fibre volume
+    fraction to 1e-4 relative, Newton in fewer evaluations than Nelder-Mead; the Jacobian equals
+    central differences; an unreachable target is refused."""
+    import json
+
+    from studies import target_stiffness as ts
+
+    assert ts.main(["--shape", "8,8,8", "--json", str(tmp_path / "out.json")]) == 0
+    out = json.loads((tmp_path / "out.json").read_text())
+    assert out["jacobian_check"]["max_relative_difference"] < 1e-4
+    for row in out["targets"]:
+        for solver in ("newton", "nelder_mead"):
+            assert max(abs(v) for v in row[solver]["residuals"]) <= 1e-4
+        assert row["newton"]["evals"] < row["nelder_mead"]["evals"]
+    capsys.readouterr()
+    assert ts.main(["--shape", "8,8,8", "--targets", "2.0", "--no-check"]) == 2
+    assert "not reachable" in capsys.readouterr().err
