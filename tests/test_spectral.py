@@ -261,3 +261,20 @@ def test_batch_fft_columns_equal_each_sample_homogenised_alone(tmp_path):
         for k in ("E1", "E2", "E3", "G12", "nu12"):
             assert abs(table[f"fft_{k}"][i] / alone[k] - 1) < 1e-6, (i, k)
     assert table["ok"].sum() == 2
+
+
+def test_voxel_blocks_and_broad_phase_give_the_direct_fractions():
+    """On a grid that the blocks do not divide (padded in x1), with and without the broad phase:
+    each voxel's yarn fraction is the ramp of the signed distances that ``RVE.signed_distances``
+    gives at its centre, in grid order. (No centre on the plain weave's mid-plane x3 = 0: there
+    a point between a weft's crests has two feet on its spine, and rounding picks one.)"""
+    import jaxweave as jw
+    from jaxweave.spectral import voxel_centres, voxelise
+
+    rve, shape = jw.build_rve(jw.preset("plain")), (9, 7, 6)
+    centres = voxel_centres(rve.lo, rve.hi, shape).reshape(-1, 3)
+    width = float(np.prod((rve.hi - rve.lo) / np.array(shape)) ** (1 / 3))
+    direct = np.clip(0.5 - np.asarray(rve.signed_distances(centres)) / width, 0, 1).sum(axis=0)
+    for capacity in (None, 0.5):
+        f = voxelise(rve, _materials(), shape, capacity=capacity)
+        np.testing.assert_allclose(np.asarray(f.fraction).reshape(-1), np.minimum(direct, 1.0), atol=1e-9)

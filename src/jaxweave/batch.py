@@ -359,7 +359,7 @@ def add_fft_columns(weave: Weave, out_dir: str, materials, shape=FFT_SHAPE, chun
         lo, hi = rve.lo, rve.hi
         if not rve.trimmed:
             lo, hi = lo - margin, hi + margin
-        return homogenise_fft(rve, materials, shape, lo, hi)
+        return homogenise_fft(rve, materials, shape, lo, hi, capacity=None)  # no broad phase under vmap
 
     many = jax.jit(jax.vmap(stiffness))
     names = [f"fft_{k}" for k in HOMOGENISED]

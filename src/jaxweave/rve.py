@@ -218,16 +218,22 @@ class RVE(eqx.Module):
 
         return jax.lax.cond(overflow, full, compact, None)
 
+    @staticmethod
+    def yarn_boxes(g: YarnGroup):
+        """Per yarn of group ``g``, the box of its spine's knots grown by its largest radius
+        (times 1 + 1e-6): ``(lo, hi)``, each (n_g, 3). Along the running axis a yarn spans the
+        whole period; there the box is its knots' only."""
+        pts = g.yarns.spine.points  # (n_g, K+1, 3)
+        sec = g.yarns.section
+        r = jnp.maximum(jnp.max(sec.a, axis=1), jnp.max(sec.b, axis=1)) * jnp.max(sec.scale, axis=(1, 2)) * (1 + 1e-6)
+        return jnp.min(pts, axis=1) - r[:, None], jnp.max(pts, axis=1) + r[:, None]
+
     def _near_mask(self, g: YarnGroup, points):
         """(n_g, n_points) bool: the point lies in the yarn's bounding box (knots +- the largest
         radius, plus a small margin), after the transverse minimum image."""
         ax = g.transverse_axis
         period = self.lengths[ax]
-        pts = g.yarns.spine.points  # (n_g, K+1, 3)
-        sec = g.yarns.section
-        r = jnp.maximum(jnp.max(sec.a, axis=1), jnp.max(sec.b, axis=1)) * jnp.max(sec.scale, axis=(1, 2)) * (1 + 1e-6)
-        lo = jnp.min(pts, axis=1) - r[:, None]
-        hi = jnp.max(pts, axis=1) + r[:, None]
+        lo, hi = self.yarn_boxes(g)
         run = 1 - ax  # the running axis: unbounded (periodic spine)
         refs = g.transverse_reference()
 

@@ -188,8 +188,13 @@ def effective_stiffness(stiffness, lengths=(1.0, 1.0, 1.0), rtol: float = DEFAUL
 
 # -- the RVE on a voxel grid ---------------------------------------------------------------------
 
-#: Voxels per call of the voxelisation (fixed, so that one compiled function serves every grid).
-VOXEL_CHUNK = 1024
+#: The voxel block (about 1,024 voxels) that the voxelisation handles at a time: each block meets
+#: only the yarns whose box it reaches (:data:`NEAR_CAPACITY`).
+VOXEL_BLOCK = (8, 8, 16)
+
+#: The share of a group's yarns that one voxel block may meet before the block is done against
+#: every yarn (the broad phase's buffer; ``None`` in :func:`voxelise` does every block that way).
+NEAR_CAPACITY = 0.5
 
 
 def bond_matrix(rotation):
@@ -244,18 +249,17 @@ class VoxelField(NamedTuple):
     fraction: jax.Array
 
 
-def _group_fields(rve, g, points, width, images):
-    """For the yarns of group ``g`` and each point: the yarn fraction (a linear ramp of the signed
-    distance over ``width``, 1/2 on the surface) and the fibre direction at the foot of the point,
-    from the nearest periodic image (transversely, and over the x3 ``images``)."""
+def _yarn_fields(yarns, refs, axis, period, points, width, images):
+    """For each of ``yarns`` (batched, transverse ``axis`` of ``period``; ``refs`` their transverse
+    positions) and each point: the yarn fraction (a linear ramp of the signed distance over
+    ``width``, 1/2 on the surface) and the fibre direction at the foot of the point, from the
+    nearest periodic image (transversely, and over the x3 ``images``)."""
     from . import projection as proj
-
-    period = rve.lengths[g.transverse_axis]
 
     def one_yarn(yarn, ref):
         def one_point(p):
             def one_image(shift):
-                q = proj.wrap_transverse(p + shift, ref, g.transverse_axis, period)
+                q = proj.wrap_transverse(p + shift, ref, axis, period)
                 u, _ = proj.project(yarn, q)
                 x1, x3, _, _ = proj.local_coordinates(yarn, q, u)
                 return yarn.section.signed_distance(u, x1, x3), yarn.spine.tangent(u)
@@ -266,39 +270,101 @@ def _group_fields(rve, g, points, width, images):
 
         return jax.vmap(one_point)(points)
 
-    return jax.vmap(one_yarn)(g.yarns, g.transverse_reference())
+    return jax.vmap(one_yarn)(yarns, refs)
 
 
-def _voxel_stiffness(rve, points, width, images, resin, yarn_stiffness):
-    """The stiffness (n, 6, 6) at ``points`` (n, 3): the resin where no yarn is, each yarn's
-    stiffness turned onto its fibre direction, mixed by the yarn fractions (scaled down to a
-    total of one where the ramps of two yarns overlap)."""
-    fields = [_group_fields(rve, g, points, width, images) for g in rve.groups]
+def _mix(fields, stiffnesses, resin):
+    """The stiffness (n, 6, 6) of points with yarn fractions and fibre directions ``fields``
+    (per group: (k, n) and (k, n, 3)) of yarns of ``stiffnesses`` (per group (k, 6, 6)): the
+    resin where no yarn is, each yarn's stiffness turned onto its fibre direction, mixed by the
+    fractions (scaled down to a total of one where the ramps of two yarns overlap)."""
     total = sum(jnp.sum(f, axis=0) for f, _ in fields)
     scale = jnp.where(total > 1.0, 1.0 / jnp.where(total > 1.0, total, 1.0), 1.0)
     out = (1.0 - total * scale)[:, None, None] * resin
-    for (f, t), c in zip(fields, yarn_stiffness):
+    for (f, t), c in zip(fields, stiffnesses):
         turned = jax.vmap(lambda ck, tk: jax.vmap(lambda tp: fibre_stiffness(ck, tp))(tk))(c, t)
         out = out + jnp.einsum("kn,knab->nab", f * scale, turned)
     return out, total * scale
 
 
-@partial(jax.jit, static_argnames=("shape",))
-def _field(rve, lo, hi, shape, resin, yarn_stiffness):
-    """:func:`voxelise`'s work in one compiled function: the voxel centres in chunks of
-    :data:`VOXEL_CHUNK` through ``lax.map`` (one chunk's program, whatever the grid)."""
+def _near_block(rve, g, points, reach, images):
+    """(n_g,) bool: yarn k of group ``g`` may come within ``reach`` of a point of the block
+    ``points`` (its box grown by ``reach`` meets the block's box, for any transverse or x3
+    image); a superset of the yarns that matter there."""
+    ax = g.transverse_axis
+    lo, hi = rve.yarn_boxes(g)
+    lo, hi = lo - reach, hi + reach
+    shifts = jnp.asarray([[s * rve.lengths[ax] if a == ax else 0.0 for a in range(3)] for s in (-1.0, 0.0, 1.0)])
+    shifts = (shifts[:, None, :] + images[None, :, :]).reshape(-1, 3)
+    p_lo, p_hi = jnp.min(points, axis=0) + shifts, jnp.max(points, axis=0) + shifts  # (n_shifts, 3)
+    meets = (p_hi[None] >= lo[:, None]) & (p_lo[None] <= hi[:, None])  # (n_g, n_shifts, 3)
+    meets = meets.at[:, :, 1 - ax].set(True)  # along its running axis a yarn spans the period
+    return jnp.any(jnp.all(meets, axis=2), axis=1)
+
+
+def _block_stiffness(rve, points, width, images, resin, yarn_stiffness, capacity):
+    """:func:`_mix` at the block ``points``, against the yarns whose box the block reaches (at
+    most ``capacity`` of each group, gathered), or against every yarn where more are near or
+    ``capacity`` is None. The same values either way: a yarn left out has fraction 0 there."""
+
+    def against(groups):  # groups: per group (yarns, refs, valid, stiffness)
+        fields = []
+        for g, (yarns, refs, valid, _) in zip(rve.groups, groups):
+            f, t = _yarn_fields(yarns, refs, g.transverse_axis, rve.lengths[g.transverse_axis], points, width, images)
+            fields.append((f * valid[:, None], t))
+        return _mix(fields, [c for *_, c in groups], resin)
+
+    def every(_):
+        return against([(g.yarns, g.transverse_reference(), jnp.ones(g.n), c)
+                        for g, c in zip(rve.groups, yarn_stiffness)])
+
+    if capacity is None:
+        return every(None)
+    reach = width + jnp.max(jnp.stack([jnp.max(jnp.abs(g.yarns.section.a)) + jnp.max(jnp.abs(g.yarns.section.b))
+                                       for g in rve.groups])) * 0.25
+    near, overflow = [], False
+    for g, c in zip(rve.groups, yarn_stiffness):
+        mask = jax.lax.stop_gradient(_near_block(rve, g, points, reach, images))
+        k = max(1, min(g.n, int(np.ceil(capacity * g.n))))
+        idx = jnp.nonzero(mask, size=k, fill_value=0)[0]
+        overflow = overflow | (jnp.sum(mask) > k)
+        yarns = jax.tree.map(lambda a, idx=idx: a[idx], g.yarns)
+        near.append((yarns, g.transverse_reference()[idx], (jnp.arange(k) < jnp.sum(mask)).astype(float), c[idx]))
+    return jax.lax.cond(overflow, every, lambda _: against(near), None)
+
+
+def _blocks(shape):
+    """The block sides (each at most :data:`VOXEL_BLOCK`'s, dividing the padded grid evenly) and
+    the padded grid."""
+    block = tuple(int(np.ceil(n / np.ceil(n / t))) for n, t in zip(shape, VOXEL_BLOCK))
+    return block, tuple(int(np.ceil(n / b)) * b for n, b in zip(shape, block))
+
+
+@partial(jax.jit, static_argnames=("shape", "capacity"))
+def _field(rve, lo, hi, shape, resin, yarn_stiffness, capacity):
+    """:func:`voxelise`'s work in one compiled function: the voxel centres in blocks of about
+    :data:`VOXEL_BLOCK` through ``lax.map`` (one block's program, whatever the grid)."""
     width = jnp.prod((hi - lo) / jnp.asarray(shape)) ** (1.0 / 3.0)
     shifts = (0.0, 1.0, -1.0) if rve.periodic_x3 else (0.0,)
     images = jnp.stack([jnp.zeros(3).at[2].set(s * (hi[2] - lo[2])) for s in shifts])
-    points = voxel_centres(lo, hi, shape).reshape(-1, 3)
-    n = points.shape[0]
-    points = jnp.concatenate([points, jnp.repeat(points[:1], (-n) % VOXEL_CHUNK, axis=0)])
-    stiffness, fraction = jax.lax.map(lambda p: _voxel_stiffness(rve, p, width, images, resin, yarn_stiffness),
-                                      points.reshape(-1, VOXEL_CHUNK, 3))
-    return stiffness.reshape(-1, 6, 6)[:n].reshape(shape + (6, 6)), fraction.reshape(-1)[:n].reshape(shape)
+    block, padded = _blocks(shape)
+    axes = [lo[a] + (jnp.arange(n) + 0.5) * (hi[a] - lo[a]) / m  # as voxel_centres; past hi where padded
+            for a, (n, m) in enumerate(zip(padded, shape))]
+    centres = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
+    split = (padded[0] // block[0], block[0], padded[1] // block[1], block[1], padded[2] // block[2], block[2])
+    points = centres.reshape(split + (3,)).transpose(0, 2, 4, 1, 3, 5, 6).reshape(-1, int(np.prod(block)), 3)
+    stiffness, fraction = jax.lax.map(
+        lambda p: _block_stiffness(rve, p, width, images, resin, yarn_stiffness, capacity), points)
+
+    def grid(x):  # blocks back to the grid, padding cut off
+        full = x.reshape(split[::2] + block + x.shape[2:])
+        full = full.transpose((0, 3, 1, 4, 2, 5) + tuple(range(6, full.ndim))).reshape(padded + x.shape[2:])
+        return full[: shape[0], : shape[1], : shape[2]]
+
+    return grid(stiffness), grid(fraction)
 
 
-def voxelise(rve, materials, shape, lo=None, hi=None) -> VoxelField:
+def voxelise(rve, materials, shape, lo=None, hi=None, capacity: float | None = NEAR_CAPACITY) -> VoxelField:
     """The RVE's stiffness on the periodic grid of ``shape`` voxels over the box ``[lo, hi]``
     (default the RVE's box). Per voxel centre, each yarn's fraction is ``clip(1/2 - d / w, 0, 1)``
     of its signed distance ``d`` (to Eq. 5's section contour, negative inside) over ``w``, the
@@ -306,7 +372,13 @@ def voxelise(rve, materials, shape, lo=None, hi=None) -> VoxelField:
     grid cuts off); the yarn stiffness of its family (``materials``,
     :class:`jaxweave.materials.Materials`) is turned onto the spine tangent at the point's foot
     and mixed with the resin by those fractions. Differentiable with respect to the RVE's
-    geometry (and its box). Returns a :class:`VoxelField`."""
+    geometry (and its box). Returns a :class:`VoxelField`.
+
+    The grid is done in blocks of about :data:`VOXEL_BLOCK` voxels, each against the yarns whose
+    box it reaches (a broad phase: at most ``capacity`` of each group's yarns, else that block
+    against all; ``None``: every block against all). The values do not depend on it; under
+    ``vmap`` over RVEs pass ``None``, since there a block that overflows in one RVE is done both
+    ways in all."""
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or min(shape) < 1:
         raise ValueError(f"shape: expected three positive voxel counts, got {shape}")
@@ -317,18 +389,20 @@ def voxelise(rve, materials, shape, lo=None, hi=None) -> VoxelField:
     yarn_stiffness = [jnp.asarray(np.stack([materials.of_family(int(f)).stiffness() for f in g.family]))
                       for g in rve.groups]
     resin = jnp.asarray(materials.resin.stiffness())
-    stiffness, fraction = _field(rve, lo, hi, shape, resin, yarn_stiffness)
+    if capacity is not None and not 0 < capacity <= 1:
+        raise ValueError(f"capacity: the share of yarns a voxel block may meet must be in (0, 1], got {capacity}")
+    stiffness, fraction = _field(rve, lo, hi, shape, resin, yarn_stiffness, capacity)
     return VoxelField(stiffness, fraction)
 
 
 def homogenise_fft(rve, materials, shape=(32, 32, 16), lo=None, hi=None, rtol: float = DEFAULT_RTOL,
-                   max_steps: int = 2000):
+                   max_steps: int = 2000, capacity: float | None = NEAR_CAPACITY):
     """The effective 6x6 (Voigt) stiffness of the RVE by :func:`effective_stiffness` on its
     :func:`voxelise` field: periodic in all three directions over the box ``[lo, hi]`` (default
     the RVE's box; pass the mesh's box, which has a resin layer above and below an untrimmed RVE,
     to compare with the CalculiX route). Differentiable with respect to the RVE's geometry, so
-    with respect to the weave parameters it is built from."""
+    with respect to the weave parameters it is built from. ``capacity``: :func:`voxelise`'s."""
     lo = jnp.asarray(rve.lo if lo is None else lo, dtype=jnp.float64)
     hi = jnp.asarray(rve.hi if hi is None else hi, dtype=jnp.float64)
-    field = voxelise(rve, materials, shape, lo, hi)
+    field = voxelise(rve, materials, shape, lo, hi, capacity)
     return effective_stiffness(field.stiffness, lengths=hi - lo, rtol=rtol, max_steps=max_steps)
