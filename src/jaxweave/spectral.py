@@ -92,28 +92,34 @@ def unit_strains() -> np.ndarray:
     return out
 
 
-# Inside the solver the fields hold their tensor axes first: displacements (3, n1, n2, n3), strains
-# and stresses (3, 3, n1, n2, n3), stiffnesses (6, 6, n1, n2, n3), so that the FFTs run over the
-# trailing, contiguous axes.
-def _gradient(u, d):
-    """``D u``: the (3, 3, ...) displacement gradient ``[i, j] = D_j u_i`` of a (3, ...) field."""
+# Inside the solver the fields hold their component axes first: displacements (3, n1, n2, n3),
+# strains and stresses in Voigt form (6, n1, n2, n3), stiffnesses (6, 6, n1, n2, n3), so that the
+# FFTs run over the trailing, contiguous axes. Voigt strains and stresses (6 components, not 9)
+# keep each operator product at 3 + 6 + 6 + 3 FFTs.
+_VOIGT = np.array([[0, 5, 4], [5, 1, 3], [4, 3, 2]])  # tensor (i, j) -> Voigt index
+_SHEAR = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])  # engineering shears
+
+
+def _strain(u, d):
+    """The Voigt strain (6, ...) of the rotated gradient ``D u`` of a (3, ...) displacement."""
     uh = jnp.fft.rfftn(u, axes=(1, 2, 3))
-    return jnp.fft.irfftn(uh[:, None] * d[None, :], s=u.shape[1:], axes=(2, 3, 4))
+    i, j = np.array(_PAIRS).T
+    eh = 0.5 * (uh[i] * d[j] + uh[j] * d[i]) * _SHEAR.reshape((6,) + (1,) * (u.ndim - 1))
+    return jnp.fft.irfftn(eh, s=u.shape[1:], axes=(1, 2, 3))
 
 
 def _divergence(sigma, d):
-    """``D^T sigma``, the adjoint of :func:`_gradient`: ``sum_j D_j^T sigma_ij``."""
-    sh = jnp.fft.rfftn(sigma, axes=(2, 3, 4))
-    return jnp.fft.irfftn(jnp.einsum("ij...,j...->i...", sh, jnp.conj(d)), s=sigma.shape[2:], axes=(1, 2, 3))
+    """``D^T sigma``, the adjoint of the gradient: ``sum_j D_j^T sigma_ij`` of a Voigt stress (6, ...)."""
+    sh = jnp.fft.rfftn(sigma, axes=(1, 2, 3))
+    div = [sum(sh[_VOIGT[i, j]] * jnp.conj(d[j]) for j in range(3)) for i in range(3)]
+    return jnp.fft.irfftn(jnp.stack(div), s=sigma.shape[1:], axes=(1, 2, 3))
 
 
 def _stress(stiffness, strain):
-    """``C : strain`` for ``C`` in Voigt form (6, 6, ...) and a (3, 3, ...) strain, whose symmetric
-    part counts."""
-    i, j = np.array(_PAIRS).T
-    v = 0.5 * (strain[i, j] + strain[j, i]) * np.array([1, 1, 1, 2, 2, 2]).reshape((6,) + (1,) * (strain.ndim - 2))
-    s = jnp.einsum("ab...,b...->a...", stiffness, v)
-    return jnp.stack([s[0], s[5], s[4], s[5], s[1], s[3], s[4], s[3], s[2]]).reshape((3, 3) + s.shape[1:])
+    """``C strain`` of a Voigt stiffness (6, 6, ...) and a Voigt strain (6, ...) or (6,)."""
+    if strain.ndim == 1:
+        return jnp.einsum("ab...,b->a...", stiffness, strain)
+    return jnp.einsum("ab...,b...->a...", stiffness, strain)
 
 
 @partial(jax.jit, static_argnames=("rtol", "max_steps"))
@@ -131,7 +137,7 @@ def _effective(stiffness, lengths, rtol, max_steps):
     unit = stiffness / scale
     d = gradient_symbol(grid, lengths / h)
     structure = jax.ShapeDtypeStruct((3,) + grid, stiffness.dtype)
-    operator = lx.FunctionLinearOperator(lambda u: _divergence(_stress(unit, _gradient(u, d)), d), structure,
+    operator = lx.FunctionLinearOperator(lambda u: _divergence(_stress(unit, _strain(u, d)), d), structure,
                                          tags=(lx.symmetric_tag, lx.positive_semidefinite_tag))
     # Preconditioned by the inverse of D^T D (a Laplacian per component: 1 / |d|^2 per
     # frequency), which makes the iteration count depend on the stiffness contrast, not on the
@@ -144,19 +150,19 @@ def _effective(stiffness, lengths, rtol, max_steps):
         tags=(lx.symmetric_tag, lx.positive_semidefinite_tag))
     solver = lx.CG(rtol=rtol, atol=rtol, max_steps=max_steps)
 
-    def one(strain):
-        macro = jnp.broadcast_to(strain[:, :, None, None, None], (3, 3) + grid)
+    def one(macro):  # a Voigt macroscopic strain (6,)
         rhs = -_divergence(_stress(unit, macro), d)
         sol = lx.linear_solve(operator, rhs, solver, options={"preconditioner": laplacian_inv}, throw=False)
-        mean = jnp.mean(_stress(stiffness, macro + _gradient(sol.value, d)), axis=(2, 3, 4))
-        i, j = np.array(_PAIRS).T
-        return mean[i, j], sol.result == lx.RESULTS.successful
+        strain = macro.reshape((6,) + (1,) * len(grid)) + _strain(sol.value, d)
+        mean = jnp.mean(_stress(stiffness, strain), axis=(1, 2, 3))
+        return mean, sol.result == lx.RESULTS.successful, sol.stats["num_steps"]
 
-    columns, ok = jax.vmap(one)(jnp.asarray(unit_strains()))
-    return columns.T, jnp.all(ok)
+    columns, ok, steps = jax.vmap(one)(jnp.eye(6))
+    return columns.T, jnp.all(ok), jnp.max(steps)
 
 
-def effective_stiffness(stiffness, lengths=(1.0, 1.0, 1.0), rtol: float = DEFAULT_RTOL, max_steps: int = 2000):
+def effective_stiffness(stiffness, lengths=(1.0, 1.0, 1.0), rtol: float = DEFAULT_RTOL, max_steps: int = 2000,
+                        info: bool = False):
     """The effective 6x6 (Voigt) stiffness of the periodic voxel field ``stiffness``
     ((n1, n2, n3, 6, 6), each voxel's stiffness in the world frame) over a box of side
     ``lengths``. Differentiable with respect to ``stiffness`` (``jax.grad``, ``jax.jvp``) and
@@ -165,7 +171,8 @@ def effective_stiffness(stiffness, lengths=(1.0, 1.0, 1.0), rtol: float = DEFAUL
     Raises ``ValueError`` for a field of the wrong shape, non-finite entries or non-positive
     lengths (where the field is concrete), and ``RuntimeError`` when conjugate gradients do not
     reach ``rtol`` in ``max_steps`` iterations (where the result is concrete: not under ``jit`` or
-    ``vmap``).
+    ``vmap``). With ``info``, returns ``(C, iterations)``: the most conjugate-gradient iterations
+    of the six load cases.
     """
     require_x64("effective_stiffness")
     shape = tuple(np.shape(stiffness))
@@ -178,12 +185,12 @@ def effective_stiffness(stiffness, lengths=(1.0, 1.0, 1.0), rtol: float = DEFAUL
         raise ValueError(f"lengths: expected three positive box sides, got {np.asarray(lengths).tolist()}")
     if _concrete(stiffness) and not np.all(np.isfinite(np.asarray(stiffness))):
         raise ValueError("stiffness: the field holds NaN or infinite entries")
-    c, ok = _effective(jnp.asarray(stiffness, dtype=jnp.float64), lengths, float(rtol), int(max_steps))
+    c, ok, steps = _effective(jnp.asarray(stiffness, dtype=jnp.float64), lengths, float(rtol), int(max_steps))
     if _concrete(ok) and not bool(ok):
         raise RuntimeError(f"effective_stiffness: conjugate gradients did not reach rtol {rtol:g} in {max_steps} "
                            "iterations (a very high stiffness contrast, or a voxel stiffness that is not "
                            "positive definite); raise max_steps or rtol")
-    return c
+    return (c, steps) if info else c
 
 
 # -- the RVE on a voxel grid ---------------------------------------------------------------------
