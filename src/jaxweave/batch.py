@@ -344,7 +344,8 @@ def add_fft_columns(weave: Weave, out_dir: str, materials, shape=FFT_SHAPE, chun
     call (resumable: ``fft/NNNN.npz``). The geometry is the sample's RVE as the other columns
     describe it (not made contact-free; where yarns overlap, the voxel fractions share the overlap)
     in the box of the mesher: a resin layer of half the default mesh size (of the nominal smallest
-    radius) above and below. Returns the table."""
+    radius) above and below. Conjugate gradients to 1e-6 (as ``jaxweave homogenise --fft``).
+    Returns the table."""
     from .materials import engineering_constants
     from .mesh.volume import DEFAULT_SIZE
     from .spectral import homogenise_fft
@@ -359,7 +360,7 @@ def add_fft_columns(weave: Weave, out_dir: str, materials, shape=FFT_SHAPE, chun
         lo, hi = rve.lo, rve.hi
         if not rve.trimmed:
             lo, hi = lo - margin, hi + margin
-        return homogenise_fft(rve, materials, shape, lo, hi, capacity=None)  # no broad phase under vmap
+        return homogenise_fft(rve, materials, shape, lo, hi, rtol=1e-6, capacity=None)  # no broad phase under vmap
 
     many = jax.jit(jax.vmap(stiffness))
     names = [f"fft_{k}" for k in HOMOGENISED]

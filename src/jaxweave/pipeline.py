@@ -276,19 +276,23 @@ def mesh_box(rve, size: float | None = None) -> tuple[np.ndarray, np.ndarray]:
 
 def homogenise_weave_fft(weave, materials, shape=None, voxel: float | None = None, path: str = "offset", offset=None,
                          master=None, trim_x3=None, periodic_x3: bool = False, envelope: float | None = None,
-                         size: float | None = None, progress=_noop) -> dict:
+                         size: float | None = None, rtol: float = 1e-6, progress=_noop) -> dict:
     """The effective stiffness of the geometry that ``jaxweave mesh`` meshes with these options
     (robust route), by the FFT scheme (:func:`jaxweave.spectral.homogenise_fft`) instead of a
     mesh: the contact-free RVE with the route's contact gap (``offset``, default :data:`MESH_OFFSET`
     times the envelope, ``envelope`` and ``size`` in smallest radii) in the box of
     :func:`mesh_box`, on ``shape`` voxels (default :func:`jaxweave.spectral.grid_shape` with
     voxels of ``voxel`` smallest radii, default :data:`jaxweave.spectral.DEFAULT_VOXEL_SIDE`).
+    ``rtol``: the conjugate-gradient tolerance (1e-6 gives the constants of the 1e-10 solve,
+    which gradients need, to 3e-8 on the orthogonal preset, in 40 % fewer iterations).
     Returns the stiffness, engineering constants, volume fractions and timings as a dict."""
     import jax
 
     from .materials import engineering_constants
     from .spectral import DEFAULT_VOXEL_SIDE, effective_stiffness, grid_shape, voxelise
 
+    if shape is not None and voxel is not None:
+        raise ValueError("shape, voxel: give the grid or the voxel side, not both")
     times = StageTimes()
     progress("geometry")
     with times.stage("build"):
@@ -308,7 +312,8 @@ def homogenise_weave_fft(weave, materials, shape=None, voxel: float | None = Non
         fraction = float(field.fraction.mean())
     progress("six load cases (FFT)")
     with times.stage("solve"):
-        c = np.asarray(jax.block_until_ready(effective_stiffness(field.stiffness, lengths=hi - lo)))
+        c, iterations = jax.block_until_ready(effective_stiffness(field.stiffness, hi - lo, rtol=rtol, info=True))
+        c = np.asarray(c)
     box_share = float(np.prod(free.hi - free.lo) / np.prod(hi - lo))
     stages = times.to_dict()
     return {
@@ -321,6 +326,7 @@ def homogenise_weave_fft(weave, materials, shape=None, voxel: float | None = Non
         "offset": float(offset),
         "stiffness": c.tolist(),
         "engineering_constants": engineering_constants(c),
+        "solver": {"rtol": rtol, "cg_iterations": int(iterations)},
         "volume_fraction": {"yarn_voxels": fraction, "resin": 1.0 - fraction,
                             "yarn_exact": float(yarn_volume_fraction(free)) * box_share},
         "timings_s": {k: stages[k]["wall"] for k in stages},
