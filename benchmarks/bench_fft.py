@@ -22,8 +22,7 @@ import numpy as np  # noqa: E402
 import jaxweave as jw  # noqa: E402
 from jaxweave.materials import engineering_constants, read_materials  # noqa: E402
 from jaxweave.mesh.volume import MESH_OFFSET  # noqa: E402
-from jaxweave.mesh.volume.tetwild import envelope_length  # noqa: E402
-from jaxweave.pipeline import mesh_box  # noqa: E402
+from jaxweave.mesh.volume.tetwild import envelope_length, mesh_box  # noqa: E402
 from jaxweave.properties import yarn_volume_fraction  # noqa: E402
 from jaxweave.spectral import effective_stiffness, voxelise  # noqa: E402
 

@@ -16,12 +16,13 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxweave as jw  # noqa: E402
 from jaxweave.materials import read_materials  # noqa: E402
-from jaxweave.pipeline import mesh_box  # noqa: E402
+from jaxweave.mesh.volume.tetwild import mesh_box  # noqa: E402
 from jaxweave.spectral import homogenise_fft  # noqa: E402
 
 
@@ -50,12 +51,11 @@ def main(argv=None):
     materials = read_materials(args.materials)
     weave = jw.preset(args.preset)
     p0 = jw.default_params(weave)
-    lo, hi = mesh_box(jw.build_rve(weave))
-    margin = jnp.asarray([0.0, 0.0, float(hi[2] - jw.build_rve(weave).hi[2])])
+    nominal = jw.build_rve(weave)
+    margin = jnp.asarray([0.0, 0.0, float(mesh_box(nominal)[1][2] - nominal.hi[2])])
 
     def moduli(x):
-        p = jw.WeaveParams(**{**{f: getattr(p0, f) for f in p0.__dataclass_fields__},
-                              "warp_b": p0.warp_b * x[0], "weft_spacing": p0.weft_spacing * x[1]})
+        p = eqx.tree_at(lambda q: (q.warp_b, q.weft_spacing), p0, (p0.warp_b * x[0], p0.weft_spacing * x[1]))
         rve = jw.build_rve(weave, p)
         s = jnp.linalg.inv(homogenise_fft(rve, materials, shape, rve.lo - margin, rve.hi + margin, rtol=args.rtol))
         return jnp.stack([1 / s[0, 0], 1 / s[2, 2]])

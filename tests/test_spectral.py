@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxweave.materials import Isotropic, voigt_reuss
-from jaxweave.spectral import effective_stiffness, unit_strains
+from jaxweave.spectral import effective_stiffness
 
 IN_PLANE, OUT_OF_PLANE = [0, 1, 5], [2, 3, 4]  # Voigt rows for layers normal to x3
 
@@ -38,13 +38,6 @@ def layered_field(c_a, c_b, n=(4, 4, 32), split=16):
 
 RESIN = Isotropic(3.5e3, 0.35).stiffness()
 STIFF = Isotropic(70e3, 0.22).stiffness()
-
-
-def test_unit_strains_are_the_voigt_basis():
-    e = unit_strains()
-    np.testing.assert_array_equal(e, np.swapaxes(e, 1, 2))
-    eng = np.stack([e[:, 0, 0], e[:, 1, 1], e[:, 2, 2], 2 * e[:, 1, 2], 2 * e[:, 0, 2], 2 * e[:, 0, 1]], axis=1)
-    np.testing.assert_array_equal(eng, np.eye(6))
 
 
 def test_gradient_symbol_is_the_rotated_difference():

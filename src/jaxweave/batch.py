@@ -169,12 +169,11 @@ def evaluate_batch(weave: Weave, multipliers: np.ndarray, out_dir: str, chunk: i
     for start in range(0, n, chunk):
         path = os.path.join(out_dir, "chunks", f"{start // chunk:04d}.npz")
         idx = np.arange(start, min(n, start + chunk))
-        if os.path.exists(path):
-            with np.load(path) as z:
-                if np.array_equal(z["index"], idx) and np.allclose(z["multipliers"], multipliers[idx]):
-                    values[idx] = z["values"]
-                    skipped += len(idx)
-                    continue
+        done_before = _read_chunk(path, idx, multipliers[idx])
+        if done_before is not None:
+            values[idx] = done_before
+            skipped += len(idx)
+            continue
         if evaluator is None:
             evaluator = Evaluator(weave)
         sel = idx[ok[idx]]
@@ -182,8 +181,7 @@ def evaluate_batch(weave: Weave, multipliers: np.ndarray, out_dir: str, chunk: i
             batch = multipliers[sel]
             pad = np.concatenate([batch, np.repeat(batch[:1], chunk - len(batch), axis=0)])  # one shape
             values[sel] = evaluator.many(pad)[: len(sel)]
-        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, index=idx, multipliers=multipliers[idx], values=values[idx])
+        _write_chunk(path, idx, multipliers[idx], values[idx])
         done += len(idx)
         progress(f"samples {min(n, start + chunk)}/{n}")
     bad_eval = ok & ~np.all(np.isfinite(values), axis=1)
@@ -201,6 +199,21 @@ def evaluate_batch(weave: Weave, multipliers: np.ndarray, out_dir: str, chunk: i
     _write_csv(os.path.join(out_dir, "samples.csv"), table)
     return {"n": n, "evaluated": done, "skipped": skipped, "ok": int(ok.sum()), "wall_s": time.perf_counter() - t0,
             "table": table}
+
+
+def _read_chunk(path: str, index, multipliers):
+    """The values of a chunk written by an earlier run for these samples, or None."""
+    if not os.path.exists(path):
+        return None
+    with np.load(path) as z:
+        if np.array_equal(z["index"], index) and np.allclose(z["multipliers"], multipliers):
+            return z["values"]
+    return None
+
+
+def _write_chunk(path: str, index, multipliers, values) -> None:
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, index=index, multipliers=multipliers, values=values)
 
 
 def _write_csv(path: str, table: dict) -> None:
@@ -348,18 +361,17 @@ def add_fft_columns(weave: Weave, out_dir: str, materials, shape=FFT_SHAPE, chun
     Returns the table."""
     from .materials import engineering_constants
     from .mesh.volume import DEFAULT_SIZE
+    from .mesh.volume.tetwild import mesh_box
     from .spectral import homogenise_fft
 
     with np.load(os.path.join(out_dir, "samples.npz")) as z:
         table = dict(z)
     p0 = default_params(weave)
-    margin = jnp.asarray([0.0, 0.0, 0.5 * DEFAULT_SIZE * build_rve(weave).min_radius()])
+    size = DEFAULT_SIZE * build_rve(weave).min_radius()  # of the nominal weave: one box rule for all
 
     def stiffness(m):
         rve = build_rve(weave, sample_params(p0, m))
-        lo, hi = rve.lo, rve.hi
-        if not rve.trimmed:
-            lo, hi = lo - margin, hi + margin
+        lo, hi = mesh_box(rve, size)
         return homogenise_fft(rve, materials, shape, lo, hi, rtol=1e-6, capacity=None)  # no broad phase under vmap
 
     many = jax.jit(jax.vmap(stiffness))
@@ -372,16 +384,14 @@ def add_fft_columns(weave: Weave, out_dir: str, materials, shape=FFT_SHAPE, chun
         idx = valid[start : start + chunk]
         path = os.path.join(out_dir, "fft", f"{start // chunk:04d}.npz")
         ms = np.stack([table[k][idx] for k in RANGES], axis=1)
-        if os.path.exists(path):
-            with np.load(path) as z:
-                if np.array_equal(z["index"], idx) and np.allclose(z["multipliers"], ms):
-                    cols[idx] = z["values"]
-                    continue
+        done_before = _read_chunk(path, idx, ms)
+        if done_before is not None:
+            cols[idx] = done_before
+            continue
         pad = np.concatenate([ms, np.repeat(ms[:1], chunk - len(ms), axis=0)])  # one shape
         c = np.asarray(many(jnp.asarray(pad)))[: len(ms)]
         cols[idx] = [[engineering_constants(ci)[k] for k in HOMOGENISED] for ci in c]
-        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, index=idx, multipliers=ms, values=cols[idx])
+        _write_chunk(path, idx, ms, cols[idx])
         progress(f"FFT homogenised {min(len(valid), start + chunk)}/{len(valid)} "
                  f"({time.perf_counter() - t0:.0f} s)")
     table.update(dict(zip(names, cols.T)))

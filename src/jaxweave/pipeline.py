@@ -22,7 +22,6 @@ from .mesh.material import fibre_frames
 from .mesh.periodic import PeriodicConstraints, node_partners, periodic_constraints
 from .mesh.surface import SurfaceMesh, build_surfaces, check_surface
 from .mesh.volume import (
-    DEFAULT_SIZE,
     MESH_OFFSET,
     Gmsh,
     TetMesh,
@@ -33,12 +32,12 @@ from .mesh.volume import (
     tetrahedralize_box,
 )
 from .mesh.volume.fit import geometric_volumes
-from .mesh.volume.tetwild import envelope_length
+from .mesh.volume.tetwild import envelope_length, mesh_box
 from .properties import fibre_volume_fraction, yarn_volume_fraction
 from .rve import build_rve
 
 __all__ = ["ContactFree", "Geometry", "MeshResult", "TexGenImport", "contact_free", "geometry", "import_texgen",
-           "mesh_rve", "mesh_weave", "mesh_box", "homogenise_weave_fft"]
+           "mesh_rve", "mesh_weave", "homogenise_weave_fft"]
 
 
 @dataclass
@@ -262,27 +261,16 @@ def mesh_weave(
     return out
 
 
-def mesh_box(rve, size: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The box the robust route meshes: the RVE's box, with a resin layer of half the mesh size
-    ``size`` (a length; default :data:`DEFAULT_SIZE` smallest radii) above and below an RVE not
-    trimmed in x3. Returns ``(lo, hi)``."""
-    lo, hi = np.asarray(rve.lo, dtype=float).copy(), np.asarray(rve.hi, dtype=float).copy()
-    if not rve.trimmed:
-        margin = 0.5 * (DEFAULT_SIZE * rve.min_radius() if size is None else float(size))
-        lo[2] -= margin
-        hi[2] += margin
-    return lo, hi
-
-
 def homogenise_weave_fft(weave, materials, shape=None, voxel: float | None = None, path: str = "offset", offset=None,
                          master=None, trim_x3=None, periodic_x3: bool = False, envelope: float | None = None,
                          size: float | None = None, rtol: float = 1e-6, progress=_noop) -> dict:
     """The effective stiffness of the geometry that ``jaxweave mesh`` meshes with these options
     (robust route), by the FFT scheme (:func:`jaxweave.spectral.homogenise_fft`) instead of a
     mesh: the contact-free RVE with the route's contact gap (``offset``, default :data:`MESH_OFFSET`
-    times the envelope, ``envelope`` and ``size`` in smallest radii) in the box of
-    :func:`mesh_box`, on ``shape`` voxels (default :func:`jaxweave.spectral.grid_shape` with
-    voxels of ``voxel`` smallest radii, default :data:`jaxweave.spectral.DEFAULT_VOXEL_SIDE`).
+    times the envelope, ``envelope`` and ``size`` in smallest radii) in the mesher's box
+    (:func:`jaxweave.mesh.volume.tetwild.mesh_box`), on ``shape`` voxels (default
+    :func:`jaxweave.spectral.grid_shape` with voxels of ``voxel`` smallest radii, default
+    :data:`jaxweave.spectral.DEFAULT_VOXEL_SIDE`).
     ``rtol``: the conjugate-gradient tolerance (1e-6 gives the constants of the 1e-10 solve,
     which gradients need, to 3e-8 on the orthogonal preset, in 40 % fewer iterations).
     Returns the stiffness, engineering constants, volume fractions and timings as a dict."""

@@ -28,7 +28,7 @@ from .yarn import Yarn
 
 __all__ = ["DEFAULT_SOLVER", "N_CANDIDATES", "N_FINE", "N_SAMPLES", "BracketedNewton", "distance_bracket",
            "project", "project_near", "local_coordinates", "inside", "radial_measure", "radial_measure_at",
-           "signed_distance", "wrap_transverse"]
+           "signed_distance", "signed_distance_at", "wrap_transverse"]
 
 
 class _BracketState(eqx.Module):
@@ -338,7 +338,12 @@ def radial_measure_at(yarn: Yarn, p, u):
 
 def signed_distance(yarn: Yarn, p, solver=DEFAULT_SOLVER, max_steps: int = 64):
     """Shortest distance from ``p`` to the section contour in its normal plane, negative inside."""
-    u, _, x1, x3 = _measure(yarn, p, solver, max_steps)
+    return signed_distance_at(yarn, p, project(yarn, p, solver, max_steps)[0])
+
+
+def signed_distance_at(yarn: Yarn, p, u):
+    """:func:`signed_distance` in the section plane at a foot ``u`` already found."""
+    x1, x3, _, _ = local_coordinates(yarn, p, u)
     return yarn.section.signed_distance(u, x1, x3)
 
 

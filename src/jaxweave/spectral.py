@@ -46,7 +46,6 @@ __all__ = [
     "DEFAULT_RTOL",
     "effective_stiffness",
     "gradient_symbol",
-    "unit_strains",
     "bond_matrix",
     "fibre_stiffness",
     "voxel_centres",
@@ -80,16 +79,6 @@ def gradient_symbol(shape, lengths):
     mean = [(1 + ej) / 2 for ej in e]
     d = [jnp.asarray((e[j] - 1) * np.prod([mean[k] for k in range(3) if k != j], axis=0)) / h[j] for j in range(3)]
     return jnp.stack(d)
-
-
-def unit_strains() -> np.ndarray:
-    """The six unit macroscopic strains (Voigt basis vectors, engineering shears) as 3x3 tensors."""
-    out = np.zeros((6, 3, 3))
-    for k, (p, q) in enumerate(_PAIRS):
-        out[k, p, q] += 0.5 if p != q else 1.0
-        if p != q:
-            out[k, q, p] += 0.5
-    return out
 
 
 # Inside the solver the fields hold their component axes first: displacements (3, n1, n2, n3),
@@ -241,10 +230,12 @@ def grid_shape(lo, hi, side: float) -> tuple:
     return tuple(int(max(2, 2 * np.ceil(length / side / 2 - 1e-9))) for length in lengths)
 
 
-def voxel_centres(lo, hi, shape):
-    """The centres of the ``shape`` voxels of the box ``[lo, hi]``, shape + (3,)."""
+def voxel_centres(lo, hi, shape, counts=None):
+    """The centres of the ``shape`` voxels of the box ``[lo, hi]``, shape + (3,); with ``counts``
+    (at least ``shape``), that many per axis at the same spacing, running on past ``hi``."""
     lo, hi = jnp.asarray(lo, dtype=jnp.float64), jnp.asarray(hi, dtype=jnp.float64)
-    axes = [lo[a] + (jnp.arange(n) + 0.5) * (hi[a] - lo[a]) / n for a, n in enumerate(shape)]
+    counts = shape if counts is None else counts
+    axes = [lo[a] + (jnp.arange(m) + 0.5) * (hi[a] - lo[a]) / n for a, (n, m) in enumerate(zip(shape, counts))]
     return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
 
 
@@ -268,8 +259,7 @@ def _yarn_fields(yarns, refs, axis, period, points, width, images):
             def one_image(shift):
                 q = proj.wrap_transverse(p + shift, ref, axis, period)
                 u, _ = proj.project(yarn, q)
-                x1, x3, _, _ = proj.local_coordinates(yarn, q, u)
-                return yarn.section.signed_distance(u, x1, x3), yarn.spine.tangent(u)
+                return proj.signed_distance_at(yarn, q, u), yarn.spine.tangent(u)
 
             sd, t = jax.vmap(one_image)(images)
             k = jnp.argmin(sd)
@@ -355,9 +345,7 @@ def _field(rve, lo, hi, shape, resin, yarn_stiffness, capacity):
     shifts = (0.0, 1.0, -1.0) if rve.periodic_x3 else (0.0,)
     images = jnp.stack([jnp.zeros(3).at[2].set(s * (hi[2] - lo[2])) for s in shifts])
     block, padded = _blocks(shape)
-    axes = [lo[a] + (jnp.arange(n) + 0.5) * (hi[a] - lo[a]) / m  # as voxel_centres; past hi where padded
-            for a, (n, m) in enumerate(zip(padded, shape))]
-    centres = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
+    centres = voxel_centres(lo, hi, shape, padded)
     split = (padded[0] // block[0], block[0], padded[1] // block[1], block[1], padded[2] // block[2], block[2])
     points = centres.reshape(split + (3,)).transpose(0, 2, 4, 1, 3, 5, 6).reshape(-1, int(np.prod(block)), 3)
     stiffness, fraction = jax.lax.map(

@@ -27,6 +27,7 @@ from .tetmesh import MeshError, TetMesh, box_triangles, label_points, tet_volume
 __all__ = [
     "FIT_MODES",
     "DEFAULT_SIZE",
+    "mesh_box",
     "DEFAULT_ENVELOPE",
     "DEFAULT_OPT_ITER",
     "MESH_OFFSET",
@@ -198,13 +199,26 @@ def run_tetwild(points, triangles, edge_length, epsilon, time_limit, threads, st
     return out["points"], out["tets"].astype(np.int64), pinned
 
 
+def mesh_box(rve, size: float | None = None, x3_margin: float | None = None):
+    """The box the robust route meshes: the RVE's box, with a resin layer of ``x3_margin``
+    (default half the mesh size ``size``, a length; its default :data:`DEFAULT_SIZE` smallest
+    radii) above and below an RVE not trimmed in x3. Returns ``(lo, hi)``, arrays like the RVE's
+    box (traced where it is)."""
+    if rve.trimmed:
+        return rve.lo, rve.hi
+    if x3_margin is None:
+        x3_margin = 0.5 * (DEFAULT_SIZE * rve.min_radius() if size is None else size)
+    if not x3_margin > 0:
+        raise ValueError(f"x3_margin: must be > 0 (a resin layer over the yarns), got {x3_margin}")
+    shift = np.array([0.0, 0.0, float(x3_margin)])
+    return rve.lo - shift, rve.hi + shift
+
+
 def tetrahedralize_tubes(rve, size: float, options: TetWild, surface=None, time_limit: float = 600.0,
                         threads: int = 1, memory_limit: float | None = None) -> TetMesh:
     """The robust route of :func:`jaxweave.mesh.volume.tetrahedralize_box` (which checks the
     common arguments): the yarn tubes (or ``surface``) and the box faces meshed by fTetWild, then
     cleanup, labels and the interface fit of ``options.fit``."""
-    lo = np.asarray(rve.lo, dtype=float).copy()
-    hi = np.asarray(rve.hi, dtype=float).copy()
     r_min = rve.min_radius()
     envelope = envelope_length(options.envelope, r_min)
     fit, n_u, n_v, x3_margin = options.fit, options.n_u, options.n_v, options.x3_margin
@@ -214,12 +228,7 @@ def tetrahedralize_tubes(rve, size: float, options: TetWild, surface=None, time_
         lo, hi = np.asarray(surface.lo, dtype=float).copy(), np.asarray(surface.hi, dtype=float).copy()
         soup_p, soup_t = surface.points, surface.triangles
     else:
-        if not rve.trimmed:
-            m3 = 0.5 * size if x3_margin is None else float(x3_margin)
-            if not m3 > 0:
-                raise ValueError(f"x3_margin: must be > 0 (a resin layer over the yarns), got {x3_margin}")
-            lo[2] -= m3
-            hi[2] += m3
+        lo, hi = (np.asarray(b, dtype=float) for b in mesh_box(rve, size, x3_margin))
         yp, yt, _ = yarn_soup(rve, lo, hi, 2.0 * size, n_u, n_v)
         bp, bt = box_triangles(lo, hi)
         soup_p = np.concatenate([yp, bp])
