@@ -16,7 +16,8 @@ Per weave (TexGen's own textile class, ``texgen_side.WEAVES``):
   crash or hang), the mesh read back and measured with jaxweave's Eq. 6 quality.
   jaxweave, on the .tg3 TexGen wrote (the same master nodes and sections): read, the
   interference check on the geometry as read (``jaxweave.contact.interference``: a 96 x 32
-  surface grid per yarn, Eq. 5 distances to every candidate neighbour), inflate until contact (2.6) and the check of its result by
+  surface grid per yarn, Eq. 5 distances to the neighbours whose boxes hold each sample, the
+  deepest refined to the local minimum; checked against 304 x 104 samples per yarn), inflate until contact (2.6) and the check of its result by
   random sampling, and ``jaxweave import-texgen --mesh`` (fTetWild on one thread) in a child
   process with a timeout.
 Results: a table on stdout and ``DIR/compare_texgen.json`` (the 2026-12-14 run:
@@ -86,12 +87,16 @@ def jaxweave_side(tg3: str, out_dir: str, mesh_timeout: float | None) -> dict:
     first, check_first_s = timed(interference, rve)
     again, check_s = timed(interference, rve)
     assert first == again
+    # The independent check of the deepest figure: 10x the samples of the default 96 x 32 grid,
+    # not refined (the refined depth must be at least as deep, and agree to 1e-4).
+    dense, dense_s = timed(interference, rve, n_u=304, n_v=104, refine=False)
     res, inflate_s = timed(inflate_until_contact, rve)
     depth, _ = surface_penetration(res.rve, res.pairs, n_samples=20000)
     out = {
         "n_yarns": rve.n_yarns, "read_s": read_s, "yarn_volume_fraction": vf, "volume_fraction_s": vf_s,
         "volume_fraction_first_s": vf_first_s, "interference": first, "interference_s": check_s,
-        "interference_first_s": check_first_s, "inflate_s": inflate_s,
+        "interference_first_s": check_first_s, "interference_dense": dense, "interference_dense_s": dense_s,
+        "inflate_s": inflate_s,
         "contact_free_max_penetration": float(depth.max()) if len(depth) else 0.0,
         "contact_free_yarn_volume_fraction": float(yarn_volume_fraction(res.rve)),
         "min_radius": float(rve.min_radius()),
@@ -172,6 +177,8 @@ def table(results: dict) -> str:
         f"{t['interference_points']:,} of {t['surface_nodes']:,} nodes, {t['max_depth']:.4f}")
     row("jaxweave on the same geometry: points, deepest", lambda t, j:
         f"{j['interference']['points']:,} of {j['interference']['of']:,}, {j['interference']['max_depth']:.4f}")
+    row("jaxweave deepest: refined / dense samples (304 x 104 per yarn, not refined)", lambda t, j:
+        f"{j['interference']['max_depth']:.6f} / {j['interference_dense']['max_depth']:.6f}")
     row("interference check time: TexGen / jaxweave warm (first)", lambda t, j:
         f"{t['interference_s']:.2f} s / {j['interference_s']:.2f} s ({j['interference_first_s']:.1f} s)")
     row("jaxweave contact-free: inflate time, deepest left", lambda t, j:

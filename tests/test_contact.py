@@ -1,5 +1,7 @@
 """Contact detection: candidate pairs, classification, areas, penetration."""
 
+from functools import partial
+
 import equinox as eqx
 import numpy as np
 import pytest
@@ -107,3 +109,71 @@ def test_report_min_gap_is_the_least_distance_over_every_pair():
     assert sum(rep.counts.values()) == 0 and rep.n_candidates == 0
     assert abs(rep.min_gap - 0.1) < 1e-9
     assert rep.to_dict()["min_gap"] == rep.min_gap
+
+
+def test_detect_contacts_measures_only_what_the_boxes_let_through_and_loses_nothing(rves):
+    """The report from the culled samples (each sample measured only against the yarns whose
+    boxes hold it) equals the dense one: every sample of every candidate pair, both ways."""
+    from jaxweave.contact import interference, pair_distances
+
+    w, rve = rves["layer-to-layer"]
+    rep = detect_contacts(rve, w, n_u=32, n_v=12, refine=False)
+    cand = candidate_pairs(rve, margin=2 * rep.tolerance)
+    n = len(cand)
+    d, a = pair_distances(rve, np.concatenate([cand, cand[:, ::-1]]), n_u=32, n_v=12)
+    min_d = np.minimum(d.min(axis=1)[:n], d.min(axis=1)[n:])
+    side = np.where(d <= rep.tolerance, a, 0.0).sum(axis=1)
+    keep = min_d <= rep.tolerance
+    assert rep.n_candidates == n and keep.sum() == len(rep.pairs) > 0
+    np.testing.assert_array_equal(rep.pairs, cand[keep])
+    np.testing.assert_allclose(rep.min_distance, min_d[keep], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rep.area, ((side[:n] + side[n:]) / 2)[keep], rtol=1e-12)
+    assert abs(rep.min_gap - min_d.min()) < 1e-12
+    check = interference(rve, n_u=32, n_v=12, refine=False)
+    inside = np.zeros((rve.n_yarns, 32 * 12), dtype=bool)
+    np.logical_or.at(inside, np.concatenate([cand[:, 0], cand[:, 1]]), d < 0)
+    assert check["points"] == int(inside.sum())
+    assert abs(check["max_depth"] - max(0.0, -float(d.min()))) < 1e-12
+
+
+def test_refined_penetration_is_the_local_minimum_of_the_surface_distance(rves):
+    """With the wefts of the plain weave lowered into the warps, each penetrating pair's refined
+    depth is the local minimum over the source surface (found again by scipy's Nelder-Mead from
+    the best sample of a 10x denser grid) to 1e-9, and never shallower than that dense grid."""
+    import jax
+    from scipy.optimize import minimize
+
+    from jaxweave.contact import pair_distances
+    from jaxweave.projection import signed_distance, wrap_transverse
+
+    w, rve = rves["plain"]
+    lowered = rve.groups[1].yarns.spine.points.at[:, :, 2].add(-0.01)
+    rve = eqx.tree_at(lambda r: r.groups[1].yarns.spine.points, rve, lowered)
+    coarse = detect_contacts(rve, w, n_u=24, n_v=8, refine=False)
+    refined = detect_contacts(rve, w, n_u=24, n_v=8)
+    np.testing.assert_array_equal(refined.pairs, coarse.pairs)
+    assert np.all(refined.min_distance <= coarse.min_distance)
+    deep = np.flatnonzero(refined.min_distance < -1e-3)
+    assert len(deep) >= 2 and np.all(refined.min_distance[deep] < coarse.min_distance[deep] - 1e-6)
+    n_u, n_v = 240, 80
+    pairs = refined.pairs[deep]
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    d, _ = pair_distances(rve, both, n_u=n_u, n_v=n_v)
+    group_of, local = rve.yarn_slots()
+
+    @partial(jax.jit, static_argnums=4)
+    def fun(x, ys, yd, ref, axis, period):
+        return signed_distance(yd, wrap_transverse(ys.surface(x[0], x[1]), ref, axis, period))
+
+    for k in range(len(pairs)):
+        r = min((k, k + len(pairs)), key=lambda q: d[q].min())
+        s_yarn, d_yarn = (int(y) for y in both[r])
+        g = rve.groups[group_of[d_yarn]]
+        args = (rve.yarn(s_yarn), rve.yarn(d_yarn), g.transverse_reference()[local[d_yarn]], g.transverse_axis,
+                rve.lengths[g.transverse_axis])
+        best = int(np.argmin(d[r]))
+        x0 = np.array([(best // n_v + 0.5) / n_u, (best % n_v) / n_v])
+        res = minimize(lambda x, args=args: float(fun(x, *args)), x0, method="Nelder-Mead",
+                       options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 4000})
+        assert refined.min_distance[deep[k]] <= d[r].min() + 1e-15  # never shallower than the dense grid
+        assert abs(refined.min_distance[deep[k]] - res.fun) < 1e-9

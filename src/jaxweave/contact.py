@@ -1,11 +1,14 @@
 """Contact detection between yarns (paper 2.2, the four contact types of the introduction).
 
-Two steps, as a neighbour list: :func:`candidate_pairs` (from :mod:`jaxweave.neighbours`, the
-broad phase it shares with the surface stage) finds the yarn pairs whose spine-chunk bounding
-boxes (grown by the radii and a margin) overlap in the periodic cell; :func:`pair_distances`
-then evaluates, jitted and vectorised, the signed distance (Eq. 4-5 queries) of every sampled
-surface point of one yarn of a pair to the other. :func:`detect_contacts` combines them into a
-:class:`ContactReport`.
+:func:`detect_contacts` samples every yarn's surface on a (u, v) grid; the broad phase it
+shares with the surface stage (:mod:`jaxweave.neighbours`: spine-chunk bounding boxes grown by
+the radii and a margin, in the periodic cell) lets through only the (sample, yarn) pairs where the
+sample lies in one of the yarn's boxes, and only those are measured (Eq. 4-5 signed distance), so
+the cost follows the contact regions, not the yarns' whole surfaces. Each pair's least distance
+is then refined to the local minimum over the surface. :func:`candidate_pairs` gives the yarn
+pairs whose boxes overlap; :func:`pair_distances` measures every sample of one yarn of a pair
+against the other (the dense reference, and inflate's random-sample check);
+:func:`interference` is TexGen's check on the same samples.
 
 Contact types (Wendling et al., as in the paper's introduction):
 
@@ -18,6 +21,7 @@ Contact types (Wendling et al., as in the paper's introduction):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import jax
@@ -26,10 +30,12 @@ import numpy as np
 
 from . import projection as _proj
 from ._programs import cached_jit
-from .neighbours import candidate_pairs
+from .buffers import padded_size
+from .neighbours import candidate_pairs, measure_candidates, point_candidates
 from .rve import RVE, pair_chunks
 
-__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "detect_contacts", "interference", "CONTACT_TYPES"]
+__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "detect_contacts", "interference", "classify",
+           "classify_pairs", "CONTACT_TYPES"]
 
 CONTACT_TYPES = ("weaving", "intermediate", "lateral", "longitudinal")
 
@@ -81,19 +87,21 @@ def pair_distances(rve: RVE, pairs: np.ndarray, n_u: int = 96, n_v: int = 32, sa
     return dist, area
 
 
-def interference(rve: RVE, n_u: int = 96, n_v: int = 32) -> dict:
+def interference(rve: RVE, n_u: int = 96, n_v: int = 32, refine: bool = True) -> dict:
     """TexGen's interference check, on jaxweave's geometry: the surface points of each yarn (an
     ``n_u x n_v`` grid in (u, v) over its period) that lie inside another yarn (Eq. 5 signed
-    distance < 0 to a candidate neighbour, periodic images included), and the deepest of them.
+    distance < 0 to a neighbour whose boxes hold the point, periodic images included), and the
+    deepest penetration: with ``refine`` (the default) the local minimum of the signed distance
+    over the surface from the deepest sample of each overlapping pair (as in
+    :func:`detect_contacts`), else the deepest sample.
     Returns ``{"points": count, "of": points tested, "max_depth": depth}``."""
-    pairs = candidate_pairs(rve)
-    if len(pairs) == 0:
-        return {"points": 0, "of": rve.n_yarns * n_u * n_v, "max_depth": 0.0}
-    both = np.concatenate([pairs, pairs[:, ::-1]])
-    d, _ = pair_distances(rve, both, n_u, n_v)  # row i: yarn both[i, 0]'s samples against yarn both[i, 1]
-    inside = np.zeros((rve.n_yarns, n_u * n_v), dtype=bool)
-    np.logical_or.at(inside, both[:, 0], d < 0)
-    return {"points": int(inside.sum()), "of": int(inside.size), "max_depth": float(max(0.0, -d.min()))}
+    samples = _SurfaceSamples(rve, n_u, n_v)
+    measured = samples.measure(0.0)
+    inside = measured.sample[measured.distance < 0]
+    if refine:
+        measured = samples.refine(measured, 0.0)
+    return {"points": int(len(np.unique(inside))), "of": rve.n_yarns * n_u * n_v,
+            "max_depth": float(max(0.0, -measured.gap()))}
 
 
 @dataclass
@@ -147,26 +155,40 @@ class ContactReport:
 
 def classify(rve: RVE, i: int, j: int, weave=None) -> str:
     """Contact type of yarns ``i`` and ``j`` (0-based) from their families, positions and coding."""
-    fam = {k: f for g in rve.groups for k, f in zip(g.index, g.family)}
-    yi, yj = rve.yarn(i), rve.yarn(j)
-    if (fam[i] == 1) != (fam[j] == 1):  # warp against weft/binder
-        if weave is None:
-            return "weaving"
-        w_idx, f_idx = (i, j) if fam[i] == 1 else (j, i)
-        layer, col = divmod(w_idx, weave.n_columns)
-        row = f_idx - weave.n_warp
-        return "weaving" if int(weave.coding[row, col]) // 2 == layer else "intermediate"
-    # Same network: side by side or stacked, by the offset of the two centre lines.
-    pi = np.asarray(yi.spine.points[:-1]).mean(axis=0)
-    pj = np.asarray(yj.spine.points[:-1]).mean(axis=0)
-    lengths = np.asarray(rve.lengths)
-    ax = 1 if fam[i] == 1 else 0  # the transverse horizontal axis of the network
-    d_h = abs((pj[ax] - pi[ax] + lengths[ax] / 2) % lengths[ax] - lengths[ax] / 2)
-    d_v = abs(pj[2] - pi[2])
-    return "lateral" if d_h >= d_v else "longitudinal"
+    return classify_pairs(rve, np.array([[i, j]]), weave)[0]
 
 
-def detect_contacts(rve: RVE, weave=None, tolerance: float | None = None, n_u: int = 96, n_v: int = 32):
+def classify_pairs(rve: RVE, pairs: np.ndarray, weave=None) -> list:
+    """:func:`classify` of each row of ``pairs`` (n, 2), the yarns' families and centres read once."""
+    n = rve.n_yarns
+    fam = np.zeros(n, dtype=np.int64)
+    centre = np.zeros((n, 3))  # the mean of each spine's knots over one period
+    for g in rve.groups:
+        index = list(g.index)
+        fam[index] = np.asarray(g.family)
+        centre[index] = np.asarray(g.yarns.spine.points)[:, :-1].mean(axis=1)
+    lengths = np.asarray(jax.lax.stop_gradient(rve.lengths))
+    out = []
+    for i, j in np.asarray(pairs, dtype=np.int64).reshape(-1, 2):
+        if (fam[i] == 1) != (fam[j] == 1):  # warp against weft/binder
+            if weave is None:
+                out.append("weaving")
+                continue
+            w_idx, f_idx = (i, j) if fam[i] == 1 else (j, i)
+            layer, col = divmod(int(w_idx), weave.n_columns)
+            row = f_idx - weave.n_warp
+            out.append("weaving" if int(weave.coding[row, col]) // 2 == layer else "intermediate")
+            continue
+        # Same network: side by side or stacked, by the offset of the two centre lines.
+        ax = 1 if fam[i] == 1 else 0  # the transverse horizontal axis of the network
+        d_h = abs((centre[j, ax] - centre[i, ax] + lengths[ax] / 2) % lengths[ax] - lengths[ax] / 2)
+        d_v = abs(centre[j, 2] - centre[i, 2])
+        out.append("lateral" if d_h >= d_v else "longitudinal")
+    return out
+
+
+def detect_contacts(rve: RVE, weave=None, tolerance: float | None = None, n_u: int = 96, n_v: int = 32,
+                    refine: bool = True):
     """Find the yarn pairs in contact or overlapping and classify them, and the smallest gap.
 
     ``tolerance`` is the signed distance below which a surface sample counts as touching (the
@@ -174,46 +196,218 @@ def detect_contacts(rve: RVE, weave=None, tolerance: float | None = None, n_u: i
     5% of the smallest section radius, lets the sampling grid catch point contacts between
     crossing yarns, whose gap grows only quadratically away from the contact point.
 
-    The report's ``min_gap`` is the least sampled signed distance over every pair of the cell:
-    the candidates' boxes are grown by a margin ``m`` (first ``2 * tolerance``), and a pair left
-    out is more than ``2 m`` apart, so where the least distance found is at most ``2 m`` it is the
-    cell's; otherwise the margin grows fourfold and the new candidates are measured too."""
+    Each yarn's surface is sampled on an ``n_u x n_v`` grid in (u, v); only the samples that lie
+    in another yarn's spine-chunk boxes grown by a margin ``2 m``
+    (:func:`jaxweave.neighbours.point_candidates`, ``m`` first ``2 * tolerance``) are measured
+    (Eq. 4-5 signed distance, :func:`jaxweave.neighbours.measure_candidates`): a sample left out
+    is more than ``2 m`` from every other yarn. The report's ``min_gap`` is the least sampled
+    signed distance over every pair of the cell: where the least distance found is at most
+    ``2 m`` it is the cell's; otherwise the margin grows fourfold and the samples are measured
+    again.
+
+    With ``refine`` (the default), the least distance of each yarn pair within ``tolerance``, and
+    of the pair holding the cell's least distance, is then minimised over the surface of the yarn
+    whose sample was lowest, from that sample (Newton steps on a sampled quadratic model,
+    :meth:`_SurfaceSamples.refine`): the pairs' ``min_distance``, ``max_penetration`` and the
+    report's ``min_gap`` are true local extrema (to about 1e-11), not grid samples; the areas
+    stay sampled."""
     radii = np.concatenate(
         [np.minimum(np.asarray(g.yarns.section.a).min(1), np.asarray(g.yarns.section.b).min(1)) for g in rve.groups]
     )
     tol = 0.05 * float(radii.min()) if tolerance is None else float(tolerance)
     margin = 2 * tol
     cand = candidate_pairs(rve, margin=margin)
-    n = len(cand)
-    min_d, area = _pair_minima(rve, cand, tol, n_u, n_v)
-    gap = float(min_d.min(initial=np.inf))
-    all_pairs = rve.n_yarns * (rve.n_yarns - 1) // 2
-    seen = set(map(tuple, cand.tolist()))
-    while not gap <= 2 * margin and len(seen) < all_pairs:
+    samples = _SurfaceSamples(rve, n_u, n_v)
+    measured = samples.measure(2 * margin)
+    gap = measured.gap()
+    reach = float(np.max(np.asarray(jax.lax.stop_gradient(rve.lengths))))  # a margin past it holds every sample
+    while not gap <= 2 * margin and 2 * margin < reach:
         margin *= 4
-        wider = [p for p in candidate_pairs(rve, margin=margin).tolist() if tuple(p) not in seen]
-        seen.update(map(tuple, wider))
-        if wider:
-            gap = min(gap, float(_pair_minima(rve, np.array(wider), tol, n_u, n_v)[0].min()))
+        measured = samples.measure(2 * margin)
+        gap = measured.gap()
+    if refine:
+        measured = samples.refine(measured, tol)
+        gap = measured.gap()
+    n = len(cand)
     if n == 0:
         return ContactReport(np.zeros((0, 2), int), [], np.zeros(0), np.zeros(0), np.zeros(0), tol, 0, {}, gap)
+    min_d, area = measured.pair_minima(cand, tol)
     keep = np.flatnonzero(min_d <= tol)
     pairs = cand[keep]
-    types = [classify(rve, int(i), int(j), weave) for i, j in pairs]
+    types = classify_pairs(rve, pairs, weave)
     counts = {t: types.count(t) for t in CONTACT_TYPES}
     return ContactReport(
         pairs, types, area[keep], np.maximum(0.0, -min_d[keep]), min_d[keep], tol, n, counts, gap
     )
 
 
-def _pair_minima(rve, pairs, tol, n_u, n_v):
-    """Per pair, the least signed distance of either yarn's surface samples to the other, and the
-    contact area (the mean of the two sides' sampled areas within ``tol``)."""
-    n = len(pairs)
-    if n == 0:
-        return np.zeros(0), np.zeros(0)
-    both = np.concatenate([pairs, pairs[:, ::-1]])
-    d, a = pair_distances(rve, both, n_u, n_v)
-    touch = d <= tol
-    side_area = np.where(touch, a, 0.0).sum(axis=1)
-    return np.minimum(d.min(axis=1)[:n], d.min(axis=1)[n:]), (side_area[:n] + side_area[n:]) / 2
+@cached_jit
+def _group_samples(yarns, uu, vv):
+    """Surface points (n_yarns, n_s, 3) of a group's yarns at the parameters (uu, vv) and the
+    surface area each stands for (n_yarns, n_s), for samples spread uniformly over (u, v)."""
+    n_s = uu.shape[0]
+
+    def one(y):
+        def sample(u, v):
+            p = y.surface(u, v)
+            su = jax.jvp(lambda x: y.surface(x, v), (u,), (jnp.ones_like(u),))[1]
+            sv = jax.jvp(lambda x: y.surface(u, x), (v,), (jnp.ones_like(v),))[1]
+            return p, jnp.linalg.norm(jnp.cross(su, sv)) / n_s
+
+        return jax.vmap(sample)(uu, vv)
+
+    return jax.vmap(one)(yarns)
+
+
+class _SurfaceSamples:
+    """Every yarn's surface samples (an ``n_u x n_v`` grid in (u, v)), measured against the yarns
+    whose boxes hold them."""
+
+    def __init__(self, rve: RVE, n_u: int, n_v: int):
+        self.rve, self.n_u, self.n_v = rve, n_u, n_v
+        uu, vv = _surface_grid(n_u, n_v)
+        n_s = n_u * n_v
+        pts, area = np.empty((rve.n_yarns, n_s, 3)), np.empty((rve.n_yarns, n_s))
+        for g in rve.groups:
+            p, a = _group_samples(jax.lax.stop_gradient(g.yarns), uu, vv)
+            pts[list(g.index)], area[list(g.index)] = np.asarray(p), np.asarray(a)
+        self.points, self.area = pts.reshape(-1, 3), area.ravel()
+        self.own = np.repeat(np.arange(rve.n_yarns), n_s)
+
+    def measure(self, margin: float) -> _Measured:
+        """The signed distance of every (sample, other yarn) pair of the broad phase at ``margin``:
+        every sample within ``margin`` of another yarn is measured against it."""
+        rve = self.rve
+        pi, yi, shift = point_candidates(rve, self.points, exclude=self.own, margin=margin)
+        lift = np.array([0.0, 0.0, float(rve.lengths[2])])
+        d = measure_candidates(rve, self.points[pi] + shift[:, None] * lift, yi, "signed")
+        # One value per (sample, yarn): the nearest of the yarn's x3 copies.
+        key = pi * rve.n_yarns + yi
+        order = np.lexsort((d, key))
+        first = order[np.r_[True, key[order][1:] != key[order][:-1]]] if len(order) else order
+        p = pi[first]
+        return _Measured(rve.n_yarns, p, self.own[p], yi[first], d[first], self.area[p], shift[first])
+
+    def refine(self, measured: _Measured, tol: float) -> _Measured:
+        """``measured`` with the least distance of each yarn pair whose samples come within
+        ``tol`` (and of the pair that holds the cell's least distance) replaced by the local
+        minimum of the signed distance over the surface of the pair's yarn whose sample was
+        lowest, from that sample.
+
+        Newton steps on a quadratic model in (u, v), through the same narrow-phase kernel as the
+        samples (:func:`jaxweave.neighbours.measure_candidates`): each step measures a 3 x 3
+        stencil at the current step sizes; the central differences give the gradient and Hessian;
+        where the Hessian is positive definite the next centre is the model's minimum (at most
+        one step away), else the stencil's best point. The step then shrinks to about twice the
+        Newton step (at least fourfold, at most sixteenfold), or after a move to the stencil's
+        best point halves (the best was the centre) or stays. A pair stops when its stencil lies
+        within :data:`REFINE_TOLERANCE` of its least value (on a smooth surface the minimum
+        inside the stencil is then that close too), or after :data:`REFINE_STEPS` steps. The
+        least value measured is kept, so a refined distance is never above the sampled one.
+        (An optimistix BFGS through the projection's implicit derivative gave the same minima,
+        but traced for seconds per pair of yarn groups in every process.)"""
+        rve, n = self.rve, self.rve.n_yarns
+        lo, hi = np.minimum(measured.src, measured.dst), np.maximum(measured.src, measured.dst)
+        key = lo * n + hi
+        order = np.lexsort((measured.distance, key))
+        best = order[np.r_[True, key[order][1:] != key[order][:-1]]] if len(order) else order
+        rows = best[measured.distance[best] <= max(tol, measured.gap())]
+        if not len(rows):
+            return measured
+        k = measured.sample[rows] % (self.n_u * self.n_v)
+        centre = np.stack([(k // self.n_v + 0.5) / self.n_u, (k % self.n_v) / self.n_v], axis=1)
+        step = np.tile([1.0 / self.n_u, 1.0 / self.n_v], (len(rows), 1))
+        f = measured.distance[rows].copy()
+        lift = measured.shift[rows, None] * np.array([0.0, 0.0, float(rve.lengths[2])])
+        src, dst = measured.src[rows], measured.dst[rows]
+        active = np.ones(len(rows), dtype=bool)
+        m = len(_STENCIL)
+        for _ in range(REFINE_STEPS):
+            act = np.flatnonzero(active)
+            if not len(act):
+                break
+            trial = centre[act, None, :] + _STENCIL[None] * step[act, None, :]  # (n_active, 9, 2)
+            pts = self.points_at(np.repeat(src[act], m), trial.reshape(-1, 2)) + np.repeat(lift[act], m, axis=0)
+            d = measure_candidates(rve, pts, np.repeat(dst[act], m), "signed").reshape(-1, m)
+            f[act] = np.minimum(f[act], d.min(axis=1))
+            # Central differences in stencil units (_STENCIL row (i + 1) * 3 + (j + 1) is (i, j)).
+            g_u, g_v = (d[:, 7] - d[:, 1]) / 2, (d[:, 5] - d[:, 3]) / 2
+            h_uu, h_vv = d[:, 7] - 2 * d[:, 4] + d[:, 1], d[:, 5] - 2 * d[:, 4] + d[:, 3]
+            h_uv = (d[:, 8] - d[:, 6] - d[:, 2] + d[:, 0]) / 4
+            det = h_uu * h_vv - h_uv**2
+            convex = (h_uu > 0) & (det > 1e-12 * (h_uu**2 + h_vv**2))
+            det = np.where(convex, det, 1.0)
+            delta = -np.stack([h_vv * g_u - h_uv * g_v, h_uu * g_v - h_uv * g_u], axis=1) / det[:, None]
+            reach = np.abs(delta).max(axis=1)
+            newton = convex & (reach <= 1)
+            j = np.argmin(d, axis=1)
+            centre[act] = np.where(newton[:, None], trial[:, 4] + delta * step[act], trial[np.arange(len(act)), j])
+            shrink = np.where(newton, np.clip(1 / np.maximum(2 * reach, 1e-300), 4, 16), np.where(j == 4, 2, 1))
+            step[act] /= shrink[:, None]
+            active[act[d.max(axis=1) - d.min(axis=1) <= REFINE_TOLERANCE]] = False
+        distance = measured.distance.copy()
+        distance[rows] = np.minimum(distance[rows], f)
+        return dataclasses.replace(measured, distance=distance)
+
+    def points_at(self, yarn, uv) -> np.ndarray:
+        """Surface points ``S(u, v)`` of the yarns ``yarn`` ((n,), global) at ``uv`` (n, 2)."""
+        rve = self.rve
+        out = np.empty((len(yarn), 3))
+        group_of, local = rve.yarn_slots()
+        for gi, g in enumerate(rve.groups):
+            sel = np.flatnonzero(group_of[yarn] == gi)
+            for start in range(0, len(sel), _POINT_SIZES[-1]):
+                rows = sel[start : start + _POINT_SIZES[-1]]
+                pad = np.r_[rows, np.full(padded_size(len(rows), _POINT_SIZES) - len(rows), rows[0])]
+                p = _surface_at(jax.lax.stop_gradient(g.yarns), jnp.asarray(local[yarn[pad]]), jnp.asarray(uv[pad]))
+                out[rows] = np.asarray(p)[: len(rows)]
+        return out
+
+
+#: The refinement's stop: a pair's stencil within this of its least value (a length).
+REFINE_TOLERANCE = 1e-11
+REFINE_STEPS = 48  # at most (a Newton step shrinks the stencil fourfold or more)
+_STENCIL = np.array([[i, j] for i in (-1, 0, 1) for j in (-1, 0, 1)], dtype=float)
+_POINT_SIZES = (2048, 16384)  # points per surface call, padded: few compiled shapes
+
+
+@cached_jit
+def _surface_at(yarns, rows, uv):
+    """``S(u, v)`` of yarn ``rows[i]`` of a group at ``uv[i]``."""
+    return jax.vmap(lambda i, x: jax.tree.map(lambda a: a[i], yarns).surface(x[0], x[1]))(rows, uv)
+
+
+@dataclass
+class _Measured:
+    """Measured (sample, yarn) pairs: the sample (its index among all yarns' samples), its own
+    yarn, the other yarn, the signed distance, the area the sample stands for and the x3 copy of
+    the other yarn measured (:func:`jaxweave.neighbours.point_candidates`' ``x3_shift``)."""
+
+    n_yarns: int
+    sample: np.ndarray
+    src: np.ndarray
+    dst: np.ndarray
+    distance: np.ndarray
+    area: np.ndarray
+    shift: np.ndarray
+
+    def gap(self) -> float:
+        return float(self.distance.min(initial=np.inf))
+
+    def pair_minima(self, pairs: np.ndarray, tol: float):
+        """Per unordered pair ``(i, j)`` of ``pairs``, the least signed distance of either yarn's
+        samples to the other (inf where none was measured), and the contact area (the mean of the
+        two sides' sampled areas within ``tol``)."""
+        n = self.n_yarns
+        lo, hi = np.minimum(self.src, self.dst), np.maximum(self.src, self.dst)
+        key = lo * n + hi
+        want = pairs[:, 0] * n + pairs[:, 1]
+        slot = np.searchsorted(want, key)  # candidate pairs come in row-major order
+        slot = np.minimum(slot, len(want) - 1)
+        hit = want[slot] == key
+        min_d = np.full(len(pairs), np.inf)
+        np.minimum.at(min_d, slot[hit], self.distance[hit])
+        side = np.zeros((len(pairs), 2))  # the area of i's samples touching j, of j's touching i
+        touch = hit & (self.distance <= tol)
+        np.add.at(side, (slot[touch], (self.src[touch] > self.dst[touch]).astype(int)), self.area[touch])
+        return min_d, side.mean(axis=1)

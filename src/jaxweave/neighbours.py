@@ -14,19 +14,27 @@ contacts, not the number of yarns times the number of points.
   in a box periodic in x3 also the copies above and below).
 * The stop rule of inflate (:mod:`jaxweave.inflate.broadphase`) tests a source station's section
   box against the same boxes of its neighbour, inside its jitted kernel.
+
+The narrow phase after :func:`point_candidates`, :func:`measure_candidates`, measures each
+(point, yarn) pair (Eq. 5's radial measure or the section-plane signed distance) in blocks of one
+yarn's points: the contact check's samples and the surface stage's contact test both go through it.
 """
 
 from __future__ import annotations
 
 from functools import partial
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import projection as _proj
 from ._programs import cached_jit
+from .buffers import padded_size
 
-__all__ = ["section_extent", "spine_chunk_boxes", "BOX_GROWTH", "chunk_boxes", "candidate_pairs", "point_candidates"]
+__all__ = ["section_extent", "spine_chunk_boxes", "BOX_GROWTH", "chunk_boxes", "candidate_pairs", "point_candidates",
+           "MEASURES", "measure_candidates"]
 
 
 def section_extent(e1, e3, a, b):
@@ -209,3 +217,77 @@ def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int 
     n_y = rve.n_yarns
     key = np.unique((p * n_y + y) * 3 + (im + 1))
     return key // 3 // n_y, key // 3 % n_y, key % 3 - 1
+
+
+#: Points per block of :func:`measure_candidates`: a block's points are measured against one yarn,
+#: gathered once per block (gathered once per point, the yarn's arrays are copied for every lane
+#: and the measure runs twice as slow).
+_BLOCK = 256
+_BLOCKS = (8, 64)  # blocks per call, padded: two compiled shapes per group and measure
+
+#: The narrow-phase measures: Eq. 5's radial measure (<= 1 inside or on the surface) and the
+#: section-plane signed distance (negative inside).
+MEASURES = {"radial": _proj.radial_measure, "signed": _proj.signed_distance}
+
+
+@eqx.filter_jit
+def _block_measures(yarns, refs, axis, period, rows, points, kind):
+    """The measure ``kind`` of the points of each block (``points`` (n_blocks, B, 3)) against the
+    block's yarn ``rows`` of a group (nearest transverse image)."""
+    measure = MEASURES[kind]
+
+    def block(i, pts):
+        yarn = jax.tree.map(lambda x: x[i], yarns)
+        return jax.vmap(lambda p: measure(yarn, _proj.wrap_transverse(p, refs[i], axis, period)))(pts)
+
+    return jax.vmap(block)(rows, points)
+
+
+def _measure_group(g, period, yarn, points, kind):
+    """The measures of ``points`` (n, 3) against the yarns ``yarn`` ((n,), local indices in group
+    ``g``): each yarn's points cut into blocks of :data:`_BLOCK`, the blocks in calls of
+    :data:`_BLOCKS` (padding repeats a real point)."""
+    order = np.argsort(yarn, kind="stable")
+    y = yarn[order]
+    first = np.r_[True, y[1:] != y[:-1]]  # the first pair of each yarn's run
+    run_start = np.maximum.accumulate(np.where(first, np.arange(len(y)), 0))
+    pos = np.arange(len(y)) - run_start
+    new_block = pos % _BLOCK == 0
+    block = np.cumsum(new_block) - 1
+    slot = pos % _BLOCK
+    block_yarn = y[new_block]
+    refs = g.transverse_reference()
+    out = np.empty(len(y))
+    per_call = _BLOCKS[-1]
+    for b0 in range(0, len(block_yarn), per_call):
+        nb = min(per_call, len(block_yarn) - b0)
+        m = padded_size(nb, _BLOCKS)
+        sel = np.arange(*np.searchsorted(block, (b0, b0 + nb)))  # the blocks are in order
+        pts = np.broadcast_to(points[order[sel[0]]], (m, _BLOCK, 3)).copy()
+        pts[block[sel] - b0, slot[sel]] = points[order[sel]]
+        rows = np.zeros(m, dtype=np.int64)
+        rows[:nb] = block_yarn[b0 : b0 + nb]
+        val = _block_measures(g.yarns, refs, g.transverse_axis, period, jnp.asarray(rows), jnp.asarray(pts), kind)
+        out[order[sel]] = np.asarray(val)[block[sel] - b0, slot[sel]]
+    return out
+
+
+def measure_candidates(rve, points, yarn, kind: str = "radial") -> np.ndarray:
+    """The narrow phase after :func:`point_candidates`: the measure ``kind`` (a key of
+    :data:`MEASURES`) of each point against its yarn, the nearest transverse image.
+
+    Args:
+        rve: the geometry.
+        points: (n, 3), already moved by the pairs' ``x3_shift`` periods.
+        yarn: (n,) 0-based global yarn index per point.
+
+    Per group, in blocks of one yarn's points (few compiled shapes, bounded memory). NumPy (n,)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    yarn = np.asarray(yarn, dtype=np.int64).ravel()
+    out = np.full(len(points), np.inf)
+    group_of, local = rve.yarn_slots()
+    for gi, g in enumerate(rve.groups):
+        sel = np.flatnonzero(group_of[yarn] == gi)
+        if len(sel):
+            out[sel] = _measure_group(g, rve.lengths[g.transverse_axis], local[yarn[sel]], points[sel], kind)
+    return out

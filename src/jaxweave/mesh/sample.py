@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import projection as _proj
 from ..buffers import padded_size
-from ..neighbours import point_candidates
+from ..neighbours import measure_candidates, point_candidates
 from ..section import EllipseSection
 
 __all__ = ["surface_points", "contact_measure", "surface_feet", "perimeter", "enlarged"]
@@ -110,54 +110,6 @@ def enlarged(rve, offset: float):
     return eqx.tree_at(lambda r: r.groups, rve, tuple(grow(g) for g in rve.groups))
 
 
-#: Points per block of :func:`contact_measure`: a block's points are measured against one yarn,
-#: gathered once per block (gathered once per point, the yarn's arrays are copied for every lane
-#: and the measure runs twice as slow).
-_BLOCK = 1024
-_BLOCKS = (2, 16)  # blocks per call, padded: two compiled shapes per group
-
-
-@eqx.filter_jit
-def _block_measures(yarns, refs, axis, period, rows, points):
-    """Eq. 5's radial measure of the points of each block (``points`` (n_blocks, B, 3)) against
-    the block's yarn ``rows`` of a group (nearest transverse image)."""
-
-    def block(i, pts):
-        yarn = jax.tree.map(lambda x: x[i], yarns)
-        return jax.vmap(lambda p: _proj.radial_measure(yarn, _proj.wrap_transverse(p, refs[i], axis, period)))(pts)
-
-    return jax.vmap(block)(rows, points)
-
-
-def _measure_pairs(g, period, yarn, points):
-    """The radial measures of ``points`` (n, 3) against the yarns ``yarn`` ((n,), local indices in
-    group ``g``): each yarn's points cut into blocks of :data:`_BLOCK`, the blocks in calls of
-    :data:`_BLOCKS` (padding repeats a real point)."""
-    order = np.argsort(yarn, kind="stable")
-    y = yarn[order]
-    first = np.r_[True, y[1:] != y[:-1]]  # the first pair of each yarn's run
-    run_start = np.maximum.accumulate(np.where(first, np.arange(len(y)), 0))
-    pos = np.arange(len(y)) - run_start
-    new_block = pos % _BLOCK == 0
-    block = np.cumsum(new_block) - 1
-    slot = pos % _BLOCK
-    block_yarn = y[new_block]
-    refs = g.transverse_reference()
-    out = np.empty(len(y))
-    per_call = _BLOCKS[-1]
-    for b0 in range(0, len(block_yarn), per_call):
-        nb = min(per_call, len(block_yarn) - b0)
-        m = padded_size(nb, _BLOCKS)
-        sel = np.arange(*np.searchsorted(block, (b0, b0 + nb)))  # the blocks are in order
-        pts = np.broadcast_to(points[order[sel[0]]], (m, _BLOCK, 3)).copy()
-        pts[block[sel] - b0, slot[sel]] = points[order[sel]]
-        rows = np.zeros(m, dtype=np.int64)
-        rows[:nb] = block_yarn[b0 : b0 + nb]
-        rho = np.asarray(_block_measures(g.yarns, refs, g.transverse_axis, period, jnp.asarray(rows), jnp.asarray(pts)))
-        out[order[sel]] = rho[block[sel] - b0, slot[sel]]
-    return out
-
-
 def contact_measure(rve, points, own):
     """The smallest Eq. 5 radial measure of each point with respect to every yarn but its own.
 
@@ -179,15 +131,8 @@ def contact_measure(rve, points, own):
     pi, yi, shift = point_candidates(rve, points, exclude=own, margin=margin)
     if not len(pi):
         return measure, other
-    rho = np.full(len(pi), np.inf)
-    lift = np.zeros(3)
-    lift[2] = float(rve.lengths[2])
-    group_of, local = rve.yarn_slots()
-    for gi, g in enumerate(rve.groups):
-        sel = np.flatnonzero(group_of[yi] == gi)
-        if len(sel):
-            q = points[pi[sel]] + shift[sel, None] * lift
-            rho[sel] = _measure_pairs(g, rve.lengths[g.transverse_axis], local[yi[sel]], q)
+    lift = np.array([0.0, 0.0, float(rve.lengths[2])])
+    rho = measure_candidates(rve, points[pi] + shift[:, None] * lift, yi, "radial")
     # Per point, the least measure and its yarn: sorted by (point, measure), the first of each point.
     order = np.lexsort((rho, pi))
     first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
