@@ -188,9 +188,10 @@ def distance_bracket(spine, p, reach, n_samples: int = N_SAMPLES, n_fine: int = 
     at the end of the range) the bracket is the fine interval that dips lowest, with no sign
     change.
 
-    Returns ``(u0, lower, upper)``, each of shape (2,): the guesses (where the chord of ``g``
-    over the bracket crosses zero) and the brackets of the two intervals that dip lowest (two
-    minima can nearly tie: :func:`project` solves both and keeps the nearer)."""
+    Returns ``(u0, lower, upper, found)``, each of shape (2,): the guesses (where the chord of
+    ``g`` over the bracket crosses zero), the brackets of the two intervals that dip lowest (two
+    minima can nearly tie: :func:`project` solves both and keeps the nearer) and whether each is
+    a sign-change bracket (those come first)."""
     if spine.monotone:
         x = p[spine.axis]
         n, j_lo, j_hi = spine.knot_range(x - reach, x + reach)
@@ -218,7 +219,7 @@ def distance_bracket(spine, p, reach, n_samples: int = N_SAMPLES, n_fine: int = 
     lower, upper = u[k], u[k + 1]
     chord = lower + g[k] / jnp.where(found, g[k] - g[k + 1], 1.0) * (upper - lower)
     u0 = jnp.where(found, jnp.clip(chord, lower, upper), jnp.where(d2[k] <= d2[k + 1], lower, upper))
-    return u0, lower, upper
+    return u0, lower, upper, found
 
 
 def project(
@@ -254,7 +255,12 @@ def project(
         # A straight spine (one linear segment): the guess is the exact foot point, in closed form.
         return spine.initial_parameter(p)[0], jnp.ones((), dtype=bool)
     r_max = jnp.maximum(jnp.max(yarn.section.a), jnp.max(yarn.section.b)) * jnp.max(yarn.section.scale)
-    u0, lo, hi = distance_bracket(spine, p, (3.0 if far is None else far) * r_max)
+    u0, lo, hi, found = distance_bracket(spine, p, (3.0 if far is None else far) * r_max)
+    # An interval without a sign change beside one with it holds no distance minimum: its solve
+    # (plain Newton, stopped only by a small residual) would run to max_steps, and under vmap
+    # every lane with it. It is skipped: given a target whose foot is its guess (residual zero),
+    # and left out of the choice.
+    skip = ~found & jnp.any(found)
     target = p
     if far is not None:
         pts = spine.points
@@ -265,15 +271,17 @@ def project(
         # A far point is replaced by a point whose projection is u0 exactly (residual zero).
         target = jnp.where(is_far, m0, p)
 
-    def solve(guess, lower, upper):
+    def solve(guess, lower, upper, skip):
+        aim = jnp.where(skip, spine.evaluate(guess), target)
         sol = optx.root_find(
-            _residual, solver, guess, args=(spine, target), options=dict(lower=lower, upper=upper),
+            _residual, solver, guess, args=(spine, aim), options=dict(lower=lower, upper=upper),
             max_steps=max_steps, adjoint=adjoint, throw=False,
         )
         m = spine.evaluate(sol.value)
-        return sol.value, sol.result == optx.RESULTS.successful, jnp.sum((target - m) ** 2)
+        d2 = jnp.where(skip, jnp.inf, jnp.sum((target - m) ** 2))
+        return sol.value, (sol.result == optx.RESULTS.successful) & ~skip, d2
 
-    u, ok, d2 = jax.vmap(solve)(u0, lo, hi)
+    u, ok, d2 = jax.vmap(solve)(u0, lo, hi, skip)
     # The nearer of the two minima; a solve that did not converge counts only if both did not.
     best = jnp.argmin(jnp.where(ok, d2, jnp.inf + d2))
     return u[best], ok[best]
