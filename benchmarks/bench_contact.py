@@ -8,7 +8,8 @@ Per preset: the first call (compile included) and the best of three warm calls o
 ``detect_contacts`` (culled + refined, and culled only), the warm dense path, the number of
 signed distances each measures, and the checks: the culled report equals the dense one (pairs,
 least distances), the refined least distance is never above the sampled one, and agrees with a
-denser sampling (10x the samples: 304 x 104 per yarn) to 1e-4 while never shallower.
+denser sampling (10x the samples: 304 x 104 per yarn) to 1e-4 while never shallower (to the
+refinement's own tolerance, ``contact.REFINE_TOLERANCE``: touching pairs sit at 1e-12).
 """
 
 import sys
@@ -22,7 +23,7 @@ import numpy as np
 
 import jaxweave as jw
 from jaxweave._cache import enable_compilation_cache
-from jaxweave.contact import _SurfaceSamples, candidate_pairs, detect_contacts, pair_distances
+from jaxweave.contact import REFINE_TOLERANCE, _SurfaceSamples, candidate_pairs, detect_contacts, pair_distances
 
 
 def best_of(fn, repeat=3):
@@ -69,7 +70,8 @@ def main(names):
         print(f"  refined never above sampled: {bool(np.all(rep.min_distance <= raw.min_distance))};"
               f" min_gap {raw.min_gap:.3e} sampled -> {rep.min_gap:.3e} refined")
         print(f"  10x denser sampling: same pairs {ok_fine}, max |refined - dense| {gap_fine:.2e},"
-              f" refined never shallower: {bool(np.all(rep.min_distance <= fine.min_distance + 1e-15))}")
+              f" refined never shallower (to the refinement's {REFINE_TOLERANCE:g}):"
+              f" {bool(np.all(rep.min_distance <= fine.min_distance + REFINE_TOLERANCE))}")
 
 
 if __name__ == "__main__":

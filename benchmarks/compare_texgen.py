@@ -1,7 +1,7 @@
 """jaxweave side by side with TexGen (issue 8): the same weaves, in one run.
 
     .venv/bin/python benchmarks/compare_texgen.py [--texgen-python PY] [--weaves A,B] [--out DIR]
-        [--tetgen-timeout S] [--mesh-timeout S] [--no-mesh]
+        [--tetgen-timeout S] [--mesh-timeout S] [--no-mesh] [--no-inflate]
 
 TexGen runs in child processes (``benchmarks/texgen_side.py``) under a Python that has the
 ``pytexgen`` wheel: ``--texgen-python``, else ``$JAXWEAVE_TEXGEN_PYTHON``, else this Python if it
@@ -74,7 +74,7 @@ def timed(fn, *args, **kw):
     return out, time.perf_counter() - t
 
 
-def jaxweave_side(tg3: str, out_dir: str, mesh_timeout: float | None) -> dict:
+def jaxweave_side(tg3: str, out_dir: str, mesh_timeout: float | None, inflate: bool = True) -> dict:
     from jaxweave.contact import interference
     from jaxweave.inflate import inflate_until_contact, surface_penetration
     from jaxweave.properties import yarn_volume_fraction
@@ -90,17 +90,17 @@ def jaxweave_side(tg3: str, out_dir: str, mesh_timeout: float | None) -> dict:
     # The independent check of the deepest figure: 10x the samples of the default 96 x 32 grid,
     # not refined (the refined depth must be at least as deep, and agree to 1e-4).
     dense, dense_s = timed(interference, rve, n_u=304, n_v=104, refine=False)
-    res, inflate_s = timed(inflate_until_contact, rve)
-    depth, _ = surface_penetration(res.rve, res.pairs, n_samples=20000)
     out = {
         "n_yarns": rve.n_yarns, "read_s": read_s, "yarn_volume_fraction": vf, "volume_fraction_s": vf_s,
         "volume_fraction_first_s": vf_first_s, "interference": first, "interference_s": check_s,
         "interference_first_s": check_first_s, "interference_dense": dense, "interference_dense_s": dense_s,
-        "inflate_s": inflate_s,
-        "contact_free_max_penetration": float(depth.max()) if len(depth) else 0.0,
-        "contact_free_yarn_volume_fraction": float(yarn_volume_fraction(res.rve)),
         "min_radius": float(rve.min_radius()),
     }
+    if inflate:
+        res, out["inflate_s"] = timed(inflate_until_contact, rve)
+        depth, _ = surface_penetration(res.rve, res.pairs, n_samples=20000)
+        out["contact_free_max_penetration"] = float(depth.max()) if len(depth) else 0.0
+        out["contact_free_yarn_volume_fraction"] = float(yarn_volume_fraction(res.rve))
     if mesh_timeout:
         exe = os.path.join(os.path.dirname(sys.executable), "jaxweave")
         folder = os.path.join(out_dir, os.path.splitext(os.path.basename(tg3))[0] + "_jaxweave")
@@ -208,6 +208,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=float, default=0.2, help="TexGen's mesh seed (default 0.2: jaxweave's size 4 r)")
     ap.add_argument("--no-mesh", action="store_true", help="skip both tetrahedral routes")
     ap.add_argument("--no-jaxweave-mesh", action="store_true", help="skip jaxweave's tetrahedral route only")
+    ap.add_argument("--no-inflate", action="store_true", help="skip jaxweave's contact-free step (and its mesh)")
     args = ap.parse_args(argv)
     py = texgen_python(args.texgen_python)
     if py is None:
@@ -223,8 +224,8 @@ def main(argv=None) -> int:
         print(f"{weave}: TexGen", file=sys.stderr, flush=True)
         tg = texgen_side(py, weave, args.out, None if args.no_mesh else args.tetgen_timeout, args.seed)
         print(f"{weave}: jaxweave", file=sys.stderr, flush=True)
-        mesh_timeout = None if args.no_mesh or args.no_jaxweave_mesh else args.mesh_timeout
-        jw = jaxweave_side(tg["tg3"], args.out, mesh_timeout) if "tg3" in tg else {}
+        mesh_timeout = None if args.no_mesh or args.no_jaxweave_mesh or args.no_inflate else args.mesh_timeout
+        jw = jaxweave_side(tg["tg3"], args.out, mesh_timeout, not args.no_inflate) if "tg3" in tg else {}
         results[weave] = {"texgen": tg, "jaxweave": jw}
         _save(args, argv, results)  # after every weave: a later failure loses nothing
     machine = _save(args, argv, results)
