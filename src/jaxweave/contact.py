@@ -47,18 +47,22 @@ def _surface_grid(n_u: int, n_v: int):
     return uu.ravel(), vv.ravel()
 
 
+def _point_and_area(yarn, u, v, n_s):
+    """The surface point ``S(u, v)`` and the area it stands for among ``n_s`` samples spread
+    uniformly over (u, v): ``|S_u x S_v| / n_s``."""
+    su = jax.jvp(lambda x: yarn.surface(x, v), (u,), (jnp.ones_like(u),))[1]
+    sv = jax.jvp(lambda x: yarn.surface(u, x), (v,), (jnp.ones_like(v),))[1]
+    return yarn.surface(u, v), jnp.linalg.norm(jnp.cross(su, sv)) / n_s
+
+
 @cached_jit(static_argnums=4)
 def _batched_pair_distances(ys, yd, ref, period, axis: int, uu, vv):
     n_s = uu.shape[0]
 
     def one_pair(y_src, y_dst, r):
         def sample(u, v):
-            p = y_src.surface(u, v)
-            su = jax.jvp(lambda x: y_src.surface(x, v), (u,), (jnp.ones_like(u),))[1]
-            sv = jax.jvp(lambda x: y_src.surface(u, x), (v,), (jnp.ones_like(v),))[1]
-            area = jnp.linalg.norm(jnp.cross(su, sv)) / n_s
-            q = _proj.wrap_transverse(p, r, axis, period)
-            return _proj.signed_distance(y_dst, q), area
+            p, area = _point_and_area(y_src, u, v, n_s)
+            return _proj.signed_distance(y_dst, _proj.wrap_transverse(p, r, axis, period)), area
 
         return jax.vmap(sample)(uu, vv)
 
@@ -246,17 +250,7 @@ def _group_samples(yarns, uu, vv):
     """Surface points (n_yarns, n_s, 3) of a group's yarns at the parameters (uu, vv) and the
     surface area each stands for (n_yarns, n_s), for samples spread uniformly over (u, v)."""
     n_s = uu.shape[0]
-
-    def one(y):
-        def sample(u, v):
-            p = y.surface(u, v)
-            su = jax.jvp(lambda x: y.surface(x, v), (u,), (jnp.ones_like(u),))[1]
-            sv = jax.jvp(lambda x: y.surface(u, x), (v,), (jnp.ones_like(v),))[1]
-            return p, jnp.linalg.norm(jnp.cross(su, sv)) / n_s
-
-        return jax.vmap(sample)(uu, vv)
-
-    return jax.vmap(one)(yarns)
+    return jax.vmap(lambda y: jax.vmap(lambda u, v: _point_and_area(y, u, v, n_s))(uu, vv))(yarns)
 
 
 class _SurfaceSamples:
