@@ -147,6 +147,29 @@ def test_batch_is_resumable_and_records_bad_samples(tmp_path):
     assert (tmp_path / "samples.csv").read_text().count("\n") == 9
 
 
+def test_batch_gap_from_the_probed_samples_equals_the_whole_grid():
+    """The evaluator measures each pair's gap (and each weft's clearance) only on the samples that
+    hold its least value in the probe states: on samples drawn apart from them, every column
+    equals the whole grid's."""
+    from jaxweave import batch as bd
+
+    w = jw.preset("orthogonal")
+    culled = bd.Evaluator(w, n_u=24, n_v=8, n_refine=8)
+    dense = bd.Evaluator(w, n_u=24, n_v=8, n_refine=8, dense=True)
+    assert dense.samples is None and culled.samples.shape[0] == 2 * len(culled.pairs)
+    # A fraction of the grid, each row's samples distinct.
+    counts = (culled.samples >= 0).sum(axis=1)
+    assert counts.max() < 0.5 * 24 * 8 and counts.min() >= 8
+    for row in culled.samples:
+        kept = row[row >= 0]
+        assert len(np.unique(kept)) == len(kept)
+    assert np.mean(culled.clearance >= 0) * culled.clearance.shape[-1] < 0.5 * 2048  # the clearance's too
+    ms = bd.latin_hypercube(6, seed=3)
+    got, want = culled.many(ms), dense.many(ms)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.all(want[:, bd.COLUMNS.index("n_contacts")] > 0)  # the pairs are close: the gap is tested
+
+
 @pytest.mark.slow
 def test_mesh_batch_on_a_local_dask_cluster(tmp_path):
     """Three samples meshed on a LocalCluster, one failure injected: recorded, the others valid;

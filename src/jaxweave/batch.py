@@ -13,7 +13,10 @@ longer fits between two layers, ...) are recorded as failed with its message, no
 Columns per sample: the multipliers, ``ok``, ``error``, ``yarn_volume_fraction``,
 ``fibre_volume_fraction``, ``crimp_mean``, ``crimp_max``, ``min_gap``, ``max_penetration``,
 ``n_contacts`` (candidate pairs closer than ``contact_tol``), ``weft_clearance`` (smallest
-distance of a weft path from the warp yarns, less the weft's half-height). Written as
+distance of a weft path from the warp yarns, less the weft's half-height). The gap and the
+clearance are measured on the samples that hold their least values in a set of probe states
+spanning the ranges (:class:`Evaluator`): equal to the whole sample grid's, at a few percent of
+its cost. Written as
 ``samples.npz`` (and ``samples.csv``) in the output folder, chunk by chunk (``chunks/NNNN.npz``,
 each written atomically): a rerun skips the chunks that exist.
 
@@ -46,8 +49,9 @@ from .mesh.volume import TetWild
 from .rve import WeaveParams, build_rve, default_params, weft_warp_clearance
 from .weave import Weave, preset
 
-__all__ = ["RANGES", "COLUMNS", "latin_hypercube", "sample_params", "sample_weave", "check_sample", "Evaluator",
-           "evaluate_batch", "mesh_sample", "mesh_batch", "weave_mesh_options", "HOMOGENISED",
+__all__ = ["RANGES", "COLUMNS", "latin_hypercube", "sample_params", "sample_weave", "check_sample",
+           "probe_multipliers", "clearance_samples", "Evaluator", "evaluate_batch", "mesh_sample", "mesh_batch",
+           "weave_mesh_options", "HOMOGENISED",
            "add_homogenised_columns", "FFT_SHAPE", "add_fft_columns", "run_batch"]
 
 #: name -> (low, high) multiplier of the nominal value.
@@ -107,34 +111,88 @@ def check_sample(weave: Weave, m) -> str:
     return ""
 
 
+def probe_multipliers(n_random: int = 5, seed: int = 7) -> np.ndarray:
+    """States that span RANGES: the densest corner (every multiplier at the end of its range
+    that brings yarns closest), the loosest one, the middle, and a Latin hypercube of
+    ``n_random`` (its own seed, apart from the samples')."""
+    lo = np.array([r[0] for r in RANGES.values()])
+    hi = np.array([r[1] for r in RANGES.values()])
+    spacing = np.array(["spacing" in k for k in RANGES])
+    close = np.where(spacing, lo, hi)
+    loose = np.where(spacing, hi, lo)
+    return np.concatenate([np.stack([close, loose, (lo + hi) / 2]), latin_hypercube(n_random, seed=seed)])
+
+
+def clearance_samples(rves, n_samples: int = 2048, margin: float = 0.25) -> np.ndarray:
+    """For :func:`jaxweave.rve.weft_warp_clearance` over a family of similar RVEs: for every
+    (weft, warp), the weft's spine samples that come within its height plus ``margin`` (times
+    the smallest radius) of the warp's bounding box, in x2 (nearest image) and in x3, in any of
+    ``rves``. Elsewhere the distance to the ellipse exceeds the weft's half-height by more than
+    the margin, and a weft's clearance is never above zero by more than that (it touches a warp at
+    every passage point): its least value lies in these samples. Shape (n_weft, n_warp, L),
+    padded with -1."""
+    keep = None
+    for rve in rves:
+        warp, weft = rve.groups
+        u = jnp.arange(n_samples) / n_samples
+        pts = np.asarray(jax.vmap(lambda y: jax.vmap(y.spine.evaluate)(u))(weft.yarns))[..., 1:]
+        centre = np.asarray(warp.yarns.spine.points[:, 0, 1:])
+        grow = np.asarray(weft.yarns.section.b).max(axis=1)[:, None, None] + margin * float(rve.min_radius())
+        half = np.stack([np.asarray(warp.yarns.section.a).max(axis=1), np.asarray(warp.yarns.section.b).max(axis=1)],
+                        axis=-1)
+        d = pts[:, None, :, :] - centre[None, :, None, :]
+        l2 = float(rve.lengths[1])
+        d[..., 0] -= l2 * np.round(d[..., 0] / l2)
+        near = np.all(np.abs(d) <= half[None, :, None, :] + grow[..., None], axis=-1)
+        keep = near if keep is None else keep | near
+    width = max(1, int(keep.sum(axis=-1).max()))
+    out = np.full(keep.shape[:2] + (width,), -1)
+    for i, j in np.ndindex(*keep.shape[:2]):
+        idx = np.flatnonzero(keep[i, j])
+        out[i, j, : len(idx)] = idx
+    return out
+
+
 class Evaluator:
     """The geometry of many samples of one weave: one jitted, vmapped function per chunk size.
 
     Candidate pairs for the gap are those of the densest state (every multiplier at the end of
     its range that brings yarns closest), grown by a margin, so that they hold for every sample.
-    The weft paths' clearance of the warp yarns (:func:`jaxweave.rve.weft_warp_clearance`, the
-    check ``build_rve`` skips under ``vmap``) is evaluated too: a sample whose path goes through
-    a warp yarn is recorded as failed."""
+    Each pair's gap is measured on the surface samples that hold its least distance in any of
+    :func:`probe_multipliers`' states (:func:`jaxweave.properties.gap_samples`), a few percent of
+    the grid; ``dense=True`` measures the whole grid (the reference). The weft paths' clearance
+    of the warp yarns (:func:`jaxweave.rve.weft_warp_clearance`, the check ``build_rve`` skips
+    under ``vmap``) is evaluated too: a sample whose path goes through a warp yarn is recorded as
+    failed."""
 
-    def __init__(self, weave: Weave, contact_tol: float = 1e-3, n_u: int = 48, n_v: int = 16):
+    def __init__(self, weave: Weave, contact_tol: float = 1e-3, n_u: int = 48, n_v: int = 16,
+                 n_refine: int = 16, dense: bool = False):
         from .contact import candidate_pairs
 
         self.weave = weave
         self.p0 = default_params(weave)
-        close = np.array([RANGES[k][0] if "spacing" in k else RANGES[k][1] for k in RANGES])
         # Jitted: build_rve's clearance check (concrete parameters only) is for single weaves.
-        dense = jax.jit(lambda m: build_rve(weave, sample_params(self.p0, m)))(jnp.asarray(close))
-        self.pairs = candidate_pairs(dense, margin=0.25 * dense.min_radius())
-        self.contact_tol = contact_tol * float(dense.min_radius())
-        self.n_u, self.n_v = n_u, n_v
+        build = jax.jit(lambda m: build_rve(weave, sample_params(self.p0, m)))
+        probes = probe_multipliers()
+        closest = build(jnp.asarray(probes[0]))
+        self.pairs = candidate_pairs(closest, margin=0.25 * closest.min_radius())
+        self.contact_tol = contact_tol * float(closest.min_radius())
+        self.n_u, self.n_v, self.n_refine = n_u, n_v, n_refine
+        self.samples = self.clearance = None
+        if not dense:
+            rves = [build(jnp.asarray(m)) for m in probes]
+            self.clearance = clearance_samples(rves)
+            if len(self.pairs):
+                self.samples = props.gap_samples(rves, self.pairs, n_u, n_v, n_refine)
         self._one = jax.jit(self._evaluate)
         self._many = jax.jit(jax.vmap(self._evaluate))
 
     def _evaluate(self, m):
         rve = build_rve(self.weave, sample_params(self.p0, m))
-        clearance, _ = weft_warp_clearance(rve)
+        clearance, _ = weft_warp_clearance(rve, samples=self.clearance)
         cr = props.crimp(rve)
-        gap, per_pair = props.min_gap(rve, self.pairs, n_u=self.n_u, n_v=self.n_v, n_refine=16)
+        gap, per_pair = props.min_gap(rve, self.pairs, n_u=self.n_u, n_v=self.n_v, n_refine=self.n_refine,
+                                      samples=self.samples)
         return jnp.stack([
             props.yarn_volume_fraction(rve),
             props.fibre_volume_fraction(rve),

@@ -21,6 +21,7 @@ __all__ = [
     "fibre_volume_fraction",
     "crimp",
     "min_gap",
+    "gap_samples",
     "summary",
 ]
 
@@ -65,37 +66,75 @@ def crimp(rve: RVE):
     return _per_yarn(rve, group_crimp)
 
 
-def _surface_samples(yarn, n_u: int, n_v: int):
-    u = (jnp.arange(n_u) + 0.5) / n_u
-    v = jnp.arange(n_v) / n_v
-    uu, vv = jnp.meshgrid(u, v, indexing="ij")
-    return jax.vmap(yarn.surface)(uu.ravel(), vv.ravel())
+def _grid(n_u: int, n_v: int) -> np.ndarray:
+    """The (u, v) of the surface sample grid, shape (n_u n_v, 2): sample ``iu n_v + iv`` sits at
+    ``u = (iu + 1/2) / n_u``, ``v = iv / n_v``."""
+    uu, vv = np.meshgrid((np.arange(n_u) + 0.5) / n_u, np.arange(n_v) / n_v, indexing="ij")
+    return np.stack([uu.ravel(), vv.ravel()], axis=-1)
 
 
-@partial(jax.jit, static_argnums=(4, 5, 6, 7))
-def _pair_min_distance(ys, yd, ref, period, axis: int, n_u: int, n_v: int, n_refine: int):
+def _sample_measures(y_src, y_dst, r, uv, axis, period):
+    """The source's surface points at ``uv`` (C, 2), wrapped to the target's nearest image, their
+    feet on the target's spine (Eq. 4) and their radial measure (Eq. 5) against the target."""
+    pts = jax.vmap(y_src.surface)(uv[:, 0], uv[:, 1])
+    pts = jax.vmap(lambda p: _proj.wrap_transverse(p, r, axis, period))(pts)
+    feet = jax.vmap(lambda p: _proj.project(y_dst, p)[0])(pts)
+    return pts, feet, jax.vmap(lambda p, u: _proj.radial_measure_at(y_dst, p, u))(pts, feet)
+
+
+@partial(jax.jit, static_argnums=(4,))
+def _pair_measures(ys, yd, ref, period, axis: int, uv):
+    """The radial measure of every sample ``uv`` (rows, C, 2) of each source against its target."""
+    return jax.vmap(lambda a, b, r, w: _sample_measures(a, b, r, w, axis, period)[2])(ys, yd, ref, uv)
+
+
+@partial(jax.jit, static_argnums=(4, 7))
+def _pair_min_distance(ys, yd, ref, period, axis: int, uv, valid, n_refine: int):
     """For each pair (batched source yarn, batched target yarn), the minimum signed distance of
-    the source's surface samples to the target (nearest periodic image).
+    the source's surface samples ``uv`` (rows, C, 2; those with ``valid`` False left out) to the
+    target (nearest periodic image).
 
-    Every sample gets the cheap radial measure of Eq. 5; the true distance is computed for the
-    ``n_refine`` samples with the smallest measure, where the minimum lies."""
+    Every sample gets the cheap radial measure of Eq. 5; the true distance (in the section plane
+    of the same foot) is computed for the ``n_refine`` samples with the smallest measure, where
+    the minimum lies."""
 
-    def one_pair(y_src, y_dst, r):
-        pts = _surface_samples(y_src, n_u, n_v)
-        pts = jax.vmap(lambda p: _proj.wrap_transverse(p, r, axis, period))(pts)
-        rho = jax.vmap(lambda p: _proj.radial_measure(y_dst, p))(pts)
-        _, near = jax.lax.top_k(-rho, n_refine)
-        return jnp.min(jax.vmap(lambda p: _proj.signed_distance(y_dst, p))(pts[near]))
+    def one_pair(y_src, y_dst, r, uv_row, ok):
+        pts, feet, rho = _sample_measures(y_src, y_dst, r, uv_row, axis, period)
+        _, near = jax.lax.top_k(-jnp.where(ok, rho, jnp.inf), n_refine)
+        d = jax.vmap(lambda p, u: _proj.signed_distance_at(y_dst, p, u))(pts[near], feet[near])
+        return jnp.min(jnp.where(ok[near], d, jnp.inf))
 
-    return jax.vmap(one_pair)(ys, yd, ref)
+    return jax.vmap(one_pair)(ys, yd, ref, uv, valid)
 
 
-def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int = 32, n_refine: int = 64):
+def _batch_rows(samples, rows, n_batch):
+    """``samples`` rows of a :class:`PairBatch` (``rows``), padded with its first row's to the
+    batch's ``n_batch`` (as :func:`jaxweave.rve.pair_chunks` pads its yarns)."""
+    idx = samples[rows]
+    return np.concatenate([idx, np.repeat(idx[:1], n_batch - len(rows), axis=0)])
+
+
+def _sample_rows(rve: RVE, pairs, n_u: int, n_v: int, samples=None):
+    """The ordered pair rows of :func:`min_gap` (each pair, then each pair reversed) as
+    :class:`jaxweave.rve.PairBatch` es with the (u, v) of each row's samples and their mask."""
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    grid = _grid(n_u, n_v)
+    if samples is None:
+        samples = np.broadcast_to(np.arange(n_u * n_v), (len(both), n_u * n_v))
+    for batch in pair_chunks(rve, both, samples.shape[1]):
+        idx = _batch_rows(samples, batch.rows, jax.tree.leaves(batch.sources)[0].shape[0])
+        yield batch, jnp.asarray(grid[np.maximum(idx, 0)]), jnp.asarray(idx >= 0)
+
+
+def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int = 32, n_refine: int = 64,
+            samples: np.ndarray | None = None):
     """Smallest gap between yarn surfaces: the minimum, over sampled surface points of each yarn
     of every candidate pair, of the signed distance to the other yarn (negative = overlap).
 
     The distance is measured in the other yarn's section plane (Eq. 5's plane), a sampled
-    estimate of the true 3D gap. Returns ``(gap, per_pair (n_pairs,))``."""
+    estimate of the true 3D gap. ``samples`` (from :func:`gap_samples`) limits each pair to the
+    samples of the n_u x n_v grid that can hold its least distance; ``None`` measures them all.
+    Returns ``(gap, per_pair (n_pairs,))``."""
     if pairs is None:
         from .contact import candidate_pairs
 
@@ -103,13 +142,44 @@ def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int =
     if len(pairs) == 0:
         return jnp.inf, jnp.zeros(0)
     pairs = np.asarray(pairs)
-    both = np.concatenate([pairs, pairs[:, ::-1]])  # each side's samples against the other
-    per_row = jnp.full(len(both), jnp.inf)
-    for rows, ys, yd, ref, axis, period in pair_chunks(rve, both, n_u * n_v):
-        d = _pair_min_distance(ys, yd, ref, period, axis, n_u, n_v, n_refine)
+    per_row = jnp.full(2 * len(pairs), jnp.inf)
+    for (rows, ys, yd, ref, axis, period), uv, valid in _sample_rows(rve, pairs, n_u, n_v, samples):
+        d = _pair_min_distance(ys, yd, ref, period, axis, uv, valid, min(n_refine, uv.shape[1]))
         per_row = per_row.at[rows].set(d[: len(rows)])
     per_pair = jnp.minimum(per_row[: len(pairs)], per_row[len(pairs) :])
     return jnp.min(per_pair), per_pair
+
+
+def gap_samples(rves, pairs: np.ndarray, n_u: int = 96, n_v: int = 32, n_refine: int = 64,
+                grow: int = 1) -> np.ndarray:
+    """The samples :func:`min_gap` needs for a family of similar RVEs (a batch's samples).
+
+    For every row of :func:`min_gap` (each pair, then each pair reversed), the union over
+    ``rves`` (states that span the family) of the ``n_refine`` samples of least radial measure,
+    grown by ``grow`` grid steps in u and v (both periodic): where the least distance lies in any
+    state between them. Returns indices into the n_u x n_v grid, shape (2 n_pairs, C), padded
+    with -1. :func:`min_gap` with them equals the full grid's wherever each state's
+    ``n_refine`` least measures fall inside the union (the batch's test checks it on samples
+    drawn apart from the states)."""
+    pairs = np.asarray(pairs)
+    keep = np.zeros((2 * len(pairs), n_u, n_v), dtype=bool)
+    for rve in rves:
+        for (rows, ys, yd, ref, axis, period), uv, _ in _sample_rows(rve, pairs, n_u, n_v):
+            rho = np.asarray(_pair_measures(ys, yd, ref, period, axis, uv))[: len(rows)]
+            near = np.argsort(rho, axis=1, kind="stable")[:, :n_refine]
+            k = keep[rows].reshape(len(rows), -1)
+            np.put_along_axis(k, near, True, axis=1)
+            keep[rows] = k.reshape(len(rows), n_u, n_v)
+    for _ in range(grow):
+        keep = keep | np.roll(keep, 1, 1) | np.roll(keep, -1, 1)
+        keep = keep | np.roll(keep, 1, 2) | np.roll(keep, -1, 2)
+    flat = keep.reshape(len(keep), -1)
+    width = int(flat.sum(axis=1).max())
+    out = np.full((len(flat), width), -1)
+    for i, row in enumerate(flat):
+        idx = np.flatnonzero(row)
+        out[i, : len(idx)] = idx
+    return out
 
 
 def summary(rve: RVE, weave=None) -> dict:

@@ -512,30 +512,37 @@ def _profiled_sections(factors, a, b) -> EllipseSection:
 
 
 @cached_jit(static_argnums=1)
-def weft_warp_clearance(rve: RVE, n_samples: int = 2048):
+def weft_warp_clearance(rve: RVE, n_samples: int = 2048, samples=None):
     """For every weft yarn, the smallest ``distance(spine, warp ellipse) - b_weft(u)`` over dense
     samples of its spine against every warp section in its plane (and their x2 images).
 
     Independent of Eq. 4: the warp is straight, so its section in the weft's plane is exactly its
-    ellipse. Returns ``(clearance (n_weft,), warp index of the minimum (n_weft,))``."""
+    ellipse. ``samples`` (n_weft, n_warp, L), indices of the ``n_samples`` spine samples padded
+    with -1, limits each (weft, warp) to those (the batch's, near the warp in any of its
+    states); ``None`` measures them all. Returns ``(clearance (n_weft,), warp index of the
+    minimum (n_weft,))``."""
     warp, weft = rve.groups
     l2 = rve.lengths[1]
     wc = warp.yarns.spine.points[:, 0, 1:]  # (n_warp, 2): x2, x3 of each warp centre
-    u = jnp.arange(n_samples) / n_samples
+    n_warp = wc.shape[0]
+    if samples is None:
+        samples = np.broadcast_to(np.arange(n_samples), (weft.yarns.spine.knots.shape[0], n_warp, n_samples))
+    samples = jnp.asarray(samples)
+    u = jnp.maximum(samples, 0) / n_samples
 
-    def one(yarn):
-        pts = jax.vmap(yarn.spine.evaluate)(u)[:, 1:]  # (S, 2)
+    def one(yarn, u, valid):
+        pts = jax.vmap(jax.vmap(yarn.spine.evaluate))(u)[..., 1:]  # (n_warp, L, 2)
         # The warp sections in the weft's plane (warp spines run along x1 with u = x1 / l1).
         u_plane = (yarn.spine.points[0, 0] - rve.lo[0]) / rve.lengths[0]
         wa, wb = jax.vmap(lambda s: s.radii(u_plane))(warp.yarns.section)
-        d = pts[None, :, :] - wc[:, None, :]
+        d = pts - wc[:, None, :]
         d = d.at[..., 0].add(-l2 * jnp.round(d[..., 0] / l2))
         dist = ellipse_signed_distance(d[..., 0], d[..., 1], wa[:, None], wb[:, None])
-        b = yarn.section.radii(u)[1]
-        per_warp = jnp.min(dist - b[None, :], axis=1)
+        b = jax.vmap(lambda uu: yarn.section.radii(uu)[1])(u)
+        per_warp = jnp.min(jnp.where(valid, dist - b, jnp.inf), axis=1)
         return jnp.min(per_warp), jnp.argmin(per_warp)
 
-    return jax.vmap(one)(weft.yarns)
+    return jax.vmap(one)(weft.yarns, u, samples >= 0)
 
 
 def check_clearance(rve: RVE, weave: Weave, rtol: float = 1e-7) -> None:
