@@ -23,9 +23,10 @@ import optimistix as optx
 from jaxtyping import Array, Float
 
 from ._numerics import cross2, safe_norm, safe_normalise
+from ._programs import cached_jit
 from .frame import rotation_minimising_refs
 
-__all__ = ["Spine", "straight_spine", "spline_spine", "weft_spine", "TRANSITION_KINDS"]
+__all__ = ["Spine", "straight_spine", "spline_spine", "spline_spines", "weft_spine", "TRANSITION_KINDS"]
 
 
 class Spine(eqx.Module):
@@ -251,6 +252,49 @@ def straight_spine(start, period, width_axis, axis: int = 0) -> Spine:
     return Spine(jnp.array([0.0, 1.0]), points, derivs, period, ref, axis=axis, monotone=True)
 
 
+def _c2_core(pts, period):
+    """Knots (chord length), closed points and Hermite derivatives of the interpolating periodic
+    C2 cubic spline through one period of points (K, 3)."""
+    k_pts = pts.shape[0]
+    closed = jnp.concatenate([pts, pts[:1] + period], axis=0)
+    chords = safe_norm(jnp.diff(closed, axis=0))
+    h = chords / jnp.sum(chords)
+    knots = jnp.concatenate([jnp.zeros(1), jnp.cumsum(h)]).at[-1].set(1.0)
+    # Periodic C2 conditions on the Hermite derivatives D_k (a cyclic tridiagonal system).
+    idx = jnp.arange(k_pts)
+    hp, hn = h[(idx - 1) % k_pts], h[idx]
+    dp = (pts[idx] - jnp.concatenate([pts[-1:] - period, pts[:-1]])) / hp[:, None] ** 2
+    dn = (closed[idx + 1] - pts[idx]) / hn[:, None] ** 2
+    rhs = 3 * (dp + dn)
+    mat = jnp.zeros((k_pts, k_pts))
+    mat = mat.at[idx, (idx - 1) % k_pts].add(1 / hp)
+    mat = mat.at[idx, idx].add(2 / hp + 2 / hn)
+    mat = mat.at[idx, (idx + 1) % k_pts].add(1 / hn)
+    d = jnp.linalg.solve(mat, rhs)
+    return knots, closed, jnp.concatenate([d, d[:1]], axis=0)
+
+
+# One compiled program per number of points (run op by op, the 20-odd operations compiled one by
+# one for every new shape: 10 s for the 32 yarns of a TexGen model).
+_c2_arrays = cached_jit(_c2_core)
+
+
+@cached_jit
+def _c2_many(pts, periods):
+    return jax.vmap(_c2_core)(pts, periods)
+
+
+def spline_spines(control_points, periods, width_axis, axis: int, monotone: bool) -> list[Spine]:
+    """:func:`spline_spine` for many planar spines of one shape at once (one compiled, vmapped
+    call: a TexGen model's yarns). ``control_points`` (n, K, 3), ``periods`` (n, 3)."""
+    knots, closed, derivs = (np.asarray(x) for x in _c2_many(jnp.asarray(control_points, float),
+                                                               jnp.asarray(periods, float)))
+    ref = np.broadcast_to(np.asarray(width_axis, dtype=float), closed.shape[1:])
+    return [Spine(jnp.asarray(knots[i]), jnp.asarray(closed[i]), jnp.asarray(derivs[i]),
+                  jnp.asarray(periods[i], float), jnp.asarray(ref), axis=axis, monotone=monotone)
+            for i in range(len(knots))]
+
+
 def spline_spine(
     control_points, period, width_axis=None, axis: int | None = None, monotone: bool | None = None
 ) -> Spine:
@@ -275,23 +319,7 @@ def spline_spine(
     period = jnp.asarray(period, dtype=float)
     if axis is None:
         axis = int(np.argmax(np.abs(np.asarray(jax.lax.stop_gradient(period)))))
-    k_pts = pts.shape[0]
-    closed = jnp.concatenate([pts, pts[:1] + period], axis=0)
-    chords = safe_norm(jnp.diff(closed, axis=0))
-    h = chords / jnp.sum(chords)
-    knots = jnp.concatenate([jnp.zeros(1), jnp.cumsum(h)]).at[-1].set(1.0)
-    # Periodic C2 conditions on the Hermite derivatives D_k (a cyclic tridiagonal system).
-    idx = jnp.arange(k_pts)
-    hp, hn = h[(idx - 1) % k_pts], h[idx]
-    dp = (pts[idx] - jnp.concatenate([pts[-1:] - period, pts[:-1]])) / hp[:, None] ** 2
-    dn = (closed[idx + 1] - pts[idx]) / hn[:, None] ** 2
-    rhs = 3 * (dp + dn)
-    mat = jnp.zeros((k_pts, k_pts))
-    mat = mat.at[idx, (idx - 1) % k_pts].add(1 / hp)
-    mat = mat.at[idx, idx].add(2 / hp + 2 / hn)
-    mat = mat.at[idx, (idx + 1) % k_pts].add(1 / hn)
-    d = jnp.linalg.solve(mat, rhs)
-    derivs = jnp.concatenate([d, d[:1]], axis=0)
+    knots, closed, derivs = _c2_arrays(pts, period)
     if monotone is None:
         try:
             xs = np.asarray(jax.lax.stop_gradient(closed[:, axis]))

@@ -37,7 +37,7 @@ import numpy as np
 
 from .rve import RVE, WIDTH_AXIS, YarnGroup
 from .section import EllipseSection
-from .spine import spline_spine, straight_spine
+from .spine import spline_spines, straight_spine
 from .weave import FAMILIES
 from .yarn import Yarn
 
@@ -220,7 +220,19 @@ def _spine(rec: dict):
                              "least three per period")
         rec["stations"] = np.array([0.0, step[axis] / period[axis]])
         return straight_spine(pts[0], period, WIDTH_AXIS[axis], axis=axis)
-    return spline_spine(pts, period, WIDTH_AXIS[axis], axis=axis, monotone=_monotone(rec))
+    return None  # a spline: built with the others of its shape (_spline_spines)
+
+
+def _spline_spines(records) -> None:
+    """The spines of the records with three or more master nodes, one vmapped call per shape."""
+    by_shape: dict = {}
+    for rec in records:
+        by_shape.setdefault((len(rec["points"]), rec["axis"], _monotone(rec)), []).append(rec)
+    for (_, axis, monotone), recs in by_shape.items():
+        spines = spline_spines(np.stack([r["points"] for r in recs]), np.stack([r["period"] for r in recs]),
+                               WIDTH_AXIS[axis], axis, monotone)
+        for rec, spine in zip(recs, spines):
+            rec["spine"] = spine
 
 
 def _monotone(rec: dict) -> bool:
@@ -266,6 +278,7 @@ def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str
             msg = str(err)
             raise ValueError(msg if msg.startswith("Yarn[") else f"Yarn[{k}]: {msg}") from None
         records.append(rec)
+    _spline_spines([rec for rec in records if rec["spine"] is None])
     box = _domain_box(tx)
     lengths = np.zeros(3)
     for rec in records:
@@ -306,7 +319,7 @@ def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str
     for key in keys:
         members = [k for k in order if _group_key(records[k]) == key]
         yarns = [_yarn(records[k]) for k in members]
-        batched = jax.tree.map(lambda *xs: jnp.stack(xs), *yarns)
+        batched = jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *yarns)  # stacked on the host: no compile
         groups.append(YarnGroup(
             batched,
             jnp.full(len(members), float(packing)),
