@@ -7,6 +7,7 @@ NaNs out of gradients at the singular points (zero vectors, zero denominators).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 _TINY = 1e-300
@@ -63,3 +64,13 @@ def require_x64(where: str) -> None:
             f"{where}: jaxweave's geometry needs float64; call "
             "jax.config.update('jax_enable_x64', True) before building (the CLI and studies do)."
         )
+
+
+def padded_indices(mask) -> np.ndarray:
+    """The indices of the True entries along the last axis of a boolean array, in order, padded
+    with -1 to the longest row (at least 1): shape ``mask.shape[:-1] + (L,)``."""
+    mask = np.asarray(mask, dtype=bool)
+    width = max(1, int(mask.sum(axis=-1).max(initial=0)))
+    # A stable sort of "not kept" puts each row's kept indices first, in order.
+    order = np.argsort(~mask, axis=-1, kind="stable")[..., :width]
+    return np.where(np.take_along_axis(mask, order, axis=-1), order, -1)

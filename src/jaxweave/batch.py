@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import properties as props
+from ._numerics import padded_indices
 from .export import atomic_path
 from .mesh.volume import TetWild
 from .rve import WeaveParams, build_rve, default_params, weft_warp_clearance
@@ -145,12 +146,7 @@ def clearance_samples(rves, n_samples: int = 2048, margin: float = 0.25) -> np.n
         d[..., 0] -= l2 * np.round(d[..., 0] / l2)
         near = np.all(np.abs(d) <= half[None, :, None, :] + grow[..., None], axis=-1)
         keep = near if keep is None else keep | near
-    width = max(1, int(keep.sum(axis=-1).max()))
-    out = np.full(keep.shape[:2] + (width,), -1)
-    for i, j in np.ndindex(*keep.shape[:2]):
-        idx = np.flatnonzero(keep[i, j])
-        out[i, j, : len(idx)] = idx
-    return out
+    return padded_indices(keep)
 
 
 class Evaluator:

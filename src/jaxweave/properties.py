@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import projection as _proj
+from ._numerics import padded_indices
 from ._programs import cached_jit
 from .rve import RVE, pair_chunks
 
@@ -173,13 +174,7 @@ def gap_samples(rves, pairs: np.ndarray, n_u: int = 96, n_v: int = 32, n_refine:
     for _ in range(grow):
         keep = keep | np.roll(keep, 1, 1) | np.roll(keep, -1, 1)
         keep = keep | np.roll(keep, 1, 2) | np.roll(keep, -1, 2)
-    flat = keep.reshape(len(keep), -1)
-    width = int(flat.sum(axis=1).max())
-    out = np.full((len(flat), width), -1)
-    for i, row in enumerate(flat):
-        idx = np.flatnonzero(row)
-        out[i, : len(idx)] = idx
-    return out
+    return padded_indices(keep.reshape(len(keep), -1))
 
 
 def summary(rve: RVE, weave=None) -> dict:
