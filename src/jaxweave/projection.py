@@ -162,23 +162,11 @@ def _samples(spine, p, n, s_lo, s_hi, count):
     distance (:func:`_dip`)."""
     s = s_lo + (s_hi - s_lo) * jnp.linspace(0.0, 1.0, count + 1)
     j = jnp.floor(s)
-    u, m, dm = spine.segment_points(j.astype(jnp.int32), s - j, n)
-    r = [p[i] - m[i] for i in range(3)]
-    g = r[0] * dm[0] + r[1] * dm[1] + r[2] * dm[2]
-    d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    u, m, dm = jax.vmap(spine.segment_point, in_axes=(0, 0, None))(j.astype(jnp.int32), s - j, n)
+    r = p - m
+    g = jnp.sum(r * dm, axis=-1)
+    d2 = jnp.sum(r * r, axis=-1)
     return s, u, g, d2, _dip(d2, g, jnp.diff(u))
-
-
-def _two_lowest(first, second):
-    """The indices of the two least values of ``first``, then of ``second`` where ``first`` has
-    fewer than two finite ones: the first two of a sort by ``(first, second)``."""
-    ks = []
-    for _ in range(2):
-        has = jnp.any(jnp.isfinite(first))
-        k = jnp.where(has, jnp.argmin(first), jnp.argmin(second))
-        ks.append(k)
-        first, second = first.at[k].set(jnp.inf), second.at[k].set(jnp.inf)
-    return jnp.stack(ks)
 
 
 def distance_bracket(spine, p, reach, n_samples: int = N_SAMPLES, n_fine: int = N_FINE,
@@ -224,9 +212,9 @@ def distance_bracket(spine, p, reach, n_samples: int = N_SAMPLES, n_fine: int = 
     # The seams between the refined ranges are no intervals.
     est = jnp.concatenate([fine[4], jnp.full((n_candidates, 1), jnp.inf)], axis=1).reshape(-1)[:-1]
     down_up = (g[:-1] > 0) & (g[1:] <= 0) & jnp.isfinite(est)
-    # The two fine intervals that dip lowest, those where g goes from + to - first (two
-    # argmins: a sort per point is several times dearer than the whole search).
-    k = _two_lowest(jnp.where(down_up, est, jnp.inf), jnp.where(down_up, jnp.inf, est))
+    # The two fine intervals that dip lowest, those where g goes from + to - first.
+    order = jnp.argsort(jnp.where(down_up, est, jnp.inf + est))
+    k = order[:2]
     found = down_up[k]
     lower, upper = u[k], u[k + 1]
     chord = lower + g[k] / jnp.where(found, g[k] - g[k + 1], 1.0) * (upper - lower)

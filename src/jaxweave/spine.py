@@ -105,31 +105,12 @@ class Spine(eqx.Module):
     def segment_point(self, j, t, n):
         """``(u, M(u), dM/du(u))`` at local parameter ``t`` in [0, 1] of segment ``j`` of period
         ``n`` (``j`` any integer: ``j < 0`` or ``j >= K`` are segments of neighbouring periods)."""
-        u, m, dm = self.segment_points(j, t, n)
-        return u, jnp.stack(m, axis=-1), jnp.stack(dm, axis=-1)
-
-    def segment_points(self, j, t, n):
-        """:meth:`segment_point` for arrays ``j``, ``t`` of one shape, vectorised directly (not by
-        ``vmap``) and component by component: returns ``(u, (x, y, z), (dx, dy, dz))``, each of
-        that shape. XLA's CPU code for arrays with a trailing axis of 3 can be many times slower
-        than for the same work as three arrays (130 against 6 ns per point in a bare gather and
-        cubic); in the projection's search, which evaluates the spine about 90 times per query,
-        it saves 10-20 %."""
         nk = self.n_segments
         wrap = jnp.floor_divide(j, nk)
         k = j - wrap * nk
-        k0 = self.knots[k]
-        h = self.knots[k + 1] - k0
-        t2, t3 = t * t, t * t * t
-        basis = (2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + t) * h, -2 * t3 + 3 * t2, (t3 - t2) * h)
-        slope = (6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t)
-        shift = n + wrap
-        m, dm = [], []
-        for i in range(3):
-            c = (self.points[:, i][k], self.derivs[:, i][k], self.points[:, i][k + 1], self.derivs[:, i][k + 1])
-            m.append(basis[0] * c[0] + basis[1] * c[1] + basis[2] * c[2] + basis[3] * c[3] + shift * self.period[i])
-            dm.append((slope[0] * c[0] + slope[2] * c[2]) / h + slope[1] * c[1] + slope[3] * c[3])
-        return shift + k0 + t * h, tuple(m), tuple(dm)
+        h = self.knots[k + 1] - self.knots[k]
+        m, dm = self._point_and_derivative(k, t, h)
+        return n + wrap + self.knots[k] + t * h, m + (n + wrap) * self.period, dm
 
     def point_and_derivative(self, u):
         """``(M(u), dM/du(u))`` with one segment search."""
@@ -274,13 +255,11 @@ def _c2_core(pts, period):
     return knots, closed, jnp.concatenate([d, d[:1]], axis=0)
 
 
-# One compiled program per number of points (run op by op, the 20-odd operations compiled one by
-# one for every new shape: 10 s for the 32 yarns of a TexGen model).
-_c2_arrays = cached_jit(_c2_core)
-
-
 @cached_jit
 def _c2_many(pts, periods):
+    """:func:`_c2_core` for many spines of one shape: one compiled program per shape (run op by
+    op, its 20-odd operations compile one by one for every new shape: 10 s for the 32 yarns of a
+    TexGen model)."""
     return jax.vmap(_c2_core)(pts, periods)
 
 
@@ -319,7 +298,7 @@ def spline_spine(
     period = jnp.asarray(period, dtype=float)
     if axis is None:
         axis = int(np.argmax(np.abs(np.asarray(jax.lax.stop_gradient(period)))))
-    knots, closed, derivs = _c2_arrays(pts, period)
+    knots, closed, derivs = _c2_core(pts, period)
     if monotone is None:
         try:
             xs = np.asarray(jax.lax.stop_gradient(closed[:, axis]))
