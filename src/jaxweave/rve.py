@@ -524,14 +524,14 @@ def weft_warp_clearance(rve: RVE, n_samples: int = 2048, samples=None):
     warp, weft = rve.groups
     l2 = rve.lengths[1]
     wc = warp.yarns.spine.points[:, 0, 1:]  # (n_warp, 2): x2, x3 of each warp centre
-    n_warp = wc.shape[0]
     if samples is None:
-        samples = np.broadcast_to(np.arange(n_samples), (weft.yarns.spine.knots.shape[0], n_warp, n_samples))
+        # One row shared by every warp (broadcast below): each spine sample evaluated once.
+        samples = np.broadcast_to(np.arange(n_samples), (weft.yarns.spine.knots.shape[0], 1, n_samples))
     samples = jnp.asarray(samples)
     u = jnp.maximum(samples, 0) / n_samples
 
     def one(yarn, u, valid):
-        pts = jax.vmap(jax.vmap(yarn.spine.evaluate))(u)[..., 1:]  # (n_warp, L, 2)
+        pts = jax.vmap(jax.vmap(yarn.spine.evaluate))(u)[..., 1:]  # (n_warp or 1, L, 2)
         # The warp sections in the weft's plane (warp spines run along x1 with u = x1 / l1).
         u_plane = (yarn.spine.points[0, 0] - rve.lo[0]) / rve.lengths[0]
         wa, wb = jax.vmap(lambda s: s.radii(u_plane))(warp.yarns.section)
@@ -539,7 +539,7 @@ def weft_warp_clearance(rve: RVE, n_samples: int = 2048, samples=None):
         d = d.at[..., 0].add(-l2 * jnp.round(d[..., 0] / l2))
         dist = ellipse_signed_distance(d[..., 0], d[..., 1], wa[:, None], wb[:, None])
         b = jax.vmap(lambda uu: yarn.section.radii(uu)[1])(u)
-        per_warp = jnp.min(jnp.where(valid, dist - b, jnp.inf), axis=1)
+        per_warp = jnp.min(jnp.where(valid, dist - b, jnp.inf), axis=-1)
         return jnp.min(per_warp), jnp.argmin(per_warp)
 
     return jax.vmap(one)(weft.yarns, u, samples >= 0)
