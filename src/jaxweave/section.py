@@ -61,7 +61,14 @@ class EllipseSection(eqx.Module):
         """``r(u, theta)``: bilinear, periodic in ``u`` (period 1) and ``theta`` (period 2 pi)."""
         if not self.deformed:
             return jnp.ones_like(jnp.asarray(theta, dtype=float))
-        col = periodic_linear(u, self.scale_stations, self.scale)  # the field's row at u, (n_theta,)
+        return self.scale_on_row(self.scale_row(u), theta)
+
+    def scale_row(self, u):
+        """The scale field's row at ``u``: ``r(u, .)`` at its ``n_theta`` uniform angles (linear in u)."""
+        return periodic_linear(u, self.scale_stations, self.scale)
+
+    def scale_on_row(self, col, theta):
+        """``r`` at ``theta`` on a row of :meth:`scale_row` (linear and periodic in theta)."""
         # Uniform angles: the bracketing pair by index, no search.
         n_t = self.scale.shape[-1]
         x = jnp.asarray(theta, dtype=float) * (n_t / (2 * jnp.pi))

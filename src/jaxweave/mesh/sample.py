@@ -7,8 +7,9 @@ section contour. Callers pass fractions ``U / L^s`` (any real: the spine is peri
 samples, linear inversion), so equal steps in (U, V) are equal lengths on the yarn, and a quarter
 of a section split into equal V steps has segments of equal length, as the paper asks.
 
-Every function returns NumPy arrays; inputs go through in chunks padded to one of two lengths,
-so that JAX compiles twice per yarn shape at most, not once per call.
+Every function returns NumPy arrays; inputs go through in chunks padded to one of two lengths
+(and, in :func:`surface_points`, their distinct U values to one of two), so that JAX compiles a
+few times per yarn shape at most, not once per call.
 """
 
 from __future__ import annotations
@@ -40,27 +41,49 @@ def _spine_table(yarn):
     return u, s / s[-1]
 
 
-def _theta_of_v(yarn, u, v):
-    """Ellipse angle theta at which the contour's normalised arc length from theta = 0 is v."""
-    th = jnp.linspace(0.0, 2 * jnp.pi, _N_THETA + 1)
+def _contour_table(yarn, u):
+    """The contour's normalised arc length from theta = 0 at the angles ``_theta_grid()`` of the
+    section at ``u``: inverted by interpolation, it gives the angle at an arc-length fraction."""
+    th = _theta_grid()
     a, b = yarn.section.radii(u)
     r = jax.vmap(lambda t: yarn.section.scale_at(u, t))(th)
     c = r[:, None] * jnp.stack([a * jnp.cos(th), b * jnp.sin(th)], axis=1)
     s = jnp.concatenate([jnp.zeros(1), jnp.cumsum(jnp.linalg.norm(jnp.diff(c, axis=0), axis=1))])
-    return jnp.interp(v, s / s[-1], th)
+    return s / s[-1]
+
+
+def _theta_grid():
+    return jnp.linspace(0.0, 2 * jnp.pi, _N_THETA + 1)
 
 
 @eqx.filter_jit
-def _surface(yarn, uf, vf):
+def _surface(yarn, uf, which, vf):
+    """Points at the arc-length fractions ``(uf[which], vf)``. What depends on the spine
+    parameter alone (spine point, frame, radii, the scale field's row, the contour's arc-length
+    table) is computed once per distinct ``uf`` (the points of a parameter-space lattice share a
+    few hundred columns), then looked up per point; the sum is :meth:`jaxweave.yarn.Yarn.surface`'s."""
     us, ss = _spine_table(yarn)
     whole = jnp.floor(uf)
     u = whole + jnp.interp(uf - whole, ss, us)
+    sec = yarn.section
 
-    def one(uu, vv):
-        th = _theta_of_v(yarn, uu, vv)
-        return yarn.surface(uu, th / (2 * jnp.pi)), th, yarn.spine.evaluate(uu)
+    def station(uu):
+        e1, _, e3 = yarn.spine.frame(uu)
+        a, b = sec.radii(uu)
+        row = sec.scale_row(uu) if sec.deformed else jnp.ones(1)
+        return yarn.spine.evaluate(uu), e1, e3, a, b, row, _contour_table(yarn, uu)
 
-    return jax.vmap(one)(u, vf) + (u,)
+    centre, e1, e3, a, b, row, table = jax.vmap(station)(u)
+    grid = _theta_grid()
+
+    def one(k, vv):
+        th = jnp.interp(vv, table[k], grid)
+        t = 2 * jnp.pi * (th / (2 * jnp.pi))  # as Yarn.surface(u, th / 2 pi) has it
+        r = sec.scale_on_row(row[k], t) if sec.deformed else jnp.ones_like(t)
+        x = centre[k] + r * (a[k] * jnp.cos(t) * e1[k] + b[k] * jnp.sin(t) * e3[k])
+        return x, th, centre[k], u[k]
+
+    return jax.vmap(one)(which, vf)
 
 
 def surface_points(yarn, u_frac, v_frac):
@@ -82,9 +105,12 @@ def surface_points(yarn, u_frac, v_frac):
     for start in range(0, n, chunk):
         k = min(chunk, n - start)
         m = padded_size(k, _SIZES)
-        uf, vf = np.zeros(m), np.zeros(m)
-        uf[:k], vf[:k] = u_frac[start : start + k], v_frac[start : start + k]
-        x, th, centre, u = _surface(yarn, jnp.asarray(uf), jnp.asarray(vf))
+        uniq, which = np.unique(u_frac[start : start + k], return_inverse=True)
+        uf = np.zeros(padded_size(len(uniq), _SIZES))
+        uf[: len(uniq)] = uniq
+        idx, vf = np.zeros(m, dtype=np.int32), np.zeros(m)
+        idx[:k], vf[:k] = which.ravel(), v_frac[start : start + k]
+        x, th, centre, u = _surface(yarn, jnp.asarray(uf), jnp.asarray(idx), jnp.asarray(vf))
         for dst, src in zip(out, (x, u, th, centre)):
             dst[start : start + k] = np.asarray(src)[:k]
     return tuple(out)
