@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..sample import contact_measure, enlarged
-from .base import STRIP, SurfaceError, boundary_edges, components, directed_edges, triangle_angles
+from .base import STRIP, SurfaceError, boundary_edges, components, directed_edges, in_sorted, triangle_angles
 from .check import periodic_agree, periodic_pairs
 from .faces import face_paths
 
@@ -34,15 +34,27 @@ def smooth_patch(tris, candidates: np.ndarray, patch: np.ndarray, rounds: int = 
     corners and no node of the patch is removed. ``candidates`` are the indices of the
     triangles that may join (the yarn's free ones), ``patch`` a mask over them. Returns the
     indices of the grown patch."""
+    if not len(candidates):
+        return candidates[:0]
+    # Only triangles within ``rounds`` vertex rings of the patch can join it: the rest go first.
+    near = patch.copy()
+    mark = np.zeros(int(tris[candidates].max()) + 1, dtype=bool)
+    for _ in range(rounds):
+        mark[tris[candidates[near]]] = True
+        near = mark[tris[candidates]].any(axis=1)
+    candidates, patch = candidates[near], patch[near]
     sub = tris[candidates]
     if not len(sub):
         return candidates[:0]
     e = np.sort(directed_edges(sub), axis=1)
     n = int(sub.max()) + 1
-    key = (e[:, 0] * n + e[:, 1]).reshape(3, -1).T  # (T, 3) undirected edge keys
+    # (T, 3): each triangle's undirected edges, numbered 0..E-1
+    edge = np.unique(e[:, 0] * n + e[:, 1], return_inverse=True)[1].reshape(3, -1).T
     patch = patch.copy()
     for _ in range(rounds):
-        add = (np.isin(key, key[patch].ravel()).sum(axis=1) >= 2) & ~patch
+        on_patch = np.zeros(int(edge.max()) + 1, dtype=bool)
+        on_patch[edge[patch].ravel()] = True
+        add = (on_patch[edge].sum(axis=1) >= 2) & ~patch
         if not add.any():
             break
         patch |= add
@@ -97,10 +109,11 @@ def contour(points, patch_tris, cut_keys, lo, hi):
     """The contour of a contact patch: its boundary edges less those where the yarn ends on a
     box plane, as ``(paths, closed)``: one closed loop, or chains whose ends all lie on box
     planes (a patch cut by a plane: one chain where the plane cuts off one side of it, two
-    where it cuts a band out of it); ``None`` otherwise."""
+    where it cuts a band out of it); ``None`` otherwise. ``cut_keys`` are the sorted keys
+    ``v0 * n_points + v1`` of those cap edges, both directions."""
     e = boundary_edges(patch_tris)
     n = len(points)
-    e = e[~np.isin(e[:, 0] * n + e[:, 1], cut_keys)]
+    e = e[~in_sorted(e[:, 0] * n + e[:, 1], cut_keys)]
     try:
         paths = face_paths(e)
     except SurfaceError:
@@ -174,37 +187,61 @@ def _improve_strip(points, strip, first_loop, passes: int = 8):
         k = sum(v in on_first for v in t)
         return 0 < k < 3
 
+    # Each triangle's smallest angle and normal, computed once (a pass weighs every strip edge
+    # again, mostly the same flips as the pass before) and in one NumPy call per pass.
+    angles, normals = {}, {}
+
+    def weigh(ts):
+        new = [t for t in dict.fromkeys(ts) if t not in angles]
+        if new:
+            arr = np.array(new, dtype=np.int64)
+            p = points[arr]
+            for t, a, n in zip(new, triangle_angles(points, arr).min(axis=1),
+                               np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])):
+                angles[t], normals[t] = a, n
+
     def min_angle(t):
-        return triangle_angles(points, np.array([t])).min()
+        weigh([t])
+        return angles[t]
 
     def normal(t):
-        p = points[list(t)]
-        return np.cross(p[1] - p[0], p[2] - p[0])
+        weigh([t])
+        return normals[t]
+
+    def flip(edges, u, v, ti):
+        """The flip of strip edge u -> v (of triangle ti), ``(tj, t1, t2, n1, n2)``, or None."""
+        tj = edges.get((v, u))
+        if tj is None or ti > tj:
+            return None
+        t1, t2 = strip[ti], strip[tj]
+        if u not in t1 or v not in t1 or u not in t2 or v not in t2:
+            return None  # changed by an earlier flip in this pass
+        w1 = next(x for x in t1 if x not in (u, v))  # t1 has u -> v, t2 has v -> u
+        w2 = next(x for x in t2 if x not in (u, v))
+        if w1 == w2 or (w1, w2) in edges or (w2, w1) in edges:
+            return None
+        n1, n2 = (u, w2, w1), (v, w1, w2)
+        if not (spans(n1) and spans(n2)):
+            return None
+        return tj, t1, t2, n1, n2
 
     for _ in range(passes):
         edges = {}
         for ti, t in enumerate(strip):
             for k in range(3):
                 edges.setdefault((t[k], t[(k + 1) % 3]), ti)
+        weigh([t for (u, v), ti in edges.items() if (f := flip(edges, u, v, ti)) for t in f[1:]])
         flipped = False
         for (u, v), ti in list(edges.items()):
-            tj = edges.get((v, u))
-            if tj is None or ti > tj:
+            f = flip(edges, u, v, ti)
+            if f is None:
                 continue
-            t1, t2 = strip[ti], strip[tj]
-            if u not in t1 or v not in t1 or u not in t2 or v not in t2:
-                continue  # changed by an earlier flip in this pass
-            w1 = next(x for x in t1 if x not in (u, v))  # t1 has u -> v, t2 has v -> u
-            w2 = next(x for x in t2 if x not in (u, v))
-            if w1 == w2 or (w1, w2) in edges or (w2, w1) in edges:
-                continue
-            n1, n2 = (u, w2, w1), (v, w1, w2)
-            if not (spans(n1) and spans(n2)):
-                continue
+            tj, t1, t2, n1, n2 = f
             if np.dot(normal(n1), normal(n2)) <= 0 or np.dot(normal(n1), normal(t1) + normal(t2)) <= 0:
                 continue
             if min(min_angle(n1), min_angle(n2)) > min(min_angle(t1), min_angle(t2)) + 1e-9:
                 strip[ti], strip[tj] = n1, n2
+                w1, w2 = n2[1], n2[2]
                 edges[(w2, w1)], edges[(w1, w2)] = ti, tj
                 flipped = True
         if not flipped:
@@ -239,7 +276,7 @@ def conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
     # The edges where a yarn surface ends on a box plane (its cap boundary): a patch cut by a
     # plane has an open contour, from the plane to the plane.
     cut = boundary_edges(tris)
-    cut_keys = np.concatenate([cut[:, 0] * len(points) + cut[:, 1], cut[:, 1] * len(points) + cut[:, 0]])
+    cut_keys = np.sort(np.concatenate([cut[:, 0] * len(points) + cut[:, 1], cut[:, 1] * len(points) + cut[:, 0]]))
     periodic = periodic_pairs(points, tris, lo, hi, axes)
     at_plane = np.zeros(len(tris), dtype=bool)  # the triangles with an edge on a periodic plane
     at_plane[periodic.ravel()] = True
