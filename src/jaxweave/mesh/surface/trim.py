@@ -64,14 +64,16 @@ def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float, 
     # where the surface grazes the plane the two sides would disagree on it. In each such
     # triangle the vertex farthest from the plane stays (|d| is symmetric between the lo and hi
     # copies, so both faces make the same choice). Nor snap where the surface would only touch
-    # the plane (:func:`grazing`): those vertices stay where they are too.
+    # the plane (:func:`grazing`): those vertices stay where they are too. (Both rules look only
+    # at the triangles with a vertex to snap, the band along the plane: ``on`` only shrinks.)
+    band = tris[on[tris].any(axis=1)]
     while True:
-        full = on[tris].all(axis=1)
+        full = on[band].all(axis=1)
         if full.any():
-            tt = tris[full]
+            tt = band[full]
             on[tt[np.arange(len(tt)), np.abs(d[tt]).argmax(axis=1)]] = False
             continue
-        touch = grazing(tris, np.where(on, 0.0, d), on)
+        touch = grazing(band, np.where(on, 0.0, d), on)
         if not touch.any():
             break
         on[touch] = False
@@ -121,8 +123,8 @@ def grazing(tris, d, on):
     e = directed_edges(tris)
     pos = np.zeros(n, dtype=bool)
     neg = np.zeros(n, dtype=bool)
-    np.logical_or.at(pos, e[:, 0], d[e[:, 1]] > 0)
-    np.logical_or.at(neg, e[:, 0], d[e[:, 1]] < 0)
+    pos[e[d[e[:, 1]] > 0, 0]] = True  # (fancy-index assignment: np.logical_or.at is 20x slower)
+    neg[e[d[e[:, 1]] < 0, 0]] = True
     bad = on & ~(pos & neg)
     # Branches of the cut through a vertex: through each triangle whose other two vertices lie on
     # opposite sides, and along each edge to a neighbour in the plane.
