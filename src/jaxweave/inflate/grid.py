@@ -22,6 +22,7 @@ from ..section import EllipseSection
 
 __all__ = [
     "NodeGrid",
+    "group_lengths",
     "node_grid",
     "station_frames",
     "station_rays",
@@ -52,7 +53,7 @@ def node_grid(rve: RVE, n_theta: int = 24, cell: float | None = None) -> NodeGri
     if cell is not None and not cell > 0:
         raise ValueError(f"cell: must be > 0, got {cell}")
     n_u = []
-    for g, lengths in zip(rve.groups, _group_lengths(rve)):
+    for g, lengths in zip(rve.groups, group_lengths(rve)):
         if cell is None:
             a = float(np.asarray(g.yarns.section.a).min())
             b = float(np.asarray(g.yarns.section.b).min())
@@ -64,7 +65,8 @@ def node_grid(rve: RVE, n_theta: int = 24, cell: float | None = None) -> NodeGri
 
 
 @cached_jit
-def _group_lengths(rve: RVE):
+def group_lengths(rve: RVE):
+    """Per yarn group, the arc length of one period of each of its spines (one compiled call)."""
     return [jax.vmap(lambda y: y.spine.length())(g.yarns) for g in rve.groups]
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...inflate.grid import group_lengths
 from ...rve import RVE
 from ..quadtree import uniform_forest
 from ..sample import contact_measure, enlarged, perimeter, surface_points
@@ -93,7 +94,9 @@ def adapt_forests(
     lo, hi = rve_box(rve, shift, margin)
     yarns = [rve.yarn(k) for k in range(rve.n_yarns)]
     t_max = coarse_sizes(rve, ns)
-    length = np.array([float(y.spine.length()) for y in yarns])
+    length = np.zeros(rve.n_yarns)
+    for g, lg in zip(rve.groups, group_lengths(rve)):
+        length[np.asarray(g.index)] = np.asarray(lg)
     if offset is None:
         # Half the finest cell, but never below twice the inflate step's default gap (2% of the
         # smallest radius): a finer offset would miss the contacts of a contact-free RVE.
