@@ -2,6 +2,7 @@
 faces, the assembled surface. The default profile builds the contact-free plain weave at a coarse
 ns; the default ns and every preset are in the slow profile."""
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -429,6 +430,86 @@ def test_contour_smoothing_fills_notches_and_keeps_the_patch():
     grown = smooth_patch(fan, np.arange(5), np.array([True, False, True, False, False]))
     assert set(grown.tolist()) == {0, 1, 2}, "the notch joins; a one-edge neighbour does not"
     assert {0, 2} <= set(grown.tolist()), "no patch triangle (hence no contour node) is removed"
+
+
+def _smooth_patch_by_hand(tris, candidates, patch, rounds=4):
+    """The notch rule of :func:`smooth_patch`, triangle by triangle over every candidate."""
+    patch = set(candidates[patch].tolist())
+    edges = [{frozenset(e) for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))} for t in tris.tolist()]
+    for _ in range(rounds):
+        on = set().union(*(edges[t] for t in patch)) if patch else set()
+        add = {int(t) for t in candidates if t not in patch and len(edges[t] & on) >= 2}
+        if not add:
+            break
+        patch |= add
+    return sorted(patch)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_contour_smoothing_equals_the_rule_applied_triangle_by_triangle(seed):
+    """smooth_patch looks only near the patch and numbers edges once: on a random balanced
+    quadtree torus, with random free triangles and a random patch, it grows the patch exactly as
+    the rule applied to every candidate by hand does."""
+    from jaxweave.mesh.surface.contacts import smooth_patch
+
+    f = _random_forest(seed).balance()
+    ti, tj = f.triangulate()
+    LU, LV = f.lattice
+    tris = np.unique((ti % LU) * LV + (tj % LV), return_inverse=True)[1].reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    candidates = np.flatnonzero(rng.random(len(tris)) < 0.8)
+    patch = rng.random(len(candidates)) < 0.05
+    grown = smooth_patch(tris, candidates, patch)
+    assert grown.tolist() == _smooth_patch_by_hand(tris, candidates, patch)
+    assert len(grown) > patch.sum(), "the random patch has notches to fill"
+
+
+def test_isin_helpers_equal_numpy():
+    from jaxweave.mesh.surface.base import in_sorted, isin
+
+    rng = np.random.default_rng(3)
+    values, pool = rng.integers(0, 10**12, 5000), rng.integers(0, 10**12, 3000)
+    values[:1000] = pool[:1000]
+    assert np.array_equal(isin(values, pool), np.isin(values, pool))
+    assert np.array_equal(in_sorted(values, np.sort(pool)), np.isin(values, pool))
+    assert not isin(values, pool[:0]).any() and len(isin(values[:0], pool)) == 0
+
+
+def test_surface_points_are_the_yarn_surface_at_equal_arc_length_steps():
+    """sample.surface_points (per distinct U the spine point, frame, radii and contour table, then
+    per point the angle) against the brute force: the yarn's own surface map at the parameters it
+    returns, and the arc lengths along the spine and around a deformed section measured on
+    dense polylines."""
+    from jaxweave.mesh.sample import surface_points as sample_surface
+    from jaxweave.section import EllipseSection
+
+    from .helpers import spine_points
+    from .helpers import surface_points as yarn_surface
+
+    yarn = jw.build_rve(jw.preset("twill")).yarn(4)  # a crimped weft
+    sec = yarn.section
+    th = np.arange(16) * 2 * np.pi / 16
+    field = 1 + 0.15 * np.cos(2 * th)[None, :] * np.array([1.0, -0.5, 0.3])[:, None]  # 3 stations
+    yarn = eqx.tree_at(lambda y: y.section, yarn,
+                       EllipseSection(sec.stations, sec.a, sec.b, jnp.array([0.0, 0.3, 0.6]), jnp.asarray(field)))
+    LU, LV = 40, 64
+    ki, kj = np.meshgrid(np.arange(LU + 1), np.arange(LV + 1), indexing="ij")
+    uf, vf = ki.ravel() / LU, kj.ravel() / LV
+    pts, u, theta, centre = sample_surface(yarn, uf, vf)
+    np.testing.assert_allclose(pts, yarn_surface(yarn, u, theta / (2 * np.pi)), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(centre, spine_points(yarn.spine, u), rtol=0, atol=1e-13)
+    # Along the spine: the arc length from u = 0 to u, over the period's, is uf (2,048-sample table).
+    dense = np.linspace(0, 1, 200001)
+    s = np.r_[0, np.cumsum(np.linalg.norm(np.diff(spine_points(yarn.spine, dense), axis=0), axis=1))]
+    np.testing.assert_allclose(np.interp(u, dense, s / s[-1]), uf, rtol=0, atol=2e-6)
+    # Around the section at u: the contour's arc length from theta = 0 to theta, over its
+    # perimeter, is vf (256-sample table).
+    for k in (0, 7, 23):  # a few columns
+        col = slice(k * (LV + 1), (k + 1) * (LV + 1))
+        t = np.linspace(0, 2 * np.pi, 20001)
+        ring = yarn_surface(yarn, np.full(len(t), u[col][0]), t / (2 * np.pi))
+        c = np.r_[0, np.cumsum(np.linalg.norm(np.diff(ring, axis=0), axis=1))]
+        np.testing.assert_allclose(np.interp(theta[col], t, c / c[-1]), vf[col], rtol=0, atol=1e-4)
 
 
 def test_box_shift_puts_every_plane_in_a_gap_or_through_a_centre_line():
