@@ -475,6 +475,17 @@ def test_isin_helpers_equal_numpy():
     assert not isin(values, pool[:0]).any() and len(isin(values[:0], pool)) == 0
 
 
+def test_weld_equals_numpys_unique_rows():
+    from jaxweave.mesh.surface.check import weld
+
+    rng = np.random.default_rng(4)
+    points = rng.integers(0, 12, (4000, 3)) / 7.0  # many exact duplicates
+    tris = rng.integers(0, len(points), (1500, 3))
+    uniq, inv = np.unique(points, axis=0, return_inverse=True)
+    p, t = weld(points, tris)
+    assert np.array_equal(p, uniq) and np.array_equal(t, inv.reshape(-1)[tris])
+
+
 def test_surface_points_are_the_yarn_surface_at_equal_arc_length_steps():
     """sample.surface_points (per distinct U the spine point, frame, radii and contour table, then
     per point the angle) against the brute force: the yarn's own surface map at the parameters it

@@ -45,9 +45,17 @@ def match_periodic(points, lo_loops, hi_loops, b: int, c: int, rtol: float = 1e-
 
 
 def weld(points, tris):
-    """Merge points with identical coordinates (box edges and corners shared by faces)."""
-    uniq, inv = np.unique(points, axis=0, return_inverse=True)
-    return uniq, inv.reshape(-1)[tris]
+    """Merge points with identical coordinates (box edges and corners shared by faces). The
+    points come back sorted by (x1, x2, x3), as ``np.unique(points, axis=0)`` gives them, but
+    found by one lexsort (np.unique's row sort takes 3 s on a 32-yarn surface)."""
+    if not len(points):
+        return points, tris
+    order = np.lexsort((points[:, 2], points[:, 1], points[:, 0]))
+    p = points[order]
+    first = np.r_[True, (p[1:] != p[:-1]).any(axis=1)]
+    inv = np.empty(len(points), dtype=np.int64)
+    inv[order] = np.cumsum(first) - 1
+    return p[first], inv[tris]
 
 
 # -- checks ----------------------------------------------------------------------------------------
