@@ -41,12 +41,13 @@ def _spine_table(yarn):
     return u, s / s[-1]
 
 
-def _contour_table(yarn, u):
+def _contour_table(yarn, u, row):
     """The contour's normalised arc length from theta = 0 at the angles ``_theta_grid()`` of the
-    section at ``u``: inverted by interpolation, it gives the angle at an arc-length fraction."""
+    section at ``u`` (``row``: its scale field's row, :meth:`EllipseSection.scale_row`): inverted
+    by interpolation, it gives the angle at an arc-length fraction."""
     th = _theta_grid()
     a, b = yarn.section.radii(u)
-    r = jax.vmap(lambda t: yarn.section.scale_at(u, t))(th)
+    r = yarn.section.scale_on_row(row, th) if yarn.section.deformed else jnp.ones_like(th)
     c = r[:, None] * jnp.stack([a * jnp.cos(th), b * jnp.sin(th)], axis=1)
     s = jnp.concatenate([jnp.zeros(1), jnp.cumsum(jnp.linalg.norm(jnp.diff(c, axis=0), axis=1))])
     return s / s[-1]
@@ -57,11 +58,9 @@ def _theta_grid():
 
 
 @eqx.filter_jit
-def _surface(yarn, uf, which, vf):
-    """Points at the arc-length fractions ``(uf[which], vf)``. What depends on the spine
-    parameter alone (spine point, frame, radii, the scale field's row, the contour's arc-length
-    table) is computed once per distinct ``uf`` (the points of a parameter-space lattice share a
-    few hundred columns), then looked up per point; the sum is :meth:`jaxweave.yarn.Yarn.surface`'s."""
+def _stations(yarn, uf):
+    """What depends on the spine alone, at the arc-length fractions ``uf``: the spine parameter,
+    point and frame, the radii, the scale field's row and the contour's arc-length table."""
     us, ss = _spine_table(yarn)
     whole = jnp.floor(uf)
     u = whole + jnp.interp(uf - whole, ss, us)
@@ -71,9 +70,17 @@ def _surface(yarn, uf, which, vf):
         e1, _, e3 = yarn.spine.frame(uu)
         a, b = sec.radii(uu)
         row = sec.scale_row(uu) if sec.deformed else jnp.ones(1)
-        return yarn.spine.evaluate(uu), e1, e3, a, b, row, _contour_table(yarn, uu)
+        return yarn.spine.evaluate(uu), e1, e3, a, b, row, _contour_table(yarn, uu, row)
 
-    centre, e1, e3, a, b, row, table = jax.vmap(station)(u)
+    return jax.vmap(station)(u) + (u,)
+
+
+@eqx.filter_jit
+def _points(yarn, stations, which, vf):
+    """The surface points at station ``which`` and contour arc-length fraction ``vf``: the sum of
+    :meth:`jaxweave.yarn.Yarn.surface`, the station's parts looked up."""
+    centre, e1, e3, a, b, row, table, u = stations
+    sec = yarn.section
     grid = _theta_grid()
 
     def one(k, vv):
@@ -89,6 +96,10 @@ def _surface(yarn, uf, which, vf):
 def surface_points(yarn, u_frac, v_frac):
     """Points ``S(u, theta)`` of ``yarn`` at arc-length fractions (U / L^s, V / L^c).
 
+    What depends on U alone (spine point, frame, radii, the contour's arc-length table) is
+    computed once per distinct U (the points of a parameter-space lattice share a few hundred
+    columns), then looked up per point.
+
     Args:
         yarn: one (unbatched) :class:`jaxweave.yarn.Yarn`.
         u_frac, v_frac: arrays of one length n.
@@ -101,18 +112,25 @@ def surface_points(yarn, u_frac, v_frac):
     v_frac = np.asarray(v_frac, dtype=np.float64).ravel()
     n = len(u_frac)
     out = [np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 3))]
+    if not n:
+        return tuple(out)
     chunk = _SIZES[-1]
-    for start in range(0, n, chunk):
-        k = min(chunk, n - start)
-        m = padded_size(k, _SIZES)
-        uniq, which = np.unique(u_frac[start : start + k], return_inverse=True)
-        uf = np.zeros(padded_size(len(uniq), _SIZES))
-        uf[: len(uniq)] = uniq
-        idx, vf = np.zeros(m, dtype=np.int32), np.zeros(m)
-        idx[:k], vf[:k] = which.ravel(), v_frac[start : start + k]
-        x, th, centre, u = _surface(yarn, jnp.asarray(uf), jnp.asarray(idx), jnp.asarray(vf))
-        for dst, src in zip(out, (x, u, th, centre)):
-            dst[start : start + k] = np.asarray(src)[:k]
+    uniq, which = np.unique(u_frac, return_inverse=True)
+    which = which.ravel()
+    for s0 in range(0, len(uniq), chunk):  # blocks of distinct U, then their points in chunks
+        block = uniq[s0 : s0 + chunk]
+        uf = np.zeros(padded_size(len(block), _SIZES))
+        uf[: len(block)] = block
+        stations = _stations(yarn, jnp.asarray(uf))
+        mine = np.flatnonzero((which >= s0) & (which < s0 + chunk))
+        for start in range(0, len(mine), chunk):
+            rows = mine[start : start + chunk]
+            m = padded_size(len(rows), _SIZES)
+            idx, vf = np.zeros(m, dtype=np.int32), np.zeros(m)
+            idx[: len(rows)], vf[: len(rows)] = which[rows] - s0, v_frac[rows]
+            x, th, centre, u = _points(yarn, stations, jnp.asarray(idx), jnp.asarray(vf))
+            for dst, src in zip(out, (x, u, th, centre)):
+                dst[rows] = np.asarray(src)[: len(rows)]
     return tuple(out)
 
 
