@@ -151,7 +151,7 @@ def _zip_contours(points, P, Q, lo, hi):
     return np.concatenate(out)
 
 
-def _plane_touches(tris, idx, at_plane, plane_v):
+def _plane_touches(tris, idx, at_plane, plane_v, n_points):
     """The slave triangles ``idx`` to remove, less those that touch a periodic plane at a vertex
     only where no removed triangle has an edge on the plane: the removed region then reaches a
     plane along its edges or not at all, and its contour does not zigzag along the plane (on it,
@@ -160,15 +160,15 @@ def _plane_touches(tris, idx, at_plane, plane_v):
     are, so both faces stay alike.)"""
     if not len(idx):
         return idx
-    edge_v = _plane_edge_vertices(tris, idx, at_plane, plane_v)
+    edge_v = _plane_edge_vertices(tris, idx, at_plane, plane_v, n_points)
     lone = ~at_plane[idx] & (plane_v[idx] & ~edge_v[tris[idx]]).any(axis=1)
     return idx[~lone]
 
 
-def _plane_edge_vertices(tris, idx, at_plane, plane_v):
+def _plane_edge_vertices(tris, idx, at_plane, plane_v, n_points):
     """Mask over the vertices: those on a periodic plane of the triangles ``idx`` that have an
     edge on it (``at_plane``), i.e. the ends of their plane edges."""
-    mask = np.zeros(int(tris.max()) + 1, dtype=bool)
+    mask = np.zeros(n_points, dtype=bool)
     sub = idx[at_plane[idx]]
     mask[tris[sub][plane_v[sub]]] = True
     return mask
@@ -288,21 +288,23 @@ def conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
     touched = np.zeros(len(points), dtype=bool)
     pairs = {(int(o), int(c) - 1) for o, c in zip(own[contact > 0], contact[contact > 0])}
     n_pieces = 0
+    order = np.argsort(own, kind="stable")  # each yarn's triangles, in index order
+    cuts = np.searchsorted(own[order], np.arange(int(own.max()) + 2) if len(own) else [0])
+    by_yarn = [order[cuts[k] : cuts[k + 1]] for k in range(len(cuts) - 1)]
     for a, b in sorted(pairs):
         if (family[a], a) > (family[b], b) or (b, a) not in pairs:
             continue  # visit each pair once, from its master
-        free = ~drop & (side_b == 0)
-        cand_a, cand_b = np.nonzero((own == a) & free)[0], np.nonzero((own == b) & free)[0]
+        cand_a, cand_b = (ix[~drop[ix] & (side_b[ix] == 0)] for ix in (by_yarn[a], by_yarn[b]))  # the free ones
         ia = periodic_agree(smooth_patch(tris, cand_a, contact[cand_a] == b + 1), periodic)
         # The slave's nodes close to the contour go too (one ring of triangles around its
         # patch), so that the strip to the master's contour is not a wall as thin as the gap.
         # Along a periodic plane the ring is the triangles whose edge on the plane touches the
         # patch's own edges on it, the same rule on both faces.
         ib = periodic_agree(smooth_patch(tris, cand_b, contact[cand_b] == a + 1), periodic)
-        edge_v = _plane_edge_vertices(tris, ib, at_plane, plane_v)
+        edge_v = _plane_edge_vertices(tris, ib, at_plane, plane_v, len(points))
         ring = np.where(at_plane[cand_b], (edge_v[tris[cand_b]] & plane_v[cand_b]).any(axis=1),
                         np.isin(tris[cand_b], tris[ib]).any(axis=1))
-        ib = _plane_touches(tris, np.union1d(ib, cand_b[ring]), at_plane, plane_v)
+        ib = _plane_touches(tris, np.union1d(ib, cand_b[ring]), at_plane, plane_v, len(points))
         if not len(ia) or not len(ib):
             counts["skipped"] += 1
             continue
