@@ -101,6 +101,27 @@ def test_plain_surface_is_closed_oriented_and_periodic(plain_surface):
     assert s.lo[2] < float(rve.lo[2]) and s.hi[2] > float(rve.hi[2])
 
 
+def test_check_surface_catches_a_doubled_triangle_and_a_hole(plain_surface):
+    """The check's faults, made on purpose: a yarn triangle stored twice (reversed, so no edge is
+    used twice in one direction before the duplicate test), and one taken away (open edges)."""
+    import dataclasses
+
+    _, s = plain_surface
+    k = int(np.flatnonzero(s.side_a > 0)[0])
+    rows = np.r_[np.arange(len(s.triangles)), k]
+    tris = s.triangles[rows].copy()
+    tris[-1] = tris[-1, ::-1]
+    doubled = dataclasses.replace(s, triangles=tris, side_a=s.side_a[rows], side_b=s.side_b[rows],
+                                  kind=s.kind[rows], contact=s.contact[rows])
+    with pytest.raises(SurfaceError, match="stored twice"):
+        check_surface(doubled)
+    keep = np.arange(len(s.triangles)) != k
+    holed = dataclasses.replace(s, triangles=s.triangles[keep], side_a=s.side_a[keep], side_b=s.side_b[keep],
+                                kind=s.kind[keep], contact=s.contact[keep])
+    with pytest.raises(SurfaceError, match="not closed"):
+        check_surface(holed)
+
+
 def test_contacts_are_shared_interfaces(plain_surface):
     rve, s = plain_surface
     assert s.info["interfaces"] == {"conforming": 4, "skipped": 0}  # each warp on each weft

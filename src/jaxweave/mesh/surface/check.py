@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import SurfaceError, SurfaceMesh, directed_edges, triangle_areas
+from .base import SurfaceError, SurfaceMesh, directed_edges, isin, triangle_areas
 
 __all__ = ["match_periodic", "weld", "check_surface", "find_intersections", "periodic_pairs", "periodic_agree"]
 
@@ -76,7 +76,8 @@ def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
     if (area <= rtol * scale**2).any():
         raise SurfaceError(f"surface check: {int((area <= rtol * scale**2).sum())} degenerate triangles")
     key = np.sort(t, axis=1)
-    if len(np.unique(key, axis=0)) != len(t):
+    key = key[np.lexsort(key.T[::-1])]  # rows in order: a triangle stored twice is two equal neighbours
+    if len(t) > 1 and (key[1:] == key[:-1]).all(axis=1).any():
         raise SurfaceError("surface check: a triangle is stored twice")
     n = len(p)
     for k in range(s.n_regions):
@@ -85,7 +86,7 @@ def check_surface(s: SurfaceMesh, rtol: float = 1e-12) -> dict:
         uniq, count = np.unique(fwd, return_counts=True)
         if (count != 1).any():
             raise SurfaceError(f"surface check: region {k}: an edge is used twice in one direction")
-        missing = ~np.isin(uniq, e[:, 1] * n + e[:, 0])
+        missing = ~isin(uniq, e[:, 1] * n + e[:, 0])
         if missing.any():
             raise SurfaceError(f"surface check: region {k} is not closed ({int(missing.sum())} open edges)")
     vol = s.region_volumes()
