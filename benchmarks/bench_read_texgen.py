@@ -4,8 +4,8 @@ process (warm). Three runs of each; minimum and median printed.
 
     .venv/bin/python benchmarks/bench_read_texgen.py [MODEL.tg3 ...]
 
-Default: ``tests/data/texgen/orthogonal.tg3``; TexGen's layer-to-layer-32 model is written by
-``benchmarks/compare_texgen.py`` (``--out DIR``: ``DIR/layer-to-layer-32.tg3``).
+Default: TexGen's layer-to-layer-32 and orthogonal models in ``tests/data/texgen``
+(``layer_to_layer.tg3``, ``orthogonal.tg3``).
 """
 
 import json
@@ -56,4 +56,5 @@ def main(models):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or [str(Path(__file__).parent.parent / "tests/data/texgen/orthogonal.tg3")])
+    data = Path(__file__).parent.parent / "tests/data/texgen"
+    main(sys.argv[1:] or [str(data / "layer_to_layer.tg3"), str(data / "orthogonal.tg3")])

@@ -77,20 +77,3 @@ def test_spline_spine_builds_under_jit():
     eager = jw.spline_spine(ctrl, period)
     assert eager.monotone
     np.testing.assert_allclose(point(ctrl), eager.evaluate(0.3), atol=1e-14)
-
-
-def test_spline_spines_equal_one_spline_spine_each():
-    """The vmapped construction (read_texgen's) gives each spine as spline_spine builds it alone."""
-    from jaxweave.spine import spline_spine, spline_spines
-
-    rng = np.random.default_rng(4)
-    ctrl = np.cumsum(np.abs(rng.normal(size=(3, 6, 3))), axis=1) * np.array([1.0, 0.2, 0.2])
-    periods = np.tile([[8.0, 0.0, 0.0]], (3, 1))
-    width = np.array([0.0, 1.0, 0.0])
-    for one, many in zip((spline_spine(c, p, width, axis=0, monotone=True) for c, p in zip(ctrl, periods)),
-                         spline_spines(ctrl, periods, width, axis=0, monotone=True)):
-        assert many.axis == one.axis and many.monotone == one.monotone
-        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(many)):
-            np.testing.assert_allclose(b, a, rtol=0, atol=1e-13)
-        u = jnp.linspace(0.0, 1.0, 17)
-        np.testing.assert_allclose(jax.vmap(many.evaluate)(u), jax.vmap(one.evaluate)(u), atol=1e-13)

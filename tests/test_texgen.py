@@ -1,5 +1,7 @@
 """Reading TexGen .tg3 models: files written here in TexGen's XML layout, read back exactly."""
 
+import json
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import jax
@@ -135,13 +137,99 @@ def test_two_master_nodes_per_period_make_a_straight_yarn(tmp_path):
     spec = {"nodes": nodes, "repeats": [(2.0, 0, 0), (0, 1.0, 0)], "node_sections": secs}
     path = write_tg3(tmp_path / "s.tg3", [spec])
     yarn = read_texgen(path).rve.yarn(0)
+    assert yarn.spine.n_segments == 1
     pts = np.asarray(jax.vmap(yarn.spine.evaluate)(jnp.array([0.0, 0.25, 0.5])))
     np.testing.assert_allclose(pts, [[0, 0.5, 0.2], [0.5, 0.5, 0.2], [1.0, 0.5, 0.2]], atol=1e-12)
     a = np.asarray(jax.vmap(lambda u: yarn.section.radii(u)[0])(jnp.array([0.0, 0.25, 0.5])))
     np.testing.assert_allclose(a, [0.4, 0.35, 0.3], atol=1e-12)  # node sections at u = 0 and 1/2
-    bent = [(0.0, 0.5, 0.2), (1.0, 0.5, 0.3), (2.0, 0.5, 0.2)]
-    with pytest.raises(ValueError, match=r"Yarn\[0\]: two master nodes per period off one straight line"):
-        read_texgen(write_tg3(tmp_path / "b.tg3", [{"nodes": bent, "repeats": [(2.0, 0, 0)], "section": secs[0]}]))
+
+
+def _bezier(p1, p4, t1, t2, t):
+    """TexGen's Bezier segment (Core/InterpolationBezier.cpp), in Bernstein form."""
+    length = np.linalg.norm(p4 - p1) / 3
+    p2, p3 = p1 + t1 * length, p4 - t2 * length
+    t = np.asarray(t)[:, None]
+    return (1 - t) ** 3 * p1 + 3 * t * (1 - t) ** 2 * p2 + 3 * t**2 * (1 - t) * p3 + t**3 * p4
+
+
+@pytest.mark.parametrize("interpolation", ["CInterpolationBezier", "CInterpolationCubic"])
+def test_two_master_nodes_off_a_line_follow_texgen(tmp_path, interpolation):
+    """TexGen's plain weave has two master nodes per period, up and down (TexGen's first tutorial
+    model): read as TexGen's own curve, checked against its formulas written out here."""
+    import scipy.interpolate
+
+    bent = np.array([(0.0, 0.5, 0.2), (1.0, 0.5, 0.3), (2.0, 0.5, 0.2)])
+    spec = {"nodes": bent, "repeats": [(2.0, 0, 0), (0, 1.0, 0)], "section": ("ellipse", 0.8, 0.1)}
+    spine = read_texgen(write_tg3(tmp_path / "b.tg3", [spec], interpolation=interpolation)).rve.yarn(0).spine
+    assert spine.n_segments == 2 and spine.monotone
+    t = np.linspace(0.0, 1.0, 9)
+    knots = np.asarray(spine.knots)
+    got = [np.asarray(jax.vmap(spine.evaluate)(jnp.asarray(knots[i] + t * (knots[i + 1] - knots[i]))))
+           for i in range(2)]
+    period = bent[2] - bent[0]
+    if interpolation == "CInterpolationBezier":
+        # Default tangents: the chord from the previous node to the next, normalised.
+        tan = [period / 2, np.array([1.0, 0, 0]) * 2 / 2, period / 2]
+        tan = [x / np.linalg.norm(x) for x in tan]
+        want = [_bezier(bent[i], bent[i + 1], tan[i], tan[i + 1], t) for i in range(2)]
+    else:
+        # A uniform-parameter periodic C2 cubic per coordinate: the periodic part through scipy.
+        drift = period[None, :] * np.arange(3)[:, None] / 2
+        spl = scipy.interpolate.CubicSpline(np.arange(3.0), bent - drift, bc_type="periodic")
+        want = [spl(i + t) + period[None, :] * (i + t)[:, None] / 2 for i in range(2)]
+    np.testing.assert_allclose(np.concatenate(got), np.concatenate(want), rtol=0, atol=1e-12)
+
+
+def test_texgen_path_errors_are_named(tmp_path):
+    twice = [(0.0, 0.5, 0.2), (0.0, 0.5, 0.2), (1.0, 0.5, 0.3), (2.0, 0.5, 0.2)]
+    spec = {"nodes": twice, "repeats": [(2.0, 0, 0), (0, 1.0, 0)], "section": ("ellipse", 0.8, 0.1)}
+    with pytest.raises(ValueError, match=r"Yarn\[0\]: MasterNode\[1\]: at the position of the node before it"):
+        read_texgen(write_tg3(tmp_path / "d.tg3", [spec]))
+    from jaxweave.texgen import texgen_path
+
+    up = np.array([[0.0, 0, 0], [1.0, 0, 0.5]])
+    tangents = np.array([[1.0, 0, 0], [0, 0, 1.0], [1.0, 0, 0]])  # vertical at node 1
+    with pytest.raises(ValueError, match=r"MasterNode\[1\]: its tangent is zero"):
+        texgen_path(up, [2.0, 0, 0], tangents, force_master_tangent=True)
+    with pytest.raises(ValueError, match="Interpolation: type 'CInterpolationLinear' is not supported"):
+        texgen_path(up, [2.0, 0, 0], tangents, "CInterpolationLinear")
+
+
+_SLAVE_NODES = json.loads((DATA / "slave_nodes.json").read_text())["models"]
+
+
+@pytest.mark.parametrize("name", sorted(_SLAVE_NODES))
+def test_spines_pass_through_texgen_slave_nodes(name):
+    """jaxweave's spine at TexGen's segment parameters is TexGen's own path: the slave nodes that
+    TexGen 3.14 (pytexgen 1.2.1) evaluated on the models of tests/data/texgen (Bezier with two,
+    three and many master nodes per period, node tangents set or not, forced in-plane or not;
+    cubic), written by tests/data/texgen/make_reference.py."""
+    rve = read_texgen(str(DATA / f"{name}.tg3")).rve
+    yarn_nodes = [[[float(x) for x in n.get("Position").split(",")] for n in y.findall("MasterNode")]
+                  for y in ET.parse(DATA / f"{name}.tg3").getroot().find("Textile").findall("Yarn")]
+    worst = 0.0
+    for k, rows in enumerate(_SLAVE_NODES[name]["yarns"]):
+        rows = np.asarray(rows)
+        seg, t, want = rows[:, 0].astype(int), rows[:, 1], rows[:, 2:]
+        spine = rve.yarn(k).spine
+        if spine.n_segments > 1:
+            knots = np.asarray(spine.knots)
+        else:  # a straight yarn: the master nodes at their fractions of the period
+            x_nodes = np.asarray(yarn_nodes[k])[:, spine.axis]
+            knots = (x_nodes - x_nodes[0]) / (x_nodes[-1] - x_nodes[0])
+        u = knots[seg] + t * (knots[seg + 1] - knots[seg])
+        got = np.asarray(jax.vmap(spine.evaluate)(jnp.asarray(u)))
+        worst = max(worst, float(np.abs(got - want).max()))
+    assert worst <= 1e-9, f"{name}: largest distance from TexGen's slave nodes {worst:.3g}"
+
+
+def test_texgens_tutorial_plain_weave():
+    """TexGen's ``CTextileWeave2D(2, 2, 1, 0.2)`` (its first tutorial model), as TexGen wrote it:
+    4 yarns, and the yarn volume fraction of TexGen's own ``GetDomainVolumeFraction`` (0.7105,
+    from its surface mesh: a little below the exact 0.7183)."""
+    model = read_texgen(str(DATA / "plain_weave.tg3"))
+    assert [y["family"] for y in model.yarns] == ["warp", "warp", "weft", "weft"]
+    assert abs(float(yarn_volume_fraction(model.rve)) - 0.71048) < 0.015 * 0.71048
 
 
 def test_a_model_written_by_texgen():
@@ -157,13 +245,15 @@ def test_a_model_written_by_texgen():
 
 @pytest.mark.slow
 def test_a_texgen_model_is_made_contact_free():
-    """The same TexGen model: the deepest interference agrees with TexGen's own check
-    (DetectInterference: 0.015857), and inflate until contact removes it (the power ellipses kept
+    """The same TexGen model: the deepest interference is at least TexGen's own check's
+    (DetectInterference: 0.015857, the deepest of its surface nodes) and close to it (on
+    TexGen's exact paths the refined local extremum is 0.01673, 5.5% deeper; 20,000 random
+    samples per yarn give 0.01676), and inflate until contact removes it (the power ellipses kept
     as the nominal shape)."""
     from jaxweave.contact import interference
 
     rve = read_texgen(str(DATA / "orthogonal.tg3")).rve
-    assert abs(interference(rve)["max_depth"] - 0.015857) < 0.05 * 0.015857
+    assert 0.015857 <= interference(rve)["max_depth"] < 1.1 * 0.015857
     res = jw.inflate_until_contact(rve)
     depth, _ = jw.surface_penetration(res.rve, res.pairs, n_samples=4000)
     assert depth.max() <= 1e-6 * rve.min_radius()

@@ -23,10 +23,9 @@ import optimistix as optx
 from jaxtyping import Array, Float
 
 from ._numerics import cross2, safe_norm, safe_normalise
-from ._programs import cached_jit
 from .frame import rotation_minimising_refs
 
-__all__ = ["Spine", "straight_spine", "spline_spine", "spline_spines", "weft_spine", "TRANSITION_KINDS"]
+__all__ = ["Spine", "straight_spine", "spline_spine", "weft_spine", "TRANSITION_KINDS"]
 
 
 class Spine(eqx.Module):
@@ -253,25 +252,6 @@ def _c2_core(pts, period):
     mat = mat.at[idx, (idx + 1) % k_pts].add(1 / hn)
     d = jnp.linalg.solve(mat, rhs)
     return knots, closed, jnp.concatenate([d, d[:1]], axis=0)
-
-
-@cached_jit
-def _c2_many(pts, periods):
-    """:func:`_c2_core` for many spines of one shape: one compiled program per shape (run op by
-    op, its 20-odd operations compile one by one for every new shape: 10 s for the 32 yarns of a
-    TexGen model)."""
-    return jax.vmap(_c2_core)(pts, periods)
-
-
-def spline_spines(control_points, periods, width_axis, axis: int, monotone: bool) -> list[Spine]:
-    """:func:`spline_spine` for many planar spines of one shape at once (one compiled, vmapped
-    call: a TexGen model's yarns). ``control_points`` (n, K, 3), ``periods`` (n, 3)."""
-    knots, closed, derivs = (np.asarray(x) for x in _c2_many(jnp.asarray(control_points, float),
-                                                               jnp.asarray(periods, float)))
-    ref = np.broadcast_to(np.asarray(width_axis, dtype=float), closed.shape[1:])
-    return [Spine(jnp.asarray(knots[i]), jnp.asarray(closed[i]), jnp.asarray(derivs[i]),
-                  jnp.asarray(periods[i], float), jnp.asarray(ref), axis=axis, monotone=monotone)
-            for i in range(len(knots))]
 
 
 def spline_spine(

@@ -5,10 +5,12 @@ What is read, per ``<Yarn>`` of the first ``<Textile>``:
 * the ``<MasterNode Position="x, y, z">`` path of one period: the last node is the first plus the
   yarn's period (TexGen's periodic yarns), so the spine runs along x1 or x2 (the largest
   component of that period; a yarn running along x3 or obliquely is refused);
-* ``<Interpolation type=...>``: ``CInterpolationCubic`` and ``CInterpolationBezier`` both become
-  jaxweave's periodic C2 cubic spline through the same master nodes (chord-length parameter);
-  the curves agree at the nodes and may differ slightly between them (reported in ``notes``);
-  one distinct node gives a straight yarn;
+* ``<Interpolation type=...>``: TexGen's own ``CInterpolationBezier`` (nodes' ``Tangent``
+  attributes where set, else TexGen's default tangents; ``ForceMasterNodeTangent``) and
+  ``CInterpolationCubic``, periodic, with any number of master nodes per period
+  (:func:`texgen_path`): the spine passes through TexGen's slave nodes at TexGen's segment
+  parameters (``tests/data/texgen/slave_nodes.json``, written by TexGen); a straight path
+  becomes a straight yarn;
 * ``<YarnSection type=...>``: ``CYarnSectionConstant`` (one section) or ``CYarnSectionInterpNode``
   (one section per master node, linear between them: jaxweave's stations at the nodes);
 * ``<Section type=...>``: ``CSectionEllipse`` (``Width``, ``Height``: radii are half of them) and
@@ -37,11 +39,11 @@ import numpy as np
 
 from .rve import RVE, WIDTH_AXIS, YarnGroup
 from .section import EllipseSection
-from .spine import spline_spines, straight_spine
+from .spine import Spine, straight_spine
 from .weave import FAMILIES
 from .yarn import Yarn
 
-__all__ = ["TexGenModel", "read_texgen", "power_ellipse_scale"]
+__all__ = ["TexGenModel", "read_texgen", "power_ellipse_scale", "texgen_path"]
 
 _INTERPOLATIONS = ("CInterpolationCubic", "CInterpolationBezier")
 
@@ -144,8 +146,9 @@ def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
         raise ValueError(f"{where}.Interpolation: type {kind!r} is not supported ({', '.join(_INTERPOLATIONS)})")
     if interp is not None and interp.get("Periodic", "1") in ("0", "false"):
         raise ValueError(f"{where}.Interpolation: non-periodic yarns are not supported")
-    if kind == "CInterpolationBezier":
-        notes.append(f"{where}: Bezier interpolation read as the C2 cubic through the same master nodes")
+    if interp is not None and interp.get("ForceInPlaneTangent", "0") in ("1", "true"):
+        notes.append(f"{where}: ForceInPlaneTangent: TexGen's sections stand upright (tangent made in-plane); "
+                     "jaxweave's stay normal to the path")
     ys = el.find("YarnSection")
     if ys is None:
         raise ValueError(f"{where}: missing YarnSection")
@@ -173,7 +176,11 @@ def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
             f"{where}.YarnSection: type {ys_kind!r} is not supported (CYarnSectionConstant, CYarnSectionInterpNode)"
         )
     repeats = [_vec(r.get("value"), f"{where}.Repeat[{i}]") for i, r in enumerate(el.findall("Repeat"))]
-    return {"points": pos[:-1], "period": period, "axis": axis, "sections": sections, "repeats": repeats}
+    tangents = np.stack([_vec(n.get("Tangent", "0, 0, 0"), f"{where}.MasterNode[{i}].Tangent")
+                         for i, n in enumerate(nodes)])
+    force = interp is not None and interp.get("ForceMasterNodeTangent", "0") in ("1", "true")
+    return {"points": pos[:-1], "period": period, "axis": axis, "sections": sections, "repeats": repeats,
+            "tangents": tangents, "interpolation": kind, "force_tangent": force}
 
 
 def _transverse_period(rec: dict):
@@ -206,38 +213,103 @@ def _domain_box(textile):
     return lo, hi
 
 
+def texgen_path(points, period, tangents, interpolation: str = "CInterpolationBezier",
+                force_master_tangent: bool = False):
+    """TexGen's own periodic path through one period of master nodes, as jaxweave's cubic
+    Hermite form: ``(knots (K+1,), closed points (K+1, 3), derivatives dM/du (K+1, 3))``.
+
+    Args:
+        points: (K, 3) master node positions, K >= 1 (the closing node is ``points[0] + period``).
+        period: (3,) the yarn's period.
+        tangents: (K+1, 3) the nodes' ``Tangent`` attributes, the closing node's included; a zero
+            row takes TexGen's default, the normalised chord from the previous node to the next.
+        interpolation: ``CInterpolationBezier`` or ``CInterpolationCubic``.
+        force_master_tangent: TexGen's ``ForceMasterNodeTangent`` (node tangents made in-plane:
+            their x3 component set to 0).
+
+    The two interpolations, as TexGen builds them (``Core/InterpolationBezier.cpp``,
+    ``Core/InterpolationCubic.cpp``):
+
+    * Bezier: between nodes ``P1`` and ``P4`` with tangents ``T1``, ``T2`` and chord
+      ``L = |P4 - P1|``, the cubic Bezier ``P1, P1 + T1 L / 3, P4 - T2 L / 3, P4`` in TexGen's
+      segment parameter ``t``. Its end derivatives in ``t`` are ``T1 L`` and ``T2 L``: chord-length
+      knots (``h = L / total``) with ``dM/du = T * total`` are the same curve, and ``u = u_k + t h``
+      is TexGen's ``t``.
+    * Cubic: per coordinate the periodic C2 cubic spline in a uniform parameter (one unit per
+      segment; the cyclic system ``D[i-1] + 4 D[i] + D[i+1] = 3 (x[i+1] - x[i-1])``): knots
+      ``k / K`` with ``dM/du = K D``.
+    """
+    pts = np.asarray(points, dtype=float)
+    period = np.asarray(period, dtype=float)
+    k_pts = len(pts)
+    closed = np.concatenate([pts, pts[:1] + period])
+    prev = np.concatenate([closed[-2:-1] - period, closed[:-1]])
+    nxt = np.concatenate([closed[1:], closed[1:2] + period])
+    chords = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    if np.any(chords <= 1e-12 * np.linalg.norm(period)):
+        k = int(np.argmax(chords <= 1e-12 * np.linalg.norm(period)))
+        raise ValueError(f"MasterNode[{k + 1}]: at the position of the node before it (a zero-length segment)")
+    if interpolation == "CInterpolationCubic":
+        idx = np.arange(k_pts)
+        mat = 4.0 * np.eye(k_pts)
+        np.add.at(mat, (idx, (idx - 1) % k_pts), 1.0)
+        np.add.at(mat, (idx, (idx + 1) % k_pts), 1.0)
+        d = np.linalg.solve(mat, 3.0 * (nxt[:-1] - prev[:-1]))
+        return np.arange(k_pts + 1) / k_pts, closed, np.concatenate([d, d[:1]]) * k_pts
+    if interpolation != "CInterpolationBezier":
+        raise ValueError(f"Interpolation: type {interpolation!r} is not supported ({', '.join(_INTERPOLATIONS)})")
+    tan = np.array(tangents, dtype=float)
+    default = nxt - prev
+    default /= np.linalg.norm(default, axis=1, keepdims=True)
+    tan = np.where(np.any(tan != 0, axis=1, keepdims=True), tan, default)
+    if force_master_tangent:
+        tan[:, 2] = 0.0
+    if np.any(np.linalg.norm(tan, axis=1) <= 1e-12):
+        k = int(np.argmax(np.linalg.norm(tan, axis=1) <= 1e-12))
+        raise ValueError(f"MasterNode[{k}]: its tangent is zero (a vertical tangent made in-plane by "
+                         "ForceMasterNodeTangent?): the path has no direction there")
+    total = float(np.sum(chords))
+    knots = np.concatenate([[0.0], np.cumsum(chords / total)])
+    knots[-1] = 1.0
+    return knots, closed, tan * total
+
+
+def _is_straight(knots, closed, derivs, axis: int) -> bool:
+    """Whether the Hermite path is the straight line along ``axis``, run at constant speed."""
+    scale = abs(closed[-1, axis] - closed[0, axis])
+    off_line = np.linalg.norm(np.delete(closed - closed[0], axis, axis=1), axis=1)
+    speed = closed[-1] - closed[0]  # d/du of the line
+    return bool(np.all(off_line <= 1e-9 * scale) and np.allclose(derivs, speed, rtol=0, atol=1e-9 * scale)
+                and np.allclose(knots, (closed[:, axis] - closed[0, axis]) / scale, rtol=0, atol=1e-12))
+
+
+def _hermite_monotone(knots, closed, derivs, axis: int) -> bool:
+    """Whether the running coordinate increases strictly along every Hermite segment (its slope,
+    a quadratic in the segment parameter, positive at both ends and at an interior extremum)."""
+    h = np.diff(knots)
+    dx = np.diff(closed[:, axis])
+    s0, s1 = derivs[:-1, axis] * h, derivs[1:, axis] * h
+    # x'(t) = s0 + b t + c t^2 on [0, 1], with x(1) - x(0) = dx.
+    b, c = 6 * dx - 4 * s0 - 2 * s1, 3 * s0 + 3 * s1 - 6 * dx
+    t = np.where(c > 0, np.clip(-b / np.where(c > 0, 2 * c, 1.0), 0.0, 1.0), 0.0)
+    inner = s0 + b * t + c * t * t
+    return bool(np.all(dx > 0) and np.all(s0 > 0) and np.all(s1 > 0) and np.all(inner > 0))
+
+
 def _spine(rec: dict):
     pts, period, axis = rec["points"], rec["period"], rec["axis"]
+    knots, closed, derivs = texgen_path(pts, period, rec["tangents"], rec["interpolation"], rec["force_tangent"])
+    if _is_straight(knots, closed, derivs, axis):
+        # A straight yarn (one node per period, or TexGen's straight warps of an orthogonal weave
+        # with two): one linear segment; node sections at their fractions of the period.
+        rec["stations"] = knots[:-1]
+        return straight_spine(pts[0], period, WIDTH_AXIS[axis], axis=axis)
     if len(pts) == 1:
-        return straight_spine(pts[0], period, WIDTH_AXIS[axis], axis=axis)
-    if len(pts) == 2:
-        # Two nodes per period (TexGen's straight warps of an orthogonal weave): straight when the
-        # second lies on the axis through the first; the node sections then sit at the second's
-        # fraction of the period.
-        step = pts[1] - pts[0]
-        if np.linalg.norm(np.delete(step, axis)) > 1e-9 * abs(period[axis]):
-            raise ValueError("two master nodes per period off one straight line: give one (straight) or at "
-                             "least three per period")
-        rec["stations"] = np.array([0.0, step[axis] / period[axis]])
-        return straight_spine(pts[0], period, WIDTH_AXIS[axis], axis=axis)
-    return None  # a spline: built with the others of its shape (_spline_spines)
-
-
-def _spline_spines(records) -> None:
-    """The spines of the records with three or more master nodes, one vmapped call per shape."""
-    by_shape: dict = {}
-    for rec in records:
-        by_shape.setdefault((len(rec["points"]), rec["axis"], _monotone(rec)), []).append(rec)
-    for (_, axis, monotone), recs in by_shape.items():
-        spines = spline_spines(np.stack([r["points"] for r in recs]), np.stack([r["period"] for r in recs]),
-                               WIDTH_AXIS[axis], axis, monotone)
-        for rec, spine in zip(recs, spines):
-            rec["spine"] = spine
-
-
-def _monotone(rec: dict) -> bool:
-    x = np.append(rec["points"][:, rec["axis"]], rec["points"][0, rec["axis"]] + rec["period"][rec["axis"]])
-    return bool(np.all(np.diff(x) > 0))
+        raise ValueError("one master node per period with a tangent off the yarn's period: give the tangent "
+                         "along the period (a straight yarn) or more master nodes")
+    ref = np.broadcast_to(np.asarray(WIDTH_AXIS[axis], dtype=float), closed.shape)
+    return Spine(jnp.asarray(knots), jnp.asarray(closed), jnp.asarray(derivs), jnp.asarray(period, float),
+                 jnp.asarray(ref), axis=axis, monotone=_hermite_monotone(knots, closed, derivs, axis))
 
 
 def _deformed(rec: dict) -> bool:
@@ -246,7 +318,8 @@ def _deformed(rec: dict) -> bool:
 
 def _group_key(rec: dict):
     """Yarns batch together when their arrays have one shape and their static fields agree."""
-    return (rec["axis"], len(rec["points"]), len(rec["sections"]), _deformed(rec), _monotone(rec))
+    spine = rec["spine"]
+    return (rec["axis"], spine.n_segments, len(rec["sections"]), _deformed(rec), spine.monotone)
 
 
 def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str | None = None) -> TexGenModel:
@@ -278,7 +351,6 @@ def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str
             msg = str(err)
             raise ValueError(msg if msg.startswith("Yarn[") else f"Yarn[{k}]: {msg}") from None
         records.append(rec)
-    _spline_spines([rec for rec in records if rec["spine"] is None])
     box = _domain_box(tx)
     lengths = np.zeros(3)
     for rec in records:
