@@ -11,7 +11,7 @@ import pytest
 
 import jaxweave as jw
 from jaxweave.properties import yarn_volume_fraction, yarn_volumes
-from jaxweave.texgen import power_ellipse_scale, read_texgen
+from jaxweave.texgen import power_ellipse_scale, read_texgen, texgen_path
 
 from .helpers import spine_points
 
@@ -185,14 +185,47 @@ def test_texgen_path_errors_are_named(tmp_path):
     spec = {"nodes": twice, "repeats": [(2.0, 0, 0), (0, 1.0, 0)], "section": ("ellipse", 0.8, 0.1)}
     with pytest.raises(ValueError, match=r"Yarn\[0\]: MasterNode\[1\]: at the position of the node before it"):
         read_texgen(write_tg3(tmp_path / "d.tg3", [spec]))
-    from jaxweave.texgen import texgen_path
-
     up = np.array([[0.0, 0, 0], [1.0, 0, 0.5]])
     tangents = np.array([[1.0, 0, 0], [0, 0, 1.0], [1.0, 0, 0]])  # vertical at node 1
     with pytest.raises(ValueError, match=r"MasterNode\[1\]: its tangent is zero"):
         texgen_path(up, [2.0, 0, 0], tangents, force_master_tangent=True)
     with pytest.raises(ValueError, match="Interpolation: type 'CInterpolationLinear' is not supported"):
         texgen_path(up, [2.0, 0, 0], tangents, "CInterpolationLinear")
+
+
+def test_monotone_flag_against_dense_samples():
+    """A spine is flagged monotone (the projection's closed-form guess) only where its running
+    coordinate increases along every segment: the flag against 2,001 samples per segment."""
+    from jaxweave.texgen import _hermite_monotone
+
+    rng = np.random.default_rng(7)
+    seen = set()
+    for _ in range(200):
+        k = int(rng.integers(2, 6))
+        pts = np.sort(rng.random(k)) * 2.0
+        nodes = np.stack([pts, np.zeros(k), rng.normal(scale=0.3, size=k)], axis=1)
+        tangents = rng.normal(size=(k + 1, 3)) * rng.random() * 3
+        tangents[:, 0] = np.abs(tangents[:, 0]) + 0.05  # forwards at the nodes
+        tangents[-1] = tangents[0]
+        knots, closed, derivs = texgen_path(nodes, [2.0, 0, 0], tangents)
+        t = np.linspace(0.0, 1.0, 2001)[:, None]
+        h = np.diff(knots)[None, :]
+        p0, p1, d0, d1 = closed[:-1, 0], closed[1:, 0], derivs[:-1, 0] * h, derivs[1:, 0] * h
+        x = ((2 * t**3 - 3 * t**2 + 1) * p0 + (t**3 - 2 * t**2 + t) * d0
+             + (3 * t**2 - 2 * t**3) * p1 + (t**3 - t**2) * d1)
+        dense = bool(np.all(np.diff(x, axis=0) > 0))
+        assert _hermite_monotone(knots, closed, derivs, 0) == dense
+        seen.add(dense)
+    assert seen == {True, False}  # both kinds drawn
+
+
+def test_one_master_node_off_the_period_is_refused(tmp_path):
+    text = write_tg3(tmp_path / "one.tg3", [{"nodes": [(0.0, 0.5, 0.2), (2.0, 0.5, 0.2)],
+                                             "repeats": [(2.0, 0, 0), (0, 1.0, 0)], "section": ("ellipse", 0.8, 0.1)}],
+                     interpolation="CInterpolationBezier")
+    Path(text).write_text(Path(text).read_text().replace('Tangent="0, 0, 0"', 'Tangent="1, 0, 0.5"', 1))
+    with pytest.raises(ValueError, match=r"Yarn\[0\]: one master node per period with a tangent off"):
+        read_texgen(text)
 
 
 _SLAVE_NODES = json.loads((DATA / "slave_nodes.json").read_text())["models"]

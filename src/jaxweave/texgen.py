@@ -246,8 +246,9 @@ def texgen_path(points, period, tangents, interpolation: str = "CInterpolationBe
     prev = np.concatenate([closed[-2:-1] - period, closed[:-1]])
     nxt = np.concatenate([closed[1:], closed[1:2] + period])
     chords = np.linalg.norm(np.diff(closed, axis=0), axis=1)
-    if np.any(chords <= 1e-12 * np.linalg.norm(period)):
-        k = int(np.argmax(chords <= 1e-12 * np.linalg.norm(period)))
+    zero = chords <= 1e-12 * np.linalg.norm(period)
+    if zero.any():
+        k = int(np.argmax(zero))
         raise ValueError(f"MasterNode[{k + 1}]: at the position of the node before it (a zero-length segment)")
     if interpolation == "CInterpolationCubic":
         idx = np.arange(k_pts)
@@ -264,8 +265,9 @@ def texgen_path(points, period, tangents, interpolation: str = "CInterpolationBe
     tan = np.where(np.any(tan != 0, axis=1, keepdims=True), tan, default)
     if force_master_tangent:
         tan[:, 2] = 0.0
-    if np.any(np.linalg.norm(tan, axis=1) <= 1e-12):
-        k = int(np.argmax(np.linalg.norm(tan, axis=1) <= 1e-12))
+    flat = np.linalg.norm(tan, axis=1) <= 1e-12
+    if flat.any():
+        k = int(np.argmax(flat))
         raise ValueError(f"MasterNode[{k}]: its tangent is zero (a vertical tangent made in-plane by "
                          "ForceMasterNodeTangent?): the path has no direction there")
     total = float(np.sum(chords))
