@@ -1,7 +1,7 @@
 """jaxweave side by side with TexGen (issue 8): the same weaves, in one run.
 
     .venv/bin/python benchmarks/compare_texgen.py [--texgen-python PY] [--weaves A,B] [--out DIR]
-        [--tetgen-timeout S] [--mesh-timeout S] [--no-mesh] [--no-inflate]
+        [--tetgen-timeout S] [--mesh-timeout S] [--no-mesh] [--no-inflate] [--export]
 
 TexGen runs in child processes (``benchmarks/texgen_side.py``) under a Python that has the
 ``pytexgen`` wheel: ``--texgen-python``, else ``$JAXWEAVE_TEXGEN_PYTHON``, else this Python if it
@@ -19,7 +19,9 @@ Per weave (TexGen's own textile class, ``texgen_side.WEAVES``):
   surface grid per yarn, Eq. 5 distances to the neighbours whose boxes hold each sample, the
   deepest refined to the local minimum; checked against 304 x 104 samples per yarn), inflate until contact (2.6) and the check of its result by
   random sampling, and ``jaxweave import-texgen --mesh`` (fTetWild on one thread) in a child
-  process with a timeout.
+  process with a timeout. With ``--export``: the contact-free result written back as a .tg3
+  (``export-texgen``'s writer) and loaded by TexGen, its yarn count and its domain volume
+  fraction beside jaxweave's.
 Results: a table on stdout and ``DIR/compare_texgen.json`` (the 2026-12-14 run:
 ``benchmarks/results/compare_texgen_*.json``); ``docs/benchmarks.md`` quotes them.
 """
@@ -74,7 +76,23 @@ def timed(fn, *args, **kw):
     return out, time.perf_counter() - t
 
 
-def jaxweave_side(tg3: str, out_dir: str, mesh_timeout: float | None, inflate: bool = True) -> dict:
+def export_side(py: str, rve, tg3: str, timeout: float) -> dict:
+    """``export-texgen``'s writer on the contact-free RVE, then TexGen loading what it wrote: its
+    yarn count and its own domain volume fraction (``texgen_side.py load``)."""
+    from jaxweave.texgen_write import write_texgen
+
+    info, write_s = timed(write_texgen, tg3, rve, name=os.path.splitext(os.path.basename(tg3))[0])
+    loaded, status, wall = child([py, SIDE, "load", tg3], timeout)
+    return {"write_s": write_s, "master_nodes": int(sum(info["master_nodes"])), "path_deviation": info["path_deviation"],
+            "section_points": info["section_points"], "tg3": tg3, "texgen_status": status, "texgen_wall_s": wall,
+            **({"texgen_" + k: v for k, v in loaded.items() if k in ("n_yarns", "yarn_volume_fraction", "load_s")}
+               if loaded else {})}
+
+
+def jaxweave_side(tg3: str, out_dir: str, mesh_timeout: float | None, inflate: bool = True,
+                  export: tuple | None = None) -> dict:
+    """jaxweave on TexGen's .tg3; ``export`` (TexGen's Python, timeout): the contact-free result
+    written back as a .tg3 and loaded by TexGen (:func:`export_side`)."""
     from jaxweave.contact import interference
     from jaxweave.inflate import inflate_until_contact, surface_penetration
     from jaxweave.properties import yarn_volume_fraction
@@ -101,6 +119,9 @@ def jaxweave_side(tg3: str, out_dir: str, mesh_timeout: float | None, inflate: b
         depth, _ = surface_penetration(res.rve, res.pairs, n_samples=20000)
         out["contact_free_max_penetration"] = float(depth.max()) if len(depth) else 0.0
         out["contact_free_yarn_volume_fraction"] = float(yarn_volume_fraction(res.rve))
+        if export is not None:
+            name = os.path.splitext(os.path.basename(tg3))[0] + "_contact_free.tg3"
+            out["export"] = export_side(export[0], res.rve, os.path.join(out_dir, name), export[1])
     if mesh_timeout:
         exe = os.path.join(os.path.dirname(sys.executable), "jaxweave")
         folder = os.path.join(out_dir, os.path.splitext(os.path.basename(tg3))[0] + "_jaxweave")
@@ -184,6 +205,11 @@ def table(results: dict) -> str:
     row("jaxweave contact-free: inflate time, deepest left", lambda t, j:
         f"{j['inflate_s']:.1f} s, {j['contact_free_max_penetration']:.1e}")
     row("jaxweave contact-free yarn volume fraction", lambda t, j: f"{j['contact_free_yarn_volume_fraction']:.4f}")
+    row("export-texgen of the contact-free result: master nodes, path deviation, write", lambda t, j:
+        f"{j['export']['master_nodes']:,}, {j['export']['path_deviation']:.1e}, {j['export']['write_s']:.1f} s")
+    row("TexGen loads it: yarns, its volume fraction / jaxweave's", lambda t, j:
+        f"{j['export']['texgen_n_yarns']}, {j['export']['texgen_yarn_volume_fraction']:.4f} / "
+        f"{j['contact_free_yarn_volume_fraction']:.4f} ({j['export']['texgen_wall_s']:.0f} s)")
     row("TexGen TetGen route", lambda t, j: _fmt_mesh(t.get("tetgen")))
     row("jaxweave import-texgen --mesh", lambda t, j: _fmt_mesh(j.get("mesh")))
     return "\n".join(rows)
@@ -209,6 +235,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-mesh", action="store_true", help="skip both tetrahedral routes")
     ap.add_argument("--no-jaxweave-mesh", action="store_true", help="skip jaxweave's tetrahedral route only")
     ap.add_argument("--no-inflate", action="store_true", help="skip jaxweave's contact-free step (and its mesh)")
+    ap.add_argument("--export", action="store_true",
+                    help="write the contact-free result as a .tg3 (export-texgen) and load it in TexGen")
+    ap.add_argument("--export-timeout", type=float, default=1800.0, help="seconds for TexGen to load it")
     args = ap.parse_args(argv)
     py = texgen_python(args.texgen_python)
     if py is None:
@@ -225,7 +254,8 @@ def main(argv=None) -> int:
         tg = texgen_side(py, weave, args.out, None if args.no_mesh else args.tetgen_timeout, args.seed)
         print(f"{weave}: jaxweave", file=sys.stderr, flush=True)
         mesh_timeout = None if args.no_mesh or args.no_jaxweave_mesh or args.no_inflate else args.mesh_timeout
-        jw = jaxweave_side(tg["tg3"], args.out, mesh_timeout, not args.no_inflate) if "tg3" in tg else {}
+        export = (py, args.export_timeout) if args.export else None
+        jw = jaxweave_side(tg["tg3"], args.out, mesh_timeout, not args.no_inflate, export) if "tg3" in tg else {}
         results[weave] = {"texgen": tg, "jaxweave": jw}
         _save(args, argv, results)  # after every weave: a later failure loses nothing
     machine = _save(args, argv, results)

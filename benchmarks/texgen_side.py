@@ -3,6 +3,7 @@ bindings, GPL, never imported by jaxweave). It does not import jaxweave or jax.
 
     PYTHON benchmarks/texgen_side.py build WEAVE DIR          -> DIR/WEAVE.tg3, JSON on stdout
     PYTHON benchmarks/texgen_side.py tetgen WEAVE DIR SEED    -> DIR/WEAVE_tet.vtu, JSON on stdout
+    PYTHON benchmarks/texgen_side.py load FILE.tg3            -> TexGen's yarn count and VF, JSON
 
 The weaves are TexGen's own textile classes at dimensions close to jaxweave's presets of the
 same name (yarns 0.8 x 0.2 at spacing 1, binders 0.4 x 0.1; TexGen's power-ellipse sections, its
@@ -139,7 +140,32 @@ def tetgen(name: str, out_dir: str, seed: float, switches: str = "pq1.414A") -> 
     return {"mesh_s": mesh_s, "vtu": path if os.path.exists(path) else None, "switches": switches, "seed": seed}
 
 
+def load(path: str) -> dict:
+    """Load a ``.tg3`` (one written by ``jaxweave export-texgen``) in TexGen: its yarn count and
+    the yarn volume fraction TexGen computes in its domain."""
+    import re
+
+    import pytexgen as tg
+
+    with open(path) as fh:
+        name = re.search(r'<Textile [^>]*name="([^"]+)"', fh.read()).group(1)
+    with _quiet():
+        t = time.perf_counter()
+        tg.ReadFromXML(path)
+        textile = tg.GetTextile(name)
+        n_yarns = textile.GetNumYarns()
+        load_s = time.perf_counter() - t
+        t = time.perf_counter()
+        vf = textile.GetDomainVolumeFraction()
+        vf_s = time.perf_counter() - t
+    return {"texgen": tg.__version__, "textile": name, "n_yarns": n_yarns, "load_s": load_s,
+            "yarn_volume_fraction": vf, "volume_fraction_s": vf_s}
+
+
 if __name__ == "__main__":
+    if sys.argv[1] == "load":
+        print(json.dumps(load(sys.argv[2])))
+        sys.exit(0)
     what, weave, folder = sys.argv[1:4]
     os.makedirs(folder, exist_ok=True)
     result = build(weave, folder) if what == "build" else tetgen(weave, folder, float(sys.argv[4]))

@@ -13,11 +13,11 @@ PACKAGE = SRC / "jaxweave"
 LAYERS = (
     ("core", ("_numerics", "_cache", "_programs", "_jit_memory", "_timing", "buffers", "frame", "spine", "section",
               "yarn", "weave", "rve", "projection", "neighbours", "properties", "contact", "inflate", "texgen",
-              "export", "materials", "spectral")),
+              "export", "materials", "spectral", "rve_file", "texgen_write")),
     ("mesh", ("mesh",)),
     ("output", ("io", "plot", "homogenise")),
     ("chain", ("pipeline", "batch", "config")),
-    ("cli", ("cli", "_progress")),
+    ("cli", ("cli", "_progress", "_cli_base", "_cli_texgen")),
 )
 
 

@@ -466,6 +466,9 @@ def run_batch(name: str, n: int = 200, seed: int = 0, chunk: int = 100, out: str
     returns the exit code (1 if a sample failed to mesh)."""
     from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_SIZE
 
+    if name.lower().endswith(".tg3"):
+        raise ValueError(f"preset: {name!r} is a TexGen model; batch samples a preset's weave parameters (widths, "
+                         "spacings, layer spacing), which a .tg3 does not have: give a preset name")
     weave = preset(name)
     if homogenise == "calculix" and not mesh:
         raise ValueError("--homogenise: needs --mesh N (the samples to mesh) and --materials FILE")

@@ -1,5 +1,5 @@
-"""The ``jaxweave`` command line: ``presets``, ``show``, ``geometry``, ``mesh``, ``homogenise``,
-``import-texgen`` and ``batch``.
+"""The ``jaxweave`` command line: ``presets``, ``show``, ``render``, ``geometry``, ``mesh``,
+``homogenise``, ``import-texgen``, ``export-texgen`` and ``batch``.
 
 Exit codes: 0 success, 1 failure, 2 bad input (a one-line message naming the field)."""
 
@@ -10,42 +10,10 @@ import json
 import os
 import sys
 
+from ._cli_base import _finish, _write_atomic, check_out
+from ._cli_base import enable_x64 as _enable_x64
+from ._cli_texgen import cmd_export_texgen, cmd_import_texgen
 from ._progress import progress_reporter, stop_progress
-
-
-def _enable_x64():
-    """float64 for the geometry, and the persistent compilation cache (``jaxweave._cache``)."""
-    import jax
-
-    from ._cache import enable_compilation_cache
-
-    jax.config.update("jax_enable_x64", True)
-    enable_compilation_cache()
-
-
-def _write_atomic(path: str, text: str) -> None:
-    from .export import atomic_path
-
-    with atomic_path(path) as tmp, open(tmp, "w") as fh:
-        fh.write(text)
-
-
-def check_out(path: str) -> None:
-    """``--out DIR`` may be created, but its parent folder must exist (a typo is an error)."""
-    if not os.path.isdir(os.path.dirname(os.path.abspath(path))):
-        raise ValueError(f"--out: parent folder of {path!r} does not exist")
-
-
-def _finish(info: dict, files: dict, summary_path: str, as_json: bool) -> bool:
-    """Record ``files`` in ``info``, write it to ``summary_path`` (if given) and print it as JSON
-    when asked; True when the JSON was printed (the caller is done)."""
-    if summary_path is not None:
-        files["summary"] = summary_path
-        info["files"] = files
-        _write_atomic(summary_path, json.dumps(info, indent=2) + "\n")
-    if as_json:
-        print(json.dumps(info, indent=2))
-    return as_json
 
 
 def cmd_presets(args) -> int:
@@ -68,8 +36,9 @@ def cmd_show(args) -> int:
     _enable_x64()
     from ._timing import StageTimes
     from .config import dump_config, resolve
+    from .pipeline import nominal_rve
     from .properties import summary
-    from .rve import build_rve
+    from .weave import Weave
 
     spec = args.config if args.config is not None else args.preset
     if spec is None:
@@ -85,10 +54,15 @@ def cmd_show(args) -> int:
     times = StageTimes()
     weave = config.weave
     with times.stage("build"):
-        rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
+        rve = nominal_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
+    is_weave = isinstance(weave, Weave)
     with times.stage("summary"):
-        info = summary(rve, weave)
-    info["coding"] = weave.coding_strings()
+        info = summary(rve, weave if is_weave else None)
+    info["name"] = weave.name
+    if is_weave:
+        info["coding"] = weave.coding_strings()
+    else:
+        info["notes"] = weave.notes
     stages = times.to_dict()
     info["timings_s"] = {"geometry": round(stages["build"]["wall"] + stages["summary"]["wall"], 3)}
     info["stages_s"] = stages
@@ -115,7 +89,10 @@ def cmd_show(args) -> int:
     print(f"  min gap          {info['min_gap']:.3e}  (max penetration {info['max_penetration']:.3e})")
     print(f"  crimp            max {info['crimp_max']:.4f}, mean {info['crimp_mean']:.4f}")
     print("  contacts         " + ", ".join(f"{k} {v}" for k, v in info["contacts"].items()))
-    print("  coding           " + "\n                   ".join(" ".join(row) for row in info["coding"]))
+    if is_weave:
+        print("  coding           " + "\n                   ".join(" ".join(row) for row in info["coding"]))
+    for note in info.get("notes", []):
+        print(f"  note             {note}")
     for what, path in files.items():
         print(f"  {what:<16} {os.path.abspath(path)}")
     return 0
@@ -143,12 +120,12 @@ def cmd_render(args) -> int:
         files["mesh_picture"] = render_mesh(mesh, quality, os.path.join(args.out, "mesh.png"), title=title)
     else:
         from .config import resolve
+        from .pipeline import nominal_rve
         from .plot import render_rve_pictures
-        from .rve import build_rve
 
         config = resolve(args.source)
         weave = config.weave
-        rve = build_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
+        rve = nominal_rve(weave, path=config.path, trim_x3=config.trim_x3, periodic_x3=config.periodic_x3)
         os.makedirs(args.out, exist_ok=True)
         files.update(render_rve_pictures(rve, weave, args.out))
     stop_progress()
@@ -166,6 +143,7 @@ def cmd_geometry(args) -> int:
     from .config import resolve
     from .export import write_yarns_vtu
     from .pipeline import geometry
+    from .rve_file import write_rve_json
 
     check_out(args.out)
     config = resolve(args.preset)
@@ -177,7 +155,8 @@ def cmd_geometry(args) -> int:
                    trim_x3=config.trim_x3, periodic_x3=config.periodic_x3, surfaces=surfaces, progress=progress)
     rve, res, info, surf = geo.rve, geo.contact_free.result, geo.info, geo.surface
     os.makedirs(args.out, exist_ok=True)
-    files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
+    files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve),
+             "rve": write_rve_json(os.path.join(args.out, "rve.json"), res.rve)}
     if not args.no_png:
         from .plot import render_contact_free
 
@@ -198,7 +177,7 @@ def cmd_geometry(args) -> int:
     if _finish(info, files, os.path.join(args.out, "geometry.json"), args.json):
         return 0
     cf = info["contact_free"]
-    print(f"{weave.name} ({args.path} paths): {rve.n_yarns} yarns, shrink threshold {res.threshold:.2f}")
+    print(f"{weave.name} ({info['path']} paths): {rve.n_yarns} yarns, shrink threshold {res.threshold:.2f}")
     print(f"  nominal      yarn VF {info['nominal']['yarn_volume_fraction']:.4f}, "
           f"max penetration {info['nominal']['max_penetration']:.3e}")
     print(f"  contact-free yarn VF {cf['yarn_volume_fraction']:.4f}, max penetration {cf['max_penetration']:.3e}, "
@@ -232,8 +211,7 @@ def cmd_mesh(args) -> int:
     from .config import check_formats, resolve
     from .io import write_mesh_dir
     from .mesh.volume import Gmsh, TetWild
-    from .pipeline import mesh_weave
-    from .rve import build_rve
+    from .pipeline import mesh_weave, nominal_rve
 
     check_out(args.out)
     for name in ("size", "envelope", "time_limit", "memory_limit"):
@@ -249,7 +227,7 @@ def cmd_mesh(args) -> int:
     weave = config.weave
     materials = _materials(args.materials)
     progress = progress_reporter(args.quiet or args.json)
-    r_min = build_rve(weave, path=args.path).min_radius()  # profiles included
+    r_min = nominal_rve(weave, path=args.path).min_radius()  # profiles included
     if args.mesher == "gmsh":
         mesher = Gmsh()
     else:
@@ -373,41 +351,6 @@ def cmd_homogenise(args) -> int:
     return 0
 
 
-def cmd_import_texgen(args) -> int:
-    _enable_x64()
-    from .export import write_yarns_vtu
-    from .pipeline import import_texgen, mesh_imported
-
-    check_out(args.out)
-    progress = progress_reporter(args.quiet or args.json)
-    imp = import_texgen(args.model, args.packing, args.samples, args.envelope if args.mesh else None, progress)
-    info, res, model = imp.info, imp.contact_free.result, imp.model
-    os.makedirs(args.out, exist_ok=True)
-    files = {"yarn_tubes": write_yarns_vtu(os.path.join(args.out, "yarns.vtu"), res.rve)}
-    if not args.no_png:
-        from .plot import render_contact_free
-
-        files["yarns_3d"] = render_contact_free(res, args.out, model.name or "TexGen model")
-    if args.mesh:
-        from .io import write_mesh_dir
-
-        out = mesh_imported(imp, args.size, args.envelope, progress, threads=args.threads, time_limit=args.time_limit)
-        progress("writing files")
-        files.update(write_mesh_dir(os.path.join(args.out, "mesh"), out.mesh, out.quality, out.report,
-                                    model.rve.n_yarns, out.periodic))
-    if _finish(info, files, os.path.join(args.out, "geometry.json"), args.json):
-        return 0
-    tg, cf = info["texgen"], info["contact_free"]
-    print(f"{model.name}: {model.rve.n_yarns} yarns from {args.model}")
-    for note in model.notes:
-        print(f"  note         {note}")
-    print(f"  as read      yarn VF {tg['yarn_volume_fraction']:.4f}, max penetration {tg['max_penetration']:.3e}")
-    print(f"  contact-free yarn VF {cf['yarn_volume_fraction']:.4f}, max penetration {cf['max_penetration']:.3e}")
-    for what, path in files.items():
-        print(f"  {what:<12} {os.path.abspath(path)}")
-    return 0
-
-
 def add_batch_arguments(ap: argparse.ArgumentParser) -> None:
     """The batch options (shared by ``jaxweave batch`` and ``studies/batch_dataset.py``)."""
     from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_SIZE
@@ -454,7 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("presets", help="list the preset weaves")
     p.add_argument("--json", action="store_true", help="machine-readable list")
     p.set_defaults(func=cmd_presets)
-    spec_help = "preset name (see `jaxweave presets`) or a TOML config file (docs/config.md)"
+    spec_help = ("preset name (see `jaxweave presets`), a TOML config file (docs/config.md) or a TexGen .tg3 model "
+                 "(docs/texgen.md)")
     p = sub.add_parser("show", help="build a preset's RVE and print its summary")
     p.add_argument("preset", nargs="?", help=spec_help)
     p.add_argument("--config", metavar="FILE", help="a TOML config file (instead of PRESET)")
@@ -566,6 +510,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=cmd_import_texgen)
+    p = sub.add_parser("export-texgen", help="write a contact-free geometry back as a TexGen .tg3 model")
+    p.add_argument("source", metavar="DIR/geometry.json",
+                   help="geometry.json of `jaxweave geometry` or `import-texgen`, its folder, or the rve.json in it")
+    p.add_argument("output", metavar="OUT.tg3", help="the TexGen model to write")
+    p.add_argument("--name", help="the textile's name in TexGen (default: the source folder's name)")
+    p.add_argument("--section-points", type=int, default=288,
+                   help="points of each polygon section (default 288)")
+    p.add_argument("--min-nodes", type=int, default=32,
+                   help="master nodes per period at least, beside the spine's knots and section stations (default 32)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=cmd_export_texgen)
     p = sub.add_parser("batch", help="sample a preset's parameters (Latin hypercube), evaluate, optionally mesh")
     add_batch_arguments(p)
     p.set_defaults(func=run_batch)

@@ -269,7 +269,8 @@ _WEAVE_FIELD_KEYS = {
 
 @dataclass(frozen=True)
 class Config:
-    """A resolved configuration: the :class:`Weave` and the options of the later stages."""
+    """A resolved configuration: the :class:`Weave` (or a TexGen model read from a ``.tg3``) and
+    the options of the later stages."""
 
     weave: Weave
     path: str = "offset"
@@ -548,13 +549,22 @@ def load_config(path: str) -> Config:
 
 def dump_config(config: Config) -> str:
     """The resolved configuration as TOML text (reads back to the same :class:`Config`)."""
+    if not isinstance(config.weave, Weave):
+        raise ValueError("--dump: a TexGen model is not a weave config (its geometry is the .tg3 file's)")
     import tomli_w
 
     return tomli_w.dumps(config.to_dict())
 
 
 def resolve(spec: str) -> Config:
-    """A preset name or the path of a ``.toml`` file, as the command line takes them."""
+    """A preset name, the path of a ``.toml`` file or of a TexGen ``.tg3`` model, as the command
+    line takes them. A ``.tg3`` gives a config whose ``weave`` is the
+    :class:`jaxweave.texgen.TexGenModel` read (every yarn at packing 0.7) and the other options at
+    their defaults."""
+    if spec.lower().endswith(".tg3"):
+        from .texgen import read_texgen
+
+        return Config(read_texgen(spec))
     if spec.endswith(".toml") or os.path.sep in spec or os.path.isfile(spec):
         return load_config(spec)
     return Config(preset(spec))

@@ -35,9 +35,26 @@ from .mesh.volume.fit import geometric_volumes
 from .mesh.volume.tetwild import envelope_length, mesh_box
 from .properties import fibre_volume_fraction, yarn_volume_fraction
 from .rve import build_rve
+from .texgen import TexGenModel
 
 __all__ = ["ContactFree", "Geometry", "MeshResult", "TexGenImport", "contact_free", "geometry", "import_texgen",
-           "mesh_rve", "mesh_weave", "homogenise_weave_fft"]
+           "mesh_rve", "mesh_weave", "homogenise_weave_fft", "nominal_rve"]
+
+
+def nominal_rve(source, params=None, path: str = "offset", trim_x3=None, periodic_x3: bool = False):
+    """The nominal RVE of a source: a :class:`jaxweave.Weave` built by :func:`build_rve` (with these
+    options), or a :class:`jaxweave.texgen.TexGenModel` as it was read (its yarns, box and trim are
+    the file's: ``path``, ``trim_x3`` and ``periodic_x3`` do not apply)."""
+    if isinstance(source, TexGenModel):
+        if params is not None:
+            raise ValueError("params: a TexGen model has no weave parameters to vary")
+        return source.rve
+    return build_rve(source, params, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
+
+
+def _weave(source):
+    """The weave of a source (its contacts are classified by the coding), None for a TexGen model."""
+    return None if isinstance(source, TexGenModel) else source
 
 
 @dataclass
@@ -75,23 +92,24 @@ def _noop(stage: str) -> None:
 
 def geometry(weave, path: str = "offset", offset=None, master=None, samples: int = 4000, trim_x3=None,
              periodic_x3: bool = False, surfaces: dict | None = None, progress=_noop) -> Geometry:
-    """Build the RVE of ``weave``, make it contact-free and check it, count the nominal contacts,
-    and (with ``surfaces``, the options of :func:`build_surfaces`) run the surface stage."""
+    """Build the RVE of ``weave`` (a weave or a TexGen model: :func:`nominal_rve`), make it
+    contact-free and check it, count the nominal contacts, and (with ``surfaces``, the options of
+    :func:`build_surfaces`) run the surface stage."""
     times = StageTimes()
     progress("geometry")
     with times.stage("build"):
-        rve = build_rve(weave, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
+        rve = nominal_rve(weave, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
     progress("contact-free geometry (inflate until contact)")
     with times.stage("inflate"):
         cf = contact_free(rve, offset, master, samples)
     res, depth, dmin = cf.result, cf.depth, cf.min_distance
     progress("contacts of the nominal geometry")
     with times.stage("contacts"):
-        nominal = detect_contacts(rve, weave)
+        nominal = detect_contacts(rve, _weave(weave))
     r_min = rve.min_radius()
     info = {
         "preset": weave.name,
-        "path": path,
+        "path": "texgen" if isinstance(weave, TexGenModel) else path,
         "n_yarns": rve.n_yarns,
         "box": [[float(a), float(b)] for a, b in zip(rve.lo, rve.hi)],
         "nominal": {
@@ -201,7 +219,8 @@ def mesh_weave(
     surfaces: dict | None = None,
     **mesh_options,
 ) -> MeshResult:
-    """Build the RVE of ``weave``, make it contact-free (2.6), mesh it; the report also holds the
+    """Build the RVE of ``weave`` (a weave or a TexGen model: :func:`nominal_rve`), make it
+    contact-free (2.6), mesh it; the report also holds the
     contact counts, the contact-free penetration check and the geometry stage timings.
 
     ``offset`` is the detection offset of the contact-free geometry (2.2), the resin gap left at
@@ -219,7 +238,7 @@ def mesh_weave(
     progress("geometry")
     mesher = mesh_options["mesher"] = as_mesher(mesh_options.get("mesher"))
     with times.stage("build"):
-        rve = build_rve(weave, params, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
+        rve = nominal_rve(weave, params, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
     if offset is None and isinstance(mesher, TetWild):
         offset = MESH_OFFSET * envelope_length(mesher.envelope, rve.min_radius())
     progress("contact-free geometry")
@@ -227,7 +246,7 @@ def mesh_weave(
         res = inflate_until_contact(rve, offset=offset, master=master)
     progress("contacts")
     with times.stage("contacts"):
-        contacts = detect_contacts(rve, weave)
+        contacts = detect_contacts(rve, _weave(weave))
         depth, _ = surface_penetration(res.rve, res.pairs, n_samples=check_samples)
     if isinstance(mesher, Gmsh) and surfaces is None:
         surfaces = {}
@@ -284,7 +303,7 @@ def homogenise_weave_fft(weave, materials, shape=None, voxel: float | None = Non
     times = StageTimes()
     progress("geometry")
     with times.stage("build"):
-        rve = build_rve(weave, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
+        rve = nominal_rve(weave, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
     r_min = rve.min_radius()
     if offset is None:
         offset = MESH_OFFSET * envelope_length(None if envelope is None else envelope * r_min, r_min)

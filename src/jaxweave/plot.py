@@ -453,13 +453,16 @@ def render_surfaces(surface, forest, path: str, title: str = "", dpi: int = 110)
 def render_rve_pictures(rve: RVE, weave, out: str) -> dict:
     """``out/rve.png`` (centre lines, a section, the top view), ``out/yarns.png`` (the surfaces
     in 3D, contacts highlighted), ``out/sections.png`` (yarns and resin in an x2-x3 and an x1-x3
-    plane, from the inside test) and ``out/coding.png`` (the weave diagram): name -> path."""
+    plane, from the inside test) and ``out/coding.png`` (the weave diagram, when ``weave`` has a
+    coding: a TexGen model has none): name -> path."""
     import os
 
-    return {"picture": render_rve(rve, os.path.join(out, "rve.png"), title=weave.name),
-            "yarns_3d": render_yarns(rve, os.path.join(out, "yarns.png"), title=weave.name),
-            "sections": render_sections(rve, os.path.join(out, "sections.png"), title=weave.name),
-            "weave_diagram": render_coding(weave, os.path.join(out, "coding.png"))}
+    files = {"picture": render_rve(rve, os.path.join(out, "rve.png"), title=weave.name),
+             "yarns_3d": render_yarns(rve, os.path.join(out, "yarns.png"), title=weave.name),
+             "sections": render_sections(rve, os.path.join(out, "sections.png"), title=weave.name)}
+    if hasattr(weave, "coding"):
+        files["weave_diagram"] = render_coding(weave, os.path.join(out, "coding.png"))
+    return files
 
 
 def render_contact_free(res, out: str, name: str) -> str:

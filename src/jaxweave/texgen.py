@@ -13,10 +13,12 @@ What is read, per ``<Yarn>`` of the first ``<Textile>``:
   becomes a straight yarn;
 * ``<YarnSection type=...>``: ``CYarnSectionConstant`` (one section) or ``CYarnSectionInterpNode``
   (one section per master node, linear between them: jaxweave's stations at the nodes);
-* ``<Section type=...>``: ``CSectionEllipse`` (``Width``, ``Height``: radii are half of them) and
-  ``CSectionPowerEllipse`` (``Width``, ``Height``, ``Power``, ``XOffset``), the latter as an
-  ellipse deformed by a radial scale field (:class:`jaxweave.EllipseSection`), exact at the
-  field's angles; other section types are refused;
+* ``<Section type=...>``: ``CSectionEllipse`` (``Width``, ``Height``: radii are half of them),
+  ``CSectionPowerEllipse`` (``Width``, ``Height``, ``Power``, ``XOffset``) and ``CSectionPolygon``
+  (its ``PolygonPoint`` list, star-shaped about the node: what ``jaxweave export-texgen`` writes),
+  the latter two as an ellipse deformed by a radial scale field (:class:`jaxweave.EllipseSection`),
+  exact at the field's angles (a polygon's largest distance to the sampled contour is reported in
+  the notes); other section types are refused;
 * ``<Repeat value=...>``: the repeat along the yarn's transverse in-plane axis sets the period;
 * ``<Domain type="CDomainPlanes">`` with its six axis-aligned ``<Plane Normal d>``: the box (x3
   planes trim the yarns); without a domain the box is the repeats and the yarns' x3 extent.
@@ -43,7 +45,7 @@ from .spine import Spine, straight_spine
 from .weave import FAMILIES
 from .yarn import Yarn
 
-__all__ = ["TexGenModel", "read_texgen", "power_ellipse_scale", "texgen_path"]
+__all__ = ["TexGenModel", "read_texgen", "power_ellipse_scale", "polygon_scale", "texgen_path"]
 
 _INTERPOLATIONS = ("CInterpolationCubic", "CInterpolationBezier")
 
@@ -56,6 +58,11 @@ class TexGenModel:
     yarns: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     name: str = "texgen"
+    source: str = ""
+
+    @property
+    def description(self) -> str:
+        return f"TexGen model ({self.rve.n_yarns} yarns) read from {self.source or 'a .tg3 file'}"
 
 
 def _vec(text, where: str) -> np.ndarray:
@@ -65,6 +72,16 @@ def _vec(text, where: str) -> np.ndarray:
         raise ValueError(f"{where}: expected three numbers 'x, y, z', got {text!r}") from None
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise ValueError(f"{where}: expected three finite numbers 'x, y, z', got {text!r}")
+    return v
+
+
+def _xy(text, where: str) -> np.ndarray:
+    try:
+        v = np.array([float(x) for x in str(text).replace(",", " ").split()])
+    except ValueError:
+        v = np.zeros(0)
+    if v.shape != (2,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{where}: expected two finite numbers 'x, y', got {text!r}")
     return v
 
 
@@ -99,9 +116,63 @@ def power_ellipse_scale(a: float, b: float, power: float, x_offset: float, n_the
     return np.interp(grid, theta[order], rho[order], period=2 * np.pi)
 
 
-def _section(el, where: str, n_theta: int):
-    """``(a, b, scale (n_theta,) or None)`` of one ``<Section>``."""
+def _polygon_radius(q: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Distance from the origin to the closed polygon ``q`` (P, 2; counter-clockwise, star-shaped
+    about the origin) along the rays at angles ``theta``."""
+    phi = np.arctan2(q[:, 1], q[:, 0])
+    start = int(np.argmin(phi))
+    q, phi = np.roll(q, -start, axis=0), np.roll(phi, -start)
+    t = np.mod(theta - phi[0], 2 * np.pi) + phi[0]
+    i = np.searchsorted(phi, t, side="right") - 1
+    p0, p1 = q[i], q[(i + 1) % len(q)]
+    d = np.stack([np.cos(t), np.sin(t)], axis=1)
+    edge = p1 - p0
+    return (p0[:, 0] * p1[:, 1] - p0[:, 1] * p1[:, 0]) / (d[:, 0] * edge[:, 1] - d[:, 1] * edge[:, 0])
+
+
+def polygon_scale(points, n_theta: int, n_check: int = 16):
+    """``(a, b, scale (n_theta,), error)`` of a ``CSectionPolygon``'s points (P, 2) in TexGen's
+    section coordinates (x along the section's side, jaxweave's ``e1``; y up, ``e3``): ``a``, ``b``
+    the half-extents, ``scale`` the polygon's radius over the ellipse ``(a cos, b sin)`` at
+    ``n_theta`` uniform angles (what :class:`jaxweave.EllipseSection` interpolates linearly), and
+    ``error`` the largest distance between that contour and the polygon, over ``n_check`` points
+    per angle step. A ``ValueError`` when the polygon does not wind once around its node."""
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"expected at least 3 finite points 'x, y', got {len(pts)}")
+    a, b = float(np.max(np.abs(pts[:, 0]))), float(np.max(np.abs(pts[:, 1])))
+    if not (a > 0 and b > 0):
+        raise ValueError("the polygon has no width or no height")
+    q = pts / [a, b]
+    turn = np.diff(np.unwrap(np.arctan2(q[:, 1], q[:, 0])))
+    if np.all(turn < 0):
+        q, turn = q[::-1], -turn[::-1]
+    closing = np.mod(np.arctan2(q[0, 1], q[0, 0]) - np.arctan2(q[-1, 1], q[-1, 0]), 2 * np.pi)
+    if not (np.all(turn > 0) and abs(turn.sum() + closing - 2 * np.pi) < 1e-9 and closing > 0):
+        raise ValueError("the polygon is not star-shaped about the yarn's centre line (every point must be seen "
+                         "from the node, turning one way once around it)")
+    grid = np.arange(n_theta) * (2 * np.pi / n_theta)
+    scale = _polygon_radius(q, grid)
+    fine = np.arange(n_theta * n_check) * (2 * np.pi / (n_theta * n_check))
+    exact = _polygon_radius(q, fine)
+    linear = np.interp(fine, np.append(grid, 2 * np.pi), np.append(scale, scale[0]))
+    error = float(np.max(np.abs(linear - exact) * np.hypot(a * np.cos(fine), b * np.sin(fine))))
+    return a, b, scale, error
+
+
+def _section(el, where: str, n_theta: int, errors: list | None = None):
+    """``(a, b, scale (n_theta,) or None)`` of one ``<Section>``; a polygon's sampling error is
+    appended to ``errors``."""
     kind = el.get("type")
+    if kind == "CSectionPolygon":
+        pts = [_xy(p.get("value"), f"{where}.PolygonPoint[{i}]") for i, p in enumerate(el.findall("PolygonPoint"))]
+        try:
+            a, b, scale, error = polygon_scale(np.array(pts).reshape(-1, 2), n_theta)
+        except ValueError as err:
+            raise ValueError(f"{where} (CSectionPolygon): {err}") from None
+        if errors is not None:
+            errors.append(error)
+        return a, b, scale
     if kind == "CSectionEllipse":
         w, h = _num(el, "Width", where), _num(el, "Height", where)
         scale = None
@@ -115,7 +186,7 @@ def _section(el, where: str, n_theta: int):
         scale = None if (p == 1.0 and off == 0.0) else power_ellipse_scale(w / 2, h / 2, p, off, n_theta)
     else:
         raise ValueError(
-            f"{where}: section type {kind!r} is not supported (CSectionEllipse, CSectionPowerEllipse)"
+            f"{where}: section type {kind!r} is not supported (CSectionEllipse, CSectionPowerEllipse, CSectionPolygon)"
         )
     if not (w > 0 and h > 0):
         raise ValueError(f"{where}: Width and Height must be > 0, got {w}, {h}")
@@ -124,6 +195,7 @@ def _section(el, where: str, n_theta: int):
 
 def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
     where = f"Yarn[{k}]"
+    errors: list = []
     nodes = el.findall("MasterNode")
     if len(nodes) < 2:
         raise ValueError(f"{where}: needs at least 2 master nodes (one period, the last closing it), got {len(nodes)}")
@@ -157,7 +229,7 @@ def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
         sec = ys.find("Section")
         if sec is None:
             raise ValueError(f"{where}.YarnSection: missing Section")
-        sections = [_section(sec, f"{where}.YarnSection.Section", n_theta)]
+        sections = [_section(sec, f"{where}.YarnSection.Section", n_theta, errors)]
     elif ys_kind == "CYarnSectionInterpNode":
         ns = ys.findall("NodeSection")
         if len(ns) != len(nodes):
@@ -169,7 +241,7 @@ def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
             sec = n.find("Section")
             if sec is None:
                 raise ValueError(f"{where}.YarnSection.NodeSection[{i}]: missing Section")
-            sections.append(_section(sec, f"{where}.YarnSection.NodeSection[{i}].Section", n_theta))
+            sections.append(_section(sec, f"{where}.YarnSection.NodeSection[{i}].Section", n_theta, errors))
         sections = sections[:-1]  # the last node closes the period: its section is the first's
     else:
         raise ValueError(
@@ -180,7 +252,8 @@ def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
                          for i, n in enumerate(nodes)])
     force = interp is not None and interp.get("ForceMasterNodeTangent", "0") in ("1", "true")
     return {"points": pos[:-1], "period": period, "axis": axis, "sections": sections, "repeats": repeats,
-            "tangents": tangents, "interpolation": kind, "force_tangent": force}
+            "tangents": tangents, "interpolation": kind, "force_tangent": force,
+            "polygon_error": max(errors, default=None)}
 
 
 def _transverse_period(rec: dict):
@@ -341,6 +414,9 @@ def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str
         raise ValueError(f"texgen: no <Textile> {'named ' + repr(textile) + ' ' if textile else ''}in {path}")
     tx = textiles[0]
     notes: list = []
+    # Polygon sections are sampled at as many angles as their largest has points, at least n_theta.
+    n_theta = max([n_theta] + [len(s.findall("PolygonPoint")) for s in tx.iter("Section")
+                               if s.get("type") == "CSectionPolygon"])
     yarn_els = tx.findall("Yarn")
     if not yarn_els:
         raise ValueError(f"texgen: the textile in {path} has no yarns")
@@ -353,6 +429,11 @@ def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str
             msg = str(err)
             raise ValueError(msg if msg.startswith("Yarn[") else f"Yarn[{k}]: {msg}") from None
         records.append(rec)
+    errors = [r["polygon_error"] for r in records if r["polygon_error"] is not None]
+    if errors:
+        r_min = min(min(s[0], s[1]) for r in records for s in r["sections"])
+        notes.append(f"polygon sections: sampled at {n_theta} angles (a scale field on an ellipse); largest distance "
+                     f"to the polygons {max(errors):.3g} ({max(errors) / r_min:.2g} of the smallest radius)")
     box = _domain_box(tx)
     lengths = np.zeros(3)
     for rec in records:
@@ -404,7 +485,7 @@ def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str
     rve = RVE(jnp.asarray(lo, float), jnp.asarray(hi, float), tuple(groups), trimmed=trimmed)
     info = [{"index": k, "family": r["family"], "axis": r["axis"], "n_nodes": int(len(r["points"]) + 1),
              "n_sections": len(r["sections"])} for k, r in enumerate(records)]
-    return TexGenModel(rve, info, notes, name=tx.get("name", "texgen"))
+    return TexGenModel(rve, info, notes, name=tx.get("name", "texgen"), source=os.path.abspath(path))
 
 
 def _yarn(rec: dict) -> Yarn:
