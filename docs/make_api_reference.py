@@ -65,6 +65,7 @@ MODULES = (
     ("jaxweave.homogenise", "effective stiffness of a meshed RVE (CalculiX)"),
     ("jaxweave.spectral", "differentiable effective stiffness of the voxelised RVE (FFT, JAX)"),
     ("jaxweave.texgen", "reading TexGen .tg3 models"),
+    ("jaxweave.texgen_sections", "TexGen's section shapes as jaxweave sections"),
     ("jaxweave.texgen_write", "writing an RVE as a TexGen .tg3 model"),
     ("jaxweave.rve_file", "an RVE as a JSON file (rve.json)"),
     ("jaxweave.batch", "batched evaluation and meshing of parameter samples"),

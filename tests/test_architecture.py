@@ -13,7 +13,7 @@ PACKAGE = SRC / "jaxweave"
 LAYERS = (
     ("core", ("_numerics", "_cache", "_programs", "_jit_memory", "_timing", "buffers", "frame", "spine", "section",
               "yarn", "weave", "rve", "projection", "neighbours", "properties", "contact", "inflate", "texgen",
-              "export", "materials", "spectral", "rve_file", "texgen_write")),
+              "export", "materials", "spectral", "rve_file", "texgen_sections", "texgen_write")),
     ("mesh", ("mesh",)),
     ("output", ("io", "plot", "homogenise")),
     ("chain", ("pipeline", "batch", "config")),

@@ -11,7 +11,8 @@ import pytest
 
 import jaxweave as jw
 from jaxweave.properties import yarn_volume_fraction, yarn_volumes
-from jaxweave.texgen import power_ellipse_scale, read_texgen, texgen_path
+from jaxweave.texgen import read_texgen, texgen_path
+from jaxweave.texgen_sections import power_ellipse_scale
 
 from .helpers import spine_points
 
@@ -300,8 +301,10 @@ def test_power_ellipse_scale_is_one_for_an_ellipse():
 
 
 BAD = [
-    ('<Section type="CSectionLenticular" Width="1" Height="0.2"/>', "CSectionLenticular"),
-    ('<Section type="CSectionEllipse" Width="-1" Height="0.2"/>', "Width and Height must be > 0"),
+    ('<Section type="CSectionHybrid"/>', "type 'CSectionHybrid' is not supported"),
+    ('<Section type="CSectionEllipse" Width="-1" Height="0.2"/>', "Width: must be > 0"),
+    ('<Section type="CSectionLenticular" Width="1" Height="0.2" Distortion="0.2"/>', "Distortion: must lie within"),
+    ('<Section type="CSectionRotated" Angle="0.1"/>', "CSectionRotated without its Section"),
     ('<Section type="CSectionEllipse" Width="1"/>', "missing attribute Height"),
     ('<Section type="CSectionEllipse" Width="x" Height="0.2"/>', "Width: expected a number"),
 ]

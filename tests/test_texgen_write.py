@@ -11,7 +11,8 @@ import pytest
 import jaxweave as jw
 from jaxweave.properties import yarn_volume_fraction
 from jaxweave.rve_file import read_rve_json, rve_from_dict, rve_to_dict, write_rve_json
-from jaxweave.texgen import polygon_scale, read_texgen
+from jaxweave.texgen import read_texgen
+from jaxweave.texgen_sections import polygon_scale
 from jaxweave.texgen_write import write_texgen
 
 from .helpers import spine_points
@@ -88,7 +89,7 @@ def test_polygon_scale_refuses_a_polygon_not_around_its_node():
 def test_polygon_sections_are_read(tmp_path):
     """A TexGen polygon section (a rectangle) read as a scale field: the inside test's measure is 1
     on the rectangle's sides at the sampled angles."""
-    path = write_tg3(tmp_path / "p.tg3", _plain_model())
+    write_tg3(tmp_path / "p.tg3", _plain_model())
     text = (tmp_path / "p.tg3").read_text()
     rect = ('<Section type="CSectionPolygon" RetainPoints="1">' + "".join(
         f'<PolygonPoint value="{x!r}, {y!r}"/>' for x, y in
@@ -96,7 +97,7 @@ def test_polygon_sections_are_read(tmp_path):
     text = text.replace('<Section type="CSectionEllipse" Width="0.7" Height="0.12"/>', rect, 2)
     (tmp_path / "r.tg3").write_text(text)
     model = read_texgen(str(tmp_path / "r.tg3"), n_theta=48)
-    assert any("polygon sections: sampled at 48 angles" in n for n in model.notes)
+    assert any("sections: sampled at 48 angles" in n for n in model.notes)
     warp = model.rve.yarn(0)
     a, b = (float(x) for x in warp.section.radii(0.3))
     assert (a, b) == (0.3, 0.05)
@@ -180,3 +181,54 @@ def test_show_geometry_and_render_take_a_tg3(tmp_path, capsys):
     assert abs(float(yarn_volume_fraction(free)) - geo["contact_free"]["yarn_volume_fraction"]) < 1e-12
     assert main(["export-texgen", str(tmp_path / "g" / "geometry.json"), str(tmp_path / "cf.tg3")]) == 0
     assert read_texgen(str(tmp_path / "cf.tg3")).rve.n_yarns == 4
+
+
+def _one_warp(tmp_path, section_xml, angle="0", n_theta=72):
+    """The plain model's first warp with ``section_xml`` as its constant section, its nodes at ``angle``."""
+    write_tg3(tmp_path / "p.tg3", _plain_model()[:1])
+    text = (tmp_path / "p.tg3").read_text().replace('<Section type="CSectionEllipse" Width="0.7" Height="0.12"/>',
+                                                    section_xml)
+    text = text.replace('Angle="0"', f'Angle="{angle}"')
+    (tmp_path / "s.tg3").write_text(text)
+    return read_texgen(str(tmp_path / "s.tg3"), n_theta=n_theta)
+
+
+def _measure_on(warp, u, pts):
+    rho = jax.vmap(lambda p, q: warp.section.measure(u, p, q))(jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1]))
+    return np.asarray(rho)
+
+
+def test_lenticular_rectangle_rotated_and_scaled_sections(tmp_path):
+    """TexGen's lenticular (two circular arcs), rectangle, rotated and scaled sections: points of the
+    contour computed here from the geometry (independent of TexGen's parametrisation) measure 1."""
+    w, h, d = 0.7, 0.12, 0.02
+    # Lenticular: the upper arc, of height h - 2d above its chord, has its apex at h / 2.
+    m = _one_warp(tmp_path, f'<Section type="CSectionLenticular" Width="{w}" Height="{h}" Distortion="{d}"/>')
+    warp = m.rve.yarn(0)
+    hu = h - 2 * d
+    r = (w * w + hu * hu) / (4 * hu)
+    x = np.linspace(-0.45 * w, 0.45 * w, 21)
+    top = np.stack([x, np.sqrt(r * r - x * x) - (r - h / 2)], axis=1)  # the upper arc, its apex at h / 2
+    assert np.max(np.abs(_measure_on(warp, 0.3, top) - 1)) < 1e-3
+    assert any("largest distance to their contours" in n for n in m.notes)
+    # A rectangle, turned by 90 degrees and scaled: width h * 2, height w / 2 at the end.
+    rect = f'<Section type="CSectionRectangle" Width="{w}" Height="{h}"/>'
+    turned = f'<Section type="CSectionScaled" Scale="2, 0.5"><Section type="CSectionRotated" Angle="{np.pi / 2!r}">' \
+             f'{rect}</Section></Section>'
+    warp = _one_warp(tmp_path, turned).rve.yarn(0)
+    a, b = (float(v) for v in warp.section.radii(0.3))
+    np.testing.assert_allclose([a, b], [h, w / 4], rtol=1e-12)
+    th = np.arange(-9, 10) * 2 * np.pi / 72  # the field's angles within 45 degrees of x: the right side
+    side = np.stack([np.full(th.shape, a), b * np.tan(th)], axis=1)
+    assert np.max(np.abs(_measure_on(warp, 0.3, side) - 1)) < 1e-12
+
+
+def test_master_node_angle_scales_the_width(tmp_path):
+    """A node Angle turns TexGen's section plane about Up: on a straight warp the normal cut is the
+    ellipse of width w cos(Angle) (a sheared elliptic cylinder's normal section)."""
+    m = _one_warp(tmp_path, '<Section type="CSectionEllipse" Width="0.7" Height="0.12"/>', angle="0.5")
+    a, b = (float(v) for v in m.rve.yarn(0).section.radii(0.2))
+    np.testing.assert_allclose([a, b], [0.35 * np.cos(0.5), 0.06], rtol=1e-12)
+    assert any("Angle" in n for n in m.notes)
+    with pytest.raises(ValueError, match=r"MasterNode\[0\].Angle"):
+        _one_warp(tmp_path, '<Section type="CSectionEllipse" Width="0.7" Height="0.12"/>', angle="1.5")

@@ -132,7 +132,7 @@ def test_deformed_section_trimmed_like_the_ellipse():
 def test_trimmed_power_ellipse_against_a_pixel_count():
     """TexGen's power ellipse (a scale field) on a straight yarn cut by a slab, against counting
     the pixels of a fine grid inside the contour (Eq. 5 measure) and between the planes."""
-    from jaxweave.texgen import power_ellipse_scale
+    from jaxweave.texgen_sections import power_ellipse_scale
 
     a, b, length = 0.4, 0.1, 2.0
     scale = jnp.asarray(power_ellipse_scale(2 * a, 2 * b, 0.5, 0.0, 72))[None, :]

@@ -13,17 +13,18 @@ What is read, per ``<Yarn>`` of the first ``<Textile>``:
   becomes a straight yarn;
 * ``<YarnSection type=...>``: ``CYarnSectionConstant`` (one section) or ``CYarnSectionInterpNode``
   (one section per master node, linear between them: jaxweave's stations at the nodes);
-* ``<Section type=...>``: ``CSectionEllipse`` (``Width``, ``Height``: radii are half of them),
-  ``CSectionPowerEllipse`` (``Width``, ``Height``, ``Power``, ``XOffset``) and ``CSectionPolygon``
-  (its ``PolygonPoint`` list, star-shaped about the node: what ``jaxweave export-texgen`` writes),
-  the latter two as an ellipse deformed by a radial scale field (:class:`jaxweave.EllipseSection`),
-  exact at the field's angles (a polygon's largest distance to the sampled contour is reported in
-  the notes); other section types are refused;
+* ``<Section type=...>``: ellipses exact; power ellipses, polygons (what ``jaxweave
+  export-texgen`` writes), rectangles, lenticular sections and rotated or scaled ones as an
+  ellipse deformed by a radial scale field (:class:`jaxweave.EllipseSection`), the largest
+  distance between a contour and its field in the notes (:mod:`jaxweave.texgen_sections`);
+  hybrid sections are refused;
 * ``<Repeat value=...>``: the repeat along the yarn's transverse in-plane axis sets the period;
 * ``<Domain type="CDomainPlanes">`` with its six axis-aligned ``<Plane Normal d>``: the box (x3
   planes trim the yarns); without a domain the box is the repeats and the yarns' x3 extent.
 
-A master node ``Angle`` other than 0 (a rotated section) is refused. Packing fractions are not
+A master node ``Angle`` (TexGen turns that node's section plane about its ``Up`` axis by it) is
+taken as the normal cut of the turned section: its width times ``cos(Angle)``, exact where the
+path is straight, with a note. Packing fractions are not
 in a ``.tg3``; every yarn gets ``packing`` (default 0.7). Families: yarns along x1 are warp;
 yarns along x2 are binders when their path climbs more than three section heights (a plain
 weave's weft climbs about two), wefts otherwise.
@@ -42,10 +43,11 @@ import numpy as np
 from .rve import RVE, WIDTH_AXIS, YarnGroup
 from .section import EllipseSection
 from .spine import Spine, straight_spine
+from .texgen_sections import _num, _vec, section_shape
 from .weave import FAMILIES
 from .yarn import Yarn
 
-__all__ = ["TexGenModel", "read_texgen", "power_ellipse_scale", "polygon_scale", "texgen_path"]
+__all__ = ["TexGenModel", "read_texgen", "texgen_path"]
 
 _INTERPOLATIONS = ("CInterpolationCubic", "CInterpolationBezier")
 
@@ -65,143 +67,17 @@ class TexGenModel:
         return f"TexGen model ({self.rve.n_yarns} yarns) read from {self.source or 'a .tg3 file'}"
 
 
-def _vec(text, where: str) -> np.ndarray:
-    try:
-        v = np.array([float(x) for x in str(text).replace(",", " ").split()])
-    except ValueError:
-        raise ValueError(f"{where}: expected three numbers 'x, y, z', got {text!r}") from None
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"{where}: expected three finite numbers 'x, y, z', got {text!r}")
-    return v
-
-
-def _xy(text, where: str) -> np.ndarray:
-    try:
-        v = np.array([float(x) for x in str(text).replace(",", " ").split()])
-    except ValueError:
-        v = np.zeros(0)
-    if v.shape != (2,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"{where}: expected two finite numbers 'x, y', got {text!r}")
-    return v
-
-
-def _num(el, name: str, where: str, default=None) -> float:
-    raw = el.get(name)
-    if raw is None:
-        if default is None:
-            raise ValueError(f"{where}: missing attribute {name}")
-        return default
-    try:
-        v = float(raw)
-    except ValueError:
-        raise ValueError(f"{where}.{name}: expected a number, got {raw!r}") from None
-    if not np.isfinite(v):
-        raise ValueError(f"{where}.{name}: expected a finite number, got {raw!r}")
-    return v
-
-
-def power_ellipse_scale(a: float, b: float, power: float, x_offset: float, n_theta: int, n_fine: int = 4096):
-    """Radial scale ``r(theta)`` on ``n_theta`` uniform angles such that ``r (a cos, b sin)``
-    traces TexGen's power ellipse of half-width ``a``, half-height ``b`` (``x_offset`` shifts the
-    widest point as TexGen does); 1 everywhere for ``power = 1, x_offset = 0``."""
-    t = np.arange(n_fine) / n_fine * 2 * np.pi
-    c, s = np.cos(t), np.sin(t)
-    right = (c >= 0)
-    x = np.where(right, (a - x_offset) * c, (a + x_offset) * c) + x_offset
-    y = b * np.sign(s) * np.abs(s) ** power
-    theta = np.mod(np.arctan2(y / b, x / a), 2 * np.pi)
-    rho = np.hypot(x / a, y / b)
-    order = np.argsort(theta)
-    grid = np.arange(n_theta) / n_theta * 2 * np.pi
-    return np.interp(grid, theta[order], rho[order], period=2 * np.pi)
-
-
-def _polygon_radius(q: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Distance from the origin to the closed polygon ``q`` (P, 2; counter-clockwise, star-shaped
-    about the origin) along the rays at angles ``theta``."""
-    phi = np.arctan2(q[:, 1], q[:, 0])
-    start = int(np.argmin(phi))
-    q, phi = np.roll(q, -start, axis=0), np.roll(phi, -start)
-    t = np.mod(theta - phi[0], 2 * np.pi) + phi[0]
-    i = np.searchsorted(phi, t, side="right") - 1
-    p0, p1 = q[i], q[(i + 1) % len(q)]
-    d = np.stack([np.cos(t), np.sin(t)], axis=1)
-    edge = p1 - p0
-    return (p0[:, 0] * p1[:, 1] - p0[:, 1] * p1[:, 0]) / (d[:, 0] * edge[:, 1] - d[:, 1] * edge[:, 0])
-
-
-def polygon_scale(points, n_theta: int, n_check: int = 16):
-    """``(a, b, scale (n_theta,), error)`` of a ``CSectionPolygon``'s points (P, 2) in TexGen's
-    section coordinates (x along the section's side, jaxweave's ``e1``; y up, ``e3``): ``a``, ``b``
-    the half-extents, ``scale`` the polygon's radius over the ellipse ``(a cos, b sin)`` at
-    ``n_theta`` uniform angles (what :class:`jaxweave.EllipseSection` interpolates linearly), and
-    ``error`` the largest distance between that contour and the polygon, over ``n_check`` points
-    per angle step. A ``ValueError`` when the polygon does not wind once around its node."""
-    pts = np.asarray(points, dtype=float)
-    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.all(np.isfinite(pts)):
-        raise ValueError(f"expected at least 3 finite points 'x, y', got {len(pts)}")
-    a, b = float(np.max(np.abs(pts[:, 0]))), float(np.max(np.abs(pts[:, 1])))
-    if not (a > 0 and b > 0):
-        raise ValueError("the polygon has no width or no height")
-    q = pts / [a, b]
-    turn = np.diff(np.unwrap(np.arctan2(q[:, 1], q[:, 0])))
-    if np.all(turn < 0):
-        q, turn = q[::-1], -turn[::-1]
-    closing = np.mod(np.arctan2(q[0, 1], q[0, 0]) - np.arctan2(q[-1, 1], q[-1, 0]), 2 * np.pi)
-    if not (np.all(turn > 0) and abs(turn.sum() + closing - 2 * np.pi) < 1e-9 and closing > 0):
-        raise ValueError("the polygon is not star-shaped about the yarn's centre line (every point must be seen "
-                         "from the node, turning one way once around it)")
-    grid = np.arange(n_theta) * (2 * np.pi / n_theta)
-    scale = _polygon_radius(q, grid)
-    fine = np.arange(n_theta * n_check) * (2 * np.pi / (n_theta * n_check))
-    exact = _polygon_radius(q, fine)
-    linear = np.interp(fine, np.append(grid, 2 * np.pi), np.append(scale, scale[0]))
-    error = float(np.max(np.abs(linear - exact) * np.hypot(a * np.cos(fine), b * np.sin(fine))))
-    return a, b, scale, error
-
-
-def _section(el, where: str, n_theta: int, errors: list | None = None):
-    """``(a, b, scale (n_theta,) or None)`` of one ``<Section>``; a polygon's sampling error is
-    appended to ``errors``."""
-    kind = el.get("type")
-    if kind == "CSectionPolygon":
-        pts = [_xy(p.get("value"), f"{where}.PolygonPoint[{i}]") for i, p in enumerate(el.findall("PolygonPoint"))]
-        try:
-            a, b, scale, error = polygon_scale(np.array(pts).reshape(-1, 2), n_theta)
-        except ValueError as err:
-            raise ValueError(f"{where} (CSectionPolygon): {err}") from None
-        if errors is not None:
-            errors.append(error)
-        return a, b, scale
-    if kind == "CSectionEllipse":
-        w, h = _num(el, "Width", where), _num(el, "Height", where)
-        scale = None
-    elif kind == "CSectionPowerEllipse":
-        w, h = _num(el, "Width", where), _num(el, "Height", where)
-        p, off = _num(el, "Power", where, 1.0), _num(el, "XOffset", where, 0.0)
-        if not p > 0:
-            raise ValueError(f"{where}.Power: must be > 0, got {p}")
-        if not abs(off) < w / 2:
-            raise ValueError(f"{where}.XOffset: must lie within the half-width {w / 2}, got {off}")
-        scale = None if (p == 1.0 and off == 0.0) else power_ellipse_scale(w / 2, h / 2, p, off, n_theta)
-    else:
-        raise ValueError(
-            f"{where}: section type {kind!r} is not supported (CSectionEllipse, CSectionPowerEllipse, CSectionPolygon)"
-        )
-    if not (w > 0 and h > 0):
-        raise ValueError(f"{where}: Width and Height must be > 0, got {w}, {h}")
-    return w / 2, h / 2, scale
-
-
 def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
     where = f"Yarn[{k}]"
     errors: list = []
     nodes = el.findall("MasterNode")
     if len(nodes) < 2:
         raise ValueError(f"{where}: needs at least 2 master nodes (one period, the last closing it), got {len(nodes)}")
-    for i, n in enumerate(nodes):
-        if float(n.get("Angle", "0") or 0) != 0.0:
-            raise ValueError(f"{where}.MasterNode[{i}].Angle: rotated sections are not supported")
+    angles = np.array([_num(n, "Angle", f"{where}.MasterNode[{i}]", 0.0) for i, n in enumerate(nodes)])
+    if np.any(np.abs(angles) >= np.radians(80)):
+        i = int(np.argmax(np.abs(angles) >= np.radians(80)))
+        raise ValueError(f"{where}.MasterNode[{i}].Angle: {angles[i]:g} rad turns the section plane within 10 "
+                         "degrees of the path (|Angle| < 80 degrees)")
     pos = np.stack([_vec(n.get("Position"), f"{where}.MasterNode[{i}].Position") for i, n in enumerate(nodes)])
     period = pos[-1] - pos[0]
     axis = int(np.argmax(np.abs(period)))
@@ -229,7 +105,7 @@ def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
         sec = ys.find("Section")
         if sec is None:
             raise ValueError(f"{where}.YarnSection: missing Section")
-        sections = [_section(sec, f"{where}.YarnSection.Section", n_theta, errors)]
+        sections = [section_shape(sec, f"{where}.YarnSection.Section", n_theta, errors)]
     elif ys_kind == "CYarnSectionInterpNode":
         ns = ys.findall("NodeSection")
         if len(ns) != len(nodes):
@@ -241,12 +117,21 @@ def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
             sec = n.find("Section")
             if sec is None:
                 raise ValueError(f"{where}.YarnSection.NodeSection[{i}]: missing Section")
-            sections.append(_section(sec, f"{where}.YarnSection.NodeSection[{i}].Section", n_theta, errors))
+            sections.append(section_shape(sec, f"{where}.YarnSection.NodeSection[{i}].Section", n_theta, errors))
         sections = sections[:-1]  # the last node closes the period: its section is the first's
     else:
         raise ValueError(
             f"{where}.YarnSection: type {ys_kind!r} is not supported (CYarnSectionConstant, CYarnSectionInterpNode)"
         )
+    if np.any(angles[:-1] != 0):
+        # TexGen turns the section plane about Up by the node's Angle (its Side rotated towards the
+        # tangent); jaxweave's sections stay normal to the path: the normal cut of the turned
+        # section, exact on a straight path, is the section with its width scaled by cos(Angle).
+        if len(sections) == 1:
+            sections = sections * (len(nodes) - 1)
+        sections = [(a * np.cos(t), b, sc) for (a, b, sc), t in zip(sections, angles[:-1])]
+        notes.append(f"{where}: master node Angle (sections turned about Up): taken as the normal cut of the turned "
+                     "section, its width times cos(Angle) (exact where the path is straight)")
     repeats = [_vec(r.get("value"), f"{where}.Repeat[{i}]") for i, r in enumerate(el.findall("Repeat"))]
     tangents = np.stack([_vec(n.get("Tangent", "0, 0, 0"), f"{where}.MasterNode[{i}].Tangent")
                          for i, n in enumerate(nodes)])
@@ -432,8 +317,10 @@ def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str
     errors = [r["polygon_error"] for r in records if r["polygon_error"] is not None]
     if errors:
         r_min = min(min(s[0], s[1]) for r in records for s in r["sections"])
-        notes.append(f"polygon sections: sampled at {n_theta} angles (a scale field on an ellipse); largest distance "
-                     f"to the polygons {max(errors):.3g} ({max(errors) / r_min:.2g} of the smallest radius)")
+        worst = max(errors)
+        notes.append(f"polygon, rectangle or lenticular sections: sampled at {n_theta} angles (a scale field on an "
+                     f"ellipse); largest distance to their contours {worst:.3g} ({worst / r_min:.2g} of the smallest "
+                     "radius)")
     box = _domain_box(tx)
     lengths = np.zeros(3)
     for rec in records:
