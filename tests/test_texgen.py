@@ -373,3 +373,13 @@ def test_import_texgen_refuses_to_mesh_overlapping_yarns(tmp_path, monkeypatch, 
     assert cli.main(["import-texgen", path, "--out", str(tmp_path / "o"), "--mesh", "--no-png", "--quiet"]) == 1
     assert "0.01 of penetration left" in capsys.readouterr().err
     assert not (tmp_path / "o" / "mesh").exists()
+
+
+def test_force_in_plane_tangent_is_noted(tmp_path):
+    """TexGen's ForceInPlaneTangent stands its sections upright; jaxweave's stay normal to the
+    path, and the import says so rather than silently differing."""
+    text = Path(write_tg3(tmp_path / "p.tg3", _plain_model())).read_text()
+    (tmp_path / "f.tg3").write_text(text.replace('ForceInPlaneTangent="0"', 'ForceInPlaneTangent="1"', 1))
+    notes = read_texgen(str(tmp_path / "f.tg3")).notes
+    assert len(notes) == 1 and notes[0].startswith("Yarn[0]: ForceInPlaneTangent")
+    assert read_texgen(str(tmp_path / "p.tg3")).notes == []
