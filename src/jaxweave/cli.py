@@ -418,7 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("geometry", help="make a preset's yarns contact-free (2.6) and write their surfaces")
     p.add_argument("preset", help=spec_help)
     p.add_argument("--out", metavar="DIR", required=True,
-                   help="write DIR/yarns.vtu, DIR/surfaces.vtu and DIR/geometry.json")
+                   help="write DIR/yarns.vtu, DIR/surfaces.vtu, DIR/rve.json and DIR/geometry.json")
     p.add_argument("--path", choices=("offset", "spline"), default=None,
                    help="weft paths: the 2.1 offset construction (default) or splines through the crossings")
     p.add_argument("--offset", type=float, default=None, help="detection offset (default 2%% of the smallest radius)")
@@ -497,7 +497,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("import-texgen", help="read a TexGen .tg3 model, make it contact-free, optionally mesh it")
     p.add_argument("model", help="the .tg3 file")
-    p.add_argument("--out", metavar="DIR", required=True, help="write DIR/yarns.vtu, DIR/geometry.json [, DIR/mesh/]")
+    p.add_argument("--out", metavar="DIR", required=True,
+                   help="write DIR/yarns.vtu, DIR/rve.json, DIR/geometry.json [, DIR/mesh/]")
     p.add_argument("--packing", type=float, default=0.7, help="fibre packing of every yarn (not in a .tg3)")
     p.add_argument("--no-png", action="store_true", help="skip DIR/yarns.png (3D, contacts highlighted)")
     p.add_argument("--samples", type=int, default=4000, help="random surface samples per yarn for the check")
