@@ -43,6 +43,8 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 SIDE = os.path.join(HERE, "texgen_side.py")
 WEAVES = ("layer-to-layer-32", "orthogonal", "angle-interlock")
+#: TexGen's 2D weaves and two section cases, chosen with --weaves (texgen_side.WEAVES).
+MORE = ("plain", "plain-refine", "twill", "plain-lenticular", "plain-rotated")
 
 
 def texgen_python(given: str | None) -> str | None:
@@ -227,7 +229,8 @@ def _save(args, argv, results) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--texgen-python", help="a Python with pytexgen installed")
-    ap.add_argument("--weaves", default=",".join(WEAVES), help=f"comma-separated, of {', '.join(WEAVES)}")
+    ap.add_argument("--weaves", default=",".join(WEAVES),
+                    help=f"comma-separated, of {', '.join(WEAVES + MORE)} (default the first three)")
     ap.add_argument("--out", default="out/compare_texgen", help="working folder (default out/compare_texgen)")
     ap.add_argument("--tetgen-timeout", type=float, default=1800.0, help="seconds for TexGen's TetGen route")
     ap.add_argument("--mesh-timeout", type=float, default=1800.0, help="seconds for jaxweave's mesher")
@@ -244,9 +247,9 @@ def main(argv=None) -> int:
         print("compare_texgen: no Python with pytexgen found (--texgen-python, $JAXWEAVE_TEXGEN_PYTHON); skipped")
         return 0
     weaves = [w.strip() for w in args.weaves.split(",") if w.strip()]
-    unknown = [w for w in weaves if w not in WEAVES]
+    unknown = [w for w in weaves if w not in WEAVES + MORE]
     if unknown:
-        raise SystemExit(f"--weaves: unknown {unknown}; choose from {', '.join(WEAVES)}")
+        raise SystemExit(f"--weaves: unknown {unknown}; choose from {', '.join(WEAVES + MORE)}")
     os.makedirs(args.out, exist_ok=True)
     results = {}
     for weave in weaves:

@@ -86,12 +86,48 @@ def _angle_interlock(tg):
     return w
 
 
-WEAVES = {"layer-to-layer-32": _layer_to_layer_32, "orthogonal": _orthogonal, "angle-interlock": _angle_interlock}
+def _plain(tg, refine=False):
+    """TexGen's tutorial plain weave, ``CTextileWeave2D(2, 2, 1, 0.2)`` (refined: TexGen's own
+    interference correction of its sections)."""
+    w = tg.CTextileWeave2D(2, 2, 1.0, 0.2, refine)
+    w.SwapPosition(0, 1)
+    w.SwapPosition(1, 0)
+    return w
+
+
+def _twill(tg):
+    """A 3 x 3 twill, spacing 1, thickness 0.2."""
+    w = tg.CTextileWeave2D(3, 3, 1.0, 0.2, False)
+    for i in range(3):
+        w.SwapPosition(i, i)
+    return w
+
+
+def _plain_with(tg, section):
+    """The tutorial plain weave's yarns in a plain ``CTextile`` with another constant section."""
+    w = _plain(tg)
+    w.AssignDefaultDomain()
+    out = tg.CTextile()
+    for i in range(w.GetNumYarns()):
+        yarn = tg.CYarn(w.GetYarn(i))
+        yarn.AssignSection(tg.CYarnSectionConstant(section))
+        out.AddYarn(yarn)
+    out.AssignDomain(w.GetDomain())
+    return out
+
+
+WEAVES = {
+    "layer-to-layer-32": _layer_to_layer_32, "orthogonal": _orthogonal, "angle-interlock": _angle_interlock,
+    "plain": _plain, "plain-refine": lambda tg: _plain(tg, True), "twill": _twill,
+    "plain-lenticular": lambda tg: _plain_with(tg, tg.CSectionLenticular(1.0, 0.1)),
+    "plain-rotated": lambda tg: _plain_with(tg, tg.CSectionRotated(tg.CSectionEllipse(1.0, 0.1), 0.05)),
+}
 
 
 def _textile(tg, name):
     weave = WEAVES[name](tg)
-    weave.AssignDefaultDomain()
+    if hasattr(weave, "AssignDefaultDomain"):  # a textile class; a plain CTextile has its domain
+        weave.AssignDefaultDomain()
     tg.AddTextile(name, weave)
     textile = tg.GetTextile(name)
     textile.GetNumYarns()  # builds the yarns (TexGen builds lazily)

@@ -232,3 +232,24 @@ def test_master_node_angle_scales_the_width(tmp_path):
     assert any("Angle" in n for n in m.notes)
     with pytest.raises(ValueError, match=r"MasterNode\[0\].Angle"):
         _one_warp(tmp_path, '<Section type="CSectionEllipse" Width="0.7" Height="0.12"/>', angle="1.5")
+
+
+def test_mid_node_sections_are_stations(tmp_path):
+    """TexGen's mid-node sections (what its Refine writes) sit at their segment parameter t:
+    at u = u_i + t (u_i+1 - u_i) the radii are the mid section's, linear on either side."""
+    write_tg3(tmp_path / "p.tg3", _plain_model())
+    text = (tmp_path / "p.tg3").read_text()
+    mid = '<MidNodeSection nodeindex="1" t="0.25"><Section type="CSectionEllipse" Width="0.5" Height="0.1"/>' \
+          '</MidNodeSection></NodeSection>'
+    first = text.index('<NodeSection nodeindex="1">')
+    end = text.index("</NodeSection>", first)
+    (tmp_path / "m.tg3").write_text(text[:end] + mid + text[end + len("</NodeSection>"):])
+    weft = read_texgen(str(tmp_path / "m.tg3")).rve.yarn(2)
+    k = np.asarray(weft.spine.knots)
+    u = k[1] + 0.25 * (k[2] - k[1])
+    np.testing.assert_allclose([float(x) for x in weft.section.radii(u)], [0.25, 0.05], rtol=1e-12)
+    np.testing.assert_allclose([float(x) for x in weft.section.radii((k[1] + u) / 2)], [0.275, 0.06], rtol=1e-12)
+    bad = text[:end] + mid.replace('t="0.25"', 't="1.5"') + text[end + len("</NodeSection>"):]
+    (tmp_path / "b.tg3").write_text(bad)
+    with pytest.raises(ValueError, match=r"NodeSection\[1\].MidNodeSection\[0\].t: must increase"):
+        read_texgen(str(tmp_path / "b.tg3"))

@@ -12,7 +12,8 @@ What is read, per ``<Yarn>`` of the first ``<Textile>``:
   parameters (``tests/data/texgen/slave_nodes.json``, written by TexGen); a straight path
   becomes a straight yarn;
 * ``<YarnSection type=...>``: ``CYarnSectionConstant`` (one section) or ``CYarnSectionInterpNode``
-  (one section per master node, linear between them: jaxweave's stations at the nodes);
+  (one section per master node, and TexGen's mid-node sections within segments, linear between
+  them: jaxweave's stations at the nodes and at the mid-node sections' segment parameters);
 * ``<Section type=...>``: ellipses exact; power ellipses, polygons (what ``jaxweave
   export-texgen`` writes), rectangles, lenticular sections and rotated or scaled ones as an
   ellipse deformed by a radial scale field (:class:`jaxweave.EllipseSection`), the largest
@@ -106,19 +107,31 @@ def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
         if sec is None:
             raise ValueError(f"{where}.YarnSection: missing Section")
         sections = [section_shape(sec, f"{where}.YarnSection.Section", n_theta, errors)]
+        slots = [(0, 0.0)]
     elif ys_kind == "CYarnSectionInterpNode":
         ns = ys.findall("NodeSection")
         if len(ns) != len(nodes):
             raise ValueError(f"{where}.YarnSection: {len(ns)} node sections for {len(nodes)} master nodes")
-        sections = []
-        for i, n in enumerate(ns):
-            if n.find("MidNodeSection") is not None:
-                raise ValueError(f"{where}.YarnSection.NodeSection[{i}]: mid-node sections are not supported")
+        # Node sections, and TexGen's mid-node sections at segment parameters t in (0, 1): each a
+        # station (slot: node, t), linear between consecutive ones as TexGen interpolates them.
+        sections, slots = [], []
+        for i, n in enumerate(ns[:-1]):  # the last node closes the period: its section is the first's
             sec = n.find("Section")
             if sec is None:
                 raise ValueError(f"{where}.YarnSection.NodeSection[{i}]: missing Section")
             sections.append(section_shape(sec, f"{where}.YarnSection.NodeSection[{i}].Section", n_theta, errors))
-        sections = sections[:-1]  # the last node closes the period: its section is the first's
+            slots.append((i, 0.0))
+            last = 0.0
+            for j, mid in enumerate(n.findall("MidNodeSection")):
+                mwhere = f"{where}.YarnSection.NodeSection[{i}].MidNodeSection[{j}]"
+                t = _num(mid, "t", mwhere)
+                if not last < t < 1:
+                    raise ValueError(f"{mwhere}.t: must increase within (0, 1) along the segment, got {t}")
+                if mid.find("Section") is None:
+                    raise ValueError(f"{mwhere}: missing Section")
+                sections.append(section_shape(mid.find("Section"), f"{mwhere}.Section", n_theta, errors))
+                slots.append((i, t))
+                last = t
     else:
         raise ValueError(
             f"{where}.YarnSection: type {ys_kind!r} is not supported (CYarnSectionConstant, CYarnSectionInterpNode)"
@@ -128,15 +141,17 @@ def _yarn_record(el, k: int, n_theta: int, notes: list) -> dict:
         # tangent); jaxweave's sections stay normal to the path: the normal cut of the turned
         # section, exact on a straight path, is the section with its width scaled by cos(Angle).
         if len(sections) == 1:
-            sections = sections * (len(nodes) - 1)
-        sections = [(a * np.cos(t), b, sc) for (a, b, sc), t in zip(sections, angles[:-1])]
+            sections, slots = sections * (len(nodes) - 1), [(i, 0.0) for i in range(len(nodes) - 1)]
+        turn = [angles[i] * (1 - t) + angles[i + 1] * t for i, t in slots]
+        sections = [(a * np.cos(t), b, sc) for (a, b, sc), t in zip(sections, turn)]
         notes.append(f"{where}: master node Angle (sections turned about Up): taken as the normal cut of the turned "
                      "section, its width times cos(Angle) (exact where the path is straight)")
     repeats = [_vec(r.get("value"), f"{where}.Repeat[{i}]") for i, r in enumerate(el.findall("Repeat"))]
     tangents = np.stack([_vec(n.get("Tangent", "0, 0, 0"), f"{where}.MasterNode[{i}].Tangent")
                          for i, n in enumerate(nodes)])
     force = interp is not None and interp.get("ForceMasterNodeTangent", "0") in ("1", "true")
-    return {"points": pos[:-1], "period": period, "axis": axis, "sections": sections, "repeats": repeats,
+    return {"points": pos[:-1], "period": period, "axis": axis, "sections": sections, "slots": slots,
+            "repeats": repeats,
             "tangents": tangents, "interpolation": kind, "force_tangent": force,
             "polygon_error": max(errors, default=None)}
 
@@ -259,10 +274,10 @@ def _hermite_monotone(knots, closed, derivs, axis: int) -> bool:
 def _spine(rec: dict):
     pts, period, axis = rec["points"], rec["period"], rec["axis"]
     knots, closed, derivs = texgen_path(pts, period, rec["tangents"], rec["interpolation"], rec["force_tangent"])
+    rec["knots"] = knots  # TexGen's segment t is u = knots[i] + t h on either spine below
     if _is_straight(knots, closed, derivs, axis):
         # A straight yarn (one node per period, or TexGen's straight warps of an orthogonal weave
         # with two): one linear segment; node sections at their fractions of the period.
-        rec["stations"] = knots[:-1]
         return straight_spine(pts[0], period, WIDTH_AXIS[axis], axis=axis)
     if len(pts) == 1:
         raise ValueError("one master node per period with a tangent off the yarn's period: give the tangent "
@@ -383,8 +398,9 @@ def _yarn(rec: dict) -> Yarn:
     if n == 1:
         stations = jnp.zeros(1)
     else:
-        # Node sections sit at the master nodes: their spine parameters.
-        stations = jnp.asarray(rec["stations"] if "stations" in rec else rec["spine"].knots[:-1], float)
+        # Node sections sit at the master nodes, mid-node ones at their segment parameters.
+        knots = rec["knots"]
+        stations = jnp.asarray([knots[i] + t * (knots[i + 1] - knots[i]) for i, t in rec["slots"]], float)
     if not _deformed(rec):
         return Yarn(rec["spine"], EllipseSection(stations, a, b))
     n_theta = next(len(s[2]) for s in secs if s[2] is not None)
