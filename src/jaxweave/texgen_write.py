@@ -35,7 +35,7 @@ __all__ = ["texgen_document", "write_texgen"]
 
 
 def _fmt(v) -> str:
-    return ", ".join(f"{float(x):.12e}" for x in np.ravel(v))
+    return ", ".join(f"{float(x):.10g}" for x in np.ravel(v))
 
 
 def _node_parameters(yarn_host, i: int, min_nodes: int) -> np.ndarray:
@@ -110,8 +110,8 @@ def texgen_document(rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_no
     dom = ET.SubElement(textile, "Domain", type="CDomainPlanes")
     for ax in range(3):
         n = np.eye(3)[ax]
-        ET.SubElement(dom, "Plane", Normal=_fmt(n), d=f"{float(lo[ax]):.12e}")
-        ET.SubElement(dom, "Plane", Normal=_fmt(-n), d=f"{float(-hi[ax]):.12e}")
+        ET.SubElement(dom, "Plane", Normal=_fmt(n), d=f"{float(lo[ax]):.10g}")
+        ET.SubElement(dom, "Plane", Normal=_fmt(-n), d=f"{float(-hi[ax]):.10g}")
     t = (np.arange(16) + 0.5) / 16
     elements, nodes, deviation = {}, [0] * rve.n_yarns, [0.0] * rve.n_yarns
     for g in rve.groups:
@@ -143,9 +143,9 @@ def texgen_document(rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_no
 
 
 def write_texgen(path: str, rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_nodes: int = 32) -> dict:
-    """Write ``rve`` as a TexGen ``.tg3`` (atomically); returns :func:`texgen_document`'s info."""
+    """Write ``rve`` as a TexGen ``.tg3`` (atomically; numbers to 10 significant digits, no
+    indentation: the polygons make it large); returns :func:`texgen_document`'s info."""
     tree, info = texgen_document(rve, name, n_theta, min_nodes)
-    ET.indent(tree, space="    ")
     with atomic_path(path) as tmp:
         tree.write(tmp, encoding="utf-8", xml_declaration=True)
     return info
