@@ -13,7 +13,7 @@ from jaxweave.properties import yarn_volume_fraction
 from jaxweave.rve_file import read_rve_json, rve_from_dict, rve_to_dict, write_rve_json
 from jaxweave.texgen import read_texgen
 from jaxweave.texgen_sections import polygon_scale
-from jaxweave.texgen_write import write_texgen
+from jaxweave.texgen_write import texgen_document, write_texgen
 
 from .helpers import spine_points
 from .test_texgen import _plain_model, write_tg3
@@ -253,3 +253,21 @@ def test_mid_node_sections_are_stations(tmp_path):
     (tmp_path / "b.tg3").write_text(bad)
     with pytest.raises(ValueError, match=r"NodeSection\[1\].MidNodeSection\[0\].t: must increase"):
         read_texgen(str(tmp_path / "b.tg3"))
+
+
+def test_export_drops_the_nodes_where_the_section_does_not_change():
+    """A deformation field constant along a straight warp needs no master node of its own: the
+    warp keeps its knot and the 1/min_nodes fill; a varying one keeps its stations."""
+    varying = _deformed_plain()
+    groups = []
+    for g in varying.groups:
+        sec = g.yarns.section
+        flat = jnp.broadcast_to(sec.scale[:, :1], sec.scale.shape)  # every station the first's row
+        yarns = jw.Yarn(g.yarns.spine, jw.EllipseSection(sec.stations, sec.a, sec.b, sec.scale_stations, flat))
+        groups.append(jw.rve.YarnGroup(yarns, g.packing, g.index, g.family, g.transverse_axis))
+    constant = varying.with_groups(groups)
+    _, info = texgen_document(constant, n_theta=16)
+    _, info_varying = texgen_document(varying, n_theta=16)
+    warps = [k for k in range(4) if constant.yarn(k).spine.n_segments == 1]
+    assert warps and all(info["master_nodes"][k] == 33 for k in warps)
+    assert all(info_varying["master_nodes"][k] > 33 for k in warps)

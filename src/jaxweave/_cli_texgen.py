@@ -72,7 +72,10 @@ def cmd_export_texgen(args) -> int:
     path = rve_json_of(args.source)
     rve = read_rve_json(path)
     name = args.name or os.path.basename(os.path.dirname(os.path.abspath(path))) or "jaxweave"
-    info = write_texgen(args.output, rve, name=name, n_theta=args.section_points, min_nodes=args.min_nodes)
+    if not args.tolerance >= 0:
+        raise ValueError(f"--tolerance: must be >= 0 (smallest radii), got {args.tolerance}")
+    info = write_texgen(args.output, rve, name=name, n_theta=args.section_points, min_nodes=args.min_nodes,
+                        tolerance=args.tolerance)
     info = {"source": os.path.abspath(path), "tg3": os.path.abspath(args.output), "textile": name,
             **{k: v for k, v in info.items() if k != "path_deviation_per_yarn"}}
     if args.json:

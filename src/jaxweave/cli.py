@@ -520,6 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="points of each polygon section (default 288)")
     p.add_argument("--min-nodes", type=int, default=32,
                    help="master nodes per period at least, beside the spine's knots and section stations (default 32)")
+    p.add_argument("--tolerance", type=float, default=1e-4,
+                   help="keep a section station as a node where TexGen's interpolation would miss its contour by "
+                        "more than this, in smallest radii (default 1e-4)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=cmd_export_texgen)
     p = sub.add_parser("batch", help="sample a preset's parameters (Latin hypercube), evaluate, optionally mesh")

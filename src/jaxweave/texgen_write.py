@@ -2,8 +2,9 @@
 
 Each yarn becomes a TexGen ``CYarn`` with
 
-* master nodes at every knot of its spine, every section station and every station of its
-  deformation field, with more in between where they are sparser than ``min_nodes`` per period,
+* master nodes at every knot of its spine and at the section and deformation stations where the
+  contour changes (to ``tolerance`` smallest radii), with more in between where they are sparser
+  than ``min_nodes`` per period,
   each with jaxweave's unit tangent ``e2`` and height axis ``e3`` (TexGen's ``Up``: its ``Side``,
   ``Tangent x Up``, is then jaxweave's width axis ``e1``);
 * ``CInterpolationBezier`` through them (periodic): TexGen's Bezier between two nodes is the
@@ -38,18 +39,57 @@ def _fmt(v) -> str:
     return ", ".join(f"{float(x):.10g}" for x in np.ravel(v))
 
 
-def _node_parameters(yarn_host, i: int, min_nodes: int) -> np.ndarray:
-    """The master nodes' spine parameters of yarn ``i`` of a group (host arrays), in [0, 1)."""
+def _candidates(yarn_host, i: int):
+    """Yarn ``i``'s candidate node parameters in [0, 1) (its knots, section and deformation
+    stations) and which of them are spine knots (always kept)."""
     sp, se = yarn_host.spine, yarn_host.section
-    us = [sp.knots[i][:-1], se.stations[i]]
+    knots = np.mod(sp.knots[i][:-1], 1.0)
+    us = [knots, se.stations[i]]
     if se.scale.shape[-1] > 1 or se.scale.shape[-2] > 1:
         us.append(se.scale_stations[i])
     u = np.unique(np.mod(np.concatenate(us), 1.0))
     u = u[np.concatenate([[True], np.diff(u) > 1e-12])]
+    forced = np.min(np.abs(u[:, None] - knots[None]), axis=1) <= 1e-12
+    return u, forced
+
+
+def _decimate(u, contours, forced, tol: float) -> np.ndarray:
+    """Which nodes to keep so that, between kept ones, TexGen's point-by-point linear
+    interpolation of the contours reproduces every dropped node's contour to ``tol`` (Douglas-
+    Peucker on the periodic sequence, the forced nodes always kept)."""
+    n = len(u)
+    keep = forced.copy()
+    keep[0] |= not keep.any()
+    uu, cc = np.concatenate([u, u + 1.0]), np.concatenate([contours, contours])
+    starts = np.flatnonzero(keep)
+    stack = [(int(s), int(starts[q + 1]) if q + 1 < len(starts) else int(starts[0]) + n) for q, s in enumerate(starts)]
+    while stack:
+        i, k = stack.pop()
+        if k - i < 2:
+            continue
+        j = np.arange(i + 1, k)
+        w = ((uu[j] - uu[i]) / (uu[k] - uu[i]))[:, None, None]
+        err = np.max(np.linalg.norm(cc[j] - ((1 - w) * cc[i] + w * cc[k]), axis=-1), axis=1)
+        worst = int(np.argmax(err))
+        if err[worst] > tol:
+            m = i + 1 + worst
+            keep[m % n] = True
+            stack += [(i, m), (m, k)]
+    return keep
+
+
+def _fill(u, min_nodes: int) -> np.ndarray:
+    """``u`` with nodes added where two are more than ``1 / min_nodes`` of the period apart."""
     gaps = np.diff(np.concatenate([u, u[:1] + 1.0]))
     parts = np.maximum(1, np.ceil(gaps * min_nodes - 1e-9)).astype(int)
-    fill = [u[j] + gaps[j] * np.arange(parts[j]) / parts[j] for j in range(len(u))]
-    return np.mod(np.concatenate(fill), 1.0)
+    return np.mod(np.concatenate([u[j] + gaps[j] * np.arange(parts[j]) / parts[j] for j in range(len(u))]), 1.0)
+
+
+def _padded(rows, width: int) -> np.ndarray:
+    out = np.zeros((len(rows), width))
+    for i, r in enumerate(rows):
+        out[i, :len(r)] = r
+    return out
 
 
 @partial(jax.jit, static_argnums=(2,))
@@ -95,10 +135,16 @@ def _yarn_element(parent, k: int, m, tan, up, contour, period, lengths):
                       Up=_fmt(up[j % len(m)]), Angle="0")
 
 
-def texgen_document(rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_nodes: int = 32):
+def texgen_document(rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_nodes: int = 32,
+                    tolerance: float = 1e-4):
     """The TexGen XML document of ``rve`` and a report: ``(ElementTree, info)``; ``info`` holds
     the master node count per yarn and the largest distance, over 16 points per segment, between
-    TexGen's Bezier path and jaxweave's spine at matching parameters (``path_deviation``)."""
+    TexGen's Bezier path and jaxweave's spine at matching parameters (``path_deviation``).
+
+    A section or deformation station is a master node only where TexGen's linear interpolation
+    of the contours between the kept nodes would miss its contour by more than ``tolerance``
+    smallest radii (the spine's knots are always nodes); then nodes are added where two are more
+    than ``1 / min_nodes`` of the period apart."""
     if n_theta < 8:
         raise ValueError(f"n_theta: at least 8 section points, got {n_theta}")
     if min_nodes < 2:
@@ -113,12 +159,18 @@ def texgen_document(rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_no
         ET.SubElement(dom, "Plane", Normal=_fmt(n), d=f"{float(lo[ax]):.10g}")
         ET.SubElement(dom, "Plane", Normal=_fmt(-n), d=f"{float(-hi[ax]):.10g}")
     t = (np.arange(16) + 0.5) / 16
+    tol = tolerance * rve.min_radius()
     elements, nodes, deviation = {}, [0] * rve.n_yarns, [0.0] * rve.n_yarns
     for g in rve.groups:
         host = jax.tree.map(np.asarray, g.yarns)
-        per = [_node_parameters(host, i, min_nodes) for i in range(g.n)]
+        # Pass 1: the contours at every candidate node, to keep only the nodes that matter.
+        cands = [_candidates(host, i) for i in range(g.n)]
+        contours = np.asarray(_sample(g.yarns, jnp.asarray(_padded([c[0] for c in cands], max(len(c[0]) for c in
+                                                                                              cands))), n_theta)[3])
+        per = [_fill(u[_decimate(u, contours[i, :len(u)], forced, tol)], min_nodes) for i, (u, forced) in
+               enumerate(cands)]
+        # Pass 2: the kept nodes and, per segment, 16 points between them (one compiled call).
         width = max(len(u) for u in per)
-        # The nodes and, per segment, 16 points between them: one compiled call per group.
         us = np.zeros((g.n, width * 17))
         for i, u in enumerate(per):
             ends = np.concatenate([u[1:], [u[0] + 1.0]])
@@ -142,10 +194,11 @@ def texgen_document(rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_no
     return ET.ElementTree(root), info
 
 
-def write_texgen(path: str, rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_nodes: int = 32) -> dict:
+def write_texgen(path: str, rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_nodes: int = 32,
+                 tolerance: float = 1e-4) -> dict:
     """Write ``rve`` as a TexGen ``.tg3`` (atomically; numbers to 10 significant digits, no
     indentation: the polygons make it large); returns :func:`texgen_document`'s info."""
-    tree, info = texgen_document(rve, name, n_theta, min_nodes)
+    tree, info = texgen_document(rve, name, n_theta, min_nodes, tolerance)
     with atomic_path(path) as tmp:
         tree.write(tmp, encoding="utf-8", xml_declaration=True)
     return info
