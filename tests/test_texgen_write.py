@@ -148,8 +148,9 @@ def test_export_texgen_cli(tmp_path, capsys):
     assert read_texgen(str(out)).rve.n_yarns == 4
     assert main(["export-texgen", str(tmp_path / "none"), str(tmp_path / "x.tg3")]) == 2
     assert main(["export-texgen", str(tmp_path), str(tmp_path / "x.vtu")]) == 2
+    assert main(["export-texgen", str(tmp_path), str(tmp_path / "x.tg3"), "--section-points", "4"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert "no rve.json" in err[0] and ".tg3" in err[1]
+    assert "no rve.json" in err[0] and ".tg3" in err[1] and err[2].startswith("jaxweave: error: --section-points")
     assert not (tmp_path / "x.tg3").exists()
 
 

@@ -72,6 +72,10 @@ def cmd_export_texgen(args) -> int:
     path = rve_json_of(args.source)
     rve = read_rve_json(path)
     name = args.name or os.path.basename(os.path.dirname(os.path.abspath(path))) or "jaxweave"
+    if args.section_points < 8:
+        raise ValueError(f"--section-points: at least 8, got {args.section_points}")
+    if args.min_nodes < 2:
+        raise ValueError(f"--min-nodes: at least 2 master nodes per period, got {args.min_nodes}")
     if not args.tolerance >= 0:
         raise ValueError(f"--tolerance: must be >= 0 (smallest radii), got {args.tolerance}")
     info = write_texgen(args.output, rve, name=name, n_theta=args.section_points, min_nodes=args.min_nodes,

@@ -292,6 +292,14 @@ class RVE(eqx.Module):
         return jnp.where(jnp.min(rho, axis=0) <= 1.0, k + 1, 0)
 
 
+def stack_group(yarns, packing, index, family, transverse_axis: int) -> YarnGroup:
+    """A :class:`YarnGroup` of single yarns of one shape (``family`` as names), stacked on the host:
+    building it compiles nothing."""
+    batched = jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *yarns)
+    return YarnGroup(batched, jnp.asarray(np.asarray(packing, dtype=float)), index=tuple(int(k) for k in index),
+                     family=tuple(FAMILIES[f] for f in family), transverse_axis=int(transverse_axis))
+
+
 def take_rows(tree, idx):
     """The rows ``idx`` of every leaf of ``tree`` (a batch of yarns, or of anything)."""
     return jax.tree.map(lambda x: x[idx], tree)

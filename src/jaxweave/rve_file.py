@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .export import atomic_path
-from .rve import RVE, YarnGroup
+from .rve import RVE, stack_group
 from .section import EllipseSection
 from .spine import Spine
 from .weave import FAMILIES
@@ -120,10 +120,8 @@ def rve_from_dict(d: dict) -> RVE:
     out = []
     for key in sorted(groups, key=lambda k: min(r["index"] for r in groups[k])):
         members = sorted(groups[key], key=lambda r: r["index"])
-        batched = jax.tree.map(lambda *xs: jnp.stack(xs), *(yarns[r["index"]] for r in members))
-        out.append(YarnGroup(batched, jnp.asarray([float(r["packing"]) for r in members]),
-                             index=tuple(r["index"] for r in members),
-                             family=tuple(FAMILIES[r["family"]] for r in members), transverse_axis=key[2]))
+        out.append(stack_group([yarns[r["index"]] for r in members], [float(r["packing"]) for r in members],
+                               [r["index"] for r in members], [r["family"] for r in members], key[2]))
     return RVE(jnp.asarray(lo), jnp.asarray(hi), tuple(out), trimmed=bool(d.get("trimmed")),
                periodic_x3=bool(d.get("periodic_x3")))
 

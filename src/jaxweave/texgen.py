@@ -37,15 +37,13 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .rve import RVE, WIDTH_AXIS, YarnGroup
+from .rve import RVE, WIDTH_AXIS, stack_group
 from .section import EllipseSection
 from .spine import Spine, straight_spine
 from .texgen_sections import _num, _vec, section_shape
-from .weave import FAMILIES
 from .yarn import Yarn
 
 __all__ = ["TexGenModel", "read_texgen", "texgen_path"]
@@ -375,15 +373,8 @@ def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str
     keys = sorted({_group_key(r) for r in records}, key=str)
     for key in keys:
         members = [k for k in order if _group_key(records[k]) == key]
-        yarns = [_yarn(records[k]) for k in members]
-        batched = jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *yarns)  # stacked on the host: no compile
-        groups.append(YarnGroup(
-            batched,
-            jnp.full(len(members), float(packing)),
-            index=tuple(members),
-            family=tuple(FAMILIES[records[k]["family"]] for k in members),
-            transverse_axis=1 - key[0],
-        ))
+        groups.append(stack_group([_yarn(records[k]) for k in members], [packing] * len(members), members,
+                                  [records[k]["family"] for k in members], 1 - key[0]))
     rve = RVE(jnp.asarray(lo, float), jnp.asarray(hi, float), tuple(groups), trimmed=trimmed)
     info = [{"index": k, "family": r["family"], "axis": r["axis"], "n_nodes": int(len(r["points"]) + 1),
              "n_sections": len(r["sections"])} for k, r in enumerate(records)]

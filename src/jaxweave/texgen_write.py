@@ -171,11 +171,8 @@ def texgen_document(rve: RVE, name: str = "jaxweave", n_theta: int = 288, min_no
                enumerate(cands)]
         # Pass 2: the kept nodes and, per segment, 16 points between them (one compiled call).
         width = max(len(u) for u in per)
-        us = np.zeros((g.n, width * 17))
-        for i, u in enumerate(per):
-            ends = np.concatenate([u[1:], [u[0] + 1.0]])
-            between = (u[:, None] + (ends - u)[:, None] * t[None]).ravel()
-            us[i, :len(u)], us[i, width:width + len(between)] = u, between
+        between = [(u[:, None] + (np.append(u[1:], u[0] + 1.0) - u)[:, None] * t[None]).ravel() for u in per]
+        us = np.concatenate([_padded(per, width), _padded(between, 16 * width)], axis=1)
         m_all, tan_all, up_all, contour_all = (np.asarray(x) for x in _sample(g.yarns, jnp.asarray(us), n_theta))
         for i, k in enumerate(g.index):
             n = len(per[i])
