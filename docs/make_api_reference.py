@@ -20,6 +20,7 @@ PAGE = os.path.join(HERE, "api.md")
 MODULES = (
     ("jaxweave.weave", "weaves: the coding matrix, the nominal dimensions, the presets"),
     ("jaxweave.rve", "the RVE: differentiable parameters, yarn groups, the periodic box, queries"),
+    ("jaxweave.clearance", "the weft paths' clearance of the straight warp yarns (2.1)"),
     ("jaxweave.spine", "spines: straight, weft paths of 2.1 (Eqs. 2-3), periodic splines"),
     ("jaxweave.frame", "moving frames (Eq. 1)"),
     ("jaxweave.section", "elliptic sections with radii varying between stations, deformed sections"),

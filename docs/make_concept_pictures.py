@@ -30,6 +30,9 @@ render_yarns(spline, os.path.join(OUT, "spline_nominal.png"), title="plain, spli
 res = jw.inflate_until_contact(spline)
 render_yarns(res.rve, os.path.join(OUT, "spline_contact_free.png"), tol=2 * res.offset, dpi=70,
              title=f"contact-free (shrink threshold {res.threshold:.2f}, offset {res.offset:.2g})")
+balanced = jw.inflate_until_contact(jw.build_rve(dataclasses.replace(plain, crimp="both")))
+render_sections(balanced.rve, os.path.join(OUT, "crimp_both_sections.png"), dpi=80,
+                title='plain, crimp = "both", contact-free: a weft plane and a warp plane')
 for name in sorted(os.listdir(OUT)):
     os.chmod(os.path.join(OUT, name), 0o644)
     print(os.path.join(OUT, name))

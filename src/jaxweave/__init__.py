@@ -2,10 +2,11 @@
 
 from importlib import metadata as _metadata
 
+from .clearance import check_clearance
 from .frame import frenet_frame, rotation_minimising_refs, signed_curvature
 from .inflate import InflateResult, contact_area, inflate_until_contact, smooth_contact_free, surface_penetration
 from .projection import DEFAULT_SOLVER, inside, local_coordinates, project, signed_distance
-from .rve import RVE, WeaveParams, YarnGroup, build_rve, check_clearance, default_params
+from .rve import RVE, WeaveParams, YarnGroup, build_rve, default_params
 from .section import EllipseSection, ellipse_signed_distance
 from .spectral import homogenise_fft
 from .spine import Spine, spline_spine, straight_spine, weft_spine

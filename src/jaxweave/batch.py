@@ -45,9 +45,10 @@ import numpy as np
 
 from . import properties as props
 from ._numerics import padded_indices
+from .clearance import weft_warp_clearance
 from .export import atomic_path
 from .mesh.volume import TetWild
-from .rve import WeaveParams, build_rve, default_params, weft_warp_clearance
+from .rve import WeaveParams, build_rve, default_params
 from .weave import Weave, preset
 
 __all__ = ["RANGES", "COLUMNS", "latin_hypercube", "sample_params", "sample_weave", "check_sample",
@@ -125,7 +126,7 @@ def probe_multipliers(n_random: int = 5, seed: int = 7) -> np.ndarray:
 
 
 def clearance_samples(rves, n_samples: int = 2048, margin: float = 0.25) -> np.ndarray:
-    """For :func:`jaxweave.rve.weft_warp_clearance` over a family of similar RVEs: for every
+    """For :func:`jaxweave.clearance.weft_warp_clearance` over a family of similar RVEs: for every
     (weft, warp), the weft's spine samples that come within its height plus ``margin`` (times
     the smallest radius) of the warp's bounding box, in x2 (nearest image) and in x3, in any of
     ``rves``. Elsewhere the distance to the ellipse exceeds the weft's half-height by more than
@@ -157,7 +158,7 @@ class Evaluator:
     Each pair's gap is measured on the surface samples that hold its least distance in any of
     :func:`probe_multipliers`' states (:func:`jaxweave.properties.gap_samples`), a few percent of
     the grid; ``dense=True`` measures the whole grid (the reference). The weft paths' clearance
-    of the warp yarns (:func:`jaxweave.rve.weft_warp_clearance`, the check ``build_rve`` skips
+    of the warp yarns (:func:`jaxweave.clearance.weft_warp_clearance`, the check ``build_rve`` skips
     under ``vmap``) is evaluated too: a sample whose path goes through a warp yarn is recorded as
     failed."""
 
@@ -165,6 +166,11 @@ class Evaluator:
                  n_refine: int = 16, dense: bool = False):
         from .contact import candidate_pairs
 
+        if weave.crimp == "both":
+            raise ValueError(
+                "crimp: batch samples the nominal geometry of the 2.1 construction (weft round straight warp"
+                " yarns); a weave with crimp = 'both' needs inflate for every sample, which batch does not run"
+            )
         self.weave = weave
         self.p0 = default_params(weave)
         # Jitted: build_rve's clearance check (concrete parameters only) is for single weaves.

@@ -14,6 +14,7 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     weft_spacing = 1.0
     layer_spacing = 0.4
     modulus = 1.0
+    crimp = "weft"                 # or "both": 2D fabrics with warp and weft crimped (then made contact-free)
 
     [weave.warp]
     width = 0.8
@@ -36,7 +37,7 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     height = [1.0, 0.8, 1.0, 0.8]
 
     [rve]
-    path = "offset"                # or "spline" (TexGen-style paths, then made contact-free)
+    path = "offset"                # or "spline" (TexGen-style paths, then made contact-free; crimp "both": the default)
     # trim_x3 = [-0.1, 1.0]
     # periodic_x3 = true           # with trim_x3: the box is one x3 period of a stack of plies
 
@@ -82,7 +83,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, DEFAULT_SIZE
-from .weave import Weave, format_code, parse_code, preset, preset_names
+from .weave import CRIMPS, Weave, format_code, parse_code, preset, preset_names
 
 __all__ = ["Config", "Key", "SCHEMA", "load_config", "parse_config", "dump_config", "resolve"]
 
@@ -169,6 +170,10 @@ SCHEMA = (
         shown_default="warp height + largest weft height"),
     Key("weave.modulus", "number > 0", "tangent modulus of the Eq. 3 Hermite joins (1: the chord)",
         shown_default="1.0"),
+    Key("weave.crimp", '`"weft"` or `"both"`', "which families crimp: the weft and binders round straight warp "
+        'yarns (2.1), or, for 2D fabrics (one warp layer, one weft per stack), both on splines through their '
+        "crossings, each yarn its own half-height off the mid-plane, made contact-free (2.6)",
+        shown_default='`"weft"` or the preset\'s'),
     Key("weave.name", "string", "name used in reports and pictures", shown_default='the preset\'s or "custom"'),
     Key("weave.description", "string", "one line shown by `jaxweave show`", shown_default="the preset's"),
     Key("weave.warp.width", "number > 0", "full width (along x2) of the warp sections", shown_default="0.8"),
@@ -194,7 +199,8 @@ SCHEMA = (
         "height at each station as a fraction of the family's height", shown_default="all 1"),
     Key("rve.path", '`"offset"` or `"spline"`',
         "weft paths: the 2.1 construction (offset curves and Hermite joins), or TexGen-style splines "
-        "through the passage points, made contact-free (2.6)", "offset", check=_choice("offset", "spline")),
+        'through the passage points, made contact-free (2.6); `crimp = "both"` takes `"spline"` only',
+        shown_default='`"offset"`; `"spline"` with `crimp = "both"`', check=_choice("offset", "spline")),
     Key("rve.trim_x3", "`[z_lo, z_hi]`", "trim planes normal to x3 (2.3, Fig. 23)", shown_default="none",
         check=_trim),
     Key("rve.periodic_x3", "boolean", "with `trim_x3`: the box is one x3 period of a stack of the fabric's copies "
@@ -273,13 +279,17 @@ class Config:
     the options of the later stages."""
 
     weave: Weave
-    path: str = "offset"
+    path: str | None = None
     trim_x3: tuple | None = None
     offset: float | None = None
     master: str | None = None
     mesh: dict = field(default_factory=lambda: _section_defaults("mesh"))
     output: dict = field(default_factory=lambda: _section_defaults("output"))
     periodic_x3: bool = False
+
+    def __post_init__(self):
+        if self.path is None:  # the weave's own construction (rve.default_path)
+            object.__setattr__(self, "path", "spline" if getattr(self.weave, "crimp", "weft") == "both" else "offset")
 
     def to_dict(self) -> dict:
         """The fully resolved configuration, in the file's layout (every key explicit)."""
@@ -297,6 +307,7 @@ class Config:
             "weft_spacing": float(w.weft_spacing),
             "layer_spacing": float(w.layer_spacing),
             "modulus": float(w.modulus),
+            "crimp": w.crimp,
             "warp": {"width": float(w.warp_width), "height": float(w.warp_height),
                      "packing": float(w.packing.get("warp", 0.7))},
         }
@@ -440,6 +451,10 @@ def _parse_weave(d: dict) -> Weave:
         elif base is not None:
             kw[key] = getattr(base, key)
     kw.setdefault("name", "custom")
+    if "crimp" in d:
+        kw["crimp"] = _string(d["crimp"], "weave.crimp", CRIMPS)
+    elif base is not None:
+        kw["crimp"] = base.crimp
     # Sections and packing by family.
     packing = dict(base.packing) if base is not None else {"warp": 0.7, "weft": 0.7, "binder": 0.7}
     warp = _table(d.get("warp", {}), "weave.warp")

@@ -34,17 +34,18 @@ from .mesh.volume import (
 from .mesh.volume.fit import geometric_volumes
 from .mesh.volume.tetwild import envelope_length, mesh_box
 from .properties import fibre_volume_fraction, yarn_volume_fraction
-from .rve import build_rve
+from .rve import build_rve, default_path
 from .texgen import TexGenModel
 
 __all__ = ["ContactFree", "Geometry", "MeshResult", "TexGenImport", "contact_free", "geometry", "import_texgen",
            "mesh_rve", "mesh_weave", "homogenise_weave_fft", "nominal_rve"]
 
 
-def nominal_rve(source, params=None, path: str = "offset", trim_x3=None, periodic_x3: bool = False):
+def nominal_rve(source, params=None, path: str | None = None, trim_x3=None, periodic_x3: bool = False):
     """The nominal RVE of a source: a :class:`jaxweave.Weave` built by :func:`build_rve` (with these
     options), or a :class:`jaxweave.texgen.TexGenModel` as it was read (its yarns, box and trim are
-    the file's: ``path``, ``trim_x3`` and ``periodic_x3`` do not apply)."""
+    the file's: ``path``, ``trim_x3`` and ``periodic_x3`` do not apply). ``path=None`` is the
+    weave's default (:func:`jaxweave.rve.default_path`)."""
     if isinstance(source, TexGenModel):
         if params is not None:
             raise ValueError("params: a TexGen model has no weave parameters to vary")
@@ -90,7 +91,7 @@ def _noop(stage: str) -> None:
     pass
 
 
-def geometry(weave, path: str = "offset", offset=None, master=None, samples: int = 4000, trim_x3=None,
+def geometry(weave, path: str | None = None, offset=None, master=None, samples: int = 4000, trim_x3=None,
              periodic_x3: bool = False, surfaces: dict | None = None, progress=_noop) -> Geometry:
     """Build the RVE of ``weave`` (a weave or a TexGen model: :func:`nominal_rve`), make it
     contact-free and check it, count the nominal contacts, and (with ``surfaces``, the options of
@@ -109,7 +110,7 @@ def geometry(weave, path: str = "offset", offset=None, master=None, samples: int
     r_min = rve.min_radius()
     info = {
         "preset": weave.name,
-        "path": "texgen" if isinstance(weave, TexGenModel) else path,
+        "path": "texgen" if isinstance(weave, TexGenModel) else path or default_path(weave),
         "n_yarns": rve.n_yarns,
         "box": [[float(a), float(b)] for a, b in zip(rve.lo, rve.hi)],
         "nominal": {
@@ -209,7 +210,7 @@ def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volu
 def mesh_weave(
     weave,
     params=None,
-    path: str = "offset",
+    path: str | None = None,
     offset=None,
     master=None,
     trim_x3=None,
@@ -280,7 +281,7 @@ def mesh_weave(
     return out
 
 
-def homogenise_weave_fft(weave, materials, shape=None, voxel: float | None = None, path: str = "offset", offset=None,
+def homogenise_weave_fft(weave, materials, shape=None, voxel: float | None = None, path: str | None = None, offset=None,
                          master=None, trim_x3=None, periodic_x3: bool = False, envelope: float | None = None,
                          size: float | None = None, rtol: float = 1e-6, progress=_noop) -> dict:
     """The effective stiffness of the geometry that ``jaxweave mesh`` meshes with these options

@@ -19,12 +19,13 @@ from jaxtyping import Array, Float
 from . import projection as _proj
 from ._numerics import require_x64
 from ._programs import cached_jit
-from .section import EllipseSection, ellipse_signed_distance
-from .spine import spline_spine, straight_spine, weft_spine
+from .clearance import check_clearance
+from .section import EllipseSection
+from .spine import Spine, spline_spine, straight_spine, weft_spine
 from .weave import FAMILIES, Weave, profile_factors, transition_kinds
 from .yarn import Yarn
 
-__all__ = ["WeaveParams", "YarnGroup", "RVE", "build_rve", "default_params", "check_clearance", "WIDTH_AXIS"]
+__all__ = ["WeaveParams", "YarnGroup", "RVE", "build_rve", "default_params", "default_path", "WIDTH_AXIS"]
 
 #: The section's width-axis reference per running axis: yarns along x1 (warp) take -x2 and yarns
 #: along x2 (weft, binder) take +x1, so that the height axis e3 = e1 x e2 is +x3 for both.
@@ -382,7 +383,7 @@ def build_rve(
     n_arc: int = 48,
     n_line: int = 4,
     trim_x3=None,
-    path: str = "offset",
+    path: str | None = None,
     periodic_x3: bool = False,
 ) -> RVE:
     """The RVE of ``weave`` for the given (differentiable) parameters.
@@ -397,7 +398,10 @@ def build_rve(
     curves of the warp sections joined by Hermite segments, which never enters a warp yarn;
     ``"spline"`` is the 2.6 input, a periodic C2 spline through the passage points above or below
     each warp section (the way TexGen places master nodes), which can interpenetrate and is meant
-    to be made contact-free by :func:`jaxweave.inflate.inflate_until_contact`.
+    to be made contact-free by :func:`jaxweave.inflate.inflate_until_contact`. A weave with
+    ``crimp="both"`` has its warp yarns on such splines too (through their own passage points at
+    the weft stacks) and takes ``"spline"`` only; ``None`` (default) picks ``"spline"`` for it
+    and ``"offset"`` otherwise (:func:`default_path`).
 
     Warp yarn (layer l, column j) has global index ``l * n_columns + j``; weft yarns follow in
     coding order. With concrete parameters the weft paths are checked to clear every warp yarn
@@ -405,8 +409,14 @@ def build_rve(
     The construction is jitted once per coding and sample counts.
     """
     require_x64("build_rve")
+    path = default_path(weave) if path is None else path
     if path not in ("offset", "spline"):
         raise ValueError(f"path: expected 'offset' or 'spline', got {path!r}")
+    if path == "offset" and weave.crimp == "both":
+        raise ValueError(
+            "path: 'offset' builds weft paths round straight warp yarns; a weave with crimp = 'both' has"
+            " both families on splines through their crossings: use path = 'spline' (the default for it)"
+        )
     p = default_params(weave) if params is None else params
     for name in ("warp_spacing", "weft_spacing", "layer_spacing", "warp_a", "warp_b", "weft_a", "weft_b"):
         _check_float(name, getattr(p, name))
@@ -416,6 +426,7 @@ def build_rve(
         tuple(weave.weft_stack.tolist()),
         weave.n_stacks,
         tuple(FAMILIES[f] for f in weave.weft_family),
+        weave.crimp,
     )
     # The section profiles as arrays (not in the static key: a new profile of the same number of
     # stations reuses the compiled construction).
@@ -445,7 +456,7 @@ def build_rve(
 
 @cached_jit(static_argnums=(0, 3, 4, 5))
 def _build(key, p: WeaveParams, factors, n_arc: int, n_line: int, path: str = "offset") -> RVE:
-    coding_t, nl, stack_t, n_stacks, fam_t = key
+    coding_t, nl, stack_t, n_stacks, fam_t, crimp = key
     coding = np.asarray(coding_t)
     nw, nc = coding.shape
     l1 = n_stacks * p.weft_spacing
@@ -453,11 +464,25 @@ def _build(key, p: WeaveParams, factors, n_arc: int, n_line: int, path: str = "o
     col_x2 = jnp.arange(nc) * p.warp_spacing
     layer_z = jnp.arange(nl) * p.layer_spacing
 
-    # Warp: straight along x1, width axis -x2 so that e3 = e1 x e2 = +x3.
-    jj, ll = np.meshgrid(np.arange(nc), np.arange(nl))
-    starts = jnp.stack([jnp.zeros(nc * nl), col_x2[jj.ravel()], layer_z[ll.ravel()]], axis=-1)
+    sides = np.where(coding % 2 == 1, 1.0, -1.0)
     period1 = jnp.stack([l1, 0.0, 0.0])
-    warp_spines = jax.vmap(lambda s: straight_spine(s, period1, jnp.array(WIDTH_AXIS[0]), axis=0))(starts)
+    if crimp == "both":
+        # Crossings on the mid-plane x3 = 0: each yarn its own half-height off it, away from the
+        # yarn it crosses (Weave.passage_heights, Weave.warp_passage_heights).
+        centre_z = jnp.zeros(coding.shape)
+        lift = p.weft_b[:, None]
+        warp_z = -jnp.asarray(sides[np.argsort(stack_t)].T) * p.warp_b  # (nc, n_stacks)
+        stations = jnp.arange(n_stacks) * p.weft_spacing
+        warp_spines = jax.vmap(
+            lambda x2, z: _spline_through(x2, stations, z, p.weft_spacing, period1, axis=0)
+        )(col_x2, warp_z)
+    else:
+        centre_z = layer_z[coding // 2]  # (nw, nc)
+        lift = p.warp_b + p.weft_b[:, None]
+        # Warp: straight along x1, width axis -x2 so that e3 = e1 x e2 = +x3.
+        jj, ll = np.meshgrid(np.arange(nc), np.arange(nl))
+        starts = jnp.stack([jnp.zeros(nc * nl), col_x2[jj.ravel()], layer_z[ll.ravel()]], axis=-1)
+        warp_spines = jax.vmap(lambda s: straight_spine(s, period1, jnp.array(WIDTH_AXIS[0]), axis=0))(starts)
     warp_sections = _profiled_sections(factors[0], jnp.full(nc * nl, p.warp_a), jnp.full(nc * nl, p.warp_b))
     warp = YarnGroup(
         Yarn(warp_spines, warp_sections),
@@ -469,21 +494,16 @@ def _build(key, p: WeaveParams, factors, n_arc: int, n_line: int, path: str = "o
 
     # Weft: planar paths of 2.1 in the planes x1 = stack * weft_spacing.
     kinds = transition_kinds(coding)
-    sides = np.where(coding % 2 == 1, 1.0, -1.0)
-    centre_z = layer_z[coding // 2]  # (nw, nc)
     x1 = jnp.asarray(stack_t, dtype=float) * p.weft_spacing
+    period2 = jnp.stack([0.0, l2, 0.0])
 
-    def one_weft(x1_i, cz, s, k, b_i):
+    def one_weft(x1_i, cz, s, k, b_i, lift_i):
         if path == "spline":
-            # Passage points over/under each section and the midpoints between them.
-            z = cz + s * (p.warp_b + b_i)
-            zz = jnp.stack([z, (z + jnp.roll(z, -1)) / 2], axis=1).ravel()
-            yy = jnp.stack([col_x2, col_x2 + p.warp_spacing / 2], axis=1).ravel()
-            ctrl = jnp.stack([jnp.full(2 * nc, x1_i), yy, zz], axis=-1)
-            return spline_spine(ctrl, jnp.stack([0.0, l2, 0.0]), jnp.array(WIDTH_AXIS[1]), axis=1, monotone=True)
+            return _spline_through(x1_i, col_x2, cz + s * lift_i, p.warp_spacing, period2, axis=1)
         return weft_spine(x1_i, col_x2, cz, s, k, p.warp_a, p.warp_b, b_i, l2, n_arc, n_line, p.modulus)
 
-    weft_spines = jax.vmap(one_weft)(x1, centre_z, jnp.asarray(sides), jnp.asarray(kinds), p.weft_b)
+    lift = jnp.broadcast_to(lift, coding.shape)
+    weft_spines = jax.vmap(one_weft)(x1, centre_z, jnp.asarray(sides), jnp.asarray(kinds), p.weft_b, lift)
     weft_sections = _profiled_sections(factors[1], p.weft_a, p.weft_b)
     weft = YarnGroup(
         Yarn(weft_spines, weft_sections),
@@ -494,10 +514,28 @@ def _build(key, p: WeaveParams, factors, n_arc: int, n_line: int, path: str = "o
     )
 
     # Box height: the extreme passage points and warp layers.
-    z_pass = centre_z + jnp.asarray(sides) * (p.warp_b + p.weft_b[:, None])
-    z_lo = jnp.minimum(-p.warp_b, jnp.min(z_pass - p.weft_b[:, None]))
-    z_hi = jnp.maximum(layer_z[-1] + p.warp_b, jnp.max(z_pass + p.weft_b[:, None]))
+    z_pass = centre_z + jnp.asarray(sides) * lift
+    warp_lo, warp_hi = (-p.warp_b, layer_z[-1] + p.warp_b) if crimp != "both" else (
+        jnp.min(warp_z) - p.warp_b, jnp.max(warp_z) + p.warp_b)
+    z_lo = jnp.minimum(warp_lo, jnp.min(z_pass - p.weft_b[:, None]))
+    z_hi = jnp.maximum(warp_hi, jnp.max(z_pass + p.weft_b[:, None]))
     return RVE(jnp.stack([0.0, 0.0, z_lo]), jnp.stack([l1, l2, z_hi]), (warp, weft))
+
+
+def _spline_through(plane, stations, z, spacing, period, axis: int) -> Spine:
+    """The periodic C2 spline of one yarn along box ``axis`` (0: warp, 1: weft) in the plane
+    ``x[1 - axis] = plane``: through the passage points ``(stations, z)`` and the midpoints
+    between consecutive ones (the way TexGen places master nodes), width axis per family."""
+    zz = jnp.stack([z, (z + jnp.roll(z, -1)) / 2], axis=1).ravel()
+    run = jnp.stack([stations, stations + spacing / 2], axis=1).ravel()
+    ctrl = jnp.zeros((run.shape[0], 3)).at[:, axis].set(run).at[:, 1 - axis].set(plane).at[:, 2].set(zz)
+    return spline_spine(ctrl, period, jnp.array(WIDTH_AXIS[axis]), axis=axis, monotone=True)
+
+
+def default_path(weave) -> str:
+    """The path construction :func:`build_rve` takes by default: ``"spline"`` for a weave with
+    ``crimp="both"`` (its only one), else the paper's ``"offset"``."""
+    return "spline" if getattr(weave, "crimp", "weft") == "both" else "offset"
 
 
 def _section_factors(families, profiles: dict):
@@ -517,51 +555,3 @@ def _profiled_sections(factors, a, b) -> EllipseSection:
     stations, fw, fh = factors
     n = stations.shape[0]
     return EllipseSection(stations, a[:, None] * fw, b[:, None] * fh, jnp.zeros((n, 1)), jnp.ones((n, 1, 1)))
-
-
-@cached_jit(static_argnums=1)
-def weft_warp_clearance(rve: RVE, n_samples: int = 2048, samples=None):
-    """For every weft yarn, the smallest ``distance(spine, warp ellipse) - b_weft(u)`` over dense
-    samples of its spine against every warp section in its plane (and their x2 images).
-
-    Independent of Eq. 4: the warp is straight, so its section in the weft's plane is exactly its
-    ellipse. ``samples`` (n_weft, n_warp, L), indices of the ``n_samples`` spine samples padded
-    with -1, limits each (weft, warp) to those (the batch's, near the warp in any of its
-    states); ``None`` measures them all. Returns ``(clearance (n_weft,), warp index of the
-    minimum (n_weft,))``."""
-    warp, weft = rve.groups
-    l2 = rve.lengths[1]
-    wc = warp.yarns.spine.points[:, 0, 1:]  # (n_warp, 2): x2, x3 of each warp centre
-    if samples is None:
-        # One row shared by every warp (broadcast below): each spine sample evaluated once.
-        samples = np.broadcast_to(np.arange(n_samples), (weft.yarns.spine.knots.shape[0], 1, n_samples))
-    samples = jnp.asarray(samples)
-    u = jnp.maximum(samples, 0) / n_samples
-
-    def one(yarn, u, valid):
-        pts = jax.vmap(jax.vmap(yarn.spine.evaluate))(u)[..., 1:]  # (n_warp or 1, L, 2)
-        # The warp sections in the weft's plane (warp spines run along x1 with u = x1 / l1).
-        u_plane = (yarn.spine.points[0, 0] - rve.lo[0]) / rve.lengths[0]
-        wa, wb = jax.vmap(lambda s: s.radii(u_plane))(warp.yarns.section)
-        d = pts - wc[:, None, :]
-        d = d.at[..., 0].add(-l2 * jnp.round(d[..., 0] / l2))
-        dist = ellipse_signed_distance(d[..., 0], d[..., 1], wa[:, None], wb[:, None])
-        b = jax.vmap(lambda uu: yarn.section.radii(uu)[1])(u)
-        per_warp = jnp.min(jnp.where(valid, dist - b, jnp.inf), axis=-1)
-        return jnp.min(per_warp), jnp.argmin(per_warp)
-
-    return jax.vmap(one)(weft.yarns, u, samples >= 0)
-
-
-def check_clearance(rve: RVE, weave: Weave, rtol: float = 1e-7) -> None:
-    """Raise ``ValueError`` if a weft path goes through a warp yarn (beyond ``rtol`` of its height)."""
-    clear, worst = weft_warp_clearance(rve)
-    clear, worst = np.asarray(clear), np.asarray(worst)
-    for i in range(weave.n_weft):
-        tol = rtol * weave.weft_height[i]
-        if clear[i] < -tol:
-            layer, col = divmod(int(worst[i]), weave.n_columns)
-            raise ValueError(
-                f"coding[{i}]: the {weave.weft_family[i]} path goes through warp yarn "
-                f"(layer {layer}, column {col}) by {-clear[i]:.3g}; change its coding or the spacings"
-            )

@@ -30,6 +30,8 @@ __all__ = [
 ]
 
 FAMILIES = {"warp": 1, "weft": 2, "binder": 3}
+#: The values of :attr:`Weave.crimp`.
+CRIMPS = ("weft", "both")
 #: The largest ratio between two lengths of a weave (spacings against yarn sizes).
 MAX_SCALE_RATIO = 1e6
 
@@ -130,6 +132,13 @@ class Weave:
         weft_width, weft_height: per weft yarn (scalar broadcast).
         packing: fibre packing fraction inside yarns per family (fibre volume / yarn volume).
         modulus: tangent modulus factor of the Eq. 3 Hermite joins.
+        crimp: which families crimp. ``"weft"`` (default): the warp yarns are straight and the weft
+            and binder paths go round them (2.1). ``"both"``, for one warp layer and one weft per
+            stack (2D fabrics): warp and weft both lie on periodic splines through their crossings,
+            each crossing yarn's centre its own half-height above or below the fabric's mid-plane
+            ``x3 = 0`` (the way TexGen's 2D weaves sit), so that a balanced plain weave is
+            balanced; those paths meet, and are made contact-free by
+            :func:`jaxweave.inflate.inflate_until_contact` (``build_rve`` takes ``path="spline"``).
         profiles: optional section laws a(u), b(u) per family (paper 2.1, Fig. 7):
             ``{family: {"u": stations, "width": factors, "height": factors}}``. ``u`` are sorted
             spine parameters in [0, 1) (the fraction of the yarn's length over one period); the
@@ -156,6 +165,7 @@ class Weave:
     name: str = "custom"
     description: str = ""
     profiles: dict = field(default_factory=dict)
+    crimp: str = "weft"
 
     def __post_init__(self):
         raw = self.coding
@@ -212,7 +222,23 @@ class Weave:
             if not (0 < phi <= 1):
                 raise ValueError(f"packing.{fam_name}: must lie in (0, 1], got {phi}")
         object.__setattr__(self, "profiles", {f: _check_profile(f, p) for f, p in dict(self.profiles).items()})
+        self._check_crimp()
         self._check_fit()
+
+    def _check_crimp(self):
+        if self.crimp not in CRIMPS:
+            raise ValueError(f"crimp: expected one of {', '.join(map(repr, CRIMPS))}, got {self.crimp!r}")
+        if self.crimp == "weft":
+            return
+        why = ""
+        if self.n_layers != 1:
+            why = f"the weave has {self.n_layers} warp layers"
+        elif self.n_stacks != self.n_weft or sorted(self.weft_stack.tolist()) != list(range(self.n_weft)):
+            why = f"weft_stack {self.weft_stack.tolist()} puts more than one yarn in a stack"
+        elif "binder" in self.weft_family:
+            why = "binder yarns need the warp layers they bind straight"
+        if why:
+            raise ValueError(f"crimp: 'both' is for 2D fabrics (one warp layer, one weft per stack): {why}")
 
     # -- validation of the dimensions against the coding --------------------------------------
     def _check_fit(self):
@@ -266,6 +292,8 @@ class Weave:
                         f"coding[{ia}] and coding[{ib}]: yarns of stack {s} overlap at column {j} "
                         f"('{format_code(self.coding[ia, j])}' and '{format_code(self.coding[ib, j])}')"
                     )
+        if self.crimp == "both":
+            return  # no offset paths: the splines of both families are made contact-free
         # Wrapped paths need the symmetry centre outside the offset curve (Fig. 10).
         kinds = transition_kinds(self.coding)
         aa = self.warp_width / 2
@@ -320,9 +348,22 @@ class Weave:
         return self.coding // 2
 
     def passage_heights(self) -> np.ndarray:
-        """x3 of every weft spine at every column, shape (n_weft, n_columns)."""
+        """x3 of every weft spine at every column, shape (n_weft, n_columns): over or under the
+        warp section by the two half-heights, or (``crimp="both"``) by its own half-height off
+        the mid-plane."""
+        if self.crimp == "both":
+            return self.sides * self.weft_height[:, None] / 2
         c = self.warp_height / 2 + self.weft_height[:, None] / 2
         return self.layers * self.layer_spacing + self.sides * c
+
+    def warp_passage_heights(self) -> np.ndarray:
+        """x3 of every warp spine at every weft stack, shape (n_columns, n_stacks), in stack
+        order: 0 for straight warps, and for ``crimp="both"`` the warp's half-height on the side
+        of the mid-plane away from the weft that crosses it there."""
+        if self.crimp != "both":
+            return np.zeros((self.n_warp, self.n_stacks))
+        order = np.argsort(self.weft_stack)
+        return -self.sides[order].T * self.warp_height / 2
 
     def families(self) -> dict[str, int]:
         fam = {"warp": self.n_warp, "weft": 0, "binder": 0}
@@ -353,6 +394,7 @@ class Weave:
             "packing": dict(self.packing),
             "modulus": self.modulus,
             "profiles": {f: {k: list(v) for k, v in p.items()} for f, p in self.profiles.items()},
+            "crimp": self.crimp,
         }
 
 
