@@ -100,3 +100,9 @@ def test_balanced_plain_weave_contact_free(plain_balanced_contact_free):
     np.testing.assert_allclose(area, area[0], rtol=1e-6)
     depth, _ = jw.surface_penetration(rve, res.pairs, n_samples=2000)
     assert float(np.max(depth)) == 0.0
+
+
+def test_straight_warp_passage_heights_are_the_layer_heights(rves):
+    w, rve = rves["orthogonal"]
+    z = np.asarray(rve.groups[0].yarns.spine.points)[:, 0, 2]
+    np.testing.assert_allclose(w.warp_passage_heights(), np.broadcast_to(z[:, None], (w.n_warp, w.n_stacks)))

@@ -357,11 +357,12 @@ class Weave:
         return self.layers * self.layer_spacing + self.sides * c
 
     def warp_passage_heights(self) -> np.ndarray:
-        """x3 of every warp spine at every weft stack, shape (n_columns, n_stacks), in stack
-        order: 0 for straight warps, and for ``crimp="both"`` the warp's half-height on the side
-        of the mid-plane away from the weft that crosses it there."""
+        """x3 of every warp spine at every weft stack, shape (n_warp, n_stacks), in stack order:
+        its layer's height for straight warps, and for ``crimp="both"`` the warp's half-height on
+        the side of the mid-plane away from the weft that crosses it there."""
         if self.crimp != "both":
-            return np.zeros((self.n_warp, self.n_stacks))
+            layer_z = np.repeat(np.arange(self.n_layers) * self.layer_spacing, self.n_columns)
+            return np.broadcast_to(layer_z[:, None], (self.n_warp, self.n_stacks)).copy()
         order = np.argsort(self.weft_stack)
         return -self.sides[order].T * self.warp_height / 2
 
