@@ -301,7 +301,7 @@ def test_power_ellipse_scale_is_one_for_an_ellipse():
 
 
 BAD = [
-    ('<Section type="CSectionHybrid"/>', "type 'CSectionHybrid' is not supported"),
+    ('<Section type="CSectionBogus"/>', "type 'CSectionBogus' is not supported"),
     ('<Section type="CSectionEllipse" Width="-1" Height="0.2"/>', "Width: must be > 0"),
     ('<Section type="CSectionLenticular" Width="1" Height="0.2" Distortion="0.2"/>', "Distortion: must lie within"),
     ('<Section type="CSectionRotated" Angle="0.1"/>', "CSectionRotated without its Section"),

@@ -224,6 +224,32 @@ def test_lenticular_rectangle_rotated_and_scaled_sections(tmp_path):
     assert np.max(np.abs(_measure_on(warp, 0.3, side) - 1)) < 1e-12
 
 
+def test_hybrid_sections_are_their_pieces(tmp_path):
+    """A CSectionHybrid of two half ellipses (the upper of height h1, the lower h2, divisions 0 and
+    0.5): points of each half ellipse, from the geometry, measure 1, and the section's area is the
+    two halves' (pi w (h1 + h2) / 8)."""
+    w, h1, h2 = 0.7, 0.16, 0.08
+    xml = (f'<Section type="CSectionHybrid"><Division Value="0"/><Division Value="0.5"/>'
+           f'<Section type="CSectionEllipse" Width="{w}" Height="{h1}"/>'
+           f'<Section type="CSectionEllipse" Width="{w}" Height="{h2}"/></Section>')
+    m = _one_warp(tmp_path, xml, n_theta=288)  # the lower half, flatter than the half-extents' ellipse, is sampled
+    warp = m.rve.yarn(0)
+    phi = np.linspace(0.05, np.pi - 0.05, 15)
+    upper = np.stack([w / 2 * np.cos(phi), h1 / 2 * np.sin(phi)], axis=1)
+    lower = np.stack([w / 2 * np.cos(phi), -h2 / 2 * np.sin(phi)], axis=1)
+    assert np.max(np.abs(_measure_on(warp, 0.3, np.concatenate([upper, lower])) - 1)) < 2e-4  # 9.7e-5
+    assert any("largest distance to their contours" in n for n in m.notes)
+    area = float(warp.section.area(0.3))
+    np.testing.assert_allclose(area, np.pi * w * (h1 + h2) / 8, rtol=1e-4)  # 7.8e-6
+    for bad, message in [
+        ('<Section type="CSectionHybrid"/>', "needs one Section per Division"),
+        ('<Section type="CSectionHybrid"><Division Value="0"/><Section type="CSectionRectangle" Width="0.7" '
+         'Height="0.1"/></Section>', "a CSectionRectangle inside a CSectionHybrid is not supported"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            _one_warp(tmp_path, bad)
+
+
 def test_master_node_angle_scales_the_width(tmp_path):
     """A node Angle turns TexGen's section plane about Up: on a straight warp the normal cut is the
     ellipse of width w cos(Angle) (a sheared elliptic cylinder's normal section)."""

@@ -15,10 +15,10 @@ What is read, per ``<Yarn>`` of the first ``<Textile>``:
   (one section per master node, and TexGen's mid-node sections within segments, linear between
   them: jaxweave's stations at the nodes and at the mid-node sections' segment parameters);
 * ``<Section type=...>``: ellipses exact; power ellipses, polygons (what ``jaxweave
-  export-texgen`` writes), rectangles, lenticular sections and rotated or scaled ones as an
-  ellipse deformed by a radial scale field (:class:`jaxweave.EllipseSection`), the largest
-  distance between a contour and its field in the notes (:mod:`jaxweave.texgen_sections`);
-  hybrid sections are refused;
+  export-texgen`` writes), rectangles, lenticular sections, rotated or scaled ones, and hybrid
+  sections of curved pieces as an ellipse deformed by a radial scale field
+  (:class:`jaxweave.EllipseSection`), the largest distance between a contour and its field in
+  the notes (:mod:`jaxweave.texgen_sections`);
 * ``<Repeat value=...>``: the repeat along the yarn's transverse in-plane axis sets the period;
 * ``<Domain type="CDomainPlanes">`` with its six axis-aligned ``<Plane Normal d>``: the box (x3
   planes trim the yarns); without a domain the box is the repeats and the yarns' x3 extent.
@@ -331,9 +331,9 @@ def read_texgen(path: str, packing: float = 0.7, n_theta: int = 72, textile: str
     if errors:
         r_min = min(min(s[0], s[1]) for r in records for s in r["sections"])
         worst = max(errors)
-        notes.append(f"polygon, rectangle or lenticular sections: sampled at {n_theta} angles (a scale field on an "
-                     f"ellipse); largest distance to their contours {worst:.3g} ({worst / r_min:.2g} of the smallest "
-                     "radius)")
+        notes.append(f"polygon, rectangle, lenticular or hybrid sections: sampled at {n_theta} angles (a scale field "
+                     f"on an ellipse); largest distance to their contours {worst:.3g} ({worst / r_min:.2g} of the "
+                     "smallest radius)")
     box = _domain_box(tx)
     lengths = np.zeros(3)
     for rec in records:

@@ -7,7 +7,8 @@
   contour as the scale field, exact at the field's angles.
 * ``CSectionPolygon``, ``CSectionRectangle`` (their vertices), ``CSectionLenticular`` (its two
   circular arcs, sampled finely), and ``CSectionRotated`` / ``CSectionScaled`` of any of them
-  (TexGen's rotation and scaling of the contour's points): the contour, star-shaped about the
+  (TexGen's rotation and scaling of the contour's points), ``CSectionHybrid`` (pieces of curved
+  sections between its divisions of TexGen's parameter): the contour, star-shaped about the
   node, as a scale field on the ellipse of its half-extents (:func:`polygon_scale`), whose
   largest distance to the contour is appended to ``errors`` (``read_texgen`` reports it).
 """
@@ -147,6 +148,90 @@ def _lenticular(w: float, h: float, distortion: float, t: np.ndarray) -> np.ndar
     return out
 
 
+def _lenticular_size(el, where: str) -> tuple:
+    """``(width, height, distortion)`` of a ``CSectionLenticular``, in either of TexGen's forms."""
+    if el.get("Radius") is not None and el.get("Offset") is not None:  # TexGen's older form
+        r, off = _num(el, "Radius", where), _num(el, "Offset", where)
+        if not r > abs(off):
+            raise ValueError(f"{where}: Radius must exceed |Offset|, got {r}, {off}")
+        return 2 * np.sqrt(r * r - off * off), 2 * (r - off), 0.0
+    w, h = _positive(el, ("Width", "Height"), where)
+    d = _num(el, "Distortion", where, 0.0)
+    if not abs(d) < h / 2:
+        raise ValueError(f"{where}.Distortion: must lie within half the height {h / 2}, got {d}")
+    return w, h, d
+
+
+def _power_ellipse_size(el, where: str) -> tuple:
+    w, h = _positive(el, ("Width", "Height"), where)
+    p, off = _num(el, "Power", where, 1.0), _num(el, "XOffset", where, 0.0)
+    if not p > 0:
+        raise ValueError(f"{where}.Power: must be > 0, got {p}")
+    if not abs(off) < w / 2:
+        raise ValueError(f"{where}.XOffset: must lie within the half-width {w / 2}, got {off}")
+    return w, h, p, off
+
+
+def _inner(el, where: str):
+    inner = el.find("Section")
+    if inner is None:
+        raise ValueError(f"{where}: {el.get('type')} without its Section")
+    return inner
+
+
+def _points_at(el, t: np.ndarray, where: str) -> np.ndarray:
+    """TexGen's ``GetPoint(t)`` of a curved section (and of rotated, scaled and hybrid ones of
+    them) at its parameters ``t`` in [0, 1): the points (len(t), 2)."""
+    kind = el.get("type")
+    c, s = np.cos(2 * np.pi * t), np.sin(2 * np.pi * t)
+    if kind == "CSectionEllipse":
+        w, h = _positive(el, ("Width", "Height"), where)
+        return np.stack([w / 2 * c, h / 2 * s], axis=1)
+    if kind == "CSectionPowerEllipse":
+        w, h, p, off = _power_ellipse_size(el, where)
+        x = np.where((t <= 0.25) | (t >= 0.75), (w / 2 - off) * c, (w / 2 + off) * c) + off
+        return np.stack([x, h / 2 * np.sign(s) * np.abs(s) ** p], axis=1)
+    if kind == "CSectionLenticular":
+        return _lenticular(*_lenticular_size(el, where), t)
+    if kind == "CSectionRotated":
+        pts = _points_at(_inner(el, where), t, f"{where}.Section")
+        ca, sa = np.cos(_num(el, "Angle", where)), np.sin(_num(el, "Angle", where))
+        return np.stack([pts[:, 0] * ca - pts[:, 1] * sa, pts[:, 0] * sa + pts[:, 1] * ca], axis=1)
+    if kind == "CSectionScaled":
+        scale = _xy(el.get("Scale"), f"{where}.Scale")
+        if not np.all(scale > 0):
+            raise ValueError(f"{where}.Scale: must be > 0 in x and y, got {scale.tolist()}")
+        return _points_at(_inner(el, where), t, f"{where}.Section") * scale
+    if kind == "CSectionHybrid":
+        return _hybrid_points(el, t, where)
+    raise ValueError(f"{where}: a {kind} inside a CSectionHybrid is not supported (ellipse, power ellipse, "
+                     "lenticular, and rotated, scaled or hybrid ones of them are)")
+
+
+def _hybrid_points(el, t: np.ndarray, where: str) -> np.ndarray:
+    """A ``CSectionHybrid``: its sections, each over the parameters between two of its sorted
+    ``Division`` values (the last one also before the first division), each taken at the same
+    ``t`` (a rotated one at ``t`` less its angle, as TexGen's ``GetPoint`` does)."""
+    try:
+        divisions = np.sort([float(d.get("Value", "0")) for d in el.findall("Division")])
+    except ValueError:
+        raise ValueError(f"{where}.Division: expected numbers in [0, 1]") from None
+    pieces = el.findall("Section")
+    if not pieces or len(pieces) != max(len(divisions), 1):
+        raise ValueError(f"{where}: a CSectionHybrid needs one Section per Division, got {len(pieces)} "
+                         f"and {len(divisions)}")
+    piece = np.searchsorted(divisions, t, side="left") - 1  # the last division strictly below t
+    piece = np.where(piece < 0, len(pieces) - 1, piece)
+    out = np.zeros((len(t), 2))
+    for k, sub in enumerate(pieces):
+        sel = piece == k
+        tt = t[sel]
+        if sub.get("type") == "CSectionRotated":
+            tt = np.mod(tt - _num(sub, "Angle", f"{where}.Section[{k}]") / (2 * np.pi), 1.0)
+        out[sel] = _points_at(sub, tt, f"{where}.Section[{k}]")
+    return out
+
+
 def section_contour(el, where: str) -> np.ndarray:
     """The contour of a ``<Section>`` as points (P, 2) in TexGen's section coordinates: a
     polygon's or a rectangle's vertices, a curved contour at :data:`N_FINE` of TexGen's parameters."""
@@ -158,26 +243,10 @@ def section_contour(el, where: str) -> np.ndarray:
     if kind == "CSectionRectangle":
         w, h = _positive(el, ("Width", "Height"), where)
         return np.array([(w, 0), (w, h), (0, h), (-w, h), (-w, 0), (-w, -h), (0, -h), (w, -h)]) / 2
-    if kind == "CSectionEllipse":
-        w, h = _positive(el, ("Width", "Height"), where)
-        return np.stack([w / 2 * np.cos(2 * np.pi * t), h / 2 * np.sin(2 * np.pi * t)], axis=1)
-    if kind == "CSectionLenticular":
-        if el.get("Radius") is not None and el.get("Offset") is not None:  # TexGen's older form
-            r, off = _num(el, "Radius", where), _num(el, "Offset", where)
-            if not r > abs(off):
-                raise ValueError(f"{where}: Radius must exceed |Offset|, got {r}, {off}")
-            w, h, d = 2 * np.sqrt(r * r - off * off), 2 * (r - off), 0.0
-        else:
-            w, h = _positive(el, ("Width", "Height"), where)
-            d = _num(el, "Distortion", where, 0.0)
-        if not abs(d) < h / 2:
-            raise ValueError(f"{where}.Distortion: must lie within half the height {h / 2}, got {d}")
-        return _lenticular(w, h, d, t)
+    if kind in ("CSectionEllipse", "CSectionPowerEllipse", "CSectionLenticular", "CSectionHybrid"):
+        return _points_at(el, t, where)
     if kind in ("CSectionRotated", "CSectionScaled"):
-        inner = el.find("Section")
-        if inner is None:
-            raise ValueError(f"{where}: {kind} without its Section")
-        pts = section_contour(inner, f"{where}.Section")
+        pts = section_contour(_inner(el, where), f"{where}.Section")
         if kind == "CSectionScaled":
             scale = _xy(el.get("Scale"), f"{where}.Scale")
             if not np.all(scale > 0):
@@ -190,7 +259,7 @@ def section_contour(el, where: str) -> np.ndarray:
 
 
 SUPPORTED = ("CSectionEllipse", "CSectionPowerEllipse", "CSectionPolygon", "CSectionRectangle",
-             "CSectionLenticular", "CSectionRotated", "CSectionScaled")
+             "CSectionLenticular", "CSectionRotated", "CSectionScaled", "CSectionHybrid")
 
 
 def section_shape(el, where: str, n_theta: int, errors: list | None = None):
@@ -201,12 +270,7 @@ def section_shape(el, where: str, n_theta: int, errors: list | None = None):
         w, h = _positive(el, ("Width", "Height"), where)
         return w / 2, h / 2, None
     if kind == "CSectionPowerEllipse":
-        w, h = _positive(el, ("Width", "Height"), where)
-        p, off = _num(el, "Power", where, 1.0), _num(el, "XOffset", where, 0.0)
-        if not p > 0:
-            raise ValueError(f"{where}.Power: must be > 0, got {p}")
-        if not abs(off) < w / 2:
-            raise ValueError(f"{where}.XOffset: must lie within the half-width {w / 2}, got {off}")
+        w, h, p, off = _power_ellipse_size(el, where)
         scale = None if (p == 1.0 and off == 0.0) else power_ellipse_scale(w / 2, h / 2, p, off, n_theta)
         return w / 2, h / 2, scale
     pts = section_contour(el, where)
