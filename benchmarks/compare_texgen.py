@@ -44,7 +44,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 SIDE = os.path.join(HERE, "texgen_side.py")
 WEAVES = ("layer-to-layer-32", "orthogonal", "angle-interlock")
 #: TexGen's 2D weaves and two section cases, chosen with --weaves (texgen_side.WEAVES).
-MORE = ("plain", "plain-refine", "twill", "plain-lenticular", "plain-rotated")
+MORE = ("plain", "plain-refine", "twill", "plain-lenticular", "plain-rotated", "plain-hybrid")
 
 
 def texgen_python(given: str | None) -> str | None:

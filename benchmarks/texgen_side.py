@@ -121,6 +121,9 @@ WEAVES = {
     "plain": _plain, "plain-refine": lambda tg: _plain(tg, True), "twill": _twill,
     "plain-lenticular": lambda tg: _plain_with(tg, tg.CSectionLenticular(1.0, 0.1)),
     "plain-rotated": lambda tg: _plain_with(tg, tg.CSectionRotated(tg.CSectionEllipse(1.0, 0.1), 0.05)),
+    # A lenticular upper half over an elliptic lower half (TexGen's two-piece CSectionHybrid).
+    "plain-hybrid": lambda tg: _plain_with(tg, tg.CSectionHybrid(tg.CSectionLenticular(1.0, 0.1),
+                                                                 tg.CSectionEllipse(1.0, 0.1))),
 }
 
 
