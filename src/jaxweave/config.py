@@ -83,6 +83,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, DEFAULT_SIZE
+from .rve import default_path
 from .weave import CRIMPS, Weave, format_code, parse_code, preset, preset_names
 
 __all__ = ["Config", "Key", "SCHEMA", "load_config", "parse_config", "dump_config", "resolve"]
@@ -288,8 +289,8 @@ class Config:
     periodic_x3: bool = False
 
     def __post_init__(self):
-        if self.path is None:  # the weave's own construction (rve.default_path)
-            object.__setattr__(self, "path", "spline" if getattr(self.weave, "crimp", "weft") == "both" else "offset")
+        if self.path is None:  # the weave's own construction
+            object.__setattr__(self, "path", default_path(self.weave))
 
     def to_dict(self) -> dict:
         """The fully resolved configuration, in the file's layout (every key explicit)."""
