@@ -2,6 +2,8 @@
 and the balanced plain weave balanced, nominal and contact-free, against its mirror image."""
 
 import dataclasses
+import json
+import os
 
 import jax.numpy as jnp
 import numpy as np
@@ -44,6 +46,8 @@ def test_crimp_both_takes_spline_paths():
     assert parse_config({"weave": {"preset": "plain"}}).path == "offset"
     with pytest.raises(ValueError, match="weave.crimp"):
         parse_config({"weave": {"preset": "plain", "crimp": "all"}})
+    with pytest.raises(ValueError, match='rve.path: "offset" builds weft paths round straight warp'):
+        parse_config({"weave": {"preset": "plain", "crimp": "both"}, "rve": {"path": "offset"}})
 
 
 @pytest.fixture(scope="module")
@@ -106,3 +110,15 @@ def test_straight_warp_passage_heights_are_the_layer_heights(rves):
     w, rve = rves["orthogonal"]
     z = np.asarray(rve.groups[0].yarns.spine.points)[:, 0, 2]
     np.testing.assert_allclose(w.warp_passage_heights(), np.broadcast_to(z[:, None], (w.n_warp, w.n_stacks)))
+
+
+def test_show_names_the_paths_and_the_crimp(capsys):
+    from jaxweave.cli import main
+
+    toml = os.path.join(os.path.dirname(__file__), "..", "docs", "examples", "plain-balanced.toml")
+    assert main(["show", toml, "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["path"] == "spline" and info["crimp"] == "both"
+    assert info["max_penetration"] > 0  # the nominal spline paths meet
+    assert main(["show", toml]) == 0
+    assert "paths            spline, crimp both (warp and weft crimp); they meet" in capsys.readouterr().out

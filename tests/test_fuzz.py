@@ -79,6 +79,8 @@ def config(draw, shapes, presets, codes=CODES, layers=2, paths=("offset", "splin
     doc = {"weave": draw(valid_weave(shapes, presets, codes, layers))}
     if draw(st.booleans()):
         doc["rve"] = {"path": draw(st.sampled_from(paths))}
+    if draw(st.integers(0, 3)) == 0:  # both families crimped: 2D weaves only, spline paths only
+        doc["weave"]["crimp"] = draw(st.sampled_from(["weft", "both"]))
     if draw(st.booleans()):
         doc["contact"] = {"offset": draw(st.floats(0.0, 0.005))}
     if draw(st.booleans()):

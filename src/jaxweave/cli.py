@@ -59,7 +59,9 @@ def cmd_show(args) -> int:
     with times.stage("summary"):
         info = summary(rve, weave if is_weave else None)
     info["name"] = weave.name
+    info["path"] = config.path if is_weave else "texgen"
     if is_weave:
+        info["crimp"] = weave.crimp
         info["coding"] = weave.coding_strings()
     else:
         info["notes"] = weave.notes
@@ -88,6 +90,10 @@ def cmd_show(args) -> int:
     print(f"  fibre vol. frac. {info['fibre_volume_fraction']:.4f}")
     print(f"  min gap          {info['min_gap']:.3e}  (max penetration {info['max_penetration']:.3e})")
     print(f"  crimp            max {info['crimp_max']:.4f}, mean {info['crimp_mean']:.4f}")
+    if is_weave:
+        who = "warp and weft" if weave.crimp == "both" else "weft and binders"
+        meet = "; they meet until made contact-free (jaxweave geometry)" if config.path == "spline" else ""
+        print(f"  paths            {config.path}, crimp {weave.crimp} ({who} crimp){meet}")
     print("  contacts         " + ", ".join(f"{k} {v}" for k, v in info["contacts"].items()))
     if is_weave:
         print("  coding           " + "\n                   ".join(" ".join(row) for row in info["coding"]))

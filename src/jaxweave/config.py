@@ -533,6 +533,9 @@ def parse_config(d: dict) -> Config:
         raise ValueError("weave: missing table [weave] (a preset or a coding matrix)")
     weave = _parse_weave(_table(d["weave"], "weave"))
     rve, contact, mesh, output = (_parse_section(d, name) for name in ("rve", "contact", "mesh", "output"))
+    if rve["path"] == "offset" and weave.crimp == "both":
+        raise ValueError('rve.path: "offset" builds weft paths round straight warp yarns; weave.crimp = "both" puts '
+                         'both families on splines through their crossings: use "spline" (its default)')
     if rve["periodic_x3"] and rve["trim_x3"] is None:
         raise ValueError("rve.periodic_x3: needs rve.trim_x3 = [z_lo, z_hi] (their distance is the x3 period)")
     return Config(weave, rve["path"], rve["trim_x3"], contact["offset"], contact["master"], mesh, output,
