@@ -179,6 +179,19 @@ def _inner(el, where: str):
     return inner
 
 
+def _transformed(el, pts: np.ndarray, where: str) -> np.ndarray:
+    """The points (P, 2) of a ``CSectionRotated``'s or ``CSectionScaled``'s inner section, turned
+    by its ``Angle`` or scaled by its ``Scale`` as TexGen does."""
+    if el.get("type") == "CSectionScaled":
+        scale = _xy(el.get("Scale"), f"{where}.Scale")
+        if not np.all(scale > 0):
+            raise ValueError(f"{where}.Scale: must be > 0 in x and y, got {scale.tolist()}")
+        return pts * scale
+    ang = _num(el, "Angle", where)
+    c, s = np.cos(ang), np.sin(ang)
+    return np.stack([pts[:, 0] * c - pts[:, 1] * s, pts[:, 0] * s + pts[:, 1] * c], axis=1)
+
+
 def _points_at(el, t: np.ndarray, where: str) -> np.ndarray:
     """TexGen's ``GetPoint(t)`` of a curved section (and of rotated, scaled and hybrid ones of
     them) at its parameters ``t`` in [0, 1): the points (len(t), 2)."""
@@ -193,15 +206,8 @@ def _points_at(el, t: np.ndarray, where: str) -> np.ndarray:
         return np.stack([x, h / 2 * np.sign(s) * np.abs(s) ** p], axis=1)
     if kind == "CSectionLenticular":
         return _lenticular(*_lenticular_size(el, where), t)
-    if kind == "CSectionRotated":
-        pts = _points_at(_inner(el, where), t, f"{where}.Section")
-        ca, sa = np.cos(_num(el, "Angle", where)), np.sin(_num(el, "Angle", where))
-        return np.stack([pts[:, 0] * ca - pts[:, 1] * sa, pts[:, 0] * sa + pts[:, 1] * ca], axis=1)
-    if kind == "CSectionScaled":
-        scale = _xy(el.get("Scale"), f"{where}.Scale")
-        if not np.all(scale > 0):
-            raise ValueError(f"{where}.Scale: must be > 0 in x and y, got {scale.tolist()}")
-        return _points_at(_inner(el, where), t, f"{where}.Section") * scale
+    if kind in ("CSectionRotated", "CSectionScaled"):
+        return _transformed(el, _points_at(_inner(el, where), t, f"{where}.Section"), where)
     if kind == "CSectionHybrid":
         return _hybrid_points(el, t, where)
     raise ValueError(f"{where}: a {kind} inside a CSectionHybrid is not supported (ellipse, power ellipse, "
@@ -246,15 +252,7 @@ def section_contour(el, where: str) -> np.ndarray:
     if kind in ("CSectionEllipse", "CSectionPowerEllipse", "CSectionLenticular", "CSectionHybrid"):
         return _points_at(el, t, where)
     if kind in ("CSectionRotated", "CSectionScaled"):
-        pts = section_contour(_inner(el, where), f"{where}.Section")
-        if kind == "CSectionScaled":
-            scale = _xy(el.get("Scale"), f"{where}.Scale")
-            if not np.all(scale > 0):
-                raise ValueError(f"{where}.Scale: must be > 0 in x and y, got {scale.tolist()}")
-            return pts * scale
-        ang = _num(el, "Angle", where)
-        c, s = np.cos(ang), np.sin(ang)
-        return np.stack([pts[:, 0] * c - pts[:, 1] * s, pts[:, 0] * s + pts[:, 1] * c], axis=1)
+        return _transformed(el, section_contour(_inner(el, where), f"{where}.Section"), where)
     raise ValueError(f"{where}: section type {kind!r} is not supported ({', '.join(SUPPORTED)})")
 
 
