@@ -215,3 +215,23 @@ def test_near_query_overflow_falls_back_to_the_full_query(rves):
     roomy = rve.near_query(pts, fn, False, capacity=1.0)
     assert bool((full == tiny).all()) and bool((full == roomy).all())
     assert int(full.sum()) > 0
+
+
+def test_a_large_query_runs_in_steps_with_the_same_values(rves, monkeypatch):
+    """More than POINT_CHUNK points go through the queries in steps (bounded memory): the
+    radial measures, regions and signed distances equal those of one step, point for point."""
+    import jaxweave.rve as rve_module
+
+    _, rve = rves["plain"]
+    pts = jax.random.uniform(jax.random.PRNGKey(7), (250, 3)) * rve.lengths + rve.lo
+
+    def queries(r, p):
+        return r.radial_measures(p), r.region(p), r.signed_distances(p)
+
+    one = jax.jit(queries)(rve, pts)
+    monkeypatch.setattr(rve_module, "POINT_CHUNK", 64)  # 250 points: four steps, the last padded
+    steps = jax.jit(queries)(rve, pts)
+    for a, b in zip(one, steps):
+        assert a.shape == b.shape == ((250,) if a.ndim == 1 else (rve.n_yarns, 250))
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
+    assert {0, 1, 2, 3, 4} == set(np.asarray(one[1]).tolist())

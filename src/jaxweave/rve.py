@@ -31,6 +31,24 @@ __all__ = ["WeaveParams", "YarnGroup", "RVE", "build_rve", "default_params", "de
 #: along x2 (weft, binder) take +x1, so that the height axis e3 = e1 x e2 is +x3 for both.
 WIDTH_AXIS = {0: (0.0, -1.0, 0.0), 1: (1.0, 0.0, 0.0)}
 
+#: The most points a query (:meth:`RVE.query`, :meth:`RVE.near_query` and the tests built on
+#: them) takes in one step: a larger set runs in steps of this many (``lax.map``), so that its
+#: memory stays that of one step (200,000 points against the orthogonal preset in one step
+#: asked XLA for 26 GB).
+POINT_CHUNK = 1 << 14
+
+
+def _in_steps(points, fn):
+    """``fn(points)``, an array (n_yarns, n_points, ...), at most :data:`POINT_CHUNK` points at a
+    time (the last step padded with copies of the first point)."""
+    n = points.shape[0]
+    if n <= POINT_CHUNK:
+        return fn(points)
+    steps = -(-n // POINT_CHUNK)
+    padded = jnp.concatenate([points, jnp.broadcast_to(points[:1], (steps * POINT_CHUNK - n, 3))])
+    out = jnp.moveaxis(jax.lax.map(fn, padded.reshape(steps, POINT_CHUNK, 3)), 0, 1)  # (n_yarns, steps, chunk, ...)
+    return out.reshape((out.shape[0], steps * POINT_CHUNK) + out.shape[3:])[:, :n]
+
 
 class WeaveParams(eqx.Module):
     """The continuous, differentiable parameters of a weave (the coding stays fixed).
@@ -175,9 +193,9 @@ class RVE(eqx.Module):
     def query(self, points, fn):
         """``fn(yarn, point)`` for every yarn (nearest periodic image) and point.
 
-        Returns an array of shape (n_yarns, n_points, ...) in global yarn order."""
-        outs = [self._group_query(g, points, fn) for g in self.groups]
-        return self._reorder(outs)
+        Returns an array of shape (n_yarns, n_points, ...) in global yarn order (more than
+        :data:`POINT_CHUNK` points in steps of that many)."""
+        return _in_steps(points, lambda q: self._reorder([self._group_query(g, q, fn) for g in self.groups]))
 
     def _reorder(self, outs):
         order = np.argsort(np.concatenate([np.asarray(g.index) for g in self.groups]))
@@ -190,7 +208,11 @@ class RVE(eqx.Module):
 
         The near points of each yarn are gathered into a buffer of ``capacity * n_points``
         slots (the allocate/update split of a neighbour list); if any yarn has more, the whole
-        query falls back to :meth:`query` (a ``lax.cond``, so only one branch runs)."""
+        query falls back to :meth:`query` (a ``lax.cond``, so only one branch runs). More than
+        :data:`POINT_CHUNK` points go in steps of that many, each with its own buffer."""
+        return _in_steps(points, lambda q: self._near_query(q, fn, fill, capacity))
+
+    def _near_query(self, points, fn, fill, capacity):
         n = points.shape[0]
         cap = max(1, min(n, int(np.ceil(capacity * n))))
         masks = [self._near_mask(g, points) for g in self.groups]
