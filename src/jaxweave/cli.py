@@ -427,7 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write DIR/yarns.vtu, DIR/surfaces.vtu, DIR/rve.json and DIR/geometry.json")
     p.add_argument("--path", choices=("offset", "spline"), default=None,
                    help="weft paths: the 2.1 offset construction (default) or splines through the crossings")
-    p.add_argument("--offset", type=float, default=None, help="detection offset (default 2%% of the smallest radius)")
+    p.add_argument("--offset", type=float, default=None,
+                   help="detection offset, a length in the weave's units (default 2%% of the smallest radius)")
     p.add_argument("--master", choices=("warp", "weft", "binder"), default=None,
                    help="family kept at nominal size (default: balanced contacts)")
     p.add_argument("--samples", type=int, default=4000, help="random surface samples per yarn for the check")
@@ -445,8 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", required=True, help="write DIR/rve.vtu, rve.msh, rve.inp, report.json")
     p.add_argument("--path", choices=("offset", "spline"), default=None, help="weft paths (as for geometry)")
     p.add_argument("--offset", type=float, default=None,
-                   help=f"detection offset, the resin gap at contacts (default {MESH_OFFSET:g} x the envelope; with "
-                        "--mesher gmsh 2%% of the smallest radius)")
+                   help=f"detection offset, the resin gap at contacts: a length in the weave's units, not in radii "
+                        f"(default {MESH_OFFSET:g} x the envelope's length; with --mesher gmsh 2%% of the "
+                        "smallest radius)")
     p.add_argument("--master", choices=("warp", "weft", "binder"), default=None, help="family kept at nominal size")
     p.add_argument("--size", type=float, default=None,
                    help="target tet edge length away from the surfaces, in smallest section radii "
