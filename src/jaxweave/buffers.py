@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["chunked", "take_padded", "compact_indices", "bucket", "padded_size", "even_chunks"]
+__all__ = ["chunked", "in_blocks", "take_padded", "compact_indices", "bucket", "padded_size", "even_chunks"]
 
 
 def chunked(fn, valid=None, count=None, chunk: int = 256):
@@ -53,6 +53,21 @@ def chunked(fn, valid=None, count=None, chunk: int = 256):
         return flat(jax.lax.map(step, (rows, ok)))
 
     return run
+
+
+def in_blocks(fn, x, block: int):
+    """``fn(x)`` for ``x`` (N, ...) at most ``block`` rows at a time (``lax.map``, the last block
+    padded by repeating the last row), where ``fn`` maps a set of rows to an array whose axis 1
+    runs over them (an (n_yarns, N, ...) query): so its memory is that of one block. Unlike
+    :func:`chunked`, ``fn`` sees a whole block, not one row; ``N <= block`` is one plain call."""
+    n = x.shape[0]
+    if n <= block:
+        return fn(x)
+    steps = -(-n // block)
+    rows = jnp.pad(x, [(0, steps * block - n)] + [(0, 0)] * (x.ndim - 1), mode="edge")
+    rows = rows.reshape((steps, block) + x.shape[1:])
+    out = jnp.moveaxis(jax.lax.map(fn, rows), 0, 1)  # (lead, steps, block, ...)
+    return out.reshape((out.shape[0], steps * block) + out.shape[3:])[:, :n]
 
 
 def take_padded(x, idx, fill=0.0):

@@ -19,6 +19,7 @@ from jaxtyping import Array, Float
 from . import projection as _proj
 from ._numerics import require_x64
 from ._programs import cached_jit
+from .buffers import in_blocks
 from .clearance import check_clearance
 from .section import EllipseSection
 from .spine import Spine, spline_spine, straight_spine, weft_spine
@@ -32,22 +33,10 @@ __all__ = ["WeaveParams", "YarnGroup", "RVE", "build_rve", "default_params", "de
 WIDTH_AXIS = {0: (0.0, -1.0, 0.0), 1: (1.0, 0.0, 0.0)}
 
 #: The most points a query (:meth:`RVE.query`, :meth:`RVE.near_query` and the tests built on
-#: them) takes in one step: a larger set runs in steps of this many (``lax.map``), so that its
-#: memory stays that of one step (200,000 points against the orthogonal preset in one step
-#: asked XLA for 26 GB).
+#: them) takes in one step: a larger set runs in steps of this many
+#: (:func:`jaxweave.buffers.in_blocks`), so that its memory stays that of one step (200,000
+#: points against the orthogonal preset in one step asked XLA for 26 GB).
 POINT_CHUNK = 1 << 14
-
-
-def _in_steps(points, fn):
-    """``fn(points)``, an array (n_yarns, n_points, ...), at most :data:`POINT_CHUNK` points at a
-    time (the last step padded with copies of the first point)."""
-    n = points.shape[0]
-    if n <= POINT_CHUNK:
-        return fn(points)
-    steps = -(-n // POINT_CHUNK)
-    padded = jnp.concatenate([points, jnp.broadcast_to(points[:1], (steps * POINT_CHUNK - n, 3))])
-    out = jnp.moveaxis(jax.lax.map(fn, padded.reshape(steps, POINT_CHUNK, 3)), 0, 1)  # (n_yarns, steps, chunk, ...)
-    return out.reshape((out.shape[0], steps * POINT_CHUNK) + out.shape[3:])[:, :n]
 
 
 class WeaveParams(eqx.Module):
@@ -195,7 +184,10 @@ class RVE(eqx.Module):
 
         Returns an array of shape (n_yarns, n_points, ...) in global yarn order (more than
         :data:`POINT_CHUNK` points in steps of that many)."""
-        return _in_steps(points, lambda q: self._reorder([self._group_query(g, q, fn) for g in self.groups]))
+        def all_groups(q):
+            return self._reorder([self._group_query(g, q, fn) for g in self.groups])
+
+        return in_blocks(all_groups, points, POINT_CHUNK)
 
     def _reorder(self, outs):
         order = np.argsort(np.concatenate([np.asarray(g.index) for g in self.groups]))
@@ -210,7 +202,7 @@ class RVE(eqx.Module):
         slots (the allocate/update split of a neighbour list); if any yarn has more, the whole
         query falls back to :meth:`query` (a ``lax.cond``, so only one branch runs). More than
         :data:`POINT_CHUNK` points go in steps of that many, each with its own buffer."""
-        return _in_steps(points, lambda q: self._near_query(q, fn, fill, capacity))
+        return in_blocks(lambda q: self._near_query(q, fn, fill, capacity), points, POINT_CHUNK)
 
     def _near_query(self, points, fn, fill, capacity):
         n = points.shape[0]

@@ -187,9 +187,6 @@ def box_triangles(lo, hi):
     return corners, np.array(tri)
 
 
-_CHUNK = 1 << 14
-
-
 @functools.cache
 def _region_fn():
     """The jitted inside test, made once (jax imported lazily: this module is NumPy)."""
@@ -200,12 +197,14 @@ def _region_fn():
 
 def label_points(rve, points) -> np.ndarray:
     """Region of each point (0 resin, k yarn k) by the core's test, in fixed-size chunks so that
-    it compiles once per RVE structure."""
+    it compiles once per RVE structure (one query step each, :data:`jaxweave.rve.POINT_CHUNK`)."""
+    from ...rve import POINT_CHUNK
+
     fn = _region_fn()
     out = []
-    for s in range(0, len(points), _CHUNK):
-        chunk = points[s : s + _CHUNK]
-        pad = np.concatenate([chunk, np.repeat(chunk[:1], _CHUNK - len(chunk), axis=0)])
+    for s in range(0, len(points), POINT_CHUNK):
+        chunk = points[s : s + POINT_CHUNK]
+        pad = np.concatenate([chunk, np.repeat(chunk[:1], POINT_CHUNK - len(chunk), axis=0)])
         out.append(np.asarray(fn(rve, pad))[: len(chunk)])
     return np.concatenate(out)
 
