@@ -389,3 +389,26 @@ def test_mesh_weave_ties_the_contact_gaps_to_the_envelope(monkeypatch):
     with pytest.raises(ValueError, match=r"envelope: must be in \(0, smallest section radius"):
         mesh_weave(w, mesher=TetWild(envelope=-1.0))
     assert len(seen) == 4  # refused before the inflate
+
+
+def test_row_reductions_and_leaf_origins_equal_numpys():
+    """The surface stage's column-by-column row reductions and the quadtree's bit-mask leaf
+    origins give exactly NumPy's ``any``/``all`` and ``i - i % s``."""
+    from jaxweave._numerics import rows_all, rows_any
+    from jaxweave.mesh.quadtree import Forest
+
+    rng = np.random.default_rng(3)
+    for shape in ((0, 3), (1, 3), (1000, 3), (500, 2)):
+        mask = rng.random(shape) < 0.6
+        assert np.array_equal(rows_any(mask), mask.any(axis=1))
+        assert np.array_equal(rows_all(mask), mask.all(axis=1))
+    forest = Forest(6, 4, 3, np.zeros((48, 32), dtype=np.int8))
+    for _ in range(3):  # split random leaves, then balance: a forest of mixed levels
+        leaves = forest.leaves()
+        forest = forest.split(leaves, rng.random(len(leaves.level)) < 0.3)
+    forest = forest.balance()
+    size = 2 ** (forest.max_level - forest.level.astype(np.int64))
+    i, j = np.arange(forest.shape[0])[:, None], np.arange(forest.shape[1])[None, :]
+    oi, oj = forest.origins()
+    assert len(np.unique(forest.level)) > 1
+    assert np.array_equal(oi, i - i % size) and np.array_equal(oj, j - j % size)

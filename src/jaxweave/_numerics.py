@@ -74,3 +74,22 @@ def padded_indices(mask) -> np.ndarray:
     # A stable sort of "not kept" puts each row's kept indices first, in order.
     order = np.argsort(~mask, axis=-1, kind="stable")[..., :width]
     return np.where(np.take_along_axis(mask, order, axis=-1), order, -1)
+
+
+def rows_any(mask) -> np.ndarray:
+    """``mask.any(axis=1)`` of a 2-D boolean NumPy array with few columns (a triangle's three
+    vertices, a point's three coordinates), column by column: NumPy's reduction over a short last
+    axis costs several times more (1.7 s of the 32-yarn surface stage's clipping)."""
+    out = mask[:, 0].copy()
+    for j in range(1, mask.shape[1]):
+        out |= mask[:, j]
+    return out
+
+
+def rows_all(mask) -> np.ndarray:
+    """``mask.all(axis=1)`` of a 2-D boolean NumPy array with few columns, column by column (as
+    :func:`rows_any`)."""
+    out = mask[:, 0].copy()
+    for j in range(1, mask.shape[1]):
+        out &= mask[:, j]
+    return out

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import projection as _proj
+from ._numerics import rows_all
 from ._programs import cached_jit
 from .buffers import padded_size
 
@@ -153,18 +154,19 @@ class _PointGrid:
         cid = ij[:, 0] * self.shape[1] + ij[:, 1]
         self.order = np.argsort(cid, kind="stable")
         self.start = np.searchsorted(cid[self.order], np.arange(self.shape[0] * self.shape[1] + 1))
+        self.points = points[self.order]  # in cell order: a run of cells is a slice
 
-    def near(self, box) -> np.ndarray:
-        """Indices of the points in the cells that meet ``box``'s in-plane extent."""
+    def near(self, box) -> tuple[np.ndarray, np.ndarray]:
+        """Indices and coordinates of the points in the cells that meet ``box``'s in-plane extent."""
         lo = np.floor((box[0, :2] - self.lo) / self.cell).astype(np.int64)
         hi = np.floor((box[1, :2] - self.lo) / self.cell).astype(np.int64)
         i0, j0 = max(lo[0], 0), max(lo[1], 0)
         i1, j1 = min(hi[0], self.shape[0] - 1), min(hi[1], self.shape[1] - 1)
         if i0 > i1 or j0 > j1:
-            return np.zeros(0, dtype=np.int64)
-        rows = [self.order[self.start[i * self.shape[1] + j0] : self.start[i * self.shape[1] + j1 + 1]]
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+        runs = [slice(self.start[i * self.shape[1] + j0], self.start[i * self.shape[1] + j1 + 1])
                 for i in range(i0, i1 + 1)]
-        return np.concatenate(rows)
+        return np.concatenate([self.order[r] for r in runs]), np.concatenate([self.points[r] for r in runs])
 
 
 def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int = 8):
@@ -201,9 +203,8 @@ def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int 
         b = b.reshape(-1, 2, 3)
         meets = np.all((b[:, 0] <= hi_all) & (b[:, 1] >= lo_all), axis=1)
         for box, im in zip(b[meets], img[meets]):
-            idx = grid.near(box)
-            q = points[idx]
-            hit = idx[np.all((q >= box[0]) & (q <= box[1]), axis=1)]
+            idx, q = grid.near(box)
+            hit = idx[rows_all((q >= box[0]) & (q <= box[1]))]
             if len(hit):
                 found_p.append(hit)
                 found_y.append(np.full(len(hit), k))

@@ -63,14 +63,15 @@ class Forest:
         return self.level.shape
 
     def _cell_size(self):
-        return (2 ** (self.max_level - self.level.astype(np.int64))).astype(np.int64)
+        return np.left_shift(1, self.max_level - self.level.astype(np.int64))
 
     def origins(self):
         """Lower-left finest cell of the leaf covering each finest cell."""
-        s = self._cell_size()
+        # Cell sizes are powers of two: i - i % s is i with its low bits cleared.
+        mask = ~(self._cell_size() - 1)
         i = np.arange(self.shape[0])[:, None]
         j = np.arange(self.shape[1])[None, :]
-        return i - i % s, j - j % s
+        return i & mask, j & mask
 
     def leaves(self) -> Leaves:
         s = self._cell_size()

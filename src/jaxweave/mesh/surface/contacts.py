@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..._numerics import rows_any
 from ..sample import contact_measure, enlarged
 from .base import STRIP, SurfaceError, boundary_edges, components, directed_edges, in_sorted, triangle_angles
 from .check import periodic_agree, periodic_pairs
@@ -37,13 +38,13 @@ def smooth_patch(tris, candidates: np.ndarray, patch: np.ndarray, rounds: int = 
     if not len(candidates):
         return candidates[:0]
     # Only triangles within ``rounds`` vertex rings of the patch can join it: the rest go first.
-    near = patch.copy()
-    mark = np.zeros(int(tris[candidates].max()) + 1, dtype=bool)
-    for _ in range(rounds):
-        mark[tris[candidates[near]]] = True
-        near = mark[tris[candidates]].any(axis=1)
-    candidates, patch = candidates[near], patch[near]
     sub = tris[candidates]
+    near = patch.copy()
+    mark = np.zeros(int(sub.max()) + 1, dtype=bool)
+    for _ in range(rounds):
+        mark[sub[near]] = True
+        near = rows_any(mark[sub])
+    candidates, patch, sub = candidates[near], patch[near], sub[near]
     if not len(sub):
         return candidates[:0]
     e = np.sort(directed_edges(sub), axis=1)
@@ -302,8 +303,10 @@ def conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
         # patch's own edges on it, the same rule on both faces.
         ib = periodic_agree(smooth_patch(tris, cand_b, contact[cand_b] == a + 1), periodic)
         edge_v = _plane_edge_vertices(tris, ib, at_plane, plane_v, len(points))
-        ring = np.where(at_plane[cand_b], (edge_v[tris[cand_b]] & plane_v[cand_b]).any(axis=1),
-                        np.isin(tris[cand_b], tris[ib]).any(axis=1))
+        in_ib = np.zeros(len(points), dtype=bool)
+        in_ib[tris[ib]] = True
+        ring = np.where(at_plane[cand_b], rows_any(edge_v[tris[cand_b]] & plane_v[cand_b]),
+                        rows_any(in_ib[tris[cand_b]]))
         ib = _plane_touches(tris, np.union1d(ib, cand_b[ring]), at_plane, plane_v, len(points))
         if not len(ia) or not len(ib):
             counts["skipped"] += 1

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..._numerics import rows_all, rows_any
 from ...rve import RVE
 from ..quadtree import Forest
 from ..sample import surface_points
@@ -66,9 +67,9 @@ def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float, 
     # copies, so both faces make the same choice). Nor snap where the surface would only touch
     # the plane (:func:`grazing`): those vertices stay where they are too. (Both rules look only
     # at the triangles with a vertex to snap, the band along the plane: ``on`` only shrinks.)
-    band = tris[on[tris].any(axis=1)]
+    band = tris[rows_any(on[tris])]
     while True:
-        full = on[band].all(axis=1)
+        full = rows_all(on[band])
         if full.any():
             tt = band[full]
             on[tt[np.arange(len(tt)), np.abs(d[tt]).argmax(axis=1)]] = False
@@ -80,8 +81,8 @@ def _clip(points, tris, axis: int, value: float, keep_below: bool, snap: float, 
     points[on, axis] = value
     d[on] = 0.0
     dt = d[tris]
-    keep = (dt >= 0).all(axis=1)
-    cross = (dt > 0).any(axis=1) & (dt < 0).any(axis=1)
+    keep = rows_all(dt >= 0)
+    cross = rows_any(dt > 0) & rows_any(dt < 0)
     out = [tris[keep]]
     if cross.any():
         ct, cd = tris[cross], dt[cross]
