@@ -201,7 +201,7 @@ def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int 
         b = boxes[None, :, :, :] + shifts[:, None, None, :]  # (n_shifts, n_chunks, 2, 3)
         img = np.broadcast_to(image_of[:, None], b.shape[:2]).reshape(-1)
         b = b.reshape(-1, 2, 3)
-        meets = np.all((b[:, 0] <= hi_all) & (b[:, 1] >= lo_all), axis=1)
+        meets = rows_all((b[:, 0] <= hi_all) & (b[:, 1] >= lo_all))
         for box, im in zip(b[meets], img[meets]):
             idx, q = grid.near(box)
             hit = idx[rows_all((q >= box[0]) & (q <= box[1]))]
