@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_mesh.py [PRESET | CONFIG.toml] [--envelope E ...] [--threads N]
         [--size H] [--offset D] [--opt-iter K] [--time-limit S] [--fit volume|surface|none]
-        [--mesher tetwild|gmsh] [--surface-ns NS] [--surface-levels L]
+        [--mesher tetwild|gmsh] [--surface-ns NS] [--surface-levels L] [--wedge-angle DEG]
 
 For each envelope (as a fraction of the smallest section radius; it sets the tet count) the
 whole `mesh_weave` pipeline runs once: geometry, contact-free inflate, contacts, tetrahedra
@@ -44,6 +44,9 @@ def main(argv=None):
     ap.add_argument("--mesher", default="tetwild", choices=("tetwild", "gmsh"))
     ap.add_argument("--surface-ns", type=int, default=3)
     ap.add_argument("--surface-levels", type=int, default=1)
+    ap.add_argument("--wedge-angle", type=float, default=None,
+                    help="with --mesher gmsh: the surface stage's smallest resin wedge in degrees (0: the strips "
+                         "as zipped; default: build_surfaces')")
     args = ap.parse_args(argv)
     if args.mesher == "gmsh":
         args.envelope, args.fit = args.envelope[:1], "none"
@@ -57,7 +60,10 @@ def main(argv=None):
         if args.offset is not None:
             extra["offset"] = args.offset * r_min
         if args.mesher == "gmsh":
-            extra.update(mesher="gmsh", surfaces={"ns": args.surface_ns, "levels": args.surface_levels})
+            surfaces = {"ns": args.surface_ns, "levels": args.surface_levels}
+            if args.wedge_angle is not None:
+                surfaces["wedge_angle"] = args.wedge_angle or None
+            extra.update(mesher="gmsh", surfaces=surfaces)
         extra.setdefault("mesher", TetWild(envelope=frac * r_min, opt_iter=args.opt_iter, fit=args.fit))
         out = mesh_weave(weave, threads=args.threads, time_limit=args.time_limit, **extra)
         wall = time.perf_counter() - t0
@@ -81,6 +87,8 @@ def main(argv=None):
             print(f"  gmsh: {m['surface_nodes']} surface nodes, {m['interior_nodes']} interior; yarns meshed again "
                   f"{m['yarns_meshed_again']}; face nodes with their partner {r['periodic_node_partners']}; "
                   f"tets below q 0.2: {r['quality']['below_0.2']}", flush=True)
+            for w in r["quality"].get("worst", []):
+                print(f"    q {w['q']:.3f} region {w['region']} at {[round(x, 4) for x in w['centre']]}", flush=True)
         if args.fit != "none":
             print(f"  fit {args.fit}: yarn volume error as fTetWild left it {m['yarn_volume_error_unfitted']:+.2%}, "
                   f"on the surfaces {m['yarn_volume_error_fitted']:+.2%}, final {m.get('yarn_volume_error', 0.0):+.2e}; "

@@ -412,3 +412,22 @@ def test_row_reductions_and_leaf_origins_equal_numpys():
     oi, oj = forest.origins()
     assert len(np.unique(forest.level)) > 1
     assert np.array_equal(oi, i - i % size) and np.array_equal(oj, j - j % size)
+
+
+def test_quality_summary_names_the_poorest_tets():
+    from jaxweave.mesh.volume.tetmesh import quality_summary
+
+    # A regular-ish tet, a flat one (q 0) in yarn 2 and a thin one (q < 0.2) in the resin.
+    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1],
+                       [5, 5, 5], [6, 5, 5], [5, 6, 5], [5.5, 5.5, 5.0],
+                       [9, 9, 9], [10, 9, 9], [9, 10, 9], [9.3, 9.3, 9.05]], dtype=float)
+    tets = np.array([[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11]])
+    mesh = TetMesh(points, tets, np.array([1, 2, 0], dtype=np.int32), np.zeros(3), np.full(3, 10.0))
+    q = tet_quality(points, tets)
+    assert q[0] > 0.2 and q[1] == 0.0 and 0 < q[2] < 0.2
+    s = quality_summary(q, mesh=mesh)
+    assert s["below_0.2"] == 2 and [w["region"] for w in s["worst"]] == [2, 0]
+    np.testing.assert_allclose(s["worst"][0]["centre"], points[4:8].mean(axis=0))
+    assert s["worst"][1]["q"] == pytest.approx(q[2])
+    assert "worst" not in quality_summary(q)
+    assert quality_summary(q, mesh=mesh, worst=1)["worst"][0]["q"] == 0.0

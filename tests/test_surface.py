@@ -21,6 +21,7 @@ from jaxweave.mesh.surface import (
     find_intersections,
     triangle_areas,
 )
+from jaxweave.mesh.surface.contacts import WEDGE_ANGLE
 from jaxweave.properties import yarn_volumes
 
 NS, LEVELS = 3, 2
@@ -187,6 +188,66 @@ def test_plain_surface_has_no_crossing_triangles(plain_surface):
     assert len(find_intersections(pts, tris)) > 0
 
 
+def _contour_wedges(s):
+    """Triangle by triangle: at each edge of an interface triangle that a strip triangle shares,
+    the angle (degrees) between that strip triangle and the master's own triangle beyond the
+    contour (the resin wedge), with the strip triangle's third node."""
+    iface = (s.side_a > 0) & (s.side_b > 0)
+    by_edge = {}
+    for i, t in enumerate(s.triangles.tolist()):
+        for k in range(3):
+            by_edge.setdefault(frozenset((t[k], t[(k + 1) % 3])), []).append((i, t[(k + 2) % 3]))
+    out = []
+    for edge, around in by_edge.items():
+        if not any(iface[i] for i, _ in around):
+            continue
+        strips = [w for i, w in around if s.kind[i] == STRIP]
+        masters = [w for i, w in around if s.kind[i] == 0 and s.side_b[i] == 0]
+        if len(strips) != 1 or len(masters) != 1:
+            continue
+        u, v = (s.points[x] for x in edge)
+        d = (v - u) / np.linalg.norm(v - u)
+        a, b = (s.points[w] - u for w in (strips[0], masters[0]))
+        a, b = a - a.dot(d) * d, b - b.dot(d) * d
+        out.append((np.degrees(np.arccos(np.clip(a.dot(b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))), strips[0]))
+    return out
+
+
+def test_opened_wedges_stand_at_the_angle_and_cost_the_slaves_little(plain_surface):
+    rve, opened = plain_surface  # the default: wedges opened to WEDGE_ANGLE
+    assert opened.info["wedge_angle"] == WEDGE_ANGLE == 25.0
+    s = build_surfaces(rve, ns=NS, levels=LEVELS, wedge_angle=None)  # the strips as zipped
+    check_surface(opened)
+    assert len(find_intersections(opened.points, opened.triangles)) == 0
+    # The same regions and triangle kinds (the strips' edges flipped, the nodes renumbered by the
+    # weld); only the slaves' strip nodes off the contour moved, none on a box plane.
+    for name in ("side_a", "side_b", "kind"):
+        np.testing.assert_array_equal(getattr(opened, name), getattr(s, name))
+    old_rows = {tuple(p) for p in s.points.tolist()}
+    moved = np.array([i for i, p in enumerate(opened.points.tolist()) if tuple(p) not in old_rows])
+    assert len(moved) == opened.info["wedge_nodes_moved"] > 0
+    assert len(opened.points) == len(s.points)
+    strip_nodes = np.unique(opened.triangles[opened.kind == STRIP])
+    iface_nodes = np.unique(opened.triangles[(opened.side_a > 0) & (opened.side_b > 0)])
+    assert np.all(np.isin(moved, strip_nodes)) and not np.any(np.isin(moved, iface_nodes))
+    assert not np.any((opened.points[moved] == s.lo) | (opened.points[moved] == s.hi))
+    # Every other triangle is the one it was, corner for corner, but at the moved nodes.
+    kept = opened.kind != STRIP
+    differs = np.any(opened.points[opened.triangles[kept]] != s.points[s.triangles[kept]], axis=2)
+    assert np.all(np.isin(opened.triangles[kept][differs], moved))
+    before = _contour_wedges(s)
+    assert min(a for a, _ in before) < WEDGE_ANGLE  # the strips alone leave sharper wedges
+    on_plane = np.any((opened.points == s.lo) | (opened.points == s.hi), axis=1)
+    after = [a for a, w in _contour_wedges(opened) if not on_plane[w]]
+    assert len(after) > 0 and min(after) >= WEDGE_ANGLE - 1e-6
+    # Masters (warps 1, 2) keep their volumes; the slaves' change by a sliver.
+    v0, v1 = s.region_volumes(), opened.region_volumes()
+    np.testing.assert_allclose(v1[1:3], v0[1:3], rtol=1e-12)
+    change = v1[3:] / v0[3:] - 1
+    assert np.all(np.abs(change) < 5e-3), change
+    assert v1.sum() == pytest.approx(v0.sum(), rel=1e-12)
+
+
 def test_surface_is_deterministic_and_round_trips(plain_surface, tmp_path):
     rve, s = plain_surface
     again = build_surfaces(rve, ns=NS, levels=LEVELS)
@@ -214,6 +275,9 @@ def test_surface_bad_input(plain_contact_free):
     trimmed = jw.build_rve(jw.preset("plain"), trim_x3=(-0.05, 0.05))
     with pytest.raises(ValueError, match="x3_margin: the box is trimmed"):
         build_surfaces(trimmed, x3_margin=0.1)
+    for bad in (0.0, 50.0, float("nan")):
+        with pytest.raises(ValueError, match="wedge_angle"):
+            build_surfaces(rve, wedge_angle=bad)
     with pytest.raises(ValueError, match="points"):
         SurfaceMesh(np.zeros((3, 2)), np.zeros((1, 3), int), np.zeros(1), np.zeros(1), np.zeros(1), 0, 1)
 

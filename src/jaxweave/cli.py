@@ -271,6 +271,12 @@ def cmd_mesh(args) -> int:
               f"vertices moved; yarn volume {mesher['yarn_volume_error_unfitted']:+.2%} as fTetWild left it")
     print(f"  quality   min {q['min']:.3f}, 1st percentile {q['p01']:.3f}, median {q['median']:.3f} (Eq. 6); "
           f"{q['below_0.2']} tets below 0.2")
+    if q.get("worst"):
+        where = []
+        for w in q["worst"][:3]:
+            region = f"yarn {w['region']}" if w["region"] else "resin"
+            where.append(f"q {w['q']:.3f} in {region} at ({', '.join(f'{x:.4g}' for x in w['centre'])})")
+        print("  poorest   " + "; ".join(where))
     partners = r["periodic_node_partners"]
     matched = ", ".join(f"{ax} {m} of {n}" for ax, (m, n) in partners.items())
     print(f"  periodic  {r['periodic_equations']} node equations; face nodes with their partner: {matched}")

@@ -195,7 +195,7 @@ def mesh_rve(rve, n_bins: int = 8, periodic: bool = True, progress=_noop, **volu
             "fibre_meshed": float((packing * meshed).sum() / box),
         },
         "yarn_volume": {"geometric": geo.tolist(), "meshed": meshed.tolist()},
-        "quality": quality_summary(quality),
+        "quality": quality_summary(quality, mesh=mesh),
         "checks": checks,
         "periodic_equations": 0 if constraints is None else int(len(constraints.slave)),
         "periodic_node_partners": node_partners(mesh, axes),

@@ -11,7 +11,7 @@ from ...rve import RVE
 from .adapt import adapt_forests, box_shift, coarse_sizes
 from .base import SurfaceError, SurfaceMesh, periodic_axes, rve_box, triangle_areas
 from .check import match_periodic, weld
-from .contacts import conform_contacts, tube_contacts
+from .contacts import WEDGE_ANGLE, conform_contacts, open_wedges, tube_contacts
 from .faces import cap_boundaries, edge_points, face_border, face_mesh, face_paths
 from .trim import trimmed_yarn
 
@@ -29,6 +29,7 @@ def build_surfaces(
     shift="auto",
     x3_margin: float | None = None,
     conforming: bool = True,
+    wedge_angle: float | None = WEDGE_ANGLE,
 ) -> SurfaceMesh:
     """The assembled conforming surface of the RVE: trimmed yarn surfaces, their caps, the resin's
     box faces (the module doc gives the steps).
@@ -45,9 +46,15 @@ def build_surfaces(
             trim_x3=...)``) is used as it is: its x3 planes cut the yarns (Figs. 23-25).
         conforming: make every contact a shared interface (Fig. 20, :func:`conform_contacts`);
             ``False`` leaves the resin gap of the contact-free input at every contact.
+        wedge_angle: with ``conforming``, smooth the strips' slave loops and open the resin wedge
+            along every contact contour to at least this angle (degrees, in (0, 45]) by moving
+            the slave's strip nodes into the slave (:func:`open_wedges`; default
+            :data:`WEDGE_ANGLE`, 25); ``None`` keeps the strips as they are zipped.
     """
     if rve.trimmed and x3_margin not in (None, 0.0):
         raise ValueError(f"surfaces: x3_margin: the box is trimmed in x3 and used as it is, got {x3_margin}")
+    if wedge_angle is not None and not (np.isfinite(wedge_angle) and 0 < wedge_angle <= 45):
+        raise ValueError(f"surfaces: wedge_angle must be an angle in (0, 45] degrees or None, got {wedge_angle}")
     t0 = time.perf_counter()
     if isinstance(shift, str):
         if shift != "auto":
@@ -85,6 +92,7 @@ def build_surfaces(
     points = np.concatenate(pts) if pts else np.zeros((0, 3))
     contact = []
     n_interfaces = {"conforming": 0, "skipped": 0}
+    n_opened = 0
     if tris:
         own = np.concatenate(side_a) - 1
         contact.append(tube_contacts(rve, forests[0].offset, points, np.concatenate(tris), own))
@@ -94,6 +102,9 @@ def build_surfaces(
                 points, np.concatenate(tris), own, contact[0], family, lo, hi, periodic_axes(rve)
             )
             tris, side_a, side_b, contact, kind = [t_all], [a_all], [b_all], [c_all], [k_all]
+            if wedge_angle is not None:
+                points, t_all, n_opened = open_wedges(points, t_all, a_all, b_all, k_all, lo, hi, wedge_angle)
+                tris = [t_all]
     edges_by_face = cap_boundaries(rve, points, tris, side_a, side_b, lo, hi)
     t_trim = time.perf_counter() - t0 - t_adapt
     edge_pts = edge_points(lo, hi, t_coarse)
@@ -177,6 +188,8 @@ def build_surfaces(
         "families": {k + 1: fam for g in rve.groups for k, fam in zip(g.index, g.family)},
         "face_triangles": face_sizes,
         "interfaces": n_interfaces,
+        "wedge_angle": wedge_angle,
+        "wedge_nodes_moved": n_opened,
         "timings_s": {"adapt": t_adapt, "trim": t_trim, "faces": time.perf_counter() - t0 - t_adapt - t_trim},
     }
     contact = np.concatenate(contact)

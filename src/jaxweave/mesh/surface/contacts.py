@@ -13,7 +13,12 @@ from .base import STRIP, SurfaceError, boundary_edges, components, directed_edge
 from .check import periodic_agree, periodic_pairs
 from .faces import face_paths
 
-__all__ = ["tube_contacts", "smooth_patch", "contour", "conform_contacts"]
+__all__ = ["tube_contacts", "smooth_patch", "contour", "conform_contacts", "open_wedges", "WEDGE_ANGLE"]
+
+# The smallest resin wedge (degrees) left along a contact contour by default (:func:`open_wedges`):
+# on the layer-to-layer preset (ns 3, levels 1, gmsh at 2 radii) 25 degrees left 9 tets below
+# Eq. 6 quality 0.2 where the strips as zipped left 231; 30 and 35 degrees did no better (8, 74).
+WEDGE_ANGLE = 25.0
 
 
 def tube_contacts(rve, offset, points, tris, own_tri):
@@ -371,3 +376,110 @@ def conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
         np.concatenate(new_t), np.concatenate(new_b), np.concatenate(new_c), np.concatenate(new_a),
         np.concatenate(new_k), counts,
     )
+
+
+def open_wedges(points, tris, side_a, side_b, kind, lo, hi, min_angle: float, rounds: int = 5):
+    """Shape the strips of the conforming interfaces for the volume mesher: smooth the slaves'
+    loops, then open the resin wedges along the contours to at least ``min_angle`` degrees.
+
+    At a contour edge three triangles meet: the interface (master patch), the master's own
+    surface beyond it and the strip that joins the slave to the contour. The resin between the
+    last two is a wedge as sharp as the slave parts from the master, and no tet filling it can
+    be better than it is wide; nor can a tet on a strip triangle be better than that triangle.
+
+    1. The slave's loop (the strip's nodes off the contour, where it meets the slave's kept
+       surface) follows the slave's quadtree cells, with steps and corners that make strip
+       triangles of a few degrees. ``rounds`` Laplacian steps (each node half way to the mean of
+       its two loop neighbours) straighten it, the strip's edges are flipped again
+       (:func:`_improve_strip`).
+    2. Each loop node is then moved along the master surface's normal, into the slave, until
+       every strip triangle it spans with a contour edge stands at ``min_angle`` or more from
+       the master's surface beyond that edge.
+
+    Loop nodes on a box plane stay (they would leave the plane, or their periodic partner), and
+    so does a node whose move would turn one of the slave's triangles over. The
+    slaves change by a thin sliver (0.15 % of a yarn's volume at most on the layer-to-layer
+    preset at 25 degrees, ns 3, levels 1); the masters, the interfaces and the contours do not
+    move. Returns the moved points (a new array), the triangles (the strips' flipped) and the
+    number of nodes moved."""
+    n = len(points)
+    iface = (side_a > 0) & (side_b > 0)
+    strip = kind == STRIP
+    on_plane = np.zeros(n, dtype=bool)
+    for a in range(3):
+        on_plane |= (points[:, a] == lo[a]) | (points[:, a] == hi[a])
+    on_contour = np.zeros(n, dtype=bool)
+    on_contour[tris[iface].ravel()] = True
+    # 1. The loops: the strip edges with neither end on a contour.
+    st = tris[strip]
+    loop = np.concatenate([st[:, [0, 1]], st[:, [1, 2]], st[:, [2, 0]]])
+    loop = np.unique(np.sort(loop[~rows_any(on_contour[loop])], axis=1), axis=0)
+    degree = np.bincount(loop.ravel(), minlength=n)
+    free = (degree == 2) & ~on_plane
+    out = points.copy()
+    for _ in range(rounds):
+        mean = np.zeros_like(out)
+        np.add.at(mean, loop[:, 0], out[loop[:, 1]])
+        np.add.at(mean, loop[:, 1], out[loop[:, 0]])
+        out[free] += 0.5 * (mean[free] / 2.0 - out[free])
+    tris = tris.copy()
+    if len(st):
+        tris[strip] = _improve_strip(out, st, np.nonzero(degree > 0)[0])
+    # 2. The lift, per strip triangle on a contour edge, against the master's triangle beyond it.
+    e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    third = np.concatenate([tris[:, 2], tris[:, 0], tris[:, 1]])
+    owner = np.tile(np.arange(len(tris)), 3)
+    key = np.sort(e, axis=1) @ np.array([n, 1])
+    edge_on_contour = in_sorted(key, np.unique(key[iface[owner]]))
+    s_sel = edge_on_contour & strip[owner]
+    m_sel = edge_on_contour & ~strip[owner] & ~iface[owner] & (side_b[owner] == 0)
+    sk, sw, se = key[s_sel], third[s_sel], e[s_sel]
+    order = np.argsort(key[m_sel], kind="stable")
+    mk, mw, mt = key[m_sel][order], third[m_sel][order], owner[m_sel][order]
+    at = np.clip(np.searchsorted(mk, sk), 0, max(len(mk) - 1, 0))
+    found = (mk[at] == sk) & ~on_plane[sw] if len(mk) else np.zeros(len(sk), dtype=bool)
+    sw, se, at = sw[found], se[found], at[found]
+    lift = np.zeros(0)
+    if len(sw):
+        c0, c1 = out[se[:, 0]], out[se[:, 1]]
+        tp = out[tris[mt[at]]]
+        normal = np.cross(tp[:, 1] - tp[:, 0], tp[:, 2] - tp[:, 0])  # from the master into the resin
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        d = (c1 - c0) / np.linalg.norm(c1 - c0, axis=1, keepdims=True)
+
+        def across(v):  # the part of v normal to the contour edge
+            return v - np.einsum("ij,ij->i", v, d)[:, None] * d
+
+        u = across(out[mw[at]] - c0)
+        u -= np.einsum("ij,ij->i", u, normal)[:, None] * normal
+        u /= np.linalg.norm(u, axis=1, keepdims=True)  # in the master's plane, away from the interface
+        v = across(out[sw] - c0)
+        height, width = np.einsum("ij,ij->i", v, normal), np.einsum("ij,ij->i", v, u)
+        lift = np.where(width > 0, np.maximum(width * np.tan(np.radians(min_angle)) - height, 0.0), 0.0)
+    if (lift > 0).any():
+        up = lift > 0
+        sw, lift, normal = sw[up], lift[up], normal[up]
+        # A node spanned by several contour edges takes the largest lift (ties: the first edge).
+        order = np.lexsort((-lift, sw))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = sw[order][1:] != sw[order][:-1]
+        pick = order[first]
+        out[sw[pick]] += lift[pick, None] * normal[pick]
+    # A node whose move turned one of the slave's kept triangles over (more than a right angle)
+    # goes back. (The strips' triangles were flipped for the moved nodes; the lift turns them by
+    # at most ``min_angle``.)
+    def normals(p, t):
+        return np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
+
+    kept = tris[~strip]
+    for _ in range(3):
+        moved = np.any(out != points, axis=1)
+        near = kept[rows_any(moved[kept])]
+        if not len(near):
+            break
+        turned = np.einsum("ij,ij->i", normals(out, near), normals(points, near)) <= 0
+        if not turned.any():
+            break
+        back = np.unique(near[turned])
+        out[back] = points[back]
+    return out, tris, int(np.sum(np.any(out != points, axis=1)))

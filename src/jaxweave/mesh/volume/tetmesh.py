@@ -119,17 +119,26 @@ def tet_quality(points, tets) -> np.ndarray:
     return ALPHA * r_in / h_max
 
 
-def quality_summary(q: np.ndarray, bins: int = 10) -> dict:
+def quality_summary(q: np.ndarray, bins: int = 10, mesh: TetMesh | None = None, worst: int = 5) -> dict:
     """Minimum, 1st percentile, median, the count below 0.2 (the goal of issue 5) and a histogram
-    over [0, 1] of the Eq. 6 quality."""
+    over [0, 1] of the Eq. 6 quality. With ``mesh`` (whose tets ``q`` rates), ``"worst"`` names
+    the places of its ``worst`` poorest tets below 0.2: quality, region (0 resin, k yarn k) and
+    centroid, poorest first."""
     counts, edges = np.histogram(q, bins=bins, range=(0.0, 1.0))
-    return {
+    out = {
         "min": float(q.min()),
         "below_0.2": int(np.sum(q < 0.2)),
         "p01": float(np.percentile(q, 1)),
         "median": float(np.median(q)),
         "histogram": {"edges": [round(float(e), 6) for e in edges], "counts": [int(c) for c in counts]},
     }
+    if mesh is not None:
+        poor = np.nonzero(q < 0.2)[0]
+        poor = poor[np.lexsort((poor, q[poor]))][:worst]
+        centres = mesh.points[mesh.tets[poor]].mean(axis=1)
+        out["worst"] = [{"q": float(q[i]), "region": int(mesh.region[i]), "centre": [float(x) for x in c]}
+                        for i, c in zip(poor, centres)]
+    return out
 
 
 def _faces(tets):
