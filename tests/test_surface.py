@@ -21,7 +21,7 @@ from jaxweave.mesh.surface import (
     find_intersections,
     triangle_areas,
 )
-from jaxweave.mesh.surface.contacts import WEDGE_ANGLE
+from jaxweave.mesh.surface.contacts import KEPT_ANGLE, WEDGE_ANGLE
 from jaxweave.properties import yarn_volumes
 
 NS, LEVELS = 3, 2
@@ -240,6 +240,9 @@ def test_opened_wedges_stand_at_the_angle_and_cost_the_slaves_little(plain_surfa
     on_plane = np.any((opened.points == s.lo) | (opened.points == s.hi), axis=1)
     after = [a for a, w in _contour_wedges(opened) if not on_plane[w]]
     assert len(after) > 0 and min(after) >= WEDGE_ANGLE - 1e-6
+    # The slaves' own triangles keep their smallest angle, or KEPT_ANGLE where that is less.
+    kept_before, kept_after = s.angles()[s.kind == 0].min(), opened.angles()[opened.kind == 0].min()
+    assert kept_after >= min(kept_before, KEPT_ANGLE) - 1e-9, (kept_before, kept_after)
     # Masters (warps 1, 2) keep their volumes; the slaves' change by a sliver.
     v0, v1 = s.region_volumes(), opened.region_volumes()
     np.testing.assert_allclose(v1[1:3], v0[1:3], rtol=1e-12)

@@ -17,8 +17,11 @@ __all__ = ["tube_contacts", "smooth_patch", "contour", "conform_contacts", "open
 
 # The smallest resin wedge (degrees) left along a contact contour by default (:func:`open_wedges`):
 # on the layer-to-layer preset (ns 3, levels 1, gmsh at 2 radii) 25 degrees left 9 tets below
-# Eq. 6 quality 0.2 where the strips as zipped left 231; 30 and 35 degrees did no better (8, 74).
+# Eq. 6 quality 0.2 where the strips as zipped left 231; 30 degrees left 8 (docs/mesh.md).
 WEDGE_ANGLE = 25.0
+# The smallest angle (degrees) that shaping the strips may leave in a slave's own triangles at its
+# loop, where they had at least that (:func:`open_wedges`).
+KEPT_ANGLE = 10.0
 
 
 def tube_contacts(rve, offset, points, tris, own_tri):
@@ -397,7 +400,8 @@ def open_wedges(points, tris, side_a, side_b, kind, lo, hi, min_angle: float, ro
        the master's surface beyond that edge.
 
     Loop nodes on a box plane stay (they would leave the plane, or their periodic partner), and
-    so does a node whose move would turn one of the slave's triangles over. The
+    so does a node whose move would turn one of the slave's own triangles over or give it an
+    angle below :data:`KEPT_ANGLE` (or below its smallest angle, where that was less). The
     slaves change by a thin sliver (0.15 % of a yarn's volume at most on the layer-to-layer
     preset at 25 degrees, ns 3, levels 1); the masters, the interfaces and the contours do not
     move. Returns the moved points (a new array), the triangles (the strips' flipped) and the
@@ -416,12 +420,32 @@ def open_wedges(points, tris, side_a, side_b, kind, lo, hi, min_angle: float, ro
     loop = np.unique(np.sort(loop[~rows_any(on_contour[loop])], axis=1), axis=0)
     degree = np.bincount(loop.ravel(), minlength=n)
     free = (degree == 2) & ~on_plane
+    # The slave's kept triangles at the loop keep their smallest angle, or KEPT_ANGLE if that is
+    # smaller: a node whose move would make one sharper goes back (and moves no more).
+    kept = tris[~strip]
+    near = kept[rows_any((degree > 0)[kept])]
+    floor = np.minimum(triangle_angles(points, near).min(axis=1), KEPT_ANGLE) if len(near) else np.zeros(0)
+
+    def hold(new, old, movable):
+        for _ in range(8):
+            bad = triangle_angles(new, near).min(axis=1) < floor - 1e-9
+            back = np.zeros(n, dtype=bool)
+            back[near[bad].ravel()] = True
+            back &= np.any(new != old, axis=1)
+            if not back.any():
+                break
+            new[back] = old[back]
+            movable &= ~back
+        return new
+
     out = points.copy()
     for _ in range(rounds):
         mean = np.zeros_like(out)
         np.add.at(mean, loop[:, 0], out[loop[:, 1]])
         np.add.at(mean, loop[:, 1], out[loop[:, 0]])
-        out[free] += 0.5 * (mean[free] / 2.0 - out[free])
+        new = out.copy()
+        new[free] += 0.5 * (mean[free] / 2.0 - out[free])
+        out = hold(new, out, free)
     tris = tris.copy()
     if len(st):
         tris[strip] = _improve_strip(out, st, np.nonzero(degree > 0)[0])
@@ -464,22 +488,20 @@ def open_wedges(points, tris, side_a, side_b, kind, lo, hi, min_angle: float, ro
         first = np.ones(len(order), dtype=bool)
         first[1:] = sw[order][1:] != sw[order][:-1]
         pick = order[first]
-        out[sw[pick]] += lift[pick, None] * normal[pick]
+        new = out.copy()
+        new[sw[pick]] += lift[pick, None] * normal[pick]
+        out = hold(new, out, np.ones(n, dtype=bool))
     # A node whose move turned one of the slave's kept triangles over (more than a right angle)
     # goes back. (The strips' triangles were flipped for the moved nodes; the lift turns them by
     # at most ``min_angle``.)
-    def normals(p, t):
-        return np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
-
-    kept = tris[~strip]
     for _ in range(3):
-        moved = np.any(out != points, axis=1)
-        near = kept[rows_any(moved[kept])]
-        if not len(near):
-            break
-        turned = np.einsum("ij,ij->i", normals(out, near), normals(points, near)) <= 0
-        if not turned.any():
+        turned = np.einsum("ij,ij->i", _normals(out, near), _normals(points, near)) <= 0 if len(near) else []
+        if not np.any(turned):
             break
         back = np.unique(near[turned])
         out[back] = points[back]
     return out, tris, int(np.sum(np.any(out != points, axis=1)))
+
+
+def _normals(p, t):
+    return np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
