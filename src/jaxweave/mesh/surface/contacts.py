@@ -289,10 +289,7 @@ def conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
     periodic = periodic_pairs(points, tris, lo, hi, axes)
     at_plane = np.zeros(len(tris), dtype=bool)  # the triangles with an edge on a periodic plane
     at_plane[periodic.ravel()] = True
-    on = np.zeros(len(points), dtype=bool)
-    for ax in axes:
-        on |= (points[:, ax] == lo[ax]) | (points[:, ax] == hi[ax])
-    plane_v = on[tris]  # (T, 3): which vertices of each triangle lie on a periodic plane
+    plane_v = _on_planes(points, lo, hi, axes)[tris]  # (T, 3): which vertices of each triangle lie on a periodic plane
     counts = {"conforming": 0, "skipped": 0}
     touched = np.zeros(len(points), dtype=bool)
     pairs = {(int(o), int(c) - 1) for o, c in zip(own[contact > 0], contact[contact > 0])}
@@ -400,8 +397,9 @@ def open_wedges(points, tris, side_a, side_b, kind, lo, hi, min_angle: float, ro
        the master's surface beyond that edge.
 
     Loop nodes on a box plane stay (they would leave the plane, or their periodic partner), and
-    so does a node whose move would turn one of the slave's own triangles over or give it an
-    angle below :data:`KEPT_ANGLE` (or below its smallest angle, where that was less). The
+    so does a node whose move (a smoothing step or the lift) would turn one of the slave's own
+    triangles over or give it an angle below :data:`KEPT_ANGLE` (or below its smallest angle,
+    where that was less). The
     slaves change by a thin sliver (0.15 % of a yarn's volume at most on the layer-to-layer
     preset at 25 degrees, ns 3, levels 1); the masters, the interfaces and the contours do not
     move. Returns the moved points (a new array), the triangles (the strips' flipped) and the
@@ -409,34 +407,36 @@ def open_wedges(points, tris, side_a, side_b, kind, lo, hi, min_angle: float, ro
     n = len(points)
     iface = (side_a > 0) & (side_b > 0)
     strip = kind == STRIP
-    on_plane = np.zeros(n, dtype=bool)
-    for a in range(3):
-        on_plane |= (points[:, a] == lo[a]) | (points[:, a] == hi[a])
+    on_plane = _on_planes(points, lo, hi, (0, 1, 2))
     on_contour = np.zeros(n, dtype=bool)
     on_contour[tris[iface].ravel()] = True
     # 1. The loops: the strip edges with neither end on a contour.
     st = tris[strip]
-    loop = np.concatenate([st[:, [0, 1]], st[:, [1, 2]], st[:, [2, 0]]])
+    loop = directed_edges(st)
     loop = np.unique(np.sort(loop[~rows_any(on_contour[loop])], axis=1), axis=0)
     degree = np.bincount(loop.ravel(), minlength=n)
     free = (degree == 2) & ~on_plane
-    # The slave's kept triangles at the loop keep their smallest angle, or KEPT_ANGLE if that is
-    # smaller: a node whose move would make one sharper goes back (and moves no more).
-    kept = tris[~strip]
-    near = kept[rows_any((degree > 0)[kept])]
-    floor = np.minimum(triangle_angles(points, near).min(axis=1), KEPT_ANGLE) if len(near) else np.zeros(0)
+    # The slave's own triangles at the loop keep their smallest angle (or KEPT_ANGLE, if that is
+    # smaller) and their side: a node whose move would make one sharper or turn it over (more
+    # than a right angle) goes back, and moves no more.
+    near = tris[~strip & rows_any((degree > 0)[tris])]
+    floor = np.minimum(triangle_angles(points, near).min(axis=1), KEPT_ANGLE)
+    side = _normals(points, near)
 
-    def hold(new, old, movable):
+    def hold(new, old):
+        """``new`` with the nodes of the triangles it spoils put back to ``old``; and those nodes."""
+        held = np.zeros(n, dtype=bool)
         for _ in range(8):
-            bad = triangle_angles(new, near).min(axis=1) < floor - 1e-9
+            bad = (triangle_angles(new, near).min(axis=1) < floor - 1e-9) | (
+                np.einsum("ij,ij->i", _normals(new, near), side) <= 0)
             back = np.zeros(n, dtype=bool)
             back[near[bad].ravel()] = True
             back &= np.any(new != old, axis=1)
             if not back.any():
                 break
             new[back] = old[back]
-            movable &= ~back
-        return new
+            held |= back
+        return new, held
 
     out = points.copy()
     for _ in range(rounds):
@@ -445,14 +445,17 @@ def open_wedges(points, tris, side_a, side_b, kind, lo, hi, min_angle: float, ro
         np.add.at(mean, loop[:, 1], out[loop[:, 0]])
         new = out.copy()
         new[free] += 0.5 * (mean[free] / 2.0 - out[free])
-        out = hold(new, out, free)
+        out, held = hold(new, out)
+        free &= ~held
     tris = tris.copy()
     if len(st):
         tris[strip] = _improve_strip(out, st, np.nonzero(degree > 0)[0])
-    # 2. The lift, per strip triangle on a contour edge, against the master's triangle beyond it.
-    e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-    third = np.concatenate([tris[:, 2], tris[:, 0], tris[:, 1]])
-    owner = np.tile(np.arange(len(tris)), 3)
+    # 2. The lift, per strip triangle on a contour edge, against the master's triangle beyond it
+    # (only the triangles with a node on a contour can have such an edge).
+    at_contour = np.nonzero(rows_any(on_contour[tris]))[0]
+    e = directed_edges(tris[at_contour])
+    third = tris[at_contour][:, [2, 0, 1]].T.ravel()  # the vertex opposite each edge, in the same order
+    owner = np.tile(at_contour, 3)
     key = np.sort(e, axis=1) @ np.array([n, 1])
     edge_on_contour = in_sorted(key, np.unique(key[iface[owner]]))
     s_sel = edge_on_contour & strip[owner]
@@ -490,18 +493,18 @@ def open_wedges(points, tris, side_a, side_b, kind, lo, hi, min_angle: float, ro
         pick = order[first]
         new = out.copy()
         new[sw[pick]] += lift[pick, None] * normal[pick]
-        out = hold(new, out, np.ones(n, dtype=bool))
-    # A node whose move turned one of the slave's kept triangles over (more than a right angle)
-    # goes back. (The strips' triangles were flipped for the moved nodes; the lift turns them by
-    # at most ``min_angle``.)
-    for _ in range(3):
-        turned = np.einsum("ij,ij->i", _normals(out, near), _normals(points, near)) <= 0 if len(near) else []
-        if not np.any(turned):
-            break
-        back = np.unique(near[turned])
-        out[back] = points[back]
+        out = hold(new, out)[0]
     return out, tris, int(np.sum(np.any(out != points, axis=1)))
 
 
 def _normals(p, t):
+    """The (unnormalised) normal of every triangle."""
     return np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
+
+
+def _on_planes(points, lo, hi, axes):
+    """Mask over the points: those on a box plane normal to one of ``axes``."""
+    on = np.zeros(len(points), dtype=bool)
+    for a in axes:
+        on |= (points[:, a] == lo[a]) | (points[:, a] == hi[a])
+    return on

@@ -134,7 +134,7 @@ def quality_summary(q: np.ndarray, bins: int = 10, mesh: TetMesh | None = None, 
     }
     if mesh is not None:
         poor = np.nonzero(q < 0.2)[0]
-        poor = poor[np.lexsort((poor, q[poor]))][:worst]
+        poor = poor[np.argsort(q[poor], kind="stable")][:worst]
         centres = mesh.points[mesh.tets[poor]].mean(axis=1)
         out["worst"] = [{"q": float(q[i]), "region": int(mesh.region[i]), "centre": [float(x) for x in c]}
                         for i, c in zip(poor, centres)]
