@@ -647,6 +647,37 @@ def test_box_shift_puts_every_plane_in_a_gap_or_through_a_centre_line():
         box_shift(scaled(6.0))  # 4.2 wide in a period of 4
 
 
+@pytest.mark.parametrize("name", ["orthogonal", "layer-to-layer"])
+def test_box_shift_keeps_the_planes_off_the_binders_legs(name):
+    """A box plane across a binder's through-thickness leg cuts it along its length, in slivers
+    of yarn and resin (the orthogonal preset's x2 planes did: 555 tets below q 0.2 with gmsh).
+    Sampled densely along every spine, box_shift's planes meet each yarn that runs across them,
+    within a radius of the plane, at 45 degrees from square or less, and cut each yarn that runs
+    parallel to them (if at all) through its centre line."""
+    import jax
+
+    rve = jw.build_rve(jw.preset(name))
+    shift = box_shift(rve)
+    L = np.asarray(rve.lengths)
+    u = jnp.linspace(0.0, 1.0, 4001)
+    for ax in (0, 1):
+        for g in rve.groups:
+            for k in np.asarray(g.index):
+                yarn = rve.yarn(int(k))
+                x = np.asarray(jax.vmap(yarn.spine.evaluate)(u))[:, ax] - float(rve.lo[ax]) - shift[ax]
+
+                def off(x):  # distance to the nearest plane
+                    return np.abs((x + L[ax] / 2) % L[ax] - L[ax] / 2)
+
+                r = float(max(np.max(yarn.section.a), np.max(yarn.section.b)))
+                if g.transverse_axis == ax:  # parallel: outside the yarn, or through its centre
+                    assert off(x).min() > r or off(np.mean(x)) < 1e-9, (name, ax, k)
+                    continue
+                t = np.asarray(jax.vmap(yarn.spine.tangent)(u))
+                tilt = np.degrees(np.arccos(np.clip(np.abs(t[:, ax]) / np.linalg.norm(t, axis=1), 0, 1)))
+                assert tilt[off(x) <= r].max() <= 45.0 + 1e-9, (name, ax, k, tilt[off(x) <= r].max())
+
+
 def test_render_surfaces_picture(plain_surface, tmp_path):
     """The surface-stage picture (the busiest yarn's quadtree, a box face) is written, not blank,
     and shows the cells in contact in their colour."""

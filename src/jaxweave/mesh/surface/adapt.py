@@ -28,43 +28,105 @@ def _plane_distance(points, lo, hi):
     return np.min(np.stack(d, axis=1), axis=1)
 
 
+#: A box plane meets a yarn that runs across it at more than this angle from square (degrees) only
+#: where no other place is free: such a cut runs along the yarn, in thin slivers of yarn and resin.
+STEEP_CUT = 45.0
+
+
+def _radius(g) -> np.ndarray:
+    sec = g.yarns.section
+    r = np.maximum(np.asarray(sec.a).max(axis=1), np.asarray(sec.b).max(axis=1))
+    return r * np.asarray(sec.scale).max(axis=(1, 2))
+
+
+def _steep_spans(g, ax: int) -> list:
+    """The ``x_ax`` extents (grown by the yarn's radius) of the parts of the group's yarns, which
+    run along ``ax``, that a plane ``x_ax = const`` would cut at more than :data:`STEEP_CUT` from
+    square: each spine chord, or tangent at its ends, tilted that far from ``e_ax``."""
+    pts, der = np.asarray(g.yarns.spine.points), np.asarray(g.yarns.spine.derivs)
+    cos = np.cos(np.radians(STEEP_CUT))
+
+    def steep(v):
+        return np.abs(v[..., ax]) < cos * np.linalg.norm(v, axis=-1)
+
+    chord = np.diff(pts, axis=1)
+    bad = steep(chord) | steep(der[:, :-1]) | steep(der[:, 1:])
+    r = _radius(g)
+    k, j = np.nonzero(bad)
+    x0, x1 = np.minimum(pts[k, j, ax], pts[k, j + 1, ax]), np.maximum(pts[k, j, ax], pts[k, j + 1, ax])
+    return list(zip(x0 - r[k], x1 + r[k]))
+
+
+def _free_arcs(spans, lo: float, L: float) -> list:
+    """The gaps ``(width, start)`` left on the circle ``[lo, lo + L)`` by the intervals ``spans``
+    (none when they cover it all)."""
+    if not spans:
+        return [(L, 0.0)]
+    ivs = sorted(((a - lo) % L, (a - lo) % L + (b - a)) for a, b in spans)
+    merged = [list(ivs[0])]
+    for a, b in ivs[1:]:
+        if a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    gaps = [(merged[i + 1][0] - merged[i][1], merged[i][1]) for i in range(len(merged) - 1)]
+    gaps.append((merged[0][0] + L - merged[-1][1], merged[-1][1]))
+    return [(w, s) for w, s in gaps if w > 0]
+
+
+def _clearance(x: float, spans, L: float) -> float:
+    """How far ``x`` lies from the nearest of the intervals ``spans`` on a circle of length ``L``
+    (negative inside one; infinite with none)."""
+    out = np.inf
+    for a, b in spans:
+        d = (x - a) % L
+        out = min(out, -1.0 if d <= b - a else min(d - (b - a), L - d))
+    return out
+
+
 def box_shift(rve: RVE) -> np.ndarray:
-    """A translation of the periodic box in x1 and x2 after which no box plane cuts a yarn along
-    its length: each plane is put in the middle of the widest gap between the transverse extents
-    of the yarns running parallel to it. (The cell stays a valid RVE: any translate of a period
-    is one.) Where the yarns leave no gap, the plane goes through the centre line of the first of
-    them instead (a lengthwise cut, square to the yarn's surface). Raises :class:`SurfaceError`
-    when a yarn spans the whole period."""
+    """A translation of the periodic box in x1 and x2 after which the box planes cut the yarns
+    square where they can: each plane goes, in this order of preference,
+
+    1. into the middle of the widest gap between the transverse extents of the yarns running
+       parallel to it and the steep parts (:data:`STEEP_CUT`) of the yarns running across it,
+       such as a binder's through-thickness leg;
+    2. through the centre line of a parallel yarn outside those steep parts (a lengthwise cut,
+       but square to the yarn's surface), the one farthest from them;
+    3. into the widest gap between the parallel yarns alone;
+    4. through the centre line of the first parallel yarn.
+
+    (The cell stays a valid RVE: any translate of a period is one.) Raises
+    :class:`SurfaceError` when a yarn spans the whole period."""
     lo, hi = np.asarray(rve.lo, dtype=float), np.asarray(rve.hi, dtype=float)
     L = hi - lo
     shift = np.zeros(3)
     for ax in (0, 1):
-        spans, centres = [], []
+        spans, centres, steep = [], [], []
         for g in rve.groups:
             if g.transverse_axis != ax:
+                steep += _steep_spans(g, ax)
                 continue
             pts = np.asarray(g.yarns.spine.points)[:, :, ax]
             centres += list(pts.mean(axis=1))
-            sec = g.yarns.section
-            r = np.maximum(np.asarray(sec.a).max(axis=1), np.asarray(sec.b).max(axis=1))
-            r = r * np.asarray(sec.scale).max(axis=(1, 2))
+            r = _radius(g)
             spans += list(zip(pts.min(axis=1) - r, pts.max(axis=1) + r))
         if not spans:
             continue
-        # Covered intervals on the circle [lo, lo + L): sort, merge, find the widest free arc.
-        ivs = sorted(((a - lo[ax]) % L[ax], (a - lo[ax]) % L[ax] + (b - a)) for a, b in spans)
-        if any(b - a >= L[ax] for a, b in ivs):
+        if any(b - a >= L[ax] for a, b in spans):
             raise SurfaceError(f"surfaces: a yarn spans the whole period along x{ax + 1}: no box plane avoids it")
-        merged = [list(ivs[0])]
-        for a, b in ivs[1:]:
-            if a <= merged[-1][1]:
-                merged[-1][1] = max(merged[-1][1], b)
-            else:
-                merged.append([a, b])
-        gaps = [(merged[i + 1][0] - merged[i][1], merged[i][1]) for i in range(len(merged) - 1)]
-        gaps.append((merged[0][0] + L[ax] - merged[-1][1], merged[-1][1]))
-        width, start = max(gaps)
-        shift[ax] = (centres[0] - lo[ax]) % L[ax] if width <= 0 else (start + width / 2) % L[ax]
+        gaps = _free_arcs(spans + steep, lo[ax], L[ax])
+        clear = [_clearance(c, steep, L[ax]) for c in centres]
+        if gaps:
+            width, start = max(gaps)
+            shift[ax] = (start + width / 2) % L[ax]
+        elif max(clear) > 0:
+            shift[ax] = (centres[int(np.argmax(clear))] - lo[ax]) % L[ax]
+        elif gaps := _free_arcs(spans, lo[ax], L[ax]):
+            width, start = max(gaps)
+            shift[ax] = (start + width / 2) % L[ax]
+        else:
+            shift[ax] = (centres[0] - lo[ax]) % L[ax]
     return shift
 
 
