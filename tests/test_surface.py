@@ -213,6 +213,65 @@ def _contour_wedges(s):
     return out
 
 
+def test_strip_flips_reach_a_local_optimum_and_keep_the_strip():
+    """_improve_strip on a badly zipped strip between two rings (three steps along one, then three
+    along the other): its boundary edges stay, every triangle keeps a node on each ring, the
+    smallest angle rises, and no single edge flip left (checked one by one, in plain Python)
+    would raise the smaller of its two triangles' smallest angles without a fold."""
+    from jaxweave.mesh.surface.base import boundary_edges, triangle_angles
+    from jaxweave.mesh.surface.contacts import _improve_strip
+
+    m = 24
+    t = 2 * np.pi * np.arange(m) / m
+    ring = np.stack([np.cos(t), np.sin(t), np.zeros(m)], axis=1)
+    top = np.stack([np.cos(t + np.pi / m), np.sin(t + np.pi / m), np.full(m, 0.3)], axis=1)
+    points = np.concatenate([ring, top])
+    tris, i, j = [], 0, 0
+    for block in range(2 * m // 3):
+        for _ in range(3):
+            if block % 2 == 0:
+                tris.append((i % m, (i + 1) % m, m + j % m))
+                i += 1
+            else:
+                tris.append((i % m, m + (j + 1) % m, m + j % m))
+                j += 1
+    strip = np.array(tris)
+    out = _improve_strip(points, strip, np.arange(m))
+
+    def edge_set(t):
+        return set(map(tuple, boundary_edges(t).tolist()))
+
+    assert edge_set(out) == edge_set(strip)
+    assert np.all((out < m).any(axis=1) & (out >= m).any(axis=1))
+    a_in, a_out = triangle_angles(points, strip).min(axis=1), triangle_angles(points, out).min(axis=1)
+    assert a_out.min() > a_in.min() + 5.0, (a_in.min(), a_out.min())
+
+    def normal(t):
+        p = points[list(t)]
+        return np.cross(p[1] - p[0], p[2] - p[0])
+
+    def smallest(t):
+        return triangle_angles(points, np.array([t])).min()
+
+    tri_list = [tuple(x) for x in out.tolist()]
+    undirected = {frozenset(e) for t in tri_list for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))}
+    owner = {(t[k], t[(k + 1) % 3]): t for t in tri_list for k in range(3)}
+    for (u, v), t1 in owner.items():
+        t2 = owner.get((v, u))
+        if t2 is None:
+            continue
+        w1 = next(x for x in t1 if x not in (u, v))
+        w2 = next(x for x in t2 if x not in (u, v))
+        n1, n2 = (u, w2, w1), (v, w1, w2)
+        if w1 == w2 or frozenset((w1, w2)) in undirected:
+            continue
+        if not all(any(x < m for x in t) and any(x >= m for x in t) for t in (n1, n2)):
+            continue
+        if np.dot(normal(n1), normal(n2)) <= 0 or np.dot(normal(n1), normal(t1) + normal(t2)) <= 0:
+            continue
+        assert min(smallest(n1), smallest(n2)) <= min(smallest(t1), smallest(t2)) + 1e-9, (u, v)
+
+
 def test_opened_wedges_stand_at_the_angle_and_cost_the_slaves_little(plain_surface):
     rve, opened = plain_surface  # the default: wedges opened to WEDGE_ANGLE
     assert opened.info["wedge_angle"] == WEDGE_ANGLE == 25.0

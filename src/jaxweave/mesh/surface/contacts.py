@@ -183,79 +183,64 @@ def _plane_edge_vertices(tris, idx, at_plane, plane_v, n_points):
     return mask
 
 
-def _improve_strip(points, strip, first_loop, passes: int = 8):
+def _improve_strip(points, strip, first_loop, rounds: int = 64):
     """Lawson flips inside a zipped strip: an edge shared by two strip triangles is flipped when
     that raises the smaller of their smallest angles, keeps both normals on the same side (no
     fold) and leaves every triangle with nodes on both loops (a triangle of three nodes of one
     contour could lie on that contour's own surface). The strip's boundary edges, hence its
-    orientation and neighbours, do not change. ``first_loop`` holds the nodes of one loop."""
-    strip = [tuple(int(v) for v in t) for t in strip]
-    on_first = set(int(v) for v in first_loop)
+    orientation and neighbours, do not change. ``first_loop`` holds the nodes of one loop.
+
+    Each round weighs every strip edge at once and makes the flips that are the best (largest
+    gain, then first) at both their triangles, so that no two share one; rounds go on until none
+    is left (at most ``rounds``)."""
+    strip = np.array(strip, dtype=np.int64)
+    if not len(strip):
+        return strip.reshape(0, 3)
+    n = max(len(points), int(strip.max()) + 1)
+    on_first = np.zeros(n, dtype=bool)
+    on_first[np.asarray(first_loop, dtype=np.int64)] = True
+    nt = len(strip)
+    owner = np.tile(np.arange(nt), 3)
 
     def spans(t):
-        k = sum(v in on_first for v in t)
-        return 0 < k < 3
+        k = on_first[t].sum(axis=1)
+        return (k > 0) & (k < 3)
 
-    # Each triangle's smallest angle and normal, computed once (a pass weighs every strip edge
-    # again, mostly the same flips as the pass before) and in one NumPy call per pass.
-    angles, normals = {}, {}
+    def smallest(t):
+        return triangle_angles(points, t).min(axis=1)
 
-    def weigh(ts):
-        new = [t for t in dict.fromkeys(ts) if t not in angles]
-        if new:
-            arr = np.array(new, dtype=np.int64)
-            p = points[arr]
-            for t, a, n in zip(new, triangle_angles(points, arr).min(axis=1),
-                               np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])):
-                angles[t], normals[t] = a, n
-
-    def min_angle(t):
-        weigh([t])
-        return angles[t]
-
-    def normal(t):
-        weigh([t])
-        return normals[t]
-
-    def flip(edges, u, v, ti):
-        """The flip of strip edge u -> v (of triangle ti), ``(tj, t1, t2, n1, n2)``, or None."""
-        tj = edges.get((v, u))
-        if tj is None or ti > tj:
-            return None
-        t1, t2 = strip[ti], strip[tj]
-        if u not in t1 or v not in t1 or u not in t2 or v not in t2:
-            return None  # changed by an earlier flip in this pass
-        w1 = next(x for x in t1 if x not in (u, v))  # t1 has u -> v, t2 has v -> u
-        w2 = next(x for x in t2 if x not in (u, v))
-        if w1 == w2 or (w1, w2) in edges or (w2, w1) in edges:
-            return None
-        n1, n2 = (u, w2, w1), (v, w1, w2)
-        if not (spans(n1) and spans(n2)):
-            return None
-        return tj, t1, t2, n1, n2
-
-    for _ in range(passes):
-        edges = {}
-        for ti, t in enumerate(strip):
-            for k in range(3):
-                edges.setdefault((t[k], t[(k + 1) % 3]), ti)
-        weigh([t for (u, v), ti in edges.items() if (f := flip(edges, u, v, ti)) for t in f[1:]])
-        flipped = False
-        for (u, v), ti in list(edges.items()):
-            f = flip(edges, u, v, ti)
-            if f is None:
-                continue
-            tj, t1, t2, n1, n2 = f
-            if np.dot(normal(n1), normal(n2)) <= 0 or np.dot(normal(n1), normal(t1) + normal(t2)) <= 0:
-                continue
-            if min(min_angle(n1), min_angle(n2)) > min(min_angle(t1), min_angle(t2)) + 1e-9:
-                strip[ti], strip[tj] = n1, n2
-                w1, w2 = n2[1], n2[2]
-                edges[(w2, w1)], edges[(w1, w2)] = ti, tj
-                flipped = True
-        if not flipped:
+    for _ in range(rounds):
+        e = directed_edges(strip)
+        third = strip[:, [2, 0, 1]].T.ravel()  # the vertex opposite each edge, in the same order
+        fwd = e[:, 0] * n + e[:, 1]
+        order = np.argsort(fwd, kind="stable")
+        rev = e[:, 1] * n + e[:, 0]
+        at = np.minimum(np.searchsorted(fwd[order], rev), len(order) - 1)
+        i = np.nonzero(fwd[order][at] == rev)[0]  # edge u -> v of ti, whose reverse is in tj
+        j = order[at[i]]
+        i, j = i[owner[i] < owner[j]], j[owner[i] < owner[j]]
+        ti, tj, u, v, w1, w2 = owner[i], owner[j], e[i, 0], e[i, 1], third[i], third[j]
+        new_key = np.minimum(w1, w2) * n + np.maximum(w1, w2)
+        ok = (w1 != w2) & ~in_sorted(new_key, np.unique(np.minimum(fwd, rev)))
+        n1, n2 = np.stack([u, w2, w1], axis=1), np.stack([v, w1, w2], axis=1)
+        ok &= spans(n1) & spans(n2)
+        a1, a2 = _normals(points, n1), _normals(points, n2)
+        old = _normals(points, strip[ti]) + _normals(points, strip[tj])
+        ok &= (np.einsum("ij,ij->i", a1, a2) > 0) & (np.einsum("ij,ij->i", a1, old) > 0)
+        k = np.nonzero(ok)[0]
+        gain = np.minimum(smallest(n1[k]), smallest(n2[k])) - np.minimum(smallest(strip[ti[k]]), smallest(strip[tj[k]]))
+        k, gain = k[gain > 1e-9], gain[gain > 1e-9]
+        if not len(k):
             break
-    return np.array(strip, dtype=np.int64)
+        rank = np.empty(len(k), dtype=np.int64)
+        rank[np.lexsort((k, -gain))] = np.arange(len(k))
+        best = np.full(nt, len(k), dtype=np.int64)
+        np.minimum.at(best, ti[k], rank)
+        np.minimum.at(best, tj[k], rank)
+        k = k[(best[ti[k]] == rank) & (best[tj[k]] == rank)]
+        k = k[np.sort(np.unique(new_key[k], return_index=True)[1])]  # no new edge made twice
+        strip[ti[k]], strip[tj[k]] = n1[k], n2[k]
+    return strip
 
 
 def conform_contacts(points, tris, own, contact, family, lo, hi, axes=(0, 1)):
