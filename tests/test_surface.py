@@ -21,6 +21,7 @@ from jaxweave.mesh.surface import (
     find_intersections,
     triangle_areas,
 )
+from jaxweave.mesh.surface.adapt import STEEP_CUT
 from jaxweave.mesh.surface.contacts import KEPT_ANGLE, WEDGE_ANGLE
 from jaxweave.properties import yarn_volumes
 
@@ -711,7 +712,7 @@ def test_box_shift_keeps_the_planes_off_the_binders_legs(name):
     """A box plane across a binder's through-thickness leg cuts it along its length, in slivers
     of yarn and resin (the orthogonal preset's x2 planes did: 555 tets below q 0.2 with gmsh).
     Sampled densely along every spine, box_shift's planes meet each yarn that runs across them,
-    within a radius of the plane, at 45 degrees from square or less, and cut each yarn that runs
+    within a radius of the plane, at STEEP_CUT (60 degrees) from square or less, and cut each yarn that runs
     parallel to them (if at all) through its centre line."""
     import jax
 
@@ -734,7 +735,7 @@ def test_box_shift_keeps_the_planes_off_the_binders_legs(name):
                     continue
                 t = np.asarray(jax.vmap(yarn.spine.tangent)(u))
                 tilt = np.degrees(np.arccos(np.clip(np.abs(t[:, ax]) / np.linalg.norm(t, axis=1), 0, 1)))
-                assert tilt[off(x) <= r].max() <= 45.0 + 1e-9, (name, ax, k, tilt[off(x) <= r].max())
+                assert tilt[off(x) <= r].max() <= STEEP_CUT + 1e-9, (name, ax, k, tilt[off(x) <= r].max())
 
 
 def test_render_surfaces_picture(plain_surface, tmp_path):

@@ -29,8 +29,12 @@ def _plane_distance(points, lo, hi):
 
 
 #: A box plane meets a yarn that runs across it at more than this angle from square (degrees) only
-#: where no other place is free: such a cut runs along the yarn, in thin slivers of yarn and resin.
-STEEP_CUT = 45.0
+#: where no other place is free: such a cut runs along the yarn (the section it leaves on the face
+#: is over twice as long as the yarn is thick), in thin slivers of yarn and resin. The way out, a
+#: plane through a parallel yarn's centre line, costs thin cap and face triangles at the box edges
+#: (4.9 degrees on the layer-to-layer preset at ns 4, against 28), so it is kept for the steep cuts
+#: (the orthogonal preset's binder legs: 83 degrees; layer-to-layer's binders: 56, left as they are).
+STEEP_CUT = 60.0
 
 
 def _radius(g) -> np.ndarray:
