@@ -37,7 +37,8 @@ def plain_surface(plain_contact_free):
 @pytest.fixture(scope="module")
 def gmsh_plain(plain_contact_free, plain_surface):
     rve = plain_contact_free.rve
-    return [mesh_rve(rve, surface=plain_surface, mesher="gmsh", size=4 * rve.min_radius()) for _ in range(2)]
+    # one gmsh child at a time, then two at once: the same mesh either way
+    return [mesh_rve(rve, surface=plain_surface, mesher="gmsh", size=4 * rve.min_radius(), threads=t) for t in (1, 2)]
 
 
 @pytest.mark.slow
@@ -82,14 +83,17 @@ def test_gmsh_mesh_is_periodic_node_for_node(gmsh_plain):
 
 @pytest.mark.slow
 def test_the_same_surface_gives_the_same_files(gmsh_plain, tmp_path):
+    """On one thread and on two, the same surface gives byte-identical files (the report but for
+    its clock readings and its thread count)."""
     a, b = gmsh_plain
+    assert (a.mesh.info["threads"], b.mesh.info["threads"]) == (1, 2)
     np.testing.assert_array_equal(a.mesh.points, b.mesh.points)
     np.testing.assert_array_equal(a.mesh.tets, b.mesh.tets)
     dirs = []
     for k, out in enumerate((a, b)):
         d = tmp_path / f"run{k}"
         report = {key: v for key, v in out.report.items() if key not in ("timings_s", "stages_s")}
-        report["mesher"] = {key: v for key, v in report["mesher"].items() if key != "timings_s"}
+        report["mesher"] = {key: v for key, v in report["mesher"].items() if key not in ("timings_s", "threads")}
         write_mesh_dir(str(d), out.mesh, out.quality, report, out.rve.n_yarns, out.periodic)
         dirs.append(d)
     names = sorted(os.listdir(dirs[0]))

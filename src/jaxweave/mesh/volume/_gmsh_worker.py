@@ -2,17 +2,23 @@
 ``python .../_gmsh_worker.py IN OUT PARENT_PID``.
 
 IN is an ``.npz`` with ``points`` (N, 3), ``triangles`` (T, 3), ``side_a``/``side_b`` (T,) (the
-regions on either side of each triangle, -1 outside), ``size_max``, ``threads``,
-``optimize_thresholds``, ``floor`` and optionally ``memory_limit`` (GiB). Every (side_a, side_b)
-pair becomes discrete gmsh surfaces carrying its triangles as given (one per connected piece);
-every region >= 0 one volume per connected piece (shell) of the surfaces that name it, with the
-shells inside it as holes (a box trimmed in x3 cuts the resin and the yarns into pieces).
+regions on either side of each triangle, -1 outside), ``regions`` (those this child meshes),
+``size_max``, ``optimize_thresholds``, ``floor`` and optionally ``memory_limit`` (GiB). Each
+region is meshed alone, in a gmsh session of its own on one thread. (gmsh keeps state from one
+mesh to the next within a process, even across ``finalize``, so the caller gives each child one
+region and its triangles only: the region's mesh then depends on its own surface alone, however
+many children run at once.) Every (side_a, side_b) pair of the region's triangles becomes discrete gmsh
+surfaces carrying them as given (one per connected piece); the region one volume per connected
+piece (shell) of them, with the shells inside it as holes (a box trimmed in x3 cuts the resin
+and the yarns into pieces).
 gmsh's HXT Delaunay (``Mesh.Algorithm3D = 10``) fills the volumes without touching the surface
 mesh; its optimiser (on the tets below the first of ``optimize_thresholds``, in its own measure)
 and its vertex relocation then improve the tets, and the yarns left with a tet below ``floor`` (Eq.
 6) are meshed again with the next threshold.
-OUT receives ``points``, ``tets`` and ``region`` (per tet). gmsh renumbers nodes, so the caller
-maps the surface nodes back by their coordinates, which gmsh keeps bit for bit. Run as a file,
+OUT receives ``points`` (each region's nodes in turn, so a surface node comes once per region it
+bounds), ``tets`` (into them), ``region`` (per tet) and ``redone`` (the yarns meshed again). gmsh
+renumbers nodes, so the caller merges the surface nodes by their coordinates, which gmsh keeps
+bit for bit. Run as a file,
 like ``_tetwild_worker``, so that the child does not import jax; a crash or a hang in C++ stays in the child."""
 
 from __future__ import annotations
@@ -31,7 +37,6 @@ def main(argv: list[str]) -> int:
     import numpy as np
 
     data = child.load_input(np, src)
-    gmsh.initialize(["-noenv"], readConfigFiles=False)
     try:
         return _mesh(gmsh, np, data, dst)
     except MemoryError:
@@ -39,8 +44,6 @@ def main(argv: list[str]) -> int:
     except Exception as exc:  # gmsh raises a bare Exception carrying its last error
         print(f"gmsh: {exc}", file=sys.stderr)
         return FAILED
-    finally:
-        gmsh.finalize()
 
 
 def _quality(np, p):
@@ -121,69 +124,92 @@ def _shells(np, points, tris, side_a, side_b, r):
 def _mesh(gmsh, np, data, dst) -> int:
     points, tris = data["points"], data["triangles"]
     side_a, side_b = data["side_a"], data["side_b"]
-    gmsh.option.setNumber("General.Terminal", 0)
-    gmsh.option.setNumber("General.NumThreads", int(data["threads"]))
-    gmsh.option.setNumber("Mesh.Algorithm3D", 10)
-    gmsh.option.setNumber("Mesh.MeshSizeMax", float(data["size_max"]))
-    gmsh.option.setNumber("Mesh.Optimize", 1)
-    gmsh.model.add("rve")
+    thresholds = [float(t) for t in data["optimize_thresholds"]]
+    floor = float(data["floor"])
+    coords, tets, region, redone = [], [], [], []
+    n = 0
+    for r in data["regions"].tolist():
+        mine = (side_a == r) | (side_b == r)
+        if not mine.any():
+            print(f"gmsh: no surface bounds region {r}", file=sys.stderr)
+            return FAILED
+        got = _mesh_region(gmsh, np, points, tris[mine], side_a[mine], side_b[mine], r, float(data["size_max"]),
+                           thresholds, floor)
+        if isinstance(got, int):
+            return got
+        c, t, again = got
+        coords.append(c)
+        tets.append(t + n)
+        region.append(np.full(len(t), r, dtype=np.int32))
+        n += len(c)
+        if again:
+            redone.append(r)
+    with open(dst, "wb") as f:
+        np.savez(f, points=np.concatenate(coords), tets=np.concatenate(tets), region=np.concatenate(region),
+                 redone=np.array(redone, dtype=np.int64))
+    return 0
 
-    # One discrete surface per (side_a, side_b) pair; where a region's boundary comes in several
-    # shells, one per connected piece of each pair's triangles (gmsh then meshes a little
-    # differently from run to run: the one-surface-per-pair layout is kept where it serves).
-    pairs, pair_of = np.unique(np.stack([side_a, side_b], axis=1), axis=0, return_inverse=True)
-    pair_of = pair_of.ravel()
-    regions = sorted({int(r) for r in pairs.ravel() if r >= 0})
-    shells = {r: _shells(np, points, tris, side_a, side_b, r) for r in regions}
-    piece = pair_of if all(len(v) == 1 for v in shells.values()) else _pieces(np, tris, pair_of)
-    tags = np.arange(1, len(points) + 1)
-    placed = np.zeros(len(points), dtype=bool)
-    for k in range(piece.max() + 1):
-        sel = tris[piece == k]
-        gmsh.model.addDiscreteEntity(2, k + 1)
-        nodes = np.unique(sel)
-        new = nodes[~placed[nodes]]
-        placed[new] = True
-        gmsh.model.mesh.addNodes(2, k + 1, tags[new].tolist(), points[new].ravel().tolist())
-        gmsh.model.mesh.addElementsByType(k + 1, 2, [], tags[sel].ravel().tolist())
-    volumes = {}
-    for r in regions:
-        outer = [m for m, v in shells[r] if v > 0]
-        holes = [m for m, v in shells[r] if v <= 0]
+
+def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds, floor):
+    """Region ``r`` alone, in a gmsh session of its own on one thread. Returns ``(nodes, tets,
+    meshed again)`` or an exit status."""
+    gmsh.initialize(["-noenv"], readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.option.setNumber("General.NumThreads", 1)
+        gmsh.option.setNumber("Mesh.Algorithm3D", 10)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", size_max)
+        gmsh.option.setNumber("Mesh.Optimize", 1)
+        gmsh.model.add(f"region{r}")
+        # One discrete surface per (side_a, side_b) pair; where the region's boundary comes in
+        # several shells, one per connected piece of each pair's triangles.
+        pairs, pair_of = np.unique(np.stack([side_a, side_b], axis=1), axis=0, return_inverse=True)
+        pair_of = pair_of.ravel()
+        shells = _shells(np, points, tris, side_a, side_b, r)
+        piece = pair_of if len(shells) == 1 else _pieces(np, tris, pair_of)
+        tags = np.arange(1, len(points) + 1)
+        placed = np.zeros(len(points), dtype=bool)
+        for k in range(piece.max() + 1):
+            sel = tris[piece == k]
+            gmsh.model.addDiscreteEntity(2, k + 1)
+            nodes = np.unique(sel)
+            new = nodes[~placed[nodes]]
+            placed[new] = True
+            gmsh.model.mesh.addNodes(2, k + 1, tags[new].tolist(), points[new].ravel().tolist())
+            gmsh.model.mesh.addElementsByType(k + 1, 2, [], tags[sel].ravel().tolist())
+        outer = [m for m, v in shells if v > 0]
+        holes = [m for m, v in shells if v <= 0]
         if holes and len(outer) != 1:
             print(f"gmsh: region {r} has {len(outer)} pieces and {len(holes)} holes", file=sys.stderr)
             return FAILED
-        volumes[r] = []
+        volumes = {r: []}
         for m in outer:
             loops = [gmsh.model.geo.addSurfaceLoop((np.unique(piece[mm]) + 1).tolist()) for mm in [m] + holes]
             volumes[r].append(gmsh.model.geo.addVolume(loops))
-    gmsh.model.geo.synchronize()
-
-    # gmsh's default threshold first (fast); then the yarns that still hold tets below the
-    # quality floor are meshed again with the next, stricter, threshold (slower, done per yarn).
-    thresholds = [float(t) for t in data["optimize_thresholds"]]
-    floor = float(data["floor"])
-    redone = []
-    for i, threshold in enumerate(thresholds):
-        gmsh.option.setNumber("Mesh.OptimizeThreshold", threshold)
-        gmsh.model.mesh.generate(3)
-        gmsh.model.mesh.optimize("Relocate3D")
-        coords, tets = _volume_tets(gmsh, np, volumes)
-        poor = [r for r in regions if r > 0 and len(tets[r]) and _quality(np, coords[tets[r]]).min() < floor]
-        if not poor or i == len(thresholds) - 1:
-            break
-        redone.append(poor)
-        gmsh.model.mesh.clear([(3, tag) for r in poor for tag in volumes[r]])
-        gmsh.option.setNumber("Mesh.MeshOnlyEmpty", 1)
-    missing = [r for r in regions if len(tets[r]) == 0]
-    if missing:
-        print(f"gmsh: no tetrahedra in region(s) {missing}", file=sys.stderr)
-        return FAILED
-    region = np.concatenate([np.full(len(tets[r]), r, dtype=np.int32) for r in regions])
-    with open(dst, "wb") as f:
-        np.savez(f, points=coords, tets=np.concatenate([tets[r] for r in regions]), region=region,
-                 redone=np.array([len(p) for p in redone], dtype=np.int64))
-    return 0
+        gmsh.model.geo.synchronize()
+        # gmsh's default threshold first (fast); a yarn still holding a tet below the quality floor
+        # is meshed again with the next, stricter, threshold (slower; the resin is not).
+        again = False
+        for i, threshold in enumerate(thresholds):
+            gmsh.option.setNumber("Mesh.OptimizeThreshold", threshold)
+            gmsh.model.mesh.generate(3)
+            gmsh.model.mesh.optimize("Relocate3D")
+            coords, tets = _volume_tets(gmsh, np, volumes)
+            t = tets[r]
+            if not len(t):
+                print(f"gmsh: no tetrahedra in region {r}", file=sys.stderr)
+                return FAILED
+            if r == 0 or i == len(thresholds) - 1 or _quality(np, coords[t]).min() >= floor:
+                break
+            again = True
+            gmsh.model.mesh.clear([(3, tag) for tag in volumes[r]])
+            gmsh.option.setNumber("Mesh.MeshOnlyEmpty", 1)
+        used = np.unique(t)
+        local = np.full(len(coords), -1, dtype=np.int64)
+        local[used] = np.arange(len(used))
+        return coords[used], local[t], again
+    finally:
+        gmsh.finalize()
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ options.
 
 from __future__ import annotations
 
+import concurrent.futures
 import os
 import time
 from dataclasses import dataclass
@@ -55,12 +56,18 @@ def tetrahedralize_surface(
     are the surface's triangles, the region of every tet is the volume it fills (no inside test),
     and the nodes of opposite box faces match as the surface's do.
 
+    Each region is meshed alone, by a gmsh child of its own on one thread, from its own
+    triangles only; ``threads`` children run at once, the largest regions first. A region's tets
+    then depend on its own surface only (gmsh keeps state from one mesh to the next within a
+    process, even across its finalize), so the same surface gives the same mesh for any number of
+    threads.
+
     Args:
         size: largest tet edge away from the surfaces (near them gmsh grades from the surface
             triangles).
         time_limit: seconds before the mesher is stopped with a :class:`MeshError`.
-        threads: gmsh threads (default 1: the same surface then gives the same mesh).
-        memory_limit: GiB of address space of the mesher child (see :func:`tetrahedralize_box`).
+        threads: gmsh children run at once (0 or None: one per core); the mesh does not depend on it.
+        memory_limit: GiB of address space of each mesher child (see :func:`tetrahedralize_box`).
         optimize_thresholds: gmsh's ``Mesh.OptimizeThreshold`` of each pass: its optimiser works
             on the tets below it (in its own quality measure). The first pass meshes every
             region; each later one meshes again the yarns still holding a tet below Eq. 6
@@ -83,20 +90,42 @@ def tetrahedralize_surface(
     t0 = time.perf_counter()
     lo, hi = np.asarray(surface.lo, dtype=float), np.asarray(surface.hi, dtype=float)
     exact = np.asarray(surface.points, dtype=np.float64)
-    arrays = dict(
-        points=exact,
-        triangles=np.asarray(surface.triangles, dtype=np.int64),
-        side_a=np.asarray(surface.side_a, dtype=np.int64),
-        side_b=np.asarray(surface.side_b, dtype=np.int64),
-        size_max=float(size),
-        threads=int(threads or (os.cpu_count() or 1)),
-        optimize_thresholds=thresholds,
-        floor=0.2,
-    )
-    out = run_child(GMSH_WORKER, "gmsh", arrays, time_limit, memory_limit)
+    tris = np.asarray(surface.triangles, dtype=np.int64)
+    side_a, side_b = np.asarray(surface.side_a, dtype=np.int64), np.asarray(surface.side_b, dtype=np.int64)
+    threads = int(threads or (os.cpu_count() or 1))
+    regions = _regions_largest_first(exact, tris, side_a, side_b, size)
+
+    def mesh_region(r):
+        mine = (side_a == r) | (side_b == r)
+        used, local = np.unique(tris[mine], return_inverse=True)
+        arrays = dict(points=exact[used], triangles=local.reshape(-1, 3), side_a=side_a[mine], side_b=side_b[mine],
+                      regions=np.array([r], dtype=np.int64), size_max=float(size),
+                      optimize_thresholds=thresholds, floor=0.2)
+        return run_child(GMSH_WORKER, "gmsh", arrays, time_limit, memory_limit)
+
+    with concurrent.futures.ThreadPoolExecutor(max(1, min(threads, len(regions)))) as pool:
+        futures = [pool.submit(mesh_region, r) for r in regions]
+        try:
+            outs = dict(zip(regions, (f.result() for f in futures)))
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+    # The regions' nodes merged: a surface node comes once per region it bounds, with the same
+    # coordinates bit for bit (sorted, so that the order depends on the mesh alone).
+    all_points, all_tets, all_region, n = [], [], [], 0
+    for r in sorted(outs):
+        o = outs[r]
+        all_points.append(o["points"])
+        all_tets.append(o["tets"].astype(np.int64) + n)
+        all_region.append(np.full(len(o["tets"]), r, dtype=np.int32))
+        n += len(o["points"])
+    points, inverse = np.unique(np.concatenate(all_points), axis=0, return_inverse=True)
+    out = {"tets": inverse.ravel()[np.concatenate(all_tets)], "region": np.concatenate(all_region),
+           "redone": np.sort(np.concatenate([o["redone"] for o in outs.values()]))}
     t1 = time.perf_counter()
 
-    points, tets, region = out["points"], out["tets"].astype(np.int64), out["region"].astype(np.int32)
+    tets, region = out["tets"].astype(np.int64), out["region"].astype(np.int32)
     used = np.unique(surface.triangles)
     where = row_index(points, exact[used])
     if np.any(where < 0):
@@ -122,8 +151,22 @@ def tetrahedralize_surface(
         "interior_nodes": int(len(points) - len(used)),
         "optimize_thresholds": thresholds.tolist(),
         "yarns_meshed_again": out["redone"].tolist(),
-        "threads": arrays["threads"],
+        "threads": threads,
         "fit": "none",
         "timings_s": {"gmsh": t1 - t0, "cleanup": time.perf_counter() - t1},
     }
     return TetMesh(points, tets, region, lo.copy(), hi.copy(), info=info)
+
+
+def _regions_largest_first(points, tris, side_a, side_b, size: float) -> list:
+    """The regions in the order of their expected tet count (the volume over that of a tet of
+    edge ``size``, plus two per bounding triangle), largest first (ties: the lower region)."""
+    regions = np.unique(np.concatenate([side_a, side_b]))
+    regions = regions[regions >= 0]
+    p = points[tris]
+    vol6 = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2]))  # 6 x the signed volume to the origin
+    cost = []
+    for r in regions:
+        inward = (side_a == r).astype(float) - (side_b == r)
+        cost.append(abs(float(np.sum(vol6 * inward))) / 6.0 / (size**3 / (6 * np.sqrt(2))) + 2 * np.sum(inward != 0))
+    return [int(regions[i]) for i in np.argsort(-np.asarray(cost), kind="stable")]

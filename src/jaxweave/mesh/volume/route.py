@@ -54,7 +54,8 @@ def tetrahedralize_box(
             interfaces included, are the mesher's input.
         time_limit: seconds before the mesher is stopped with a :class:`MeshError`.
         threads: mesher threads (default 1: fTetWild with its seeds pinned,
-            :mod:`jaxweave.mesh.seed`, and gmsh are deterministic on one thread; 0 takes all cores).
+            :mod:`jaxweave.mesh.seed`, is deterministic on one thread; gmsh, one child per region,
+            on any number; 0 takes all cores).
         memory_limit: GiB of address space the mesher child may take (default
             :func:`default_memory_limit`, 80% of the physical memory); past it the run stops with
             a :class:`MeshError` instead of exhausting the machine's memory.
