@@ -87,6 +87,7 @@ def test_the_same_surface_gives_the_same_files(gmsh_plain, tmp_path):
     its clock readings and its thread count)."""
     a, b = gmsh_plain
     assert (a.mesh.info["threads"], b.mesh.info["threads"]) == (1, 2)
+    assert a.report["mesher"]["deterministic"] is b.report["mesher"]["deterministic"] is True
     np.testing.assert_array_equal(a.mesh.points, b.mesh.points)
     np.testing.assert_array_equal(a.mesh.tets, b.mesh.tets)
     dirs = []

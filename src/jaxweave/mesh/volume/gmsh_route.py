@@ -152,6 +152,7 @@ def tetrahedralize_surface(
         "optimize_thresholds": thresholds.tolist(),
         "yarns_meshed_again": out["redone"].tolist(),
         "threads": threads,
+        "deterministic": True,  # each region in a fresh process on one gmsh thread
         "fit": "none",
         "timings_s": {"gmsh": t1 - t0, "cleanup": time.perf_counter() - t1},
     }
