@@ -120,6 +120,21 @@ def test_gmsh_needs_a_surface_and_checks_its_options():
 
 
 @pytest.mark.slow
+def test_gmsh_time_limit_holds_for_all_regions_and_leaves_no_child(plain_surface):
+    """The regions' children share one time limit: past it the run stops with a MeshError that
+    gives the limit, and no child is left running."""
+    import subprocess
+    import time
+
+    t = time.perf_counter()
+    with pytest.raises(MeshError, match="time limit of 3 s"):
+        tetrahedralize_surface(plain_surface, size=0.02, time_limit=3, threads=2)  # too fine for 3 s
+    assert time.perf_counter() - t < 30
+    left = subprocess.run(["pgrep", "-P", str(os.getpid())], capture_output=True, text=True).stdout.split()
+    assert left == []
+
+
+@pytest.mark.slow
 def test_gmsh_on_an_open_surface_is_a_clear_error(plain_surface):
     from dataclasses import replace
 

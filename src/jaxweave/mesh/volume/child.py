@@ -18,7 +18,7 @@ import numpy as np
 from ._mesher_child import OUT_OF_MEMORY
 from .tetmesh import MeshError
 
-__all__ = ["default_memory_limit", "TETWILD_WORKER", "GMSH_WORKER", "run_child", "run_program"]
+__all__ = ["default_memory_limit", "TETWILD_WORKER", "GMSH_WORKER", "run_child", "run_program", "kill_group"]
 
 
 def default_memory_limit() -> float:
@@ -40,7 +40,7 @@ GMSH_WORKER = os.path.join(_HERE, "_gmsh_worker.py")
 
 
 def run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_limit: float | None,
-               env: dict | None = None) -> dict:
+               env: dict | None = None, started: list | None = None) -> dict:
     """Run a mesher worker script on ``arrays`` in a child process; its output arrays, or a
     :class:`MeshError` saying why there are none (time limit, memory limit, crash).
 
@@ -49,7 +49,9 @@ def run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_li
     ``SystemExit`` while the child runs, when called from the main thread with SIGTERM at its
     default) the group is killed and the temporary folder removed; if this process is killed
     outright, the child's tie to its parent (``_mesher_child.die_with_parent``) ends it. ``env``:
-    the child's environment (default this process's)."""
+    the child's environment (default this process's). ``started``: a list the child's
+    ``Popen`` is appended to, so that a caller running several at once from threads can end them
+    (:func:`kill_group`)."""
     memory_limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     with tempfile.TemporaryDirectory(prefix=f"jaxweave-{name}-") as tmp, _sigterm_as_exit():
         src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
@@ -59,6 +61,8 @@ def run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_li
         with subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True, env=env
         ) as proc:
+            if started is not None:
+                started.append(proc)
             stdout, stderr = _communicate(
                 proc, time_limit, MeshError,
                 f"{name}: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)",
@@ -98,14 +102,14 @@ def _communicate(proc: subprocess.Popen, time_limit: float, error, message: str)
     try:
         return proc.communicate(timeout=time_limit)
     except subprocess.TimeoutExpired as exc:
-        _kill_group(proc)
+        kill_group(proc)
         raise error(message) from exc
     except BaseException:
-        _kill_group(proc)
+        kill_group(proc)
         raise
 
 
-def _kill_group(proc: subprocess.Popen) -> None:
+def kill_group(proc: subprocess.Popen) -> None:
     """SIGKILL the child's process group (the mesher and anything it started) and reap it."""
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(proc.pid, signal.SIGKILL)

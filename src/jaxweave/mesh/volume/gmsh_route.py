@@ -13,7 +13,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .child import GMSH_WORKER, run_child
+from .child import GMSH_WORKER, kill_group, run_child
 from .tetmesh import FACES, MeshError, TetMesh, row_index, tet_volumes
 
 __all__ = ["Gmsh", "tetrahedralize_surface"]
@@ -95,14 +95,27 @@ def tetrahedralize_surface(
     threads = int(threads or (os.cpu_count() or 1))
     regions = _regions_largest_first(exact, tris, side_a, side_b, size)
 
+    deadline, started = t0 + time_limit, []
+    late = f"gmsh: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)"
+
     def mesh_region(r):
         mine = (side_a == r) | (side_b == r)
         used, local = np.unique(tris[mine], return_inverse=True)
         arrays = dict(points=exact[used], triangles=local.reshape(-1, 3), side_a=side_a[mine], side_b=side_b[mine],
                       regions=np.array([r], dtype=np.int64), size_max=float(size),
                       optimize_thresholds=thresholds, floor=0.2)
-        return run_child(GMSH_WORKER, "gmsh", arrays, time_limit, memory_limit)
+        left = deadline - time.perf_counter()
+        if left <= 0:
+            raise MeshError(late)
+        try:
+            return run_child(GMSH_WORKER, "gmsh", arrays, left, memory_limit, started=started)
+        except MeshError:
+            if time.perf_counter() >= deadline:
+                raise MeshError(late) from None
+            raise
 
+    # One time limit for them all; the first failure (or an interrupt) ends the children still
+    # running and those not started.
     with concurrent.futures.ThreadPoolExecutor(max(1, min(threads, len(regions)))) as pool:
         futures = [pool.submit(mesh_region, r) for r in regions]
         try:
@@ -110,6 +123,9 @@ def tetrahedralize_surface(
         except BaseException:
             for f in futures:
                 f.cancel()
+            for proc in list(started):
+                if proc.poll() is None:
+                    kill_group(proc)
             raise
     # The regions' nodes merged: a surface node comes once per region it bounds, with the same
     # coordinates bit for bit (sorted, so that the order depends on the mesh alone).
