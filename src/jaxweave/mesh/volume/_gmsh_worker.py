@@ -121,6 +121,38 @@ def _shells(np, points, tris, side_a, side_b, r):
     return out
 
 
+def _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris):
+    """Region ``r``'s mesh after Netgen's optimiser (swaps and smoothing; it removed most of the
+    slivers that HXT's leaves between the nearly coplanar surface nodes of a thin yarn part), or
+    ``(coords, t)`` as they were where it moved or lost a surface node or a surface triangle, or
+    did not raise the smallest quality."""
+    gmsh.model.mesh.optimize("Netgen", force=True)
+    gmsh.model.mesh.optimize("Relocate3D")
+    c2, tets2 = _volume_tets(gmsh, np, volumes)
+    t2 = tets2[r]
+    if not len(t2) or _quality(np, c2[t2]).min() <= _quality(np, coords[t]).min():
+        return coords, t
+    # The surface kept: every input node at its coordinates, every input triangle a tet face.
+    keys = _row_keys(np, c2)
+    order = np.argsort(keys)
+    node = order[np.clip(np.searchsorted(keys[order], _row_keys(np, points)), 0, len(keys) - 1)]
+    if not np.array_equal(c2[node], points):
+        return coords, t
+    faces = np.sort(t2[:, [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]]].reshape(-1, 3), axis=1)
+    faces = np.unique(faces, axis=0)
+    want = np.unique(np.sort(node[tris], axis=1), axis=0)
+    both = np.concatenate([faces, want])
+    if len(np.unique(both, axis=0)) != len(faces):
+        return coords, t
+    return c2, t2
+
+
+def _row_keys(np, a):
+    """Each row of ``a`` as one opaque (bytewise-ordered) key, to sort and search rows exactly."""
+    a = np.ascontiguousarray(a)
+    return a.view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
+
+
 def _mesh(gmsh, np, data, dst) -> int:
     points, tris = data["points"], data["triangles"]
     side_a, side_b = data["side_a"], data["side_b"]
@@ -188,7 +220,9 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
             volumes[r].append(gmsh.model.geo.addVolume(loops))
         gmsh.model.geo.synchronize()
         # gmsh's default threshold first (fast); a yarn still holding a tet below the quality floor
-        # is meshed again with the next, stricter, threshold (slower; the resin is not).
+        # is meshed again with the next, stricter, threshold (slower; the resin is not), and
+        # after the last one, Netgen's optimiser is tried on it (kept if it keeps the surface and
+        # raises the smallest quality).
         again = False
         for i, threshold in enumerate(thresholds):
             gmsh.option.setNumber("Mesh.OptimizeThreshold", threshold)
@@ -199,9 +233,12 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
             if not len(t):
                 print(f"gmsh: no tetrahedra in region {r}", file=sys.stderr)
                 return FAILED
-            if r == 0 or i == len(thresholds) - 1 or _quality(np, coords[t]).min() >= floor:
+            if r == 0 or _quality(np, coords[t]).min() >= floor:
                 break
             again = True
+            if i == len(thresholds) - 1:
+                coords, t = _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris)
+                break
             gmsh.model.mesh.clear([(3, tag) for tag in volumes[r]])
             gmsh.option.setNumber("Mesh.MeshOnlyEmpty", 1)
         used = np.unique(t)
