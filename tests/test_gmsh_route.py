@@ -120,6 +120,36 @@ def test_gmsh_needs_a_surface_and_checks_its_options():
 
 
 @pytest.mark.slow
+def test_netgen_step_keeps_each_yarns_surface_and_never_lowers_its_quality(plain_contact_free, plain_surface):
+    """The worker on one yarn at a time, with the quality floor out of reach (0.99) so that
+    Netgen's optimiser is tried after the single threshold, against the same run with no floor:
+    the yarn's surface nodes all stay bit for bit and its triangles stay tet faces, the smallest
+    quality never falls, and on this surface it rises from a sliver to above 0.2 in some yarn."""
+    from jaxweave.mesh.volume.child import GMSH_WORKER, run_child
+    from jaxweave.mesh.volume.tetmesh import tet_quality
+
+    s, size = plain_surface, 4 * plain_contact_free.rve.min_radius()
+    gains = []
+    for r in range(1, s.n_regions):
+        mine = (s.side_a == r) | (s.side_b == r)
+        used, local = np.unique(s.triangles[mine], return_inverse=True)
+        base = dict(points=s.points[used], triangles=local.reshape(-1, 3), side_a=s.side_a[mine],
+                    side_b=s.side_b[mine], region=r, size_max=size, optimize_thresholds=np.array([0.3]))
+        plain = run_child(GMSH_WORKER, "gmsh", dict(base, floor=0.0), 300, None)
+        tried = run_child(GMSH_WORKER, "gmsh", dict(base, floor=0.99), 300, None)
+        assert bool(tried["meshed_again"]) and not bool(plain["meshed_again"])
+        index = {p.tobytes(): i for i, p in enumerate(tried["points"])}
+        node = np.array([index.get(p.tobytes(), -1) for p in s.points[used]])
+        assert np.all(node >= 0)
+        faces = {tuple(f) for f in np.sort(tried["tets"][:, FACES].reshape(-1, 3), axis=1).tolist()}
+        assert all(tuple(sorted(node[t].tolist())) in faces for t in local.reshape(-1, 3))
+        q0, q1 = tet_quality(plain["points"], plain["tets"]).min(), tet_quality(tried["points"], tried["tets"]).min()
+        assert q1 >= q0
+        gains.append((q0, q1))
+    assert any(q0 < 0.1 and q1 > 0.2 for q0, q1 in gains), gains
+
+
+@pytest.mark.slow
 def test_gmsh_time_limit_holds_for_all_regions_and_leaves_no_child(plain_surface):
     """The regions' children share one time limit: past it the run stops with a MeshError that
     gives the limit, and no child is left running."""

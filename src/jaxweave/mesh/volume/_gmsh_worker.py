@@ -2,23 +2,22 @@
 ``python .../_gmsh_worker.py IN OUT PARENT_PID``.
 
 IN is an ``.npz`` with ``points`` (N, 3), ``triangles`` (T, 3), ``side_a``/``side_b`` (T,) (the
-regions on either side of each triangle, -1 outside), ``regions`` (those this child meshes),
-``size_max``, ``optimize_thresholds``, ``floor`` and optionally ``memory_limit`` (GiB). Each
-region is meshed alone, in a gmsh session of its own on one thread. (gmsh keeps state from one
-mesh to the next within a process, even across ``finalize``, so the caller gives each child one
-region and its triangles only: the region's mesh then depends on its own surface alone, however
-many children run at once.) Every (side_a, side_b) pair of the region's triangles becomes discrete gmsh
+regions on either side of each triangle, -1 outside), ``region`` (the one this child meshes: the
+triangles are its boundary), ``size_max``, ``optimize_thresholds``, ``floor`` and optionally
+``memory_limit`` (GiB); one gmsh thread. (gmsh keeps state from one mesh to the next within a
+process, even across ``finalize``, so the caller runs a child per region, given that region's
+triangles only: its mesh then depends on its own surface alone, however many children run at
+once.) Every (side_a, side_b) pair of the region's triangles becomes discrete gmsh
 surfaces carrying them as given (one per connected piece); the region one volume per connected
 piece (shell) of them, with the shells inside it as holes (a box trimmed in x3 cuts the resin
 and the yarns into pieces).
 gmsh's HXT Delaunay (``Mesh.Algorithm3D = 10``) fills the volumes without touching the surface
 mesh; its optimiser (on the tets below the first of ``optimize_thresholds``, in its own measure)
-and its vertex relocation then improve the tets, and the yarns left with a tet below ``floor`` (Eq.
-6) are meshed again with the next threshold.
-OUT receives ``points`` (each region's nodes in turn, so a surface node comes once per region it
-bounds), ``tets`` (into them), ``region`` (per tet) and ``redone`` (the yarns meshed again). gmsh
-renumbers nodes, so the caller merges the surface nodes by their coordinates, which gmsh keeps
-bit for bit. Run as a file,
+and its vertex relocation then improve the tets; a yarn left with a tet below ``floor`` (Eq. 6) is
+meshed again with the next threshold, and after the last, Netgen's optimiser is tried on it.
+OUT receives the region's ``points``, its ``tets`` (into them) and ``meshed_again`` (whether a
+later threshold was needed). gmsh renumbers nodes, so the caller merges the regions' surface
+nodes by their coordinates, which gmsh keeps bit for bit. Run as a file,
 like ``_tetwild_worker``, so that the child does not import jax; a crash or a hang in C++ stays in the child."""
 
 from __future__ import annotations
@@ -154,37 +153,20 @@ def _row_keys(np, a):
 
 
 def _mesh(gmsh, np, data, dst) -> int:
-    points, tris = data["points"], data["triangles"]
-    side_a, side_b = data["side_a"], data["side_b"]
-    thresholds = [float(t) for t in data["optimize_thresholds"]]
-    floor = float(data["floor"])
-    coords, tets, region, redone = [], [], [], []
-    n = 0
-    for r in data["regions"].tolist():
-        mine = (side_a == r) | (side_b == r)
-        if not mine.any():
-            print(f"gmsh: no surface bounds region {r}", file=sys.stderr)
-            return FAILED
-        got = _mesh_region(gmsh, np, points, tris[mine], side_a[mine], side_b[mine], r, float(data["size_max"]),
-                           thresholds, floor)
-        if isinstance(got, int):
-            return got
-        c, t, again = got
-        coords.append(c)
-        tets.append(t + n)
-        region.append(np.full(len(t), r, dtype=np.int32))
-        n += len(c)
-        if again:
-            redone.append(r)
+    r = int(data["region"])
+    got = _mesh_region(gmsh, np, data["points"], data["triangles"], data["side_a"], data["side_b"], r,
+                       float(data["size_max"]), [float(t) for t in data["optimize_thresholds"]], float(data["floor"]))
+    if isinstance(got, int):
+        return got
+    coords, tets, again = got
     with open(dst, "wb") as f:
-        np.savez(f, points=np.concatenate(coords), tets=np.concatenate(tets), region=np.concatenate(region),
-                 redone=np.array(redone, dtype=np.int64))
+        np.savez(f, points=coords, tets=tets, meshed_again=again)
     return 0
 
 
 def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds, floor):
-    """Region ``r`` alone, in a gmsh session of its own on one thread. Returns ``(nodes, tets,
-    meshed again)`` or an exit status."""
+    """Region ``r``'s tets, from the triangles that bound it. Returns ``(nodes, tets, meshed
+    again)`` or an exit status."""
     gmsh.initialize(["-noenv"], readConfigFiles=False)
     try:
         gmsh.option.setNumber("General.Terminal", 0)

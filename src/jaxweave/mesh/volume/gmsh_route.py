@@ -93,7 +93,7 @@ def tetrahedralize_surface(
     tris = np.asarray(surface.triangles, dtype=np.int64)
     side_a, side_b = np.asarray(surface.side_a, dtype=np.int64), np.asarray(surface.side_b, dtype=np.int64)
     threads = int(threads or (os.cpu_count() or 1))
-    regions = _regions_largest_first(exact, tris, side_a, side_b, size)
+    regions = _regions_largest_first(surface, size)
 
     deadline, started = t0 + time_limit, []
     late = f"gmsh: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)"
@@ -102,7 +102,7 @@ def tetrahedralize_surface(
         mine = (side_a == r) | (side_b == r)
         used, local = np.unique(tris[mine], return_inverse=True)
         arrays = dict(points=exact[used], triangles=local.reshape(-1, 3), side_a=side_a[mine], side_b=side_b[mine],
-                      regions=np.array([r], dtype=np.int64), size_max=float(size),
+                      region=r, size_max=float(size),
                       optimize_thresholds=thresholds, floor=0.2)
         left = deadline - time.perf_counter()
         if left <= 0:
@@ -129,19 +129,14 @@ def tetrahedralize_surface(
             raise
     # The regions' nodes merged: a surface node comes once per region it bounds, with the same
     # coordinates bit for bit (sorted, so that the order depends on the mesh alone).
-    all_points, all_tets, all_region, n = [], [], [], 0
-    for r in sorted(outs):
-        o = outs[r]
-        all_points.append(o["points"])
-        all_tets.append(o["tets"].astype(np.int64) + n)
-        all_region.append(np.full(len(o["tets"]), r, dtype=np.int32))
-        n += len(o["points"])
-    points, inverse = np.unique(np.concatenate(all_points), axis=0, return_inverse=True)
-    out = {"tets": inverse.ravel()[np.concatenate(all_tets)], "region": np.concatenate(all_region),
-           "redone": np.sort(np.concatenate([o["redone"] for o in outs.values()]))}
+    order = sorted(outs)
+    offsets = np.cumsum([0] + [len(outs[r]["points"]) for r in order])
+    points, inverse = np.unique(np.concatenate([outs[r]["points"] for r in order]), axis=0, return_inverse=True)
+    tets = inverse.ravel()[np.concatenate([outs[r]["tets"].astype(np.int64) + o for r, o in zip(order, offsets)])]
+    region = np.concatenate([np.full(len(outs[r]["tets"]), r, dtype=np.int32) for r in order])
+    redone = [r for r in order if outs[r]["meshed_again"]]
     t1 = time.perf_counter()
 
-    tets, region = out["tets"].astype(np.int64), out["region"].astype(np.int32)
     used = np.unique(surface.triangles)
     where = row_index(points, exact[used])
     if np.any(where < 0):
@@ -166,7 +161,7 @@ def tetrahedralize_surface(
         "surface_nodes": int(len(used)),
         "interior_nodes": int(len(points) - len(used)),
         "optimize_thresholds": thresholds.tolist(),
-        "yarns_meshed_again": out["redone"].tolist(),
+        "yarns_meshed_again": redone,
         "threads": threads,
         "deterministic": True,  # each region in a fresh process on one gmsh thread
         "fit": "none",
@@ -175,15 +170,11 @@ def tetrahedralize_surface(
     return TetMesh(points, tets, region, lo.copy(), hi.copy(), info=info)
 
 
-def _regions_largest_first(points, tris, side_a, side_b, size: float) -> list:
-    """The regions in the order of their expected tet count (the volume over that of a tet of
-    edge ``size``, plus two per bounding triangle), largest first (ties: the lower region)."""
-    regions = np.unique(np.concatenate([side_a, side_b]))
-    regions = regions[regions >= 0]
-    p = points[tris]
-    vol6 = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2]))  # 6 x the signed volume to the origin
-    cost = []
-    for r in regions:
-        inward = (side_a == r).astype(float) - (side_b == r)
-        cost.append(abs(float(np.sum(vol6 * inward))) / 6.0 / (size**3 / (6 * np.sqrt(2))) + 2 * np.sum(inward != 0))
-    return [int(regions[i]) for i in np.argsort(-np.asarray(cost), kind="stable")]
+def _regions_largest_first(surface, size: float) -> list:
+    """The surface's regions in the order of their expected tet count (the volume over that of a
+    tet of edge ``size``, plus two per bounding triangle), largest first (ties: the lower region)."""
+    sides = np.concatenate([surface.side_a, surface.side_b])
+    regions = np.unique(sides[sides >= 0])
+    n_tris = np.bincount(sides[sides >= 0], minlength=surface.n_regions)
+    cost = np.abs(surface.region_volumes()) / (size**3 / (6 * np.sqrt(2))) + 2 * n_tris
+    return [int(r) for r in regions[np.argsort(-cost[regions], kind="stable")]]
