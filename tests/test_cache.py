@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 from jaxweave import cli
-from jaxweave._cache import cache_dir
+from jaxweave._cache import COMPILER_FLAGS, cache_dir, set_compiler_flags
 
 _COMPILE = """
 import jax
@@ -35,6 +35,19 @@ def test_no_cache_flag_turns_it_off_for_the_run_and_its_children(monkeypatch, ca
     assert cli.main(["--no-cache", "presets", "--json"]) == 0
     assert os.environ["JAXWEAVE_CACHE_DIR"] == "off"
     capsys.readouterr()
+
+
+def test_compiler_flags_are_added_but_never_override_the_users(monkeypatch):
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    assert set_compiler_flags().split() == list(COMPILER_FLAGS)
+    assert set_compiler_flags().split() == list(COMPILER_FLAGS)  # not added twice
+    mine = "--xla_cpu_use_fusion_emitters=true --xla_force_host_platform_device_count=2"
+    monkeypatch.setenv("XLA_FLAGS", mine)
+    assert set_compiler_flags() == mine
+    # The test process itself runs with them, or with the user's own choice of those options
+    # (tests/conftest.py enables the cache first thing).
+    monkeypatch.undo()
+    assert all(f.split("=")[0] in os.environ["XLA_FLAGS"] for f in COMPILER_FLAGS)
 
 
 def test_a_second_process_reads_what_the_first_wrote(tmp_path):

@@ -7,19 +7,44 @@ The cache is bounded (``$JAXWEAVE_CACHE_MAX_MB``, default 2048 MB; least recentl
 go first) and shared safely by concurrent processes: with a bound set, JAX reads and writes it
 under a file lock (the ``filelock`` package). Its subfolder ``programs/`` holds the traced programs
 of :mod:`jaxweave._programs`, so that a warm process skips tracing the heaviest kernels too
-where ``JAXWEAVE_PROGRAMS=on`` (opt-in: a cold run pays for exporting and writing each program)."""
+where ``JAXWEAVE_PROGRAMS=on`` (opt-in: a cold run pays for exporting and writing each program).
+
+The same boundaries also set XLA's compile options of :data:`COMPILER_FLAGS` (:func:`set_compiler_flags`):
+those cut the compile itself, which is paid whenever the cache misses."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-__all__ = ["cache_dir", "enable_compilation_cache", "DEFAULT_MAX_MB"]
+__all__ = ["cache_dir", "enable_compilation_cache", "set_compiler_flags", "COMPILER_FLAGS", "DEFAULT_MAX_MB"]
 
 DEFAULT_MAX_MB = 2048
 #: Compiles shorter than this are not written. Every compile is: the small ones add up (``show
 #: plain`` with a warm cache spent 1.5 s compiling the eager operations that 0.2 s left out).
 MIN_COMPILE_SECONDS = 0.0
+
+
+#: XLA options added to ``XLA_FLAGS`` by :func:`set_compiler_flags`. XLA's CPU loop emitters in
+#: place of its newer fusion emitters compile jaxweave's kernels in about 0.6 times the time, and
+#: the compiled code runs as fast or faster (2-core AMD EPYC, no cache: ``show plain`` compile
+#: 19.7 -> 7.8 s, ``show layer-to-layer-32`` 19.3 -> 11.4 s; ``bench_inflate.py layered 18``
+#: first call 72.2 -> 60.1 s, warm call 0.53 -> 0.47 s; ``benchmarks/results/bench_cold.txt``).
+COMPILER_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
+
+
+def set_compiler_flags() -> str:
+    """Add each of :data:`COMPILER_FLAGS` to the ``XLA_FLAGS`` environment variable unless it
+    names that option already (so a user's own ``--xla_cpu_use_fusion_emitters=true`` wins).
+
+    XLA reads the variable when JAX starts its backend (the first array created), so this takes
+    effect only before then; it is called by :func:`enable_compilation_cache`, which the command
+    line, the studies and the test suite call first. Returns the variable's new value."""
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    names = {f.split("=")[0] for f in flags}
+    flags += [f for f in COMPILER_FLAGS if f.split("=")[0] not in names]
+    os.environ["XLA_FLAGS"] = value = " ".join(flags)
+    return value
 
 
 def cache_dir() -> Path | None:
@@ -32,7 +57,8 @@ def cache_dir() -> Path | None:
 
 
 def enable_compilation_cache(path: str | Path | None = None) -> Path | None:
-    """Point JAX's persistent compilation cache at ``path`` (default :func:`cache_dir`).
+    """Point JAX's persistent compilation cache at ``path`` (default :func:`cache_dir`), and set
+    XLA's compile options first (:func:`set_compiler_flags`; also where the cache is off).
 
     Returns the folder in use, or ``None`` where the cache is off. A folder that cannot be
     created leaves the cache off (a read-only home must not stop a run)."""
@@ -40,6 +66,7 @@ def enable_compilation_cache(path: str | Path | None = None) -> Path | None:
 
     from . import _programs
 
+    set_compiler_flags()
     folder = Path(path) if path is not None else cache_dir()
     if folder is None:
         _programs.set_folder(None)
