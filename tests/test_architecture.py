@@ -158,5 +158,5 @@ def test_no_module_beside_a_worker_script_shadows_what_the_worker_imports():
             elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
                 imported.add(node.module.split(".")[0])
         assert "gmsh" in imported or "pytetwild" in imported
-        own = {"_mesher_child"}  # the workers' shared sibling, meant to be found there
+        own = {"_mesher_child", "_improve"}  # the workers' shared siblings, meant to be found there
         assert (imported - own) & siblings == set(), worker.name

@@ -47,6 +47,8 @@ def test_gmsh_mesh_is_valid_and_keeps_the_surface(gmsh_plain, plain_surface):
     # yarn volumes are the surface's, within its discretisation of the sections at ns 2
     r = assert_valid_mesh(out, vf_rtol=0.03)
     assert r["mesher"]["mesher"] == "gmsh"
+    # The worker's last step (points inserted into the poorest tets' cavities) leaves none below 0.2.
+    assert r["quality"]["below_0.2"] == 0 and r["quality"]["min"] >= 0.2, r["quality"]
     m, s = out.mesh, plain_surface
     np.testing.assert_array_equal(m.lo, s.lo)
     np.testing.assert_array_equal(m.hi, s.hi)
@@ -134,7 +136,8 @@ def test_netgen_step_keeps_each_yarns_surface_and_never_lowers_its_quality(plain
         mine = (s.side_a == r) | (s.side_b == r)
         used, local = np.unique(s.triangles[mine], return_inverse=True)
         base = dict(points=s.points[used], triangles=local.reshape(-1, 3), side_a=s.side_a[mine],
-                    side_b=s.side_b[mine], region=r, size_max=size, optimize_thresholds=np.array([0.3]))
+                    side_b=s.side_b[mine], region=r, size_max=size, optimize_thresholds=np.array([0.3]),
+                    insert_tries=0)  # Netgen alone: the inserted points' step off
         plain = run_child(GMSH_WORKER, "gmsh", dict(base, floor=0.0), 300, None)
         tried = run_child(GMSH_WORKER, "gmsh", dict(base, floor=0.99), 300, None)
         assert bool(tried["meshed_again"]) and not bool(plain["meshed_again"])

@@ -431,3 +431,53 @@ def test_quality_summary_names_the_poorest_tets():
     assert s["worst"][1]["q"] == pytest.approx(q[2])
     assert "worst" not in quality_summary(q)
     assert quality_summary(q, mesh=mesh, worst=1)["worst"][0]["q"] == 0.0
+
+
+def _sliver_box():
+    """A box mesh with three interior nodes pushed towards their neighbours: 8 tets below q 0.2."""
+    m = box_mesh(n=(3, 3, 3), hi=(1.0, 1.0, 1.0))
+    pts = m.points.copy()
+    inner = np.nonzero(np.all((pts > 1e-9) & (pts < 1 - 1e-9), axis=1))[0]
+    for k, d in zip(inner[[0, 3, 6]], [(1, -1, 0), (1, 1, -1), (-1, 1, 0)]):
+        pts[k] += 0.7 / 3 * np.asarray(d, dtype=float) / np.linalg.norm(d)
+    return TetMesh(pts, m.tets, m.region, m.lo, m.hi)
+
+
+def test_inserted_points_lift_every_poor_tet_and_keep_the_boundary():
+    """mesh.volume._improve (the gmsh worker's last step) against independent checks: the mesh
+    validity check, the boundary faces unchanged, the given nodes kept, and each of 4,000
+    random points inside exactly one tet (barycentric coordinates, brute force)."""
+    from jaxweave.mesh.volume import _improve
+    from jaxweave.mesh.volume.tetmesh import boundary_faces
+
+    m = _sliver_box()
+    q = tet_quality(m.points, m.tets)
+    assert q.min() < 0.02 and (q < 0.2).sum() == 8
+    points, tets, inserted = _improve.improve(m.points, m.tets, 0.2)
+    assert inserted > 0 and len(points) == len(m.points) + inserted
+    assert tet_quality(points, tets).min() >= 0.2
+    np.testing.assert_array_equal(points[: len(m.points)], m.points)
+    assert set(np.unique(tets)) >= set(range(len(m.points)))  # every given node still used
+    check_mesh(TetMesh(points, tets, np.zeros(len(tets), dtype=np.int32), m.lo, m.hi))
+    before = {tuple(sorted(f)) for f in boundary_faces(m.tets)}
+    assert {tuple(sorted(f)) for f in boundary_faces(tets)} == before
+    x = np.random.default_rng(0).uniform(0, 1, (4000, 3))
+    corners = points[tets]  # (M, 4, 3)
+    mat = np.transpose(corners[:, 1:] - corners[:, :1], (0, 2, 1))  # (M, 3, 3)
+    lam = np.einsum("mij,pmj->pmi", np.linalg.inv(mat), x[:, None, :] - corners[None, :, 0])
+    bary = np.concatenate([1 - lam.sum(axis=2, keepdims=True), lam], axis=2)
+    assert np.all((bary > -1e-12).all(axis=2).sum(axis=1) == 1)
+    again = _improve.improve(m.points, m.tets, 0.2)
+    np.testing.assert_array_equal(again[0], points)
+    np.testing.assert_array_equal(again[1], tets)
+
+
+def test_improve_may_drop_a_free_node_and_keeps_the_fixed_ones():
+    from jaxweave.mesh.volume import _improve
+
+    m = _sliver_box()
+    fixed = np.any((m.points < 1e-9) | (m.points > 1 - 1e-9), axis=1)  # the box faces' nodes
+    points, tets, _ = _improve.improve(m.points, m.tets, 0.2, fixed=fixed)
+    assert tet_quality(points, tets).min() >= 0.2
+    assert set(np.nonzero(fixed)[0]) <= set(np.unique(tets))
+    assert _improve.improve(m.points, m.tets, 0.5, max_tries=0)[2] == 0  # nothing tried, nothing changed

@@ -4,7 +4,8 @@
 IN is an ``.npz`` with ``points`` (N, 3), ``triangles`` (T, 3), ``side_a``/``side_b`` (T,) (the
 regions on either side of each triangle, -1 outside), ``region`` (the one this child meshes: the
 triangles are its boundary), ``size_max``, ``optimize_thresholds``, ``floor`` and optionally
-``memory_limit`` (GiB); one gmsh thread. (gmsh keeps state from one mesh to the next within a
+``memory_limit`` (GiB) and ``insert_tries`` (the poor tets the last step tries at most: default
+200, 0 turns it off); one gmsh thread. (gmsh keeps state from one mesh to the next within a
 process, even across ``finalize``, so the caller runs a child per region, given that region's
 triangles only: its mesh then depends on its own surface alone, however many children run at
 once.) Every (side_a, side_b) pair of the region's triangles becomes discrete gmsh
@@ -14,16 +15,21 @@ and the yarns into pieces).
 gmsh's HXT Delaunay (``Mesh.Algorithm3D = 10``) fills the volumes without touching the surface
 mesh; its optimiser (on the tets below the first of ``optimize_thresholds``, in its own measure)
 and its vertex relocation then improve the tets; a yarn left with a tet below ``floor`` (Eq. 6) is
-meshed again with the next threshold, and after the last, Netgen's optimiser is tried on it.
-OUT receives the region's ``points``, its ``tets`` (into them) and ``meshed_again`` (whether a
-later threshold was needed). gmsh renumbers nodes, so the caller merges the regions' surface
-nodes by their coordinates, which gmsh keeps bit for bit. Run as a file,
-like ``_tetwild_worker``, so that the child does not import jax; a crash or a hang in C++ stays in the child."""
+meshed again with the next threshold, and after the last, Netgen's optimiser is tried on it. A
+region (resin or yarn) still holding tets below ``floor`` then has them replaced, with a few
+neighbours each, by the tets joining an inserted point to their cavity's boundary
+(``_improve.py``; the surface is kept node for node).
+OUT receives the region's ``points``, its ``tets`` (into them), ``meshed_again`` (whether a
+later threshold was needed) and ``inserted`` (the points the last step added). gmsh renumbers
+nodes, so the caller merges the regions' surface nodes by their coordinates, which gmsh keeps
+bit for bit. Run as a file, like ``_tetwild_worker``, so that the child does not import jax; a
+crash or a hang in C++ stays in the child."""
 
 from __future__ import annotations
 
 import sys
 
+import _improve
 import _mesher_child as child
 
 # gmsh could not fill a volume (it logs why: an open or self-intersecting surface, usually).
@@ -46,15 +52,9 @@ def main(argv: list[str]) -> int:
 
 
 def _quality(np, p):
-    """Eq. 6 quality (2 sqrt(6) r_in / h_max) of tets given as (M, 4, 3) corner coordinates (as
-    jaxweave.mesh.volume.tet_quality, which this child cannot import without importing jax)."""
-    d = p[:, 1:] - p[:, :1]
-    vol = np.abs(np.einsum("ij,ij->i", np.cross(d[:, 0], d[:, 1]), d[:, 2])) / 6.0
-    faces = [(1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)]
-    area = sum(np.linalg.norm(np.cross(p[:, j] - p[:, i], p[:, k] - p[:, i]), axis=1) / 2 for i, j, k in faces)
-    edges = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
-    h = np.max([np.linalg.norm(p[:, i] - p[:, j], axis=1) for i, j in edges], axis=0)
-    return 2.0 * np.sqrt(6.0) * (3.0 * vol / area) / h
+    """Eq. 6 quality of tets given as (M, 4, 3) corners, unsigned (as jaxweave.mesh.volume.tet_quality,
+    which this child cannot import without importing jax)."""
+    return np.abs(_improve.quality(p))
 
 
 def _volume_tets(gmsh, np, volumes):
@@ -123,13 +123,19 @@ def _shells(np, points, tris, side_a, side_b, r):
 def _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris):
     """Region ``r``'s mesh after Netgen's optimiser (swaps and smoothing; it removed most of the
     slivers that HXT's leaves between the nearly coplanar surface nodes of a thin yarn part), or
-    ``(coords, t)`` as they were where it moved or lost a surface node or a surface triangle, or
-    did not raise the smallest quality."""
+    ``(coords, t)`` as they were where it moved or lost a surface node or a surface triangle, left
+    tets of both orientations or a volume other than the region's (overlapping tets: seen on a
+    twill yarn, 1.7e-4 too much), or did not raise the smallest quality."""
     gmsh.model.mesh.optimize("Netgen", force=True)
     gmsh.model.mesh.optimize("Relocate3D")
     c2, tets2 = _volume_tets(gmsh, np, volumes)
     t2 = tets2[r]
     if not len(t2) or _quality(np, c2[t2]).min() <= _quality(np, coords[t]).min():
+        return coords, t
+    signed = _improve.quality(c2[t2])
+    if not (np.all(signed > 0) or np.all(signed < 0)):
+        return coords, t
+    if not np.isclose(_volume(np, c2[t2]), _volume(np, coords[t]), rtol=1e-9, atol=0.0):
         return coords, t
     # The surface kept: every input node at its coordinates, every input triangle a tet face.
     keys = _row_keys(np, c2)
@@ -146,6 +152,12 @@ def _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris):
     return c2, t2
 
 
+def _volume(np, p):
+    """The summed volume of tets given as (M, 4, 3) corners, each counted positive."""
+    d = p[:, 1:] - p[:, :1]
+    return float(np.abs(np.einsum("ij,ij->i", np.cross(d[:, 0], d[:, 1]), d[:, 2])).sum() / 6.0)
+
+
 def _row_keys(np, a):
     """Each row of ``a`` as one opaque (bytewise-ordered) key, to sort and search rows exactly."""
     a = np.ascontiguousarray(a)
@@ -154,19 +166,21 @@ def _row_keys(np, a):
 
 def _mesh(gmsh, np, data, dst) -> int:
     r = int(data["region"])
+    tries = int(data["insert_tries"]) if "insert_tries" in data else 200
     got = _mesh_region(gmsh, np, data["points"], data["triangles"], data["side_a"], data["side_b"], r,
-                       float(data["size_max"]), [float(t) for t in data["optimize_thresholds"]], float(data["floor"]))
+                       float(data["size_max"]), [float(t) for t in data["optimize_thresholds"]], float(data["floor"]),
+                       tries)
     if isinstance(got, int):
         return got
-    coords, tets, again = got
+    coords, tets, again, inserted = got
     with open(dst, "wb") as f:
-        np.savez(f, points=coords, tets=tets, meshed_again=again)
+        np.savez(f, points=coords, tets=tets, meshed_again=again, inserted=inserted)
     return 0
 
 
-def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds, floor):
+def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds, floor, tries):
     """Region ``r``'s tets, from the triangles that bound it. Returns ``(nodes, tets, meshed
-    again)`` or an exit status."""
+    again, points inserted)`` or an exit status."""
     gmsh.initialize(["-noenv"], readConfigFiles=False)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
@@ -223,10 +237,14 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
                 break
             gmsh.model.mesh.clear([(3, tag) for tag in volumes[r]])
             gmsh.option.setNumber("Mesh.MeshOnlyEmpty", 1)
+        inserted = 0
+        if tries and _quality(np, coords[t]).min() < floor:
+            fixed = np.isin(_row_keys(np, coords), _row_keys(np, points))  # the surface's nodes stay
+            coords, t, inserted = _improve.improve(coords, t, floor, fixed=fixed, max_tries=tries)
         used = np.unique(t)
         local = np.full(len(coords), -1, dtype=np.int64)
         local[used] = np.arange(len(used))
-        return coords[used], local[t], again
+        return coords[used], local[t], again, inserted
     finally:
         gmsh.finalize()
 

@@ -60,7 +60,10 @@ def tetrahedralize_surface(
     triangles only; ``threads`` children run at once, the largest regions first. A region's tets
     then depend on its own surface only (gmsh keeps state from one mesh to the next within a
     process, even across its finalize), so the same surface gives the same mesh for any number of
-    threads.
+    threads. The few tets a region still holds below Eq. 6 quality 0.2 after gmsh are then
+    replaced, each with some neighbours, by the tets that join an inserted interior point to the
+    boundary of that cavity (the surface kept node for node; ``info["points_inserted"]``: how
+    many, per region).
 
     Args:
         size: largest tet edge away from the surfaces (near them gmsh grades from the surface
@@ -162,6 +165,7 @@ def tetrahedralize_surface(
         "interior_nodes": int(len(points) - len(used)),
         "optimize_thresholds": thresholds.tolist(),
         "yarns_meshed_again": redone,
+        "points_inserted": {str(r): int(outs[r]["inserted"]) for r in order if outs[r]["inserted"]},
         "threads": threads,
         "deterministic": True,  # each region in a fresh process on one gmsh thread
         "fit": "none",
