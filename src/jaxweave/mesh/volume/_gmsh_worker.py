@@ -130,12 +130,13 @@ def _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris):
     gmsh.model.mesh.optimize("Relocate3D")
     c2, tets2 = _volume_tets(gmsh, np, volumes)
     t2 = tets2[r]
-    if not len(t2) or _quality(np, c2[t2]).min() <= _quality(np, coords[t]).min():
-        return coords, t
     signed = _improve.quality(c2[t2])
+    if not len(t2) or np.abs(signed).min() <= _quality(np, coords[t]).min():
+        return coords, t
     if not (np.all(signed > 0) or np.all(signed < 0)):
         return coords, t
-    if not np.isclose(_volume(np, c2[t2]), _volume(np, coords[t]), rtol=1e-9, atol=0.0):
+    volume = [np.abs(_improve.signed_volumes(c[tt])).sum() for c, tt in ((c2, t2), (coords, t))]
+    if not np.isclose(volume[0], volume[1], rtol=1e-9, atol=0.0):
         return coords, t
     # The surface kept: every input node at its coordinates, every input triangle a tet face.
     keys = _row_keys(np, c2)
@@ -143,19 +144,13 @@ def _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris):
     node = order[np.clip(np.searchsorted(keys[order], _row_keys(np, points)), 0, len(keys) - 1)]
     if not np.array_equal(c2[node], points):
         return coords, t
-    faces = np.sort(t2[:, [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]]].reshape(-1, 3), axis=1)
+    faces = np.sort(t2[:, _improve.FACES].reshape(-1, 3), axis=1)
     faces = np.unique(faces, axis=0)
     want = np.unique(np.sort(node[tris], axis=1), axis=0)
     both = np.concatenate([faces, want])
     if len(np.unique(both, axis=0)) != len(faces):
         return coords, t
     return c2, t2
-
-
-def _volume(np, p):
-    """The summed volume of tets given as (M, 4, 3) corners, each counted positive."""
-    d = p[:, 1:] - p[:, :1]
-    return float(np.abs(np.einsum("ij,ij->i", np.cross(d[:, 0], d[:, 1]), d[:, 2])).sum() / 6.0)
 
 
 def _row_keys(np, a):

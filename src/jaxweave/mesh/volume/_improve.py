@@ -28,11 +28,16 @@ _STEPS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-
 _STEPS /= np.linalg.norm(_STEPS, axis=1)[:, None]
 
 
+def signed_volumes(p):
+    """Signed volumes of tets given as (..., 4, 3) corners."""
+    d = p[..., 1:, :] - p[..., :1, :]
+    return np.einsum("...i,...i->...", np.cross(d[..., 0, :], d[..., 1, :]), d[..., 2, :]) / 6.0
+
+
 def quality(p):
     """Eq. 6 quality, ``2 sqrt(6) r_in / h_max``, of tets given as (..., 4, 3) corners (1 for the
     regular tet, 0 for a flat one); its sign is the orientation's."""
-    d = p[..., 1:, :] - p[..., :1, :]
-    vol = np.einsum("...i,...i->...", np.cross(d[..., 0, :], d[..., 1, :]), d[..., 2, :]) / 6.0
+    vol = signed_volumes(p)
     area = 0.0
     for i, j, k in FACES:
         area = area + np.linalg.norm(np.cross(p[..., j, :] - p[..., i, :], p[..., k, :] - p[..., i, :]), axis=-1) / 2
