@@ -11,9 +11,9 @@ PACKAGE = SRC / "jaxweave"
 
 #: The layers, lowest first: a module may import its own layer and the layers below it only.
 LAYERS = (
-    ("core", ("_numerics", "_cache", "_programs", "_jit_memory", "_timing", "buffers", "frame", "spine", "section",
-              "yarn", "weave", "clearance", "rve", "projection", "neighbours", "properties", "contact", "inflate",
-              "texgen", "export", "materials", "spectral", "rve_file", "texgen_sections", "texgen_write")),
+    ("core", ("_numerics", "_cache", "_programs", "_jit_memory", "_timing", "buffers", "_query", "frame", "spine",
+              "section", "yarn", "weave", "clearance", "rve", "projection", "neighbours", "properties", "contact",
+              "inflate", "texgen", "export", "materials", "spectral", "rve_file", "texgen_sections", "texgen_write")),
     ("mesh", ("mesh",)),
     ("output", ("io", "plot", "homogenise")),
     ("chain", ("pipeline", "batch", "config")),

@@ -206,15 +206,52 @@ def test_rve_inside_against_brute_force(rves, name):
 
 
 @pytest.mark.slow
-def test_near_query_overflow_falls_back_to_the_full_query(rves):
+def test_near_query_in_many_passes_equals_the_full_query(rves):
     _, rve = rves["plain"]
     pts = jax.random.uniform(jax.random.PRNGKey(5), (1000, 3)) * rve.lengths + rve.lo
     fn = lambda y, p: jw.inside(y, p)[0]  # noqa: E731
     full = rve.query(pts, fn)
-    tiny = rve.near_query(pts, fn, False, capacity=0.001)  # overflows: full query
+    passes = rve.near_query(pts, fn, False, capacity=0.01)  # 10 points a pass: dozens of passes
     roomy = rve.near_query(pts, fn, False, capacity=1.0)
-    assert bool((full == tiny).all()) and bool((full == roomy).all())
+    assert bool((full == passes).all()) and bool((full == roomy).all())
     assert int(full.sum()) > 0
+
+
+def test_public_queries_reuse_one_program_per_size_and_equal_the_traced_query(rves):
+    """RVE.inside / signed_distances / region on concrete points: padded to QUERY_SIZES, so a
+    second count in the same size compiles nothing; the values do not depend on the padding and
+    equal the query traced in place (under jit, no padding); no points give an empty result."""
+    import jax.monitoring
+
+    from jaxweave._query import QUERY_SIZES
+    from jaxweave.buffers import padded_size
+
+    _, rve = rves["plain"]
+    rng = np.random.default_rng(3)
+    lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
+    first, second = rng.uniform(lo, hi, (150, 3)), rng.uniform(lo, hi, (201, 3))
+    assert padded_size(150, QUERY_SIZES) == padded_size(201, QUERY_SIZES)
+    queries = lambda r, p: (r.inside(p), r.signed_distances(p), r.region(p))  # noqa: E731
+    jax.block_until_ready(queries(rve, first))
+    compiles = []
+
+    def listener(event, duration, **kw):
+        if event.endswith("backend_compile_duration"):
+            compiles.append(kw.get("fun_name"))
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        got = jax.block_until_ready(queries(rve, second))
+    finally:
+        jax._src.monitoring.unregister_event_duration_listener(listener)
+    assert compiles == []
+    traced = jax.jit(lambda r, p: r.signed_distances(p))(rve, jnp.asarray(second))  # no padding
+    np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(traced))
+    alone = queries(rve, second[:150])  # the same points padded with other rows
+    for a, b in zip(got, alone):
+        assert a.shape[-1] == 201 and b.shape[-1] == 150
+        np.testing.assert_array_equal(np.asarray(a)[..., :150], np.asarray(b))
+    assert rve.inside(np.zeros((0, 3))).shape == (rve.n_yarns, 0)
 
 
 def test_a_large_query_runs_in_steps_with_the_same_values(rves, monkeypatch):

@@ -19,6 +19,7 @@ from jaxtyping import Array, Float
 from . import projection as _proj
 from ._numerics import require_x64
 from ._programs import cached_jit
+from ._query import run_query
 from .buffers import in_blocks
 from .clearance import check_clearance
 from .section import EllipseSection
@@ -193,45 +194,50 @@ class RVE(eqx.Module):
         order = np.argsort(np.concatenate([np.asarray(g.index) for g in self.groups]))
         return jnp.concatenate(outs, axis=0)[order]
 
-    def near_query(self, points, fn, fill, capacity: float = 0.25):
+    def near_query(self, points, fn, fill, capacity: float = 0.25, margin=0.0):
         """Like :meth:`query`, but ``fn`` runs only on the points inside each yarn's bounding box
-        (in its periodic cell); the others get ``fill``. Exact for any ``fn`` whose value
-        outside a yarn is ``fill`` (the inside test, the radial measure clipped from below).
+        grown by ``margin`` (in its periodic cell); the others get ``fill``. Exact for any ``fn``
+        whose value outside a yarn is ``fill`` (the inside test, the radial measure clipped from
+        below); a distance is exact where it is at most ``margin``.
 
-        The near points of each yarn are gathered into a buffer of ``capacity * n_points``
-        slots (the allocate/update split of a neighbour list); if any yarn has more, the whole
-        query falls back to :meth:`query` (a ``lax.cond``, so only one branch runs). More than
-        :data:`POINT_CHUNK` points go in steps of that many, each with its own buffer."""
-        return in_blocks(lambda q: self._near_query(q, fn, fill, capacity), points, POINT_CHUNK)
+        The near points of each yarn are taken ``capacity * n_points`` at a time (the
+        allocate/update split of a neighbour list), in as many passes as the most crowded yarn
+        needs (at most ``1 / capacity``; a pass that no yarn needs is skipped), so that the
+        compiled query holds one copy of ``fn`` per yarn group. More than :data:`POINT_CHUNK`
+        points go in steps of that many."""
+        return in_blocks(lambda q: self._near_query(q, fn, fill, capacity, margin), points, POINT_CHUNK)
 
-    def _near_query(self, points, fn, fill, capacity):
+    def _near_query(self, points, fn, fill, capacity, margin):
         n = points.shape[0]
         cap = max(1, min(n, int(np.ceil(capacity * n))))
-        masks = [self._near_mask(g, points) for g in self.groups]
-        overflow = jnp.any(jnp.stack([jnp.max(jnp.sum(m, axis=1)) for m in masks]) > cap)
-        padded = jnp.concatenate([points, points[:1]], axis=0)
+        n_pass = -(-n // cap)
+        padded = jnp.concatenate([points, points[:1]], axis=0)  # index n: the padding's slot
+        outs = []
+        for g in self.groups:
+            mask = self._near_mask(g, points, margin)
+            order = jax.vmap(lambda mm: jnp.nonzero(mm, size=n_pass * cap, fill_value=n)[0])(mask)
+            most = jnp.max(jnp.sum(mask, axis=1))
+            period = self.lengths[g.transverse_axis]
 
-        def compact(_):
-            outs = []
-            for g, m in zip(self.groups, masks):
-                idx = jax.vmap(lambda mm: jnp.nonzero(mm, size=cap, fill_value=n)[0])(m)  # (n_g, cap)
-                period = self.lengths[g.transverse_axis]
+            def one_yarn(yarn, ref, ii, g=g, period=period):
+                wrap = lambda p: _proj.wrap_transverse(p, ref, g.transverse_axis, period)  # noqa: E731
+                return jax.vmap(lambda p: fn(yarn, wrap(p)))(padded[ii])
 
-                def one_yarn(yarn, ref, ii, g=g, period=period):
-                    def one_point(p):
-                        return fn(yarn, _proj.wrap_transverse(p, ref, g.transverse_axis, period))
+            refs = g.transverse_reference()
+            shape = jax.eval_shape(one_yarn, g.yarn(0), refs[0], order[0, :cap])
+            base = jnp.full((g.n, n + 1) + shape.shape[1:], fill, dtype=shape.dtype)
 
-                    vals = jax.vmap(one_point)(padded[ii])
-                    base = jnp.full((n + 1,) + vals.shape[1:], fill, dtype=vals.dtype)
-                    return base.at[ii].set(vals)[:n]
+            def one_pass(k, base, g=g, order=order, refs=refs, most=most, one_yarn=one_yarn):
+                ii = jax.lax.dynamic_slice_in_dim(order, k * cap, cap, axis=1)
 
-                outs.append(jax.vmap(one_yarn)(g.yarns, g.transverse_reference(), idx))
-            return self._reorder(outs)
+                def run(base):
+                    vals = jax.vmap(one_yarn)(g.yarns, refs, ii)
+                    return jax.vmap(lambda b, i, v: b.at[i].set(v))(base, ii, vals)
 
-        def full(_):
-            return self.query(points, fn)
+                return jax.lax.cond(k * cap < most, run, lambda b: b, base)
 
-        return jax.lax.cond(overflow, full, compact, None)
+            outs.append(jax.lax.fori_loop(0, n_pass, one_pass, base)[:, :n])
+        return self._reorder(outs)
 
     @staticmethod
     def yarn_boxes(g: YarnGroup):
@@ -243,12 +249,13 @@ class RVE(eqx.Module):
         r = jnp.maximum(jnp.max(sec.a, axis=1), jnp.max(sec.b, axis=1)) * jnp.max(sec.scale, axis=(1, 2)) * (1 + 1e-6)
         return jnp.min(pts, axis=1) - r[:, None], jnp.max(pts, axis=1) + r[:, None]
 
-    def _near_mask(self, g: YarnGroup, points):
+    def _near_mask(self, g: YarnGroup, points, margin=0.0):
         """(n_g, n_points) bool: the point lies in the yarn's bounding box (knots +- the largest
-        radius, plus a small margin), after the transverse minimum image."""
+        radius, plus a small margin) grown by ``margin``, after the transverse minimum image."""
         ax = g.transverse_axis
         period = self.lengths[ax]
         lo, hi = self.yarn_boxes(g)
+        lo, hi = lo - margin, hi + margin
         run = 1 - ax  # the running axis: unbounded (periodic spine)
         refs = g.transverse_reference()
 
@@ -261,6 +268,9 @@ class RVE(eqx.Module):
 
     def signed_distances(self, points, solver=_proj.DEFAULT_SOLVER):
         """Signed distance of every point to every yarn, shape (n_yarns, n_points)."""
+        return run_query(self, points, "signed_distances", solver, POINT_CHUNK)
+
+    def _signed_distances(self, points, solver):
         return self.query(points, lambda y, p: _proj.signed_distance(y, p, solver))
 
     def x3_moves(self, points, yarn) -> np.ndarray:
@@ -290,6 +300,9 @@ class RVE(eqx.Module):
 
     def inside(self, points, solver=_proj.DEFAULT_SOLVER):
         """Eq. 5 for every yarn and point, shape (n_yarns, n_points) of bool."""
+        return run_query(self, points, "inside", solver, POINT_CHUNK)
+
+    def _inside(self, points, solver):
         fn = lambda y, p: _proj.inside(y, p, solver)[0]  # noqa: E731
         return jnp.any(jnp.stack([self.near_query(q, fn, False) for q in self._x3_images(points)]), axis=0)
 
@@ -297,12 +310,18 @@ class RVE(eqx.Module):
         """Eq. 5's radial measure (<= 1 inside) of every point against every yarn, shape
         (n_yarns, n_points), ``inf`` outside a yarn's bounding box; the nearest periodic image,
         and the least over the copies above and below in a box periodic in x3."""
+        return run_query(self, points, "radial_measures", solver, POINT_CHUNK)
+
+    def _radial_measures(self, points, solver):
         fn = lambda y, p: _proj.radial_measure(y, p, solver)  # noqa: E731
         return jnp.min(jnp.stack([self.near_query(q, fn, jnp.inf) for q in self._x3_images(points)]), axis=0)
 
     def region(self, points, solver=_proj.DEFAULT_SOLVER):
         """Region of each point: 0 resin, k for yarn k (1-based; the deepest if several)."""
-        rho = self.radial_measures(points, solver)
+        return run_query(self, points, "region", solver, POINT_CHUNK)
+
+    def _region(self, points, solver):
+        rho = self._radial_measures(points, solver)
         k = jnp.argmin(rho, axis=0)
         return jnp.where(jnp.min(rho, axis=0) <= 1.0, k + 1, 0)
 
