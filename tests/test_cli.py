@@ -195,7 +195,8 @@ def test_surface_gaps_against_the_analytic_warp_ellipses():
     """The gaps behind the 3D picture's contact colour are true distances: on the warp yarns of
     an orthogonal weave alone (straight, side by side), a surface point's gap is its in-plane
     distance to the nearest neighbouring warp ellipse (and its periodic images), computed here
-    by the closed-form point-to-ellipse distance, not by the projection solve."""
+    by the closed-form point-to-ellipse distance, not by the projection solve; where no gap is
+    given (inf), no neighbour is within the reach asked for."""
     import equinox as eqx
     import jax
 
@@ -210,7 +211,8 @@ def test_surface_gaps_against_the_analytic_warp_ellipses():
     centres = np.asarray(warp.yarns.spine.points[:, 0, 1:])
     a, b = weave.warp_width / 2, weave.warp_height / 2
     l2 = float(full.lengths[1])
-    out = surface_gaps(warp_only, n_u=8, n_v=16)
+    reach = 0.3  # the side neighbours are 0.2 apart
+    out = surface_gaps(warp_only, n_u=8, n_v=16, reach=reach)
     assert [k for k, *_ in out] == list(range(weave.n_warp))
     worst = 0.0
     for k, _, pts, gaps in out:
@@ -223,7 +225,7 @@ def test_surface_gaps_against_the_analytic_warp_ellipses():
                 d = np.asarray(jw.ellipse_signed_distance(q[:, 0] - c[0] - shift, q[:, 1] - c[1], a, b))
                 expect = np.minimum(expect, d)
         got = gaps.reshape(-1)
-        near = np.isfinite(got)  # beyond every other yarn's box the gap is not computed (inf)
-        assert near.mean() > 0.2 and np.all(expect[~near] > 0)
+        near = np.isfinite(got)  # where no other yarn is within reach the gap is not computed (inf)
+        assert near.mean() > 0.2 and np.all(expect[~near] > reach)
         worst = max(worst, float(np.abs(got[near] - expect[near]).max()))
     assert worst < 1e-9, worst
