@@ -188,8 +188,9 @@ def effective_stiffness(stiffness, lengths=(1.0, 1.0, 1.0), rtol: float = DEFAUL
 #: only the yarns whose box it reaches (:data:`NEAR_CAPACITY`).
 VOXEL_BLOCK = (8, 8, 16)
 
-#: The share of a group's yarns that one voxel block may meet before the block is done against
-#: every yarn (the broad phase's buffer; ``None`` in :func:`voxelise` does every block that way).
+#: The share of a group's yarns that one voxel block takes in one pass of the broad phase (its
+#: buffer: a block that meets more takes more passes; ``None`` in :func:`voxelise` does every
+#: block against every yarn).
 NEAR_CAPACITY = 0.5
 
 
@@ -270,18 +271,23 @@ def _yarn_fields(yarns, refs, axis, period, points, width, images):
     return jax.vmap(one_yarn)(yarns, refs)
 
 
-def _mix(fields, stiffnesses, resin):
-    """The stiffness (n, 6, 6) of points with yarn fractions and fibre directions ``fields``
-    (per group: (k, n) and (k, n, 3)) of yarns of ``stiffnesses`` (per group (k, 6, 6)): the
-    resin where no yarn is, each yarn's stiffness turned onto its fibre direction, mixed by the
-    fractions (scaled down to a total of one where the ramps of two yarns overlap)."""
-    total = sum(jnp.sum(f, axis=0) for f, _ in fields)
+def _sums(g, yarns, refs, valid, stiffness, lengths, points, width, images):
+    """Over ``yarns`` of group ``g`` (those with ``valid`` 1): at each point the sum of their yarn
+    fractions (n,) and of their stiffnesses turned onto their fibre directions and weighted by
+    those fractions (n, 6, 6)."""
+    f, t = _yarn_fields(yarns, refs, g.transverse_axis, lengths[g.transverse_axis], points, width, images)
+    f = f * valid[:, None]
+    turned = jax.vmap(lambda ck, tk: jax.vmap(lambda tp: fibre_stiffness(ck, tp))(tk))(stiffness, t)
+    return jnp.sum(f, axis=0), jnp.einsum("kn,knab->nab", f, turned)
+
+
+def _mix(total, weighted, resin):
+    """The stiffness (n, 6, 6) of points where yarns of total fraction ``total`` (n,) give the
+    fraction-weighted stiffness ``weighted`` (n, 6, 6): the resin where no yarn is, the yarns
+    mixed by their fractions (scaled down to a total of one where the ramps of two yarns
+    overlap). Returns it and the yarn fraction."""
     scale = jnp.where(total > 1.0, 1.0 / jnp.where(total > 1.0, total, 1.0), 1.0)
-    out = (1.0 - total * scale)[:, None, None] * resin
-    for (f, t), c in zip(fields, stiffnesses):
-        turned = jax.vmap(lambda ck, tk: jax.vmap(lambda tp: fibre_stiffness(ck, tp))(tk))(c, t)
-        out = out + jnp.einsum("kn,knab->nab", f * scale, turned)
-    return out, total * scale
+    return (1.0 - total * scale)[:, None, None] * resin + scale[:, None, None] * weighted, total * scale
 
 
 def _near_block(rve, g, points, reach, images):
@@ -300,34 +306,42 @@ def _near_block(rve, g, points, reach, images):
 
 
 def _block_stiffness(rve, points, width, images, resin, yarn_stiffness, capacity):
-    """:func:`_mix` at the block ``points``, against the yarns whose box the block reaches (at
-    most ``capacity`` of each group, gathered), or against every yarn where more are near or
-    ``capacity`` is None. The same values either way: a yarn left out has fraction 0 there."""
-
-    def against(groups):  # groups: per group (yarns, refs, valid, stiffness)
-        fields = []
-        for g, (yarns, refs, valid, _) in zip(rve.groups, groups):
-            f, t = _yarn_fields(yarns, refs, g.transverse_axis, rve.lengths[g.transverse_axis], points, width, images)
-            fields.append((f * valid[:, None], t))
-        return _mix(fields, [c for *_, c in groups], resin)
-
-    def every(_):
-        return against([(g.yarns, g.transverse_reference(), jnp.ones(g.n), c)
-                        for g, c in zip(rve.groups, yarn_stiffness)])
-
-    if capacity is None:
-        return every(None)
-    reach = width + jnp.max(jnp.stack([jnp.max(jnp.abs(g.yarns.section.a)) + jnp.max(jnp.abs(g.yarns.section.b))
-                                       for g in rve.groups])) * 0.25
-    near, overflow = [], False
+    """:func:`_mix` at the block ``points``, against the yarns whose box the block reaches, or
+    against every yarn where ``capacity`` is None. The near yarns of each group are gathered
+    ``capacity`` times its size at a time, in as many passes as the block needs (a pass it does
+    not need is skipped), so that the compiled block holds one copy of the projections per
+    group. The same values either way: a yarn left out has fraction 0 there."""
+    n = points.shape[0]
+    sums = (jnp.zeros(n, points.dtype), jnp.zeros((n, 6, 6), points.dtype))
+    reach = None
+    if capacity is not None:
+        reach = width + jnp.max(jnp.stack([jnp.max(jnp.abs(g.yarns.section.a)) + jnp.max(jnp.abs(g.yarns.section.b))
+                                           for g in rve.groups])) * 0.25
     for g, c in zip(rve.groups, yarn_stiffness):
+        refs = g.transverse_reference()
+        if capacity is None:
+            part = _sums(g, g.yarns, refs, jnp.ones(g.n), c, rve.lengths, points, width, images)
+            sums = (sums[0] + part[0], sums[1] + part[1])
+            continue
         mask = jax.lax.stop_gradient(_near_block(rve, g, points, reach, images))
         k = max(1, min(g.n, int(np.ceil(capacity * g.n))))
-        idx = jnp.nonzero(mask, size=k, fill_value=0)[0]
-        overflow = overflow | (jnp.sum(mask) > k)
-        yarns = jax.tree.map(lambda a, idx=idx: a[idx], g.yarns)
-        near.append((yarns, g.transverse_reference()[idx], (jnp.arange(k) < jnp.sum(mask)).astype(float), c[idx]))
-    return jax.lax.cond(overflow, every, lambda _: against(near), None)
+        n_pass = -(-g.n // k)
+        order = jnp.nonzero(mask, size=n_pass * k, fill_value=0)[0]
+        count = jnp.sum(mask)
+
+        def one_pass(j, sums, g=g, c=c, refs=refs, order=order, count=count, k=k):
+            idx = jax.lax.dynamic_slice_in_dim(order, j * k, k)
+            valid = (j * k + jnp.arange(k) < count).astype(points.dtype)
+
+            def run(sums):
+                yarns = jax.tree.map(lambda a: a[idx], g.yarns)
+                part = _sums(g, yarns, refs[idx], valid, c[idx], rve.lengths, points, width, images)
+                return sums[0] + part[0], sums[1] + part[1]
+
+            return jax.lax.cond(j * k < count, run, lambda s: s, sums)
+
+        sums = jax.lax.fori_loop(0, n_pass, one_pass, sums)
+    return _mix(*sums, resin)
 
 
 def _blocks(shape):
@@ -370,10 +384,9 @@ def voxelise(rve, materials, shape, lo=None, hi=None, capacity: float | None = N
     geometry (and its box). Returns a :class:`VoxelField`.
 
     The grid is done in blocks of about :data:`VOXEL_BLOCK` voxels, each against the yarns whose
-    box it reaches (a broad phase: at most ``capacity`` of each group's yarns, else that block
-    against all; ``None``: every block against all). The values do not depend on it; under
-    ``vmap`` over RVEs pass ``None``, since there a block that overflows in one RVE is done both
-    ways in all."""
+    box it reaches (a broad phase: ``capacity`` of each group's yarns at a time, in as many
+    passes as the block needs; ``None``: every block against all). The values do not depend on
+    it; under ``vmap`` over RVEs pass ``None``, since there every pass runs in every RVE."""
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or min(shape) < 1:
         raise ValueError(f"shape: expected three positive voxel counts, got {shape}")
