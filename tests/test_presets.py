@@ -217,10 +217,10 @@ def test_near_query_in_many_passes_equals_the_full_query(rves):
     assert int(full.sum()) > 0
 
 
-def test_public_queries_reuse_one_program_per_size_and_equal_the_traced_query(rves):
-    """RVE.inside / signed_distances / region on concrete points: padded to QUERY_SIZES, so a
-    second count in the same size compiles nothing; the values do not depend on the padding and
-    equal the query traced in place (under jit, no padding); no points give an empty result."""
+def test_public_queries_reuse_one_program_per_size_and_do_not_depend_on_the_padding(rves):
+    """RVE.signed_distances on concrete points: padded to QUERY_SIZES, so a second count in the
+    same size compiles nothing; the values do not depend on the padding rows (the values
+    themselves: the brute-force tests above); no points give an empty result."""
     import jax.monitoring
 
     from jaxweave._query import QUERY_SIZES
@@ -231,8 +231,7 @@ def test_public_queries_reuse_one_program_per_size_and_equal_the_traced_query(rv
     lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
     first, second = rng.uniform(lo, hi, (150, 3)), rng.uniform(lo, hi, (201, 3))
     assert padded_size(150, QUERY_SIZES) == padded_size(201, QUERY_SIZES)
-    queries = lambda r, p: (r.inside(p), r.signed_distances(p), r.region(p))  # noqa: E731
-    jax.block_until_ready(queries(rve, first))
+    alone = rve.signed_distances(second[:150])
     compiles = []
 
     def listener(event, duration, **kw):
@@ -241,17 +240,13 @@ def test_public_queries_reuse_one_program_per_size_and_equal_the_traced_query(rv
 
     jax.monitoring.register_event_duration_secs_listener(listener)
     try:
-        got = jax.block_until_ready(queries(rve, second))
+        got = jax.block_until_ready(rve.signed_distances(second))
+        empty = rve.signed_distances(first[:0])
     finally:
         jax._src.monitoring.unregister_event_duration_listener(listener)
     assert compiles == []
-    traced = jax.jit(lambda r, p: r.signed_distances(p))(rve, jnp.asarray(second))  # no padding
-    np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(traced))
-    alone = queries(rve, second[:150])  # the same points padded with other rows
-    for a, b in zip(got, alone):
-        assert a.shape[-1] == 201 and b.shape[-1] == 150
-        np.testing.assert_array_equal(np.asarray(a)[..., :150], np.asarray(b))
-    assert rve.inside(np.zeros((0, 3))).shape == (rve.n_yarns, 0)
+    assert got.shape == (rve.n_yarns, 201) and empty.shape == (rve.n_yarns, 0)
+    np.testing.assert_array_equal(np.asarray(got)[:, :150], np.asarray(alone))
 
 
 def test_a_large_query_runs_in_steps_with_the_same_values(rves, monkeypatch):

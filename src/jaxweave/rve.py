@@ -96,11 +96,18 @@ class YarnGroup(eqx.Module):
         return len(self.index)
 
     def yarn(self, i: int) -> Yarn:
-        return jax.tree.map(lambda x: x[i], self.yarns)
+        return _yarn_row(self.yarns, i)
 
     def transverse_reference(self):
         """Transverse coordinate of each yarn's spine (its position in the repeat), shape (n,)."""
         return self.yarns.spine.points[:, 0, self.transverse_axis]
+
+
+@eqx.filter_jit
+def _yarn_row(yarns, i):
+    """Row ``i`` of batched yarns: one compiled program per group shape (indexed op by op, every
+    leaf compiled its own slice and squeeze)."""
+    return jax.tree.map(lambda x: x[i], yarns)
 
 
 class RVE(eqx.Module):
@@ -329,8 +336,9 @@ class RVE(eqx.Module):
 def stack_group(yarns, packing, index, family, transverse_axis: int) -> YarnGroup:
     """A :class:`YarnGroup` of single yarns of one shape (``family`` as names), stacked on the host:
     building it compiles nothing."""
-    batched = jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *yarns)
-    return YarnGroup(batched, jnp.asarray(np.asarray(packing, dtype=float)), index=tuple(int(k) for k in index),
+    # jax.device_put, not jnp.asarray: since jax 0.10 that compiles a copy for each new shape.
+    batched = jax.tree.map(lambda *xs: jax.device_put(np.stack([np.asarray(x) for x in xs])), *yarns)
+    return YarnGroup(batched, jax.device_put(np.asarray(packing, dtype=float)), index=tuple(int(k) for k in index),
                      family=tuple(FAMILIES[f] for f in family), transverse_axis=int(transverse_axis))
 
 
