@@ -17,7 +17,7 @@ from .buffers import padded_size
 __all__ = ["QUERY_SIZES", "run_query"]
 
 #: The point counts a public query is compiled for: a call pads its points to the next one (at
-#: most 8 times the points: a query's compile costs seconds, its run at 2,048 points milliseconds);
+#: most 8 times the points: a query's compile costs seconds, its run on 2,000 points 30-80 ms warm, plain);
 #: a larger call goes in steps of the largest (the RVE's ``POINT_CHUNK``, which bounds memory).
 QUERY_SIZES = (256, 2048)
 

@@ -13,7 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["chunked", "in_blocks", "take_padded", "compact_indices", "bucket", "padded_size", "even_chunks"]
+__all__ = ["chunked", "in_blocks", "in_passes", "take_padded", "compact_indices", "bucket", "padded_size",
+           "even_chunks"]
 
 
 def chunked(fn, valid=None, count=None, chunk: int = 256):
@@ -68,6 +69,20 @@ def in_blocks(fn, x, block: int):
     rows = rows.reshape((steps, block) + x.shape[1:])
     out = jnp.moveaxis(jax.lax.map(fn, rows), 0, 1)  # (lead, steps, block, ...)
     return out.reshape((out.shape[0], steps * block) + out.shape[3:])[:, :n]
+
+
+def in_passes(step, init, count, size: int, n_pass: int):
+    """``acc = step(start, acc)`` for ``start = 0, size, 2 size, ...`` (``n_pass`` passes), each pass
+    skipped (a ``lax.cond``) once ``start`` reaches ``count`` (traced): a buffer of ``size`` slots
+    run over as many of ``n_pass`` fillings as ``count`` entries need, with one copy of ``step`` in
+    the compiled code (a ``lax.cond`` between a small and a full buffer holds two). Differentiable
+    in both modes (a ``fori_loop`` with static bounds)."""
+
+    def one(j, acc):
+        start = j * size
+        return jax.lax.cond(start < count, lambda a: step(start, a), lambda a: a, acc)
+
+    return jax.lax.fori_loop(0, n_pass, one, init)
 
 
 def take_padded(x, idx, fill=0.0):

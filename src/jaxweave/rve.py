@@ -20,7 +20,7 @@ from . import projection as _proj
 from ._numerics import require_x64
 from ._programs import cached_jit
 from ._query import run_query
-from .buffers import in_blocks
+from .buffers import in_blocks, in_passes
 from .clearance import check_clearance
 from .section import EllipseSection
 from .spine import Spine, spline_spine, straight_spine, weft_spine
@@ -234,16 +234,12 @@ class RVE(eqx.Module):
             shape = jax.eval_shape(one_yarn, g.yarn(0), refs[0], order[0, :cap])
             base = jnp.full((g.n, n + 1) + shape.shape[1:], fill, dtype=shape.dtype)
 
-            def one_pass(k, base, g=g, order=order, refs=refs, most=most, one_yarn=one_yarn):
-                ii = jax.lax.dynamic_slice_in_dim(order, k * cap, cap, axis=1)
+            def one_pass(start, base, g=g, order=order, refs=refs, one_yarn=one_yarn):
+                ii = jax.lax.dynamic_slice_in_dim(order, start, cap, axis=1)
+                vals = jax.vmap(one_yarn)(g.yarns, refs, ii)
+                return jax.vmap(lambda b, i, v: b.at[i].set(v))(base, ii, vals)
 
-                def run(base):
-                    vals = jax.vmap(one_yarn)(g.yarns, refs, ii)
-                    return jax.vmap(lambda b, i, v: b.at[i].set(v))(base, ii, vals)
-
-                return jax.lax.cond(k * cap < most, run, lambda b: b, base)
-
-            outs.append(jax.lax.fori_loop(0, n_pass, one_pass, base)[:, :n])
+            outs.append(in_passes(one_pass, base, most, cap, n_pass)[:, :n])
         return self._reorder(outs)
 
     @staticmethod

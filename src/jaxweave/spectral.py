@@ -41,6 +41,7 @@ import lineax as lx
 import numpy as np
 
 from ._numerics import require_x64
+from .buffers import in_passes
 
 __all__ = [
     "DEFAULT_RTOL",
@@ -319,28 +320,21 @@ def _block_stiffness(rve, points, width, images, resin, yarn_stiffness, capacity
                                            for g in rve.groups])) * 0.25
     for g, c in zip(rve.groups, yarn_stiffness):
         refs = g.transverse_reference()
-        if capacity is None:
-            part = _sums(g, g.yarns, refs, jnp.ones(g.n), c, rve.lengths, points, width, images)
-            sums = (sums[0] + part[0], sums[1] + part[1])
-            continue
-        mask = jax.lax.stop_gradient(_near_block(rve, g, points, reach, images))
-        k = max(1, min(g.n, int(np.ceil(capacity * g.n))))
-        n_pass = -(-g.n // k)
-        order = jnp.nonzero(mask, size=n_pass * k, fill_value=0)[0]
-        count = jnp.sum(mask)
+        if capacity is None:  # one pass over every yarn
+            k, order, count = g.n, jnp.arange(g.n), g.n
+        else:
+            k = max(1, min(g.n, int(np.ceil(capacity * g.n))))
+            mask = jax.lax.stop_gradient(_near_block(rve, g, points, reach, images))
+            order, count = jnp.nonzero(mask, size=-(-g.n // k) * k, fill_value=0)[0], jnp.sum(mask)
 
-        def one_pass(j, sums, g=g, c=c, refs=refs, order=order, count=count, k=k):
-            idx = jax.lax.dynamic_slice_in_dim(order, j * k, k)
-            valid = (j * k + jnp.arange(k) < count).astype(points.dtype)
+        def one_pass(start, sums, g=g, c=c, refs=refs, order=order, count=count, k=k):
+            idx = jax.lax.dynamic_slice_in_dim(order, start, k)
+            valid = (start + jnp.arange(k) < count).astype(points.dtype)
+            yarns = jax.tree.map(lambda a: a[idx], g.yarns)
+            part = _sums(g, yarns, refs[idx], valid, c[idx], rve.lengths, points, width, images)
+            return sums[0] + part[0], sums[1] + part[1]
 
-            def run(sums):
-                yarns = jax.tree.map(lambda a: a[idx], g.yarns)
-                part = _sums(g, yarns, refs[idx], valid, c[idx], rve.lengths, points, width, images)
-                return sums[0] + part[0], sums[1] + part[1]
-
-            return jax.lax.cond(j * k < count, run, lambda s: s, sums)
-
-        sums = jax.lax.fori_loop(0, n_pass, one_pass, sums)
+        sums = in_passes(one_pass, sums, count, k, -(-g.n // k))
     return _mix(*sums, resin)
 
 
