@@ -2,6 +2,9 @@ import os
 
 # Two xdist workers keep both cores busy already: one thread each for inflate's batches.
 os.environ.setdefault("JAXWEAVE_THREADS", "1")
+# The suite starts from an empty cache (CI): exporting the traced programs would only cost it
+# (jaxweave._programs; tests/test_saved_programs.py turns them on where it checks them).
+os.environ.setdefault("JAXWEAVE_PROGRAMS", "off")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

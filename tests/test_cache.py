@@ -37,6 +37,23 @@ def test_no_cache_flag_turns_it_off_for_the_run_and_its_children(monkeypatch, ca
     capsys.readouterr()
 
 
+def test_saved_programs_are_on_by_default_beside_the_cache_and_off_on_request(monkeypatch, tmp_path):
+    from jaxweave import _programs
+    from jaxweave._cache import enable_compilation_cache
+
+    before = _programs.folder()
+    try:
+        monkeypatch.delenv("JAXWEAVE_PROGRAMS")  # tests/conftest.py sets it off for the suite
+        assert enable_compilation_cache(tmp_path) == tmp_path
+        assert _programs.folder() == tmp_path / "programs"
+        monkeypatch.setenv("JAXWEAVE_PROGRAMS", "off")
+        enable_compilation_cache(tmp_path)
+        assert _programs.folder() is None
+    finally:
+        enable_compilation_cache()  # the suite's own cache folder again
+        _programs.set_folder(before)
+
+
 def test_compiler_flags_are_added_but_never_override_the_users(monkeypatch):
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     assert set_compiler_flags().split() == list(COMPILER_FLAGS)

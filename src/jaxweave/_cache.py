@@ -7,7 +7,8 @@ The cache is bounded (``$JAXWEAVE_CACHE_MAX_MB``, default 2048 MB; least recentl
 go first) and shared safely by concurrent processes: with a bound set, JAX reads and writes it
 under a file lock (the ``filelock`` package). Its subfolder ``programs/`` holds the traced programs
 of :mod:`jaxweave._programs`, so that a warm process skips tracing the heaviest kernels too
-where ``JAXWEAVE_PROGRAMS=on`` (opt-in: a cold run pays for exporting and writing each program).
+(on by default; ``JAXWEAVE_PROGRAMS=off`` turns them off: the test suite does, since it starts
+from an empty cache and would pay for exporting and writing each program).
 
 The same boundaries also set XLA's compile options of :data:`COMPILER_FLAGS` (:func:`set_compiler_flags`):
 those cut the compile itself, which is paid whenever the cache misses."""
@@ -80,7 +81,7 @@ def enable_compilation_cache(path: str | Path | None = None) -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     jax.config.update("jax_compilation_cache_max_size", max_mb * 1024 * 1024)
-    # Opt-in: exporting and writing each program costs a cold run (the test suite starts cold).
-    programs = os.environ.get("JAXWEAVE_PROGRAMS", "off").strip().lower() in ("on", "1", "yes")
+    # Exporting and writing each program costs a cold run a little: the test suite turns them off.
+    programs = os.environ.get("JAXWEAVE_PROGRAMS", "on").strip().lower() not in ("off", "0", "no")
     _programs.set_folder(folder / "programs" if programs else None)
     return folder

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 from functools import partial
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -231,8 +230,8 @@ _BLOCKS = (8, 64)  # blocks per call, padded: two compiled shapes per group and 
 MEASURES = {"radial": _proj.radial_measure, "signed": _proj.signed_distance}
 
 
-@eqx.filter_jit
-def _block_measures(yarns, refs, axis, period, rows, points, kind):
+@cached_jit(static_argnums=(2, 6))
+def _block_measures(yarns, refs, axis: int, period, rows, points, kind: str):
     """The measure ``kind`` of the points of each block (``points`` (n_blocks, B, 3)) against the
     block's yarn ``rows`` of a group (nearest transverse image)."""
     measure = MEASURES[kind]
