@@ -136,6 +136,31 @@ def test_detect_contacts_measures_only_what_the_boxes_let_through_and_loses_noth
     assert abs(check["max_depth"] - max(0.0, -float(d.min()))) < 1e-12
 
 
+def test_sampled_pair_minima_equal_every_sample_measured_within_reach(rves):
+    """surface_penetration's kernel: the least distance of random samples measured only where the
+    boxes grown by ``reach`` hold them equals the dense one (every sample of both yarns, both ways)
+    wherever that is at most ``reach``, and is above ``reach`` elsewhere (the plain weave with its
+    wefts lowered into the warps: penetrating pairs, and warp pairs 0.2 apart)."""
+    from jaxweave.contact import pair_distances, sampled_pair_minima
+
+    _, plain = rves["plain"]
+    rve = eqx.tree_at(lambda r: r.groups[1].yarns.spine.points, plain,
+                      plain.groups[1].yarns.spine.points.at[:, :, 2].add(-0.01))
+    rng = np.random.default_rng(3)
+    samples = (rng.random(400), rng.random(400))
+    cand = candidate_pairs(rve, margin=0.3)
+    pairs = np.concatenate([cand, [[cand[0, 1], cand[0, 0]]]])  # either order, repeated
+    n = len(pairs)
+    d, _ = pair_distances(rve, np.concatenate([pairs, pairs[:, ::-1]]), samples=samples)
+    dense = np.minimum(d.min(axis=1)[:n], d.min(axis=1)[n:])
+    reach = 0.05
+    got = sampled_pair_minima(rve, pairs, samples, reach)
+    near = dense <= reach
+    assert near.any() and (~near).any() and dense.min() < 0
+    np.testing.assert_allclose(got[near], dense[near], rtol=0, atol=1e-12)
+    assert np.all(got[~near] > reach)
+
+
 def test_refined_penetration_is_the_local_minimum_of_the_surface_distance(rves):
     """With the wefts of the plain weave lowered into the warps, each penetrating pair's refined
     depth is the local minimum over the source surface (found again by scipy's Nelder-Mead from

@@ -7,7 +7,8 @@ sample lies in one of the yarn's boxes, and only those are measured (Eq. 4-5 sig
 the cost follows the contact regions, not the yarns' whole surfaces. Each pair's least distance
 is then refined to the local minimum over the surface. :func:`candidate_pairs` gives the yarn
 pairs whose boxes overlap; :func:`pair_distances` measures every sample of one yarn of a pair
-against the other (the dense reference, and inflate's random-sample check);
+against the other (the dense reference); :func:`sampled_pair_minima` measures random samples
+through the same broad phase (inflate's independent check, :func:`jaxweave.surface_penetration`);
 :func:`interference` is TexGen's check on the same samples.
 
 Contact types (Wendling et al., as in the paper's introduction):
@@ -34,8 +35,8 @@ from .buffers import padded_size
 from .neighbours import candidate_pairs, measure_candidates, point_candidates
 from .rve import RVE, pair_chunks
 
-__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "detect_contacts", "interference", "classify",
-           "classify_pairs", "CONTACT_TYPES"]
+__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "sampled_pair_minima", "detect_contacts",
+           "interference", "classify", "classify_pairs", "CONTACT_TYPES"]
 
 CONTACT_TYPES = ("weaving", "intermediate", "lateral", "longitudinal")
 
@@ -89,6 +90,27 @@ def pair_distances(rve: RVE, pairs: np.ndarray, n_u: int = 96, n_v: int = 32, sa
         dist[rows] = np.asarray(d)[: len(rows)]
         area[rows] = np.asarray(a)[: len(rows)]
     return dist, area
+
+
+def sampled_pair_minima(rve: RVE, pairs: np.ndarray, samples, reach: float) -> np.ndarray:
+    """Per pair ``(i, j)``, the least signed distance (Eq. 5, section plane) of either yarn's
+    surface samples to the other: ``samples = (u, v)``, the same parameters in [0, 1) on every
+    yarn.
+
+    Only the samples that lie in the other yarn's spine-chunk boxes grown by ``reach`` are
+    measured (:func:`jaxweave.neighbours.point_candidates`): a sample outside them is farther than
+    ``reach`` from that yarn, so every distance up to ``reach`` (every penetration above all) is
+    the exact one of that sample; a pair with no sample within reach gets ``inf``. The same
+    result as :func:`pair_distances` on every sample where it is at most ``reach``
+    (``tests/test_contact.py``), at a fraction of its cost. NumPy (n_pairs,)."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(pairs) == 0:
+        return np.zeros(0)
+    key = np.minimum(pairs[:, 0], pairs[:, 1]) * rve.n_yarns + np.maximum(pairs[:, 0], pairs[:, 1])
+    unique, slot = np.unique(key, return_inverse=True)  # row-major, as pair_minima wants them
+    measured = _SurfaceSamples(rve, 0, 0, samples).measure(float(reach))
+    low, _ = measured.pair_minima(np.stack([unique // rve.n_yarns, unique % rve.n_yarns], axis=1), 0.0)
+    return low[slot.ravel()]
 
 
 def interference(rve: RVE, n_u: int = 96, n_v: int = 32, refine: bool = True) -> dict:
@@ -257,10 +279,10 @@ class _SurfaceSamples:
     """Every yarn's surface samples (an ``n_u x n_v`` grid in (u, v)), measured against the yarns
     whose boxes hold them."""
 
-    def __init__(self, rve: RVE, n_u: int, n_v: int):
+    def __init__(self, rve: RVE, n_u: int, n_v: int, samples=None):
         self.rve, self.n_u, self.n_v = rve, n_u, n_v
-        uu, vv = _surface_grid(n_u, n_v)
-        n_s = n_u * n_v
+        uu, vv = _surface_grid(n_u, n_v) if samples is None else (jax.device_put(np.asarray(x, float)) for x in samples)
+        n_s = uu.shape[0]
         pts, area = np.empty((rve.n_yarns, n_s, 3)), np.empty((rve.n_yarns, n_s))
         for g in rve.groups:
             p, a = _group_samples(jax.lax.stop_gradient(g.yarns), uu, vv)

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import _jit_memory
 from ..buffers import bucket, even_chunks
-from ..contact import candidate_pairs
+from ..contact import candidate_pairs, sampled_pair_minima
 from ..rve import RVE, pair_batches
 from ..weave import FAMILIES
 from .grid import (
@@ -304,22 +304,22 @@ def inflate_until_contact(
     return InflateResult(out, threshold, grid, cand, contact_nodes, min_scale, offset)
 
 
-def surface_penetration(rve: RVE, pairs, n_samples: int = 20000, seed: int = 0):
+def surface_penetration(rve: RVE, pairs, n_samples: int = 20000, seed: int = 0, reach: float | None = None):
     """Deepest penetration of each pair's surfaces into each other, by dense random sampling.
 
     ``n_samples`` uniform random ``(u, v)`` per yarn (not the node grid, not the detection grid),
     each tested with the true signed distance to the other yarn of the pair (the polyline
-    distance of the deformed contour). Returns ``(depth (n_pairs,), worst sample distance)``:
-    ``depth = max(0, -min distance)`` over both directions of each pair."""
-    from ..contact import pair_distances
-
+    distance of the deformed contour) wherever it lies within ``reach`` of that yarn's boxes
+    (default the smallest radius; :func:`jaxweave.contact.sampled_pair_minima`): every sample
+    that penetrates, or comes within ``reach``, is measured exactly. Returns ``(depth (n_pairs,),
+    least sample distance (n_pairs,))``: ``depth = max(0, -least distance)`` over both directions
+    of each pair; the least distance is ``inf`` for a pair whose samples all stay beyond reach."""
     pairs = np.asarray(pairs).reshape(-1, 2)
     if len(pairs) == 0:
         return np.zeros(0), np.zeros(0)
+    if reach is None:
+        reach = rve.min_radius()
     rng = np.random.default_rng(seed)
     samples = (rng.random(n_samples), rng.random(n_samples))
-    d, _ = pair_distances(rve, both_ways(pairs), samples=samples)
-    d = np.asarray(d).min(axis=1)
-    n = len(pairs)
-    dmin = np.minimum(d[:n], d[n:])
+    dmin = sampled_pair_minima(rve, pairs, samples, reach)
     return np.maximum(0.0, -dmin), dmin
