@@ -221,9 +221,12 @@ def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int 
 
 #: Points per block of :func:`measure_candidates`: a block's points are measured against one yarn,
 #: gathered once per block (gathered once per point, the yarn's arrays are copied for every lane
-#: and the measure runs twice as slow).
-_BLOCK = 256
-_BLOCKS = (8, 64)  # blocks per call, padded: two compiled shapes per group and measure
+#: and the measure runs twice as slow). Each call takes the size that pads least: 256 for the
+#: surface samples (hundreds per yarn), 16 for a refinement's few stencil points per yarn (in
+#: blocks of 256 they were 95% padding: the interference check's refinement of TexGen's angle
+#: interlock, 11.5 of its 12.7 s).
+_BLOCK_SIZES = (16, 256)
+_BLOCKS = (8, 64)  # blocks per call, padded: two compiled shapes per group, measure and block size
 
 #: The narrow-phase measures: Eq. 5's radial measure (<= 1 inside or on the surface) and the
 #: section-plane signed distance (negative inside).
@@ -243,18 +246,28 @@ def _block_measures(yarns, refs, axis: int, period, rows, points, kind: str):
     return jax.vmap(block)(rows, points)
 
 
+def _padded_evaluations(counts: np.ndarray, block: int) -> int:
+    """The measures computed for points ``counts`` per yarn in blocks of ``block``, with the
+    blocks in calls of :data:`_BLOCKS` (each call padded to its next size)."""
+    n_blocks = int(np.sum(-(-counts // block)))
+    full, rest = divmod(n_blocks, _BLOCKS[-1])
+    return block * (full * _BLOCKS[-1] + (padded_size(rest, _BLOCKS) if rest else 0))
+
+
 def _measure_group(g, period, yarn, points, kind):
     """The measures of ``points`` (n, 3) against the yarns ``yarn`` ((n,), local indices in group
-    ``g``): each yarn's points cut into blocks of :data:`_BLOCK`, the blocks in calls of
-    :data:`_BLOCKS` (padding repeats a real point)."""
+    ``g``): each yarn's points cut into blocks of one of :data:`_BLOCK_SIZES` (the one that pads
+    least), the blocks in calls of :data:`_BLOCKS` (padding repeats a real point)."""
     order = np.argsort(yarn, kind="stable")
     y = yarn[order]
     first = np.r_[True, y[1:] != y[:-1]]  # the first pair of each yarn's run
     run_start = np.maximum.accumulate(np.where(first, np.arange(len(y)), 0))
+    counts = np.diff(np.r_[np.flatnonzero(first), len(y)])
+    size = min(_BLOCK_SIZES, key=lambda b: (_padded_evaluations(counts, b), -b))
     pos = np.arange(len(y)) - run_start
-    new_block = pos % _BLOCK == 0
+    new_block = pos % size == 0
     block = np.cumsum(new_block) - 1
-    slot = pos % _BLOCK
+    slot = pos % size
     block_yarn = y[new_block]
     refs = g.transverse_reference()
     out = np.empty(len(y))
@@ -263,11 +276,11 @@ def _measure_group(g, period, yarn, points, kind):
         nb = min(per_call, len(block_yarn) - b0)
         m = padded_size(nb, _BLOCKS)
         sel = np.arange(*np.searchsorted(block, (b0, b0 + nb)))  # the blocks are in order
-        pts = np.broadcast_to(points[order[sel[0]]], (m, _BLOCK, 3)).copy()
+        pts = np.broadcast_to(points[order[sel[0]]], (m, size, 3)).copy()
         pts[block[sel] - b0, slot[sel]] = points[order[sel]]
         rows = np.zeros(m, dtype=np.int64)
         rows[:nb] = block_yarn[b0 : b0 + nb]
-        val = _block_measures(g.yarns, refs, g.transverse_axis, period, jnp.asarray(rows), jnp.asarray(pts), kind)
+        val = _block_measures(g.yarns, refs, g.transverse_axis, period, jax.device_put(rows), jax.device_put(pts), kind)
         out[order[sel]] = np.asarray(val)[block[sel] - b0, slot[sel]]
     return out
 
