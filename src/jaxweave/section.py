@@ -182,21 +182,31 @@ def ellipse_signed_distance(x, y, a, b, n_iter: int = 40):
     lo = jnp.maximum(-b2 + b * y, -a2 + a * x)
     lo = jnp.maximum(lo, -b2 + 1e-300)
 
-    def newton(t):
+    def newton(t, a, b, x, y):
+        a2, b2 = a * a, b * b
         ta, tb = t + a2, t + b2
         fa, fb = a * x / ta, b * y / tb
         f = fa * fa + fb * fb - 1.0
         df = -2.0 * (fa * fa / ta + fb * fb / tb)
         return f, t - f / jnp.where(df < 0, df, -1.0)
 
-    def body(_, t):
-        f, tn = newton(t)
-        return jnp.where(f > 0, tn, t)
+    # Iterate without gradients (on stopped inputs: the loop carries no tangents), until no
+    # iterate moves by more than a few ulps of the scale a^2 (Newton from below is monotone:
+    # under vmap the loop ends with the slowest lane, typically after 6-10 steps, where a fixed
+    # count had to allow for the worst case), at most ``n_iter`` steps; then one differentiable
+    # Newton step at the root: its derivative is the implicit-function derivative of t.
+    fixed = [jax.lax.stop_gradient(v) for v in (a, b, x, y)]
+    scale = 8 * jnp.finfo(jnp.result_type(x)).eps * fixed[0] ** 2
 
-    # Iterate without gradients, then one differentiable Newton step at the root: its derivative
-    # is the implicit-function derivative of t.
-    t = jax.lax.stop_gradient(jax.lax.fori_loop(0, n_iter, body, lo))
-    t = newton(t)[1]
+    def body(carry):
+        i, t, _ = carry
+        f, tn = newton(t, *fixed)
+        t_new = jnp.where(f > 0, tn, t)
+        return i + 1, t_new, jnp.any(jnp.abs(t_new - t) > scale)
+
+    _, t, _ = jax.lax.while_loop(lambda c: (c[0] < n_iter) & c[2], body,
+                                 (0, jax.lax.stop_gradient(lo), jnp.asarray(True)))
+    t = newton(t, a, b, x, y)[1]
     fx = a2 * x / (t + a2)
     fy = b2 * y / (t + b2)
     d = safe_norm(jnp.stack([x - fx, y - fy], axis=-1))
