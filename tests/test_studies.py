@@ -149,14 +149,18 @@ def test_batch_is_resumable_and_records_bad_samples(tmp_path):
 
 def test_batch_gap_from_the_probed_samples_equals_the_whole_grid():
     """The evaluator measures each pair's gap (and each weft's clearance) only on the samples that
-    hold its least value in the probe states: on samples drawn apart from them, every column
-    equals the whole grid's."""
+    hold its least value in the probe states, their feet by Newton steps from the states' feet: on
+    samples drawn apart from them, every column equals the whole grid's by the full projection."""
     from jaxweave import batch as bd
 
     w = jw.preset("orthogonal")
     culled = bd.Evaluator(w, n_u=24, n_v=8, n_refine=8)
     dense = bd.Evaluator(w, n_u=24, n_v=8, n_refine=8, dense=True)
     assert dense.samples is None and culled.samples.shape[0] == 2 * len(culled.pairs)
+    # The culled gap's feet come from Newton steps in brackets about the states' feet (the dense
+    # one runs the full projection): their agreement below tests the brackets too.
+    assert culled.feet.shape == culled.samples.shape + (3,)
+    assert np.all(culled.feet[..., 1] < culled.feet[..., 0]) and np.all(culled.feet[..., 0] < culled.feet[..., 2])
     # A fraction of the grid, each row's samples distinct.
     counts = (culled.samples >= 0).sum(axis=1)
     assert counts.max() < 0.5 * 24 * 8 and counts.min() >= 8

@@ -157,7 +157,9 @@ class Evaluator:
     its range that brings yarns closest), grown by a margin, so that they hold for every sample.
     Each pair's gap is measured on the surface samples that hold its least distance in any of
     :func:`probe_multipliers`' states (:func:`jaxweave.properties.gap_samples`), a few percent of
-    the grid; ``dense=True`` measures the whole grid (the reference). The weft paths' clearance
+    the grid, each sample's foot on the other spine found by a few Newton steps from its feet in
+    those states (not the projection's whole search: 66 -> 8 ms a sample on layer-to-layer);
+    ``dense=True`` measures the whole grid with the full projection (the reference). The weft paths' clearance
     of the warp yarns (:func:`jaxweave.clearance.weft_warp_clearance`, the check ``build_rve`` skips
     under ``vmap``) is evaluated too: a sample whose path goes through a warp yarn is recorded as
     failed."""
@@ -180,12 +182,12 @@ class Evaluator:
         self.pairs = candidate_pairs(closest, margin=0.25 * closest.min_radius())
         self.contact_tol = contact_tol * float(closest.min_radius())
         self.n_u, self.n_v, self.n_refine = n_u, n_v, n_refine
-        self.samples = self.clearance = None
+        self.samples = self.feet = self.clearance = None
         if not dense:
             rves = [build(jnp.asarray(m)) for m in probes]
             self.clearance = clearance_samples(rves)
             if len(self.pairs):
-                self.samples = props.gap_samples(rves, self.pairs, n_u, n_v, n_refine)
+                self.samples, self.feet = props.gap_samples(rves, self.pairs, n_u, n_v, n_refine, with_feet=True)
         self._one = jax.jit(self._evaluate)
         self._many = jax.jit(jax.vmap(self._evaluate))
 
@@ -194,10 +196,11 @@ class Evaluator:
         clearance, _ = weft_warp_clearance(rve, samples=self.clearance)
         cr = props.crimp(rve)
         gap, per_pair = props.min_gap(rve, self.pairs, n_u=self.n_u, n_v=self.n_v, n_refine=self.n_refine,
-                                      samples=self.samples)
+                                      samples=self.samples, feet=self.feet)
+        yarn_vf, fibre_vf = props.volume_fractions(rve)
         return jnp.stack([
-            props.yarn_volume_fraction(rve),
-            props.fibre_volume_fraction(rve),
+            yarn_vf,
+            fibre_vf,
             jnp.mean(cr),
             jnp.max(cr),
             gap,
