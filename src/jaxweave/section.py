@@ -168,7 +168,8 @@ def ellipse_signed_distance(x, y, a, b, n_iter: int = 40):
     ``(a^2 x / (t + a^2), b^2 y / (t + b^2))`` with ``t`` the root of
     ``F(t) = (a x / (t + a^2))^2 + (b y / (t + b^2))^2 - 1`` above ``-min(a, b)^2``. ``F`` is
     convex and decreasing there, so Newton from the lower bound ``max(-b^2 + b|y|, -a^2 + a|x|)``
-    converges monotonically. The inside points on the medial axis (where that bound is not
+    converges monotonically: it stops once no iterate moves (by more than a few ulps of ``a^2``),
+    after at most ``n_iter`` steps. The inside points on the medial axis (where that bound is not
     admissible) are handled in closed form.
     """
     x = jnp.abs(x)
