@@ -310,9 +310,11 @@ class _SurfaceSamples:
         minimum of the signed distance over the surface of the pair's yarn whose sample was
         lowest, from that sample.
 
-        Newton steps on a quadratic model in (u, v), through the same narrow-phase kernel as the
-        samples (:func:`jaxweave.neighbours.measure_candidates`): each step measures a 3 x 3
-        stencil at the current step sizes; the central differences give the gradient and Hessian;
+        Newton steps on a quadratic model in (u, v), with the same signed distance as the
+        samples (nearest transverse image, the same x3 copy), every step of every pair of one
+        (source group, target group) in one compiled loop (:func:`_refine_pairs`; step by step
+        from Python, the calls' fixed cost had been most of a warm check): each step measures a
+        3 x 3 stencil at the current step sizes; the central differences give the gradient and Hessian;
         where the Hessian is positive definite the next centre is the model's minimum (at most
         one step away), else the stencil's best point. The step then shrinks to about twice the
         Newton step (at least fourfold, at most sixteenfold), or after a move to the stencil's
@@ -333,64 +335,72 @@ class _SurfaceSamples:
         k = measured.sample[rows] % (self.n_u * self.n_v)
         centre = np.stack([(k // self.n_v + 0.5) / self.n_u, (k % self.n_v) / self.n_v], axis=1)
         step = np.tile([1.0 / self.n_u, 1.0 / self.n_v], (len(rows), 1))
-        f = measured.distance[rows].copy()
         lift = measured.shift[rows, None] * np.array([0.0, 0.0, float(rve.lengths[2])])
         src, dst = measured.src[rows], measured.dst[rows]
-        active = np.ones(len(rows), dtype=bool)
-        m = len(_STENCIL)
-        for _ in range(REFINE_STEPS):
-            act = np.flatnonzero(active)
-            if not len(act):
-                break
-            trial = centre[act, None, :] + _STENCIL[None] * step[act, None, :]  # (n_active, 9, 2)
-            pts = self.points_at(np.repeat(src[act], m), trial.reshape(-1, 2)) + np.repeat(lift[act], m, axis=0)
-            d = measure_candidates(rve, pts, np.repeat(dst[act], m), "signed").reshape(-1, m)
-            f[act] = np.minimum(f[act], d.min(axis=1))
-            # Central differences in stencil units (_STENCIL row (i + 1) * 3 + (j + 1) is (i, j)).
-            g_u, g_v = (d[:, 7] - d[:, 1]) / 2, (d[:, 5] - d[:, 3]) / 2
-            h_uu, h_vv = d[:, 7] - 2 * d[:, 4] + d[:, 1], d[:, 5] - 2 * d[:, 4] + d[:, 3]
-            h_uv = (d[:, 8] - d[:, 6] - d[:, 2] + d[:, 0]) / 4
-            det = h_uu * h_vv - h_uv**2
-            convex = (h_uu > 0) & (det > 1e-12 * (h_uu**2 + h_vv**2))
-            det = np.where(convex, det, 1.0)
-            delta = -np.stack([h_vv * g_u - h_uv * g_v, h_uu * g_v - h_uv * g_u], axis=1) / det[:, None]
-            reach = np.abs(delta).max(axis=1)
-            newton = convex & (reach <= 1)
-            j = np.argmin(d, axis=1)
-            centre[act] = np.where(newton[:, None], trial[:, 4] + delta * step[act], trial[np.arange(len(act)), j])
-            shrink = np.where(newton, np.clip(1 / np.maximum(2 * reach, 1e-300), 4, 16), np.where(j == 4, 2, 1))
-            step[act] /= shrink[:, None]
-            active[act[d.max(axis=1) - d.min(axis=1) <= REFINE_TOLERANCE]] = False
+        f = measured.distance[rows].copy()
+        group_of, local = rve.yarn_slots()
+        for gs, gd in sorted(set(zip(group_of[src].tolist(), group_of[dst].tolist()))):
+            sel = np.flatnonzero((group_of[src] == gs) & (group_of[dst] == gd))
+            g_src, g_dst = rve.groups[gs], rve.groups[gd]
+            refs = np.asarray(g_dst.transverse_reference())
+            for start in range(0, len(sel), _PAIR_SIZES[-1]):
+                part = sel[start : start + _PAIR_SIZES[-1]]
+                pad = np.r_[part, np.full(padded_size(len(part), _PAIR_SIZES) - len(part), part[0])]
+                args = (local[src[pad]], local[dst[pad]], refs[local[dst[pad]]], lift[pad], centre[pad], step[pad],
+                        f[pad])
+                low = _refine_pairs(jax.lax.stop_gradient(g_src.yarns), jax.lax.stop_gradient(g_dst.yarns),
+                                    g_dst.transverse_axis, rve.lengths[g_dst.transverse_axis],
+                                    *(jax.device_put(np.asarray(a)) for a in args))
+                f[part] = np.asarray(low)[: len(part)]
         distance = measured.distance.copy()
         distance[rows] = np.minimum(distance[rows], f)
         return dataclasses.replace(measured, distance=distance)
-
-    def points_at(self, yarn, uv) -> np.ndarray:
-        """Surface points ``S(u, v)`` of the yarns ``yarn`` ((n,), global) at ``uv`` (n, 2)."""
-        rve = self.rve
-        out = np.empty((len(yarn), 3))
-        group_of, local = rve.yarn_slots()
-        for gi, g in enumerate(rve.groups):
-            sel = np.flatnonzero(group_of[yarn] == gi)
-            for start in range(0, len(sel), _POINT_SIZES[-1]):
-                rows = sel[start : start + _POINT_SIZES[-1]]
-                pad = np.r_[rows, np.full(padded_size(len(rows), _POINT_SIZES) - len(rows), rows[0])]
-                p = _surface_at(jax.lax.stop_gradient(g.yarns), jnp.asarray(local[yarn[pad]]), jnp.asarray(uv[pad]))
-                out[rows] = np.asarray(p)[: len(rows)]
-        return out
 
 
 #: The refinement's stop: a pair's stencil within this of its least value (a length).
 REFINE_TOLERANCE = 1e-11
 REFINE_STEPS = 48  # at most (a Newton step shrinks the stencil fourfold or more)
 _STENCIL = np.array([[i, j] for i in (-1, 0, 1) for j in (-1, 0, 1)], dtype=float)
-_POINT_SIZES = (2048, 16384)  # points per surface call, padded: few compiled shapes
+_PAIR_SIZES = (8, 64)  # pairs per refinement call, padded: few compiled shapes
 
 
-@cached_jit
-def _surface_at(yarns, rows, uv):
-    """``S(u, v)`` of yarn ``rows[i]`` of a group at ``uv[i]``."""
-    return jax.vmap(lambda i, x: jax.tree.map(lambda a: a[i], yarns).surface(x[0], x[1]))(rows, uv)
+@cached_jit(static_argnums=2)
+def _refine_pairs(src_yarns, dst_yarns, axis: int, period, src, dst, refs, lift, centre, step, f):
+    """The steps of :meth:`_SurfaceSamples.refine` for pairs of one (source group, target group),
+    all in one compiled loop: per pair, the source yarn ``src`` and target yarn ``dst`` (local
+    indices), the target's transverse reference, the x3 lift of the target copy, the stencil's
+    centre and step sizes in (u, v), and the least distance so far. Returns the least distance
+    measured (n_pairs,)."""
+    stencil = jnp.asarray(_STENCIL)
+
+    def one(i_src, i_dst, ref, up, c, h, low):
+        ys = jax.tree.map(lambda x: x[i_src], src_yarns)
+        yd = jax.tree.map(lambda x: x[i_dst], dst_yarns)
+
+        def step_once(carry):
+            n, c, h, low, _ = carry
+            trial = c[None, :] + stencil * h[None, :]  # (9, 2)
+            pts = jax.vmap(ys.surface)(trial[:, 0], trial[:, 1]) + up
+            d = jax.vmap(lambda p: _proj.signed_distance(yd, _proj.wrap_transverse(p, ref, axis, period)))(pts)
+            # Central differences in stencil units (_STENCIL row (i + 1) * 3 + (j + 1) is (i, j)).
+            g_u, g_v = (d[7] - d[1]) / 2, (d[5] - d[3]) / 2
+            h_uu, h_vv = d[7] - 2 * d[4] + d[1], d[5] - 2 * d[4] + d[3]
+            h_uv = (d[8] - d[6] - d[2] + d[0]) / 4
+            det = h_uu * h_vv - h_uv**2
+            convex = (h_uu > 0) & (det > 1e-12 * (h_uu**2 + h_vv**2))
+            det = jnp.where(convex, det, 1.0)
+            delta = -jnp.stack([h_vv * g_u - h_uv * g_v, h_uu * g_v - h_uv * g_u]) / det
+            reach = jnp.max(jnp.abs(delta))
+            newton = convex & (reach <= 1)
+            j = jnp.argmin(d)
+            c_new = jnp.where(newton, trial[4] + delta * h, trial[j])
+            shrink = jnp.where(newton, jnp.clip(1 / jnp.maximum(2 * reach, 1e-300), 4, 16), jnp.where(j == 4, 2.0, 1.0))
+            return n + 1, c_new, h / shrink, jnp.minimum(low, jnp.min(d)), jnp.max(d) - jnp.min(d) > REFINE_TOLERANCE
+
+        carry = (0, c, h, low, jnp.asarray(True))
+        return jax.lax.while_loop(lambda k: (k[0] < REFINE_STEPS) & k[4], step_once, carry)[3]
+
+    return jax.vmap(one)(src, dst, refs, lift, centre, step, f)
 
 
 @dataclass
