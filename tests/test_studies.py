@@ -174,6 +174,19 @@ def test_batch_gap_from_the_probed_samples_equals_the_whole_grid():
     assert np.all(want[:, bd.COLUMNS.index("n_contacts")] > 0)  # the pairs are close: the gap is tested
 
 
+def test_min_gap_refuses_feet_that_do_not_match_its_samples(rves):
+    from jaxweave.contact import candidate_pairs
+    from jaxweave.properties import min_gap
+
+    _, rve = rves["plain"]
+    pairs = candidate_pairs(rve)
+    with pytest.raises(ValueError, match="feet: shape"):
+        min_gap(rve, pairs, feet=np.zeros((2 * len(pairs), 4, 3)))
+    samples = np.zeros((2 * len(pairs), 4), dtype=int)
+    with pytest.raises(ValueError, match="feet: shape"):
+        min_gap(rve, pairs, samples=samples, feet=np.zeros((2 * len(pairs), 5, 3)))
+
+
 @pytest.mark.slow
 def test_mesh_batch_on_a_local_dask_cluster(tmp_path):
     """Three samples meshed on a LocalCluster, one failure injected: recorded, the others valid;

@@ -222,9 +222,9 @@ def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int 
 #: Points per block of :func:`measure_candidates`: a block's points are measured against one yarn,
 #: gathered once per block (gathered once per point, the yarn's arrays are copied for every lane
 #: and the measure runs twice as slow). Each call takes the size that pads least: 256 for the
-#: surface samples (hundreds per yarn), 16 for a refinement's few stencil points per yarn (in
-#: blocks of 256 they were 95% padding: the interference check's refinement of TexGen's angle
-#: interlock, 11.5 of its 12.7 s).
+#: surface samples (hundreds per yarn), 16 for calls with a few points per yarn (in blocks of 256
+#: those were 95% padding: the interference check's refinement, which measured its stencils
+#: here before it had its own compiled loop, spent 11.5 of the 12.7 s of TexGen's angle interlock).
 _BLOCK_SIZES = (16, 256)
 _BLOCKS = (8, 64)  # blocks per call, padded: two compiled shapes per group, measure and block size
 

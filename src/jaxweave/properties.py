@@ -175,6 +175,9 @@ def min_gap(rve: RVE, pairs: np.ndarray | None = None, n_u: int = 96, n_v: int =
     if len(pairs) == 0:
         return jnp.inf, jnp.zeros(0)
     pairs = np.asarray(pairs)
+    if feet is not None and (samples is None or np.shape(feet) != np.shape(samples) + (3,)):
+        raise ValueError(f"feet: shape {np.shape(feet)} is not that of samples plus (3,) (gap_samples with_feet "
+                         "gives both)")
     per_row = jnp.full(2 * len(pairs), jnp.inf)
     for (rows, ys, yd, ref, axis, period), uv, valid, near in _sample_rows(rve, pairs, n_u, n_v, samples, feet):
         d = _pair_min_distance(ys, yd, ref, period, axis, uv, valid, min(n_refine, uv.shape[1]), near)
