@@ -57,10 +57,15 @@ def test_inside_agrees_with_analytic_ellipse():
     assert int(jnp.sum(ins != truth)) == 0
 
 
-@pytest.mark.parametrize("a,b", [(0.4, 0.1), (0.1, 0.4), (0.25, 0.25)])
-def test_ellipse_distance_against_dense_sampling(a, b):
+@pytest.mark.parametrize("a,b,spread", [(0.4, 0.1, 1.5), (0.1, 0.4, 1.5), (0.25, 0.25, 1.5), (1.0, 0.05, 1.02)])
+def test_ellipse_distance_against_dense_sampling(a, b, spread):
+    """The last case: an ellipse 20 times wider than high, the points close about it (its medial
+    axis and evolute included), where Newton from the lower bound needs the most steps; the loop
+    stops when every point's iterate has (ellipse_signed_distance)."""
     rng = np.random.default_rng(3)
-    pts = rng.uniform(-1.5 * max(a, b), 1.5 * max(a, b), size=(400, 2))
+    pts = rng.uniform(-spread * max(a, b), spread * max(a, b), size=(400, 2))
+    if spread < 1.5:
+        pts[:, 1] *= 2 * b / max(a, b)
     d = np.asarray(jw.ellipse_signed_distance(jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1]), a, b))
     th = np.linspace(0, 2 * np.pi, 20001)
     ell = lambda t: np.stack([a * np.cos(t), b * np.sin(t)], axis=1)  # noqa: E731
