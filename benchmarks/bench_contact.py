@@ -58,7 +58,7 @@ def main(names):
         (cand, min_d, n_dense), warm_dense = best_of(lambda: dense(rve, rep.tolerance), repeat=1)
         keep = min_d <= rep.tolerance
         same = np.array_equal(cand[keep], raw.pairs) and np.allclose(min_d[keep], raw.min_distance, rtol=0, atol=1e-12)
-        n_culled = len(_SurfaceSamples(rve, 96, 32).measure(4 * rep.tolerance).distance)
+        n_culled = len(_SurfaceSamples.grid(rve, 96, 32).measure(4 * rep.tolerance).distance)
         fine = detect_contacts(rve, w, n_u=304, n_v=104, refine=False)
         ok_fine = np.array_equal(fine.pairs, rep.pairs)
         gap_fine = np.abs(rep.min_distance - fine.min_distance).max() if ok_fine else np.nan

@@ -81,6 +81,22 @@ def test_ellipse_distance_against_dense_sampling(a, b, spread):
         assert (dp < 0) == inside
 
 
+def test_ellipse_distance_gradient_through_its_early_stopping_loop():
+    """Reverse mode through the while loop (jit and vmap included) against central differences
+    in all four arguments, outside, inside and near the flat ellipse's evolute."""
+    f = jax.jit(jax.vmap(jax.grad(lambda q: jw.ellipse_signed_distance(q[0], q[1], q[2], q[3]))))
+    q = np.array([[0.7, 0.3, 0.4, 0.1], [0.1, 0.05, 0.4, 0.1], [0.9, 0.01, 1.0, 0.05], [-0.3, 0.2, 0.25, 0.25]])
+    got = np.asarray(f(jnp.asarray(q)))
+    h = 1e-6
+    for i, row in enumerate(q):
+        for k in range(4):
+            up, down = row.copy(), row.copy()
+            up[k] += h
+            down[k] -= h
+            fd = (float(jw.ellipse_signed_distance(*up)) - float(jw.ellipse_signed_distance(*down))) / (2 * h)
+            assert abs(got[i, k] - fd) < 1e-6, (row, k, got[i, k], fd)
+
+
 def test_signed_distance_is_true_not_radial():
     # A point off the end of the major axis: radial and true distances differ.
     y = _straight(0.4, 0.1, start=(0.0, 0.0, 0.0))

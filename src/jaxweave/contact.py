@@ -108,7 +108,7 @@ def sampled_pair_minima(rve: RVE, pairs: np.ndarray, samples, reach: float) -> n
         return np.zeros(0)
     key = np.minimum(pairs[:, 0], pairs[:, 1]) * rve.n_yarns + np.maximum(pairs[:, 0], pairs[:, 1])
     unique, slot = np.unique(key, return_inverse=True)  # row-major, as pair_minima wants them
-    measured = _SurfaceSamples(rve, 0, 0, samples).measure(float(reach))
+    measured = _SurfaceSamples(rve, np.stack([np.asarray(x, float) for x in samples], axis=1)).measure(float(reach))
     low, _ = measured.pair_minima(np.stack([unique // rve.n_yarns, unique % rve.n_yarns], axis=1), 0.0)
     return low[slot.ravel()]
 
@@ -121,7 +121,7 @@ def interference(rve: RVE, n_u: int = 96, n_v: int = 32, refine: bool = True) ->
     over the surface from the deepest sample of each overlapping pair (as in
     :func:`detect_contacts`), else the deepest sample.
     Returns ``{"points": count, "of": points tested, "max_depth": depth}``."""
-    samples = _SurfaceSamples(rve, n_u, n_v)
+    samples = _SurfaceSamples.grid(rve, n_u, n_v)
     measured = samples.measure(0.0)
     inside = measured.sample[measured.distance < 0]
     if refine:
@@ -243,7 +243,7 @@ def detect_contacts(rve: RVE, weave=None, tolerance: float | None = None, n_u: i
     tol = 0.05 * float(radii.min()) if tolerance is None else float(tolerance)
     margin = 2 * tol
     cand = candidate_pairs(rve, margin=margin)
-    samples = _SurfaceSamples(rve, n_u, n_v)
+    samples = _SurfaceSamples.grid(rve, n_u, n_v)
     measured = samples.measure(2 * margin)
     gap = measured.gap()
     reach = float(np.max(np.asarray(jax.lax.stop_gradient(rve.lengths))))  # a margin past it holds every sample
@@ -276,19 +276,27 @@ def _group_samples(yarns, uu, vv):
 
 
 class _SurfaceSamples:
-    """Every yarn's surface samples (an ``n_u x n_v`` grid in (u, v)), measured against the yarns
-    whose boxes hold them."""
+    """Every yarn's surface samples, at the same (u, v) on each yarn (``uv`` (n_s, 2)), measured
+    against the yarns whose boxes hold them. ``spacing`` (du, dv): that of the grid the samples
+    are (:meth:`grid`), where the refinement starts its stencil; ``None`` for samples off a grid,
+    which are not refined."""
 
-    def __init__(self, rve: RVE, n_u: int, n_v: int, samples=None):
-        self.rve, self.n_u, self.n_v = rve, n_u, n_v
-        uu, vv = _surface_grid(n_u, n_v) if samples is None else (jax.device_put(np.asarray(x, float)) for x in samples)
-        n_s = uu.shape[0]
+    def __init__(self, rve: RVE, uv: np.ndarray, spacing: tuple[float, float] | None = None):
+        self.rve, self.uv, self.spacing = rve, np.asarray(uv, dtype=float), spacing
+        uu, vv = jax.device_put(self.uv[:, 0]), jax.device_put(self.uv[:, 1])
+        n_s = len(self.uv)
         pts, area = np.empty((rve.n_yarns, n_s, 3)), np.empty((rve.n_yarns, n_s))
         for g in rve.groups:
             p, a = _group_samples(jax.lax.stop_gradient(g.yarns), uu, vv)
             pts[list(g.index)], area[list(g.index)] = np.asarray(p), np.asarray(a)
         self.points, self.area = pts.reshape(-1, 3), area.ravel()
         self.own = np.repeat(np.arange(rve.n_yarns), n_s)
+
+    @classmethod
+    def grid(cls, rve: RVE, n_u: int, n_v: int) -> _SurfaceSamples:
+        """The samples of the regular ``n_u x n_v`` grid in (u, v) (:func:`_surface_grid`)."""
+        uu, vv = _surface_grid(n_u, n_v)
+        return cls(rve, np.stack([np.asarray(uu), np.asarray(vv)], axis=1), (1.0 / n_u, 1.0 / n_v))
 
     def measure(self, margin: float) -> _Measured:
         """The signed distance of every (sample, other yarn) pair of the broad phase at ``margin``:
@@ -314,9 +322,9 @@ class _SurfaceSamples:
         samples (nearest transverse image, the same x3 copy), every step of every pair of one
         (source group, target group) in one compiled loop (:func:`_refine_pairs`; step by step
         from Python, the calls' fixed cost had been most of a warm check): each step measures a
-        3 x 3 stencil at the current step sizes; the central differences give the gradient and Hessian;
-        where the Hessian is positive definite the next centre is the model's minimum (at most
-        one step away), else the stencil's best point. The step then shrinks to about twice the
+        3 x 3 stencil at the current step sizes; the central differences give the gradient and
+        Hessian; where the Hessian is positive definite the next centre is the model's minimum
+        (at most one step away), else the stencil's best point. The step then shrinks to about twice the
         Newton step (at least fourfold, at most sixteenfold), or after a move to the stencil's
         best point halves (the best was the centre) or stays. A pair stops when its stencil lies
         within :data:`REFINE_TOLERANCE` of its least value (on a smooth surface the minimum
@@ -332,9 +340,10 @@ class _SurfaceSamples:
         rows = best[measured.distance[best] <= max(tol, measured.gap())]
         if not len(rows):
             return measured
-        k = measured.sample[rows] % (self.n_u * self.n_v)
-        centre = np.stack([(k // self.n_v + 0.5) / self.n_u, (k % self.n_v) / self.n_v], axis=1)
-        step = np.tile([1.0 / self.n_u, 1.0 / self.n_v], (len(rows), 1))
+        if self.spacing is None:
+            raise ValueError("refine: the samples are not on a grid (no stencil spacing to start from)")
+        centre = self.uv[measured.sample[rows] % len(self.uv)]
+        step = np.tile(self.spacing, (len(rows), 1))
         lift = measured.shift[rows, None] * np.array([0.0, 0.0, float(rve.lengths[2])])
         src, dst = measured.src[rows], measured.dst[rows]
         f = measured.distance[rows].copy()
