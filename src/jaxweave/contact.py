@@ -35,7 +35,7 @@ from .buffers import padded_size
 from .neighbours import candidate_pairs, measure_candidates, point_candidates
 from .rve import RVE, pair_chunks
 
-__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "sampled_pair_minima", "detect_contacts",
+__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "sampled_pair_minima", "sample_gaps", "detect_contacts",
            "interference", "classify", "classify_pairs", "CONTACT_TYPES"]
 
 CONTACT_TYPES = ("weaving", "intermediate", "lateral", "longitudinal")
@@ -111,6 +111,20 @@ def sampled_pair_minima(rve: RVE, pairs: np.ndarray, samples, reach: float) -> n
     measured = _SurfaceSamples(rve, np.stack([np.asarray(x, float) for x in samples], axis=1)).measure(float(reach))
     low, _ = measured.pair_minima(np.stack([unique // rve.n_yarns, unique % rve.n_yarns], axis=1), 0.0)
     return low[slot.ravel()]
+
+
+def sample_gaps(rve: RVE, uv, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """The surface points of every yarn at the parameters ``uv`` (n_s, 2), the same on each yarn,
+    and each point's least signed distance (Eq. 5) to any other yarn, exact where it is at most
+    ``reach`` and ``inf`` where no other yarn's spine-chunk boxes grown by ``reach`` hold it
+    (the broad phase of :func:`sampled_pair_minima`). NumPy ``(points (n_yarns, n_s, 3),
+    gaps (n_yarns, n_s))``, by global yarn index."""
+    samples = _SurfaceSamples(rve, uv)
+    measured = samples.measure(float(reach))
+    gaps = np.full(len(samples.points), np.inf)
+    np.minimum.at(gaps, measured.sample, measured.distance)
+    gaps[gaps > reach] = np.inf  # measured against one yarn, while a farther one may be nearer
+    return samples.points.reshape(rve.n_yarns, -1, 3), gaps.reshape(rve.n_yarns, -1)
 
 
 def interference(rve: RVE, n_u: int = 96, n_v: int = 32, refine: bool = True) -> dict:

@@ -124,35 +124,22 @@ def render_rve(rve: RVE, path: str, title: str = "", dpi: int = 110) -> str:
 CONTACT_COLOUR = "#ffb000"
 
 
-@jax.jit
-def _distances(rve: RVE, points, reach):
-    from .projection import signed_distance
-
-    return rve.near_query(points, signed_distance, jnp.inf, margin=reach)
-
-
 def surface_gaps(rve: RVE, n_u: int = 64, n_v: int = 16, reach: float | None = None):
     """Every yarn's surface on an ``(n_u + 1) x (n_v + 1)`` grid of (u, v) (the last column
     repeats the first: a closed grid) and the distance of each grid point to the nearest other
     yarn (negative inside it), exact where it is at most ``reach`` (default: the smallest section
-    radius), ``inf`` where no other yarn comes that near:
+    radius), ``inf`` where no other yarn comes that near (:func:`jaxweave.contact.sample_gaps`:
+    only the points within reach of another yarn's boxes are measured):
     ``[(yarn index, family code, points (n_u+1, n_v+1, 3), gaps (n_u+1, n_v+1))]``."""
-    from .export import _tube_points
+    from .contact import sample_gaps
 
     reach = rve.min_radius() if reach is None else float(reach)
-    grids, meta = [], []
-    for g, (surf, _) in zip(rve.groups, _tube_points(rve, n_u, n_v)):  # surf: (n, n_u + 1, n_v, 3)
-        grids += list(surf)
-        meta += list(zip(g.index, g.family))
-    flat = jnp.concatenate([p.reshape(-1, 3) for p in grids])
-    d = np.array(_distances(rve, flat, reach))  # (n_yarns, n_points); inf beyond each box grown by reach
-    owner = np.repeat([k for k, _ in meta], (n_u + 1) * n_v)
-    d[owner, np.arange(len(owner))] = np.inf  # a yarn is not its own neighbour
-    gaps = d.min(axis=0)
-    gaps = np.where(gaps <= reach, gaps, np.inf).reshape(len(grids), n_u + 1, n_v)  # a farther yarn may be nearer
+    uu, vv = np.meshgrid(np.arange(n_u + 1) / n_u, np.arange(n_v) / n_v, indexing="ij")
+    points, gaps = sample_gaps(rve, np.stack([uu.ravel(), vv.ravel()], axis=1), reach)
     close = lambda x: np.concatenate([x, x[:, :1]], axis=1)  # noqa: E731
-    out = [(k, fam, close(np.asarray(p)), close(gp)) for (k, fam), p, gp in zip(meta, grids, gaps)]
-    return sorted(out, key=lambda t: t[0])
+    family = {k: f for g in rve.groups for k, f in zip(g.index, g.family)}
+    return [(k, family[k], close(points[k].reshape(n_u + 1, n_v, 3)), close(gaps[k].reshape(n_u + 1, n_v)))
+            for k in sorted(family)]
 
 
 def render_yarns(rve: RVE, path: str, title: str = "", tol: float | None = None, n_u: int = 64, n_v: int = 16,
