@@ -35,8 +35,8 @@ from .buffers import padded_size
 from .neighbours import candidate_pairs, measure_candidates, point_candidates
 from .rve import RVE, pair_chunks
 
-__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "sampled_pair_minima", "sample_gaps", "detect_contacts",
-           "interference", "classify", "classify_pairs", "CONTACT_TYPES"]
+__all__ = ["ContactReport", "candidate_pairs", "pair_distances", "sampled_pair_minima", "sample_gaps",
+           "detect_contacts", "interference", "classify", "classify_pairs", "CONTACT_TYPES"]
 
 CONTACT_TYPES = ("weaving", "intermediate", "lateral", "longitudinal")
 
