@@ -31,8 +31,9 @@ COMMANDS = {
     "import": ([sys.executable, "-c", "import jaxweave"], None),
     "show-plain": ([JAXWEAVE, "show", "plain", "--json"], (5, 2)),
     "show-l2l32": ([JAXWEAVE, "show", "layer-to-layer-32", "--json"], (10, 3)),
-    "geometry-l2l32": ([JAXWEAVE, "geometry", "layer-to-layer-32", "--no-surfaces", "--no-png", "--json",
-                        "--out", "{out}"], (45, 10)),
+    # The command as a user types it: the 3D picture (yarns.png) included.
+    "geometry-l2l32": ([JAXWEAVE, "geometry", "layer-to-layer-32", "--no-surfaces", "--json", "--out", "{out}"],
+                       (45, 10)),
 }
 
 

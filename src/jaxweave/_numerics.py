@@ -6,6 +6,7 @@ NaNs out of gradients at the singular points (zero vectors, zero denominators).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -59,7 +60,7 @@ def periodic_linear(u, stations, values):
 
 def require_x64(where: str) -> None:
     """Raise if JAX is not running in float64: the geometry's tolerances assume it."""
-    if jnp.zeros(()).dtype != jnp.float64:
+    if jax.dtypes.canonicalize_dtype(np.float64) != np.float64:
         raise RuntimeError(
             f"{where}: jaxweave's geometry needs float64; call "
             "jax.config.update('jax_enable_x64', True) before building (the CLI and studies do)."

@@ -42,9 +42,9 @@ CONTACT_TYPES = ("weaving", "intermediate", "lateral", "longitudinal")
 
 
 def _surface_grid(n_u: int, n_v: int):
-    u = (jnp.arange(n_u) + 0.5) / n_u
-    v = jnp.arange(n_v) / n_v
-    uu, vv = jnp.meshgrid(u, v, indexing="ij")
+    """The (u, v) of the regular ``n_u x n_v`` grid, NumPy (built eagerly in JAX, its five
+    small operations were five compiled programs of every process)."""
+    uu, vv = np.meshgrid((np.arange(n_u) + 0.5) / n_u, np.arange(n_v) / n_v, indexing="ij")
     return uu.ravel(), vv.ravel()
 
 
@@ -81,7 +81,8 @@ def pair_distances(rve: RVE, pairs: np.ndarray, n_u: int = 96, n_v: int = 32, sa
     vectorised per combination of yarn groups (no loop over points); the pairs of a combination
     go through in chunks (:func:`jaxweave.rve.pair_chunks`), so that the memory of one call is
     bounded whatever the number of pairs."""
-    uu, vv = _surface_grid(n_u, n_v) if samples is None else (jnp.asarray(x, dtype=float) for x in samples)
+    uv = _surface_grid(n_u, n_v) if samples is None else samples
+    uu, vv = (jax.device_put(np.asarray(x, dtype=float)) for x in uv)
     n_s = uu.shape[0]
     dist = np.zeros((len(pairs), n_s))
     area = np.zeros((len(pairs), n_s))
@@ -207,7 +208,7 @@ def classify_pairs(rve: RVE, pairs: np.ndarray, weave=None) -> list:
         index = list(g.index)
         fam[index] = np.asarray(g.family)
         centre[index] = np.asarray(g.yarns.spine.points)[:, :-1].mean(axis=1)
-    lengths = np.asarray(jax.lax.stop_gradient(rve.lengths))
+    lengths = rve.box_lengths()
     out = []
     for i, j in np.asarray(pairs, dtype=np.int64).reshape(-1, 2):
         if (fam[i] == 1) != (fam[j] == 1):  # warp against weft/binder
@@ -260,7 +261,7 @@ def detect_contacts(rve: RVE, weave=None, tolerance: float | None = None, n_u: i
     samples = _SurfaceSamples.grid(rve, n_u, n_v)
     measured = samples.measure(2 * margin)
     gap = measured.gap()
-    reach = float(np.max(np.asarray(jax.lax.stop_gradient(rve.lengths))))  # a margin past it holds every sample
+    reach = float(np.max(rve.box_lengths()))  # a margin past it holds every sample
     while not gap <= 2 * margin and 2 * margin < reach:
         margin *= 4
         measured = samples.measure(2 * margin)
@@ -310,14 +311,14 @@ class _SurfaceSamples:
     def grid(cls, rve: RVE, n_u: int, n_v: int) -> _SurfaceSamples:
         """The samples of the regular ``n_u x n_v`` grid in (u, v) (:func:`_surface_grid`)."""
         uu, vv = _surface_grid(n_u, n_v)
-        return cls(rve, np.stack([np.asarray(uu), np.asarray(vv)], axis=1), (1.0 / n_u, 1.0 / n_v))
+        return cls(rve, np.stack([uu, vv], axis=1), (1.0 / n_u, 1.0 / n_v))
 
     def measure(self, margin: float) -> _Measured:
         """The signed distance of every (sample, other yarn) pair of the broad phase at ``margin``:
         every sample within ``margin`` of another yarn is measured against it."""
         rve = self.rve
         pi, yi, shift = point_candidates(rve, self.points, exclude=self.own, margin=margin)
-        lift = np.array([0.0, 0.0, float(rve.lengths[2])])
+        lift = np.array([0.0, 0.0, rve.box_lengths()[2]])
         d = measure_candidates(rve, self.points[pi] + shift[:, None] * lift, yi, "signed")
         # One value per (sample, yarn): the nearest of the yarn's x3 copies.
         key = pi * rve.n_yarns + yi
@@ -358,7 +359,7 @@ class _SurfaceSamples:
             raise ValueError("refine: the samples are not on a grid (no stencil spacing to start from)")
         centre = self.uv[measured.sample[rows] % len(self.uv)]
         step = np.tile(self.spacing, (len(rows), 1))
-        lift = measured.shift[rows, None] * np.array([0.0, 0.0, float(rve.lengths[2])])
+        lift = measured.shift[rows, None] * np.array([0.0, 0.0, rve.box_lengths()[2]])
         src, dst = measured.src[rows], measured.dst[rows]
         f = measured.distance[rows].copy()
         group_of, local = rve.yarn_slots()
@@ -372,7 +373,7 @@ class _SurfaceSamples:
                 args = (local[src[pad]], local[dst[pad]], refs[local[dst[pad]]], lift[pad], centre[pad], step[pad],
                         f[pad])
                 low = _refine_pairs(jax.lax.stop_gradient(g_src.yarns), jax.lax.stop_gradient(g_dst.yarns),
-                                    g_dst.transverse_axis, rve.lengths[g_dst.transverse_axis],
+                                    g_dst.transverse_axis, jax.device_put(rve.box_lengths()[g_dst.transverse_axis]),
                                     *(jax.device_put(np.asarray(a)) for a in args))
                 f[part] = np.asarray(low)[: len(part)]
         distance = measured.distance.copy()

@@ -22,8 +22,6 @@ yarn's points: the contact check's samples and the surface stage's contact test 
 
 from __future__ import annotations
 
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -82,15 +80,16 @@ def chunk_boxes(rve, chunk: int = 8, margin: float = 0.0) -> list:
     grown by ``margin`` besides: a list of (n_chunks, 2, 3) NumPy arrays (lower corner, upper
     corner)."""
     boxes = {}
+    grow = jax.device_put(np.asarray(margin, dtype=float))
     for g in rve.groups:
-        per_yarn = np.asarray(_group_boxes(jax.lax.stop_gradient(g.yarns), jnp.asarray(margin, dtype=float), chunk))
+        per_yarn = np.asarray(_group_boxes(jax.lax.stop_gradient(g.yarns), grow, chunk))
         for i, k in enumerate(g.index):
             boxes[k] = per_yarn[i]
     return [boxes[k] for k in range(rve.n_yarns)]
 
 
 def _in_plane_shifts(rve) -> np.ndarray:
-    lengths = np.asarray(jax.lax.stop_gradient(rve.lengths))
+    lengths = rve.box_lengths()
     return np.array([[s1 * lengths[0], s2 * lengths[1], 0.0] for s1 in (-1, 0, 1) for s2 in (-1, 0, 1)])
 
 
@@ -114,7 +113,7 @@ def candidate_pairs(rve, margin: float = 0.0, chunk: int = 8, capacity: int | No
     shifts = _in_plane_shifts(rve)
     cap = 8 * n if capacity is None else max(1, int(capacity))
     while True:
-        idx, count = _pairs_update(jnp.asarray(boxes), jnp.asarray(shifts), cap)
+        idx, count = _pairs_update(jax.device_put(boxes), jax.device_put(shifts), cap)
         count = int(count)
         if count <= cap:
             flat = np.asarray(idx)[:count]
@@ -122,7 +121,7 @@ def candidate_pairs(rve, margin: float = 0.0, chunk: int = 8, capacity: int | No
         cap = count  # overflow: reallocate to fit, update again
 
 
-@partial(jax.jit, static_argnums=2)
+@cached_jit(static_argnums=2)
 def _pairs_update(boxes, shifts, capacity: int):
     """Flat indices ``i * n + j`` (``i < j``) of the overlapping box sets, in a buffer of
     ``capacity`` (padded with -1), and their true count (> capacity means overflow)."""
@@ -188,7 +187,7 @@ def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int 
     empty = (np.zeros(0, dtype=np.int64),) * 3
     if n == 0:
         return empty
-    lengths = np.asarray(jax.lax.stop_gradient(rve.lengths))
+    lengths = rve.box_lengths()
     copies = (0, -1, 1) if rve.periodic_x3 else (0,)  # the yarn's copies, in periods along x3
     shifts = np.concatenate([_in_plane_shifts(rve) + np.array([0.0, 0.0, c * lengths[2]]) for c in copies])
     image_of = np.repeat([-c for c in copies], 9)  # a point in the copy c is the yarn's at p - c L3
@@ -302,5 +301,6 @@ def measure_candidates(rve, points, yarn, kind: str = "radial") -> np.ndarray:
     for gi, g in enumerate(rve.groups):
         sel = np.flatnonzero(group_of[yarn] == gi)
         if len(sel):
-            out[sel] = _measure_group(g, rve.lengths[g.transverse_axis], local[yarn[sel]], points[sel], kind)
+            period = jax.device_put(rve.box_lengths()[g.transverse_axis])
+            out[sel] = _measure_group(g, period, local[yarn[sel]], points[sel], kind)
     return out

@@ -60,7 +60,7 @@ def default_params(weave: Weave) -> WeaveParams:
     """The nominal parameters of ``weave`` as float64 JAX arrays."""
     require_x64("default_params")
     fam = ["warp"] * weave.n_warp + list(weave.weft_family)
-    f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    f = lambda x: jax.device_put(np.asarray(x, dtype=np.float64))  # noqa: E731  (no compiled conversion)
     return WeaveParams(
         warp_spacing=f(weave.warp_spacing),
         weft_spacing=f(weave.weft_spacing),
@@ -99,8 +99,11 @@ class YarnGroup(eqx.Module):
         return _yarn_row(self.yarns, i)
 
     def transverse_reference(self):
-        """Transverse coordinate of each yarn's spine (its position in the repeat), shape (n,)."""
-        return self.yarns.spine.points[:, 0, self.transverse_axis]
+        """Transverse coordinate of each yarn's spine (its position in the repeat), shape (n,):
+        NumPy where the spine is concrete (no compiled indexing), else traced."""
+        points = self.yarns.spine.points
+        points = points if isinstance(points, jax.core.Tracer) else np.asarray(points)
+        return points[:, 0, self.transverse_axis]
 
 
 @eqx.filter_jit
@@ -137,6 +140,10 @@ class RVE(eqx.Module):
     @property
     def lengths(self):
         return self.hi - self.lo
+
+    def box_lengths(self) -> np.ndarray:
+        """The box's edge lengths as NumPy (concrete RVEs): no compiled subtraction, no gradient."""
+        return np.asarray(jax.lax.stop_gradient(self.hi)) - np.asarray(jax.lax.stop_gradient(self.lo))
 
     @property
     def n_yarns(self) -> int:
