@@ -242,8 +242,7 @@ def summary(rve: RVE, weave=None) -> dict:
     minimum gap: one compiled distance kernel, not two)."""
     from .contact import detect_contacts
 
-    vf = float(yarn_volume_fraction(rve))
-    ff = float(fibre_volume_fraction(rve))
+    vf, ff = (float(x) for x in volume_fractions(rve))  # one compiled program for both
     contacts = detect_contacts(rve, weave)  # its samples give the minimum gap too
     gap = contacts.min_gap
     cr = np.asarray(crimp(rve))
