@@ -101,9 +101,8 @@ class YarnGroup(eqx.Module):
     def transverse_reference(self):
         """Transverse coordinate of each yarn's spine (its position in the repeat), shape (n,):
         NumPy where the spine is concrete (no compiled indexing), else traced."""
-        points = self.yarns.spine.points
-        points = points if isinstance(points, jax.core.Tracer) else np.asarray(points)
-        return points[:, 0, self.transverse_axis]
+        p = self.yarns.spine.points
+        return (p if isinstance(p, jax.core.Tracer) else np.asarray(p))[:, 0, self.transverse_axis]
 
 
 @eqx.filter_jit
