@@ -13,6 +13,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -108,7 +109,7 @@ def shrink_levels(increment: float, min_shrink: float):
     if not 0 < min_shrink < 1:
         raise ValueError(f"min_shrink: must be in (0, 1), got {min_shrink}")
     n = int(np.floor((1 - min_shrink) / increment + 1e-9))
-    return jnp.asarray(1.0 - increment * np.arange(n, -1, -1))  # ascending, ends at 1
+    return jax.device_put(1.0 - increment * np.arange(n, -1, -1))  # ascending, ends at 1
 
 
 def both_ways(pairs):
@@ -175,24 +176,25 @@ def batch_results(rows, src, big, ref, axis, period, modes, grid: NodeGrid, gi: 
     everything = np.arange(len(rows))
     n_u, n_t = key.n_u, key.n_theta
     counts = batch_near_stations(src, big, everything, ref, period, key=key, options=options)
-    n_st, n_nst, n_box = (int(x) for x in jnp.max(counts, axis=0))
+    # The counts and buffers are read on the host: NumPy, not eager jnp (a program each per process).
+    n_st, n_nst, n_box = (int(x) for x in np.max(np.asarray(counts), axis=0))
     cap_st = min(n_u * refine, bucket(n_st))
     cap_box = bucket(n_box)
-    n_near = int(jnp.max(batch_near_rays(src, big, everything, ref, period, key=key, cap_st=cap_st,
-                                         cap_box=cap_box, options=options)))
+    n_near = int(np.max(np.asarray(batch_near_rays(src, big, everything, ref, period, key=key, cap_st=cap_st,
+                                                   cap_box=cap_box, options=options))))
     guess = lambda x: bucket(max(1, int(x)))  # noqa: E731
     caps = Buffers(guess(n_nst), guess(n_near * options.meeting_guess / refine**2), cap_st, guess(n_near),
                    guess(n_near * options.violation_guess)).fit(n_u, n_t, refine)
     # Bounded memory: at most ``options.rays_per_call`` near rays per call, pairs in equal chunks
     # (the last one padded by repeating its last pair, so one compiled shape serves all).
     per_call = max(1, options.rays_per_call // max(caps.near_rays, caps.stations * n_t * refine // 4))
-    batch_modes = jnp.asarray(modes[rows])
+    batch_modes = jax.device_put(np.asarray(modes[rows]))
     for sel, n_real in even_chunks(len(rows), per_call):
         start = int(sel[0])
         while True:
             out = batch_scales(src, big, sel, ref, period, batch_modes, levels, key=key, caps=caps,
                                cap_box=cap_box, options=options)
-            need = Buffers(*(int(jnp.max(c)) for c in out[3]))
+            need = Buffers(*(int(np.max(np.asarray(c))) for c in out[3]))
             if caps.holds(need):
                 break
             # Rerun with buffers that fit, and keep them for the batch's other chunks (the
@@ -200,6 +202,7 @@ def batch_results(rows, src, big, ref, axis, period, modes, grid: NodeGrid, gi: 
             # count past an overflowed buffer may itself be off: run until none overflows.
             caps = caps.grown(need).fit(n_u, n_t, refine)
         (ist, vals), k, f_low, _, fallbacks = out
+        ist, vals, k, f_low = (np.asarray(x) for x in (ist, vals, k, f_low))
         for i in np.flatnonzero(np.asarray(fallbacks)[:n_real] > 0):  # rare: such a pair from scratch
             one = np.array([sel[i]])
             (ist_i, vals_i), k_i, f_low_i = batch_exact(src, big, one, ref, period, batch_modes, levels, key=key,
@@ -287,7 +290,7 @@ def inflate_until_contact(
             f"weave too dense: {_yarn_name(rve, i)} and {_yarn_name(rve, j)} still intersect with every "
             f"radius shrunk to {min_shrink:g} of its size; check their spacings, radii and coding"
         )
-    threshold = float(levels[first.min() - 1])
+    threshold = float(np.asarray(levels)[first.min() - 1])
     # Conforming step: wherever the bilinear field between nodes reaches past the limit of a
     # refined sample (at the edge of a contact, where the limit has a kink), the nodes that carry
     # that sample shrink by the factor that brings it back.
