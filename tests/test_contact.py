@@ -161,6 +161,36 @@ def test_sampled_pair_minima_equal_every_sample_measured_within_reach(rves):
     assert np.all(got[~near] > reach)
 
 
+def test_sample_gaps_are_the_least_dense_distance_to_any_other_yarn(rves):
+    """The 3D picture's gaps (contact.sample_gaps): each sample's least signed distance to any
+    other yarn, measured only where another yarn's boxes grown by ``reach`` hold it, equals the
+    least over every other yarn of the dense measure (pair_distances, every sample against every
+    yarn) wherever that is at most ``reach``, and is inf elsewhere; the points are the surface at
+    the samples (the plain weave with its wefts lowered into the warps)."""
+    from jaxweave.contact import pair_distances, sample_gaps
+
+    _, plain = rves["plain"]
+    rve = eqx.tree_at(lambda r: r.groups[1].yarns.spine.points, plain,
+                      plain.groups[1].yarns.spine.points.at[:, :, 2].add(-0.01))
+    rng = np.random.default_rng(5)
+    uv = rng.random((300, 2))
+    n = rve.n_yarns
+    every = np.array([(i, j) for i in range(n) for j in range(n) if i != j])
+    d, _ = pair_distances(rve, every, samples=(uv[:, 0], uv[:, 1]))
+    dense = np.full((n, len(uv)), np.inf)
+    for (i, _), row in zip(every, d):
+        dense[i] = np.minimum(dense[i], row)
+    reach = 0.05
+    points, gaps = sample_gaps(rve, uv, reach)
+    near = dense <= reach
+    assert near.any() and (~near).any() and dense.min() < 0
+    np.testing.assert_allclose(gaps[near], dense[near], rtol=0, atol=1e-12)
+    assert np.all(np.isinf(gaps[~near]))
+    k = 2  # a weft: its surface at the samples
+    want = np.stack([np.asarray(rve.yarn(k).surface(u, v)) for u, v in uv[:5]])
+    np.testing.assert_allclose(points[k, :5], want, rtol=0, atol=1e-12)
+
+
 def test_refined_penetration_is_the_local_minimum_of_the_surface_distance(rves):
     """With the wefts of the plain weave lowered into the warps, each penetrating pair's refined
     depth is the local minimum over the source surface (found again by scipy's Nelder-Mead from
