@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import os
 import tempfile
-from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._programs import cached_jit
 from .rve import RVE
 
 __all__ = ["yarn_tubes", "write_yarns_vtu", "atomic_path"]
@@ -44,8 +44,10 @@ class atomic_path:
         return False
 
 
-@partial(jax.jit, static_argnums=(1, 2))
-def _tube_points(rve: RVE, n_u: int, n_v: int, u_range=(0.0, 1.0)):
+@cached_jit(static_argnums=(1, 2))
+def _tube_points(rve: RVE, n_u: int, n_v: int, u_range):
+    """Every group's surface on the closed (u, v) grid over ``u_range`` (an array (2,)) and the
+    spine's end points: a saved program (its trace had been 0.6 s of every warm ``geometry``)."""
     u = u_range[0] + (u_range[1] - u_range[0]) * jnp.arange(n_u + 1) / n_u
     v = jnp.arange(n_v) / n_v
 
@@ -72,7 +74,7 @@ def yarn_tubes(rve: RVE, n_u: int = 256, n_v: int = 48, u_range=(0.0, 1.0)):
     pts_all, tri_all, reg_all = [], [], []
     offset = 0
     order = []
-    for g, (surf, ends) in zip(rve.groups, _tube_points(rve, n_u, n_v, tuple(map(float, u_range)))):
+    for g, (surf, ends) in zip(rve.groups, _tube_points(rve, n_u, n_v, np.asarray(u_range, dtype=float))):
         surf, ends = np.asarray(surf), np.asarray(ends)
         for li, k in enumerate(g.index):
             order.append((k, surf[li], ends[li]))
