@@ -181,7 +181,7 @@ def test_sample_gaps_are_the_least_dense_distance_to_any_other_yarn(rves):
     for (i, _), row in zip(every, d):
         dense[i] = np.minimum(dense[i], row)
     reach = 0.05
-    points, gaps = sample_gaps(rve, uv, reach)
+    points, gaps = sample_gaps(rve, (uv[:, 0], uv[:, 1]), reach)
     near = dense <= reach
     assert near.any() and (~near).any() and dense.min() < 0
     np.testing.assert_allclose(gaps[near], dense[near], rtol=0, atol=1e-12)

@@ -109,23 +109,28 @@ def sampled_pair_minima(rve: RVE, pairs: np.ndarray, samples, reach: float) -> n
         return np.zeros(0)
     key = np.minimum(pairs[:, 0], pairs[:, 1]) * rve.n_yarns + np.maximum(pairs[:, 0], pairs[:, 1])
     unique, slot = np.unique(key, return_inverse=True)  # row-major, as pair_minima wants them
-    measured = _SurfaceSamples(rve, np.stack([np.asarray(x, float) for x in samples], axis=1)).measure(float(reach))
+    measured = _SurfaceSamples(rve, _uv(samples)).measure(float(reach))
     low, _ = measured.pair_minima(np.stack([unique // rve.n_yarns, unique % rve.n_yarns], axis=1), 0.0)
     return low[slot.ravel()]
 
 
-def sample_gaps(rve: RVE, uv, reach: float) -> tuple[np.ndarray, np.ndarray]:
-    """The surface points of every yarn at the parameters ``uv`` (n_s, 2), the same on each yarn,
+def _uv(samples) -> np.ndarray:
+    """``samples = (u, v)``, two arrays of parameters, as one (n_s, 2) array."""
+    return np.stack([np.asarray(x, dtype=float).ravel() for x in samples], axis=1)
+
+
+def sample_gaps(rve: RVE, samples, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """The surface points of every yarn at ``samples = (u, v)`` (the same parameters on each yarn)
     and each point's least signed distance (Eq. 5) to any other yarn, exact where it is at most
     ``reach`` and ``inf`` where no other yarn's spine-chunk boxes grown by ``reach`` hold it
     (the broad phase of :func:`sampled_pair_minima`). NumPy ``(points (n_yarns, n_s, 3),
     gaps (n_yarns, n_s))``, by global yarn index."""
-    samples = _SurfaceSamples(rve, uv)
-    measured = samples.measure(float(reach))
-    gaps = np.full(len(samples.points), np.inf)
+    surface = _SurfaceSamples(rve, _uv(samples))
+    measured = surface.measure(float(reach))
+    gaps = np.full(len(surface.points), np.inf)
     np.minimum.at(gaps, measured.sample, measured.distance)
     gaps[gaps > reach] = np.inf  # measured against one yarn, while a farther one may be nearer
-    return samples.points.reshape(rve.n_yarns, -1, 3), gaps.reshape(rve.n_yarns, -1)
+    return surface.points.reshape(rve.n_yarns, -1, 3), gaps.reshape(rve.n_yarns, -1)
 
 
 def interference(rve: RVE, n_u: int = 96, n_v: int = 32, refine: bool = True) -> dict:
@@ -310,8 +315,7 @@ class _SurfaceSamples:
     @classmethod
     def grid(cls, rve: RVE, n_u: int, n_v: int) -> _SurfaceSamples:
         """The samples of the regular ``n_u x n_v`` grid in (u, v) (:func:`_surface_grid`)."""
-        uu, vv = _surface_grid(n_u, n_v)
-        return cls(rve, np.stack([uu, vv], axis=1), (1.0 / n_u, 1.0 / n_v))
+        return cls(rve, _uv(_surface_grid(n_u, n_v)), (1.0 / n_u, 1.0 / n_v))
 
     def measure(self, margin: float) -> _Measured:
         """The signed distance of every (sample, other yarn) pair of the broad phase at ``margin``:

@@ -135,7 +135,7 @@ def surface_gaps(rve: RVE, n_u: int = 64, n_v: int = 16, reach: float | None = N
 
     reach = rve.min_radius() if reach is None else float(reach)
     uu, vv = np.meshgrid(np.arange(n_u + 1) / n_u, np.arange(n_v) / n_v, indexing="ij")
-    points, gaps = sample_gaps(rve, np.stack([uu.ravel(), vv.ravel()], axis=1), reach)
+    points, gaps = sample_gaps(rve, (uu, vv), reach)
     close = lambda x: np.concatenate([x, x[:, :1]], axis=1)  # noqa: E731
     family = {k: f for g in rve.groups for k, f in zip(g.index, g.family)}
     return [(k, family[k], close(points[k].reshape(n_u + 1, n_v, 3)), close(gaps[k].reshape(n_u + 1, n_v)))

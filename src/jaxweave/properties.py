@@ -43,17 +43,14 @@ def yarn_volumes(rve: RVE):
     return _per_yarn(rve, lambda g: jax.vmap(lambda y: y.volume(z_range=z_range))(g.yarns))
 
 
-@cached_jit
 def yarn_volume_fraction(rve: RVE):
     """Sum of the yarn volumes over the box volume."""
-    return jnp.sum(yarn_volumes(rve)) / rve.box_volume()
+    return volume_fractions(rve)[0]
 
 
-@cached_jit
 def fibre_volume_fraction(rve: RVE):
     """Sum of (packing fraction x yarn volume) over the box volume."""
-    packing = _per_yarn(rve, lambda g: g.packing)
-    return jnp.sum(packing * yarn_volumes(rve)) / rve.box_volume()
+    return volume_fractions(rve)[1]
 
 
 @cached_jit
