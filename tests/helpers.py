@@ -7,6 +7,8 @@ from jaxweave.mesh import TetMesh, tet_volumes
 # eagerly, a vmap goes op by op and compiles each small op of the spine for every new shape.
 _spine_points = jax.jit(jax.vmap(lambda spine, u: spine.evaluate(u), in_axes=(None, 0)))
 _surface_points = jax.jit(jax.vmap(lambda yarn, u, v: yarn.surface(u, v), in_axes=(None, 0, 0)))
+_section_radii = jax.jit(jax.vmap(lambda section, u: jax.numpy.stack(section.radii(u)), in_axes=(None, 0)))
+_section_measures = jax.jit(jax.vmap(lambda section, u, x1, x3: section.measure(u, x1, x3), in_axes=(None, None, 0, 0)))
 
 
 def spine_points(spine, u) -> np.ndarray:
@@ -17,6 +19,17 @@ def spine_points(spine, u) -> np.ndarray:
 def surface_points(yarn, u, v) -> np.ndarray:
     """Surface points (n, 3) at the parameters ``(u, v)`` (n,) each."""
     return np.asarray(_surface_points(yarn, np.asarray(u, dtype=float), np.asarray(v, dtype=float)))
+
+
+def section_radii(section, u) -> tuple[np.ndarray, np.ndarray]:
+    """The radii ``(a (n,), b (n,))`` of ``section`` at the parameters ``u`` (n,)."""
+    a, b = np.asarray(_section_radii(section, np.asarray(u, dtype=float))).T
+    return a, b
+
+
+def section_measures(section, u, x1, x3) -> np.ndarray:
+    """Eq. 5's measure (n,) of the in-plane points ``(x1, x3)`` (n,) each, in the section at ``u``."""
+    return np.asarray(_section_measures(section, float(u), np.asarray(x1, dtype=float), np.asarray(x3, dtype=float)))
 
 
 def central_difference(f, x0: float, h: float = 1e-6) -> float:

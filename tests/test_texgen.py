@@ -4,8 +4,6 @@ import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -14,7 +12,7 @@ from jaxweave.properties import yarn_volume_fraction, yarn_volumes
 from jaxweave.texgen import read_texgen, texgen_path
 from jaxweave.texgen_sections import power_ellipse_scale
 
-from .helpers import spine_points
+from .helpers import section_measures, section_radii, spine_points
 
 
 def _xyz(p):
@@ -96,7 +94,7 @@ def test_round_trip_paths_and_sections(tmp_path):
         got = spine_points(yarn.spine, yarn.spine.knots)
         np.testing.assert_allclose(got, nodes, atol=1e-9)
         secs = [spec["section"]] if "section" in spec else spec["node_sections"][:-1]
-        a, b = (np.asarray(x) for x in jax.vmap(yarn.section.radii)(yarn.spine.knots[: len(secs)]))
+        a, b = section_radii(yarn.section, yarn.spine.knots[: len(secs)])
         np.testing.assert_allclose(a, [s[1] / 2 for s in secs], atol=1e-12)
         np.testing.assert_allclose(b, [s[2] / 2 for s in secs], atol=1e-12)
     # The power-ellipse node: the deformed contour passes through TexGen's points.
@@ -105,8 +103,7 @@ def test_round_trip_paths_and_sections(tmp_path):
     t = np.linspace(0, 1, 37)[:-1]
     x = 0.35 * np.cos(2 * np.pi * t)
     z = 0.06 * np.sign(np.sin(2 * np.pi * t)) * np.abs(np.sin(2 * np.pi * t)) ** 0.6
-    rho = jax.vmap(lambda p, q: weft.section.measure(u, p, q))(jnp.asarray(x), jnp.asarray(z))
-    np.testing.assert_allclose(np.asarray(rho), 1.0, atol=2e-3)
+    np.testing.assert_allclose(section_measures(weft.section, u, x, z), 1.0, atol=2e-3)
 
 
 def test_imported_model_volumes(tmp_path):
@@ -139,9 +136,9 @@ def test_two_master_nodes_per_period_make_a_straight_yarn(tmp_path):
     path = write_tg3(tmp_path / "s.tg3", [spec])
     yarn = read_texgen(path).rve.yarn(0)
     assert yarn.spine.n_segments == 1
-    pts = np.asarray(jax.vmap(yarn.spine.evaluate)(jnp.array([0.0, 0.25, 0.5])))
+    pts = spine_points(yarn.spine, [0.0, 0.25, 0.5])
     np.testing.assert_allclose(pts, [[0, 0.5, 0.2], [0.5, 0.5, 0.2], [1.0, 0.5, 0.2]], atol=1e-12)
-    a = np.asarray(jax.vmap(lambda u: yarn.section.radii(u)[0])(jnp.array([0.0, 0.25, 0.5])))
+    a = section_radii(yarn.section, [0.0, 0.25, 0.5])[0]
     np.testing.assert_allclose(a, [0.4, 0.35, 0.3], atol=1e-12)  # node sections at u = 0 and 1/2
 
 
@@ -165,8 +162,7 @@ def test_two_master_nodes_off_a_line_follow_texgen(tmp_path, interpolation):
     assert spine.n_segments == 2 and spine.monotone
     t = np.linspace(0.0, 1.0, 9)
     knots = np.asarray(spine.knots)
-    got = [np.asarray(jax.vmap(spine.evaluate)(jnp.asarray(knots[i] + t * (knots[i + 1] - knots[i]))))
-           for i in range(2)]
+    got = [spine_points(spine, knots[i] + t * (knots[i + 1] - knots[i])) for i in range(2)]
     period = bent[2] - bent[0]
     if interpolation == "CInterpolationBezier":
         # Default tangents: the chord from the previous node to the next, normalised.
@@ -252,7 +248,7 @@ def test_spines_pass_through_texgen_slave_nodes(name):
             x_nodes = np.asarray(yarn_nodes[k])[:, spine.axis]
             knots = (x_nodes - x_nodes[0]) / (x_nodes[-1] - x_nodes[0])
         u = knots[seg] + t * (knots[seg + 1] - knots[seg])
-        got = np.asarray(jax.vmap(spine.evaluate)(jnp.asarray(u)))
+        got = spine_points(spine, u)
         worst = max(worst, float(np.abs(got - want).max()))
     assert worst <= 1e-9, f"{name}: largest distance from TexGen's slave nodes {worst:.3g}"
 

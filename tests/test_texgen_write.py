@@ -15,7 +15,7 @@ from jaxweave.texgen import read_texgen
 from jaxweave.texgen_sections import polygon_scale
 from jaxweave.texgen_write import texgen_document, write_texgen
 
-from .helpers import spine_points
+from .helpers import section_measures, spine_points
 from .test_texgen import _plain_model, write_tg3
 
 
@@ -104,9 +104,8 @@ def test_polygon_sections_are_read(tmp_path):
     # Points on the rectangle's sides at the field's angles are on the contour (measure 1).
     th = np.arange(48) * 2 * np.pi / 48
     r = 1 / np.maximum(np.abs(np.cos(th)), np.abs(np.sin(th)))
-    rho = jax.vmap(lambda p, q: warp.section.measure(0.3, p, q))(jnp.asarray(r * a * np.cos(th)),
-                                                                 jnp.asarray(r * b * np.sin(th)))
-    np.testing.assert_allclose(np.asarray(rho), 1.0, atol=1e-12)
+    np.testing.assert_allclose(section_measures(warp.section, 0.3, r * a * np.cos(th), r * b * np.sin(th)), 1.0,
+                               atol=1e-12)
 
 
 def test_export_reads_back_as_the_same_geometry(tmp_path):
@@ -195,8 +194,7 @@ def _one_warp(tmp_path, section_xml, angle="0", n_theta=72):
 
 
 def _measure_on(warp, u, pts):
-    rho = jax.vmap(lambda p, q: warp.section.measure(u, p, q))(jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1]))
-    return np.asarray(rho)
+    return section_measures(warp.section, u, pts[:, 0], pts[:, 1])
 
 
 def test_lenticular_rectangle_rotated_and_scaled_sections(tmp_path):

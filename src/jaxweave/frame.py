@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING
 
 import jax
@@ -42,6 +43,7 @@ def signed_curvature(spine: Spine, u):
     return jnp.dot(d2 - jnp.dot(d2, t) * t, n) / speed2
 
 
+@functools.partial(jax.jit, static_argnames="substeps")
 def rotation_minimising_refs(spine: Spine, substeps: int = 8):
     """Rotation-minimising reference vectors at the spine's knots, shape (K+1, 3).
 

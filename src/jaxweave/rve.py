@@ -96,7 +96,7 @@ class YarnGroup(eqx.Module):
         return len(self.index)
 
     def yarn(self, i: int) -> Yarn:
-        return _yarn_row(self.yarns, i)
+        return _yarn_row(self.yarns, np.int32(i))
 
     def transverse_reference(self):
         """Transverse coordinate of each yarn's spine (its position in the repeat), shape (n,):
@@ -107,8 +107,8 @@ class YarnGroup(eqx.Module):
 
 @eqx.filter_jit
 def _yarn_row(yarns, i):
-    """Row ``i`` of batched yarns: one compiled program per group shape (indexed op by op, every
-    leaf compiled its own slice and squeeze)."""
+    """Row ``i`` of batched yarns: one compiled program per group shape, ``i`` traced (indexed op
+    by op, every leaf compiled its own slice and squeeze; a static ``i``, one program per row)."""
     return jax.tree.map(lambda x: x[i], yarns)
 
 

@@ -232,9 +232,11 @@ def straight_spine(start, period, width_axis, axis: int = 0) -> Spine:
     return Spine(jnp.array([0.0, 1.0]), points, derivs, period, ref, axis=axis, monotone=True)
 
 
+@jax.jit
 def _c2_core(pts, period):
     """Knots (chord length), closed points and Hermite derivatives of the interpolating periodic
-    C2 cubic spline through one period of points (K, 3)."""
+    C2 cubic spline through one period of points (K, 3); jitted (one program per K, not one per
+    small operation when a spline is built eagerly)."""
     k_pts = pts.shape[0]
     closed = jnp.concatenate([pts, pts[:1] + period], axis=0)
     chords = safe_norm(jnp.diff(closed, axis=0))
