@@ -249,7 +249,16 @@ def project(
 
     Returns ``(u, ok)``: ``ok`` is False where the solver did not converge within ``max_steps``
     (the caller decides; nothing is raised inside jit). ``u`` is a real number; the spine is
-    periodic, so there are no spine ends to clamp."""
+    periodic, so there are no spine ends to clamp.
+
+    Jitted (the solver, ``max_steps``, ``adjoint`` and ``far`` static): a kernel projects at many
+    places of its code, and the solve is traced once per shape and reused at each of them."""
+    return _project(yarn, p, solver, max_steps, adjoint, far)
+
+
+@eqx.filter_jit
+def _project(yarn: Yarn, p, solver, max_steps: int, adjoint, far: float | None):
+    """:func:`project`'s solve."""
     spine = yarn.spine
     if spine.n_segments == 1:
         # A straight spine (one linear segment): the guess is the exact foot point, in closed form.
@@ -312,8 +321,10 @@ def project_near(yarn: Yarn, p, u0, lower, upper, n_steps: int = 2):
     return u
 
 
+@jax.jit
 def local_coordinates(yarn: Yarn, p, u):
-    """``(xi1, xi3, a, b)``: coordinates of ``p`` in the section plane at ``u`` and the radii."""
+    """``(xi1, xi3, a, b)``: coordinates of ``p`` in the section plane at ``u`` and the radii
+    (jitted: inside a kernel's trace, traced once per shape and reused at every call)."""
     e1, _, e3 = yarn.spine.frame(u)
     d = p - yarn.spine.evaluate(u)
     a, b = yarn.section.radii(u)

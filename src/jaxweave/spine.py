@@ -93,12 +93,7 @@ class Spine(eqx.Module):
     def frame(self, u: Float[Array, ""]) -> tuple[Array, Array, Array]:
         """Moving frame ``(e1, e2, e3)`` at ``u``: e2 the tangent, e1 the section's width axis,
         ``e3 = e1 x e2`` its height axis (right-handed)."""
-        k, t, _, _ = self._locate(u)
-        e2 = self.tangent(u)
-        ref = self.frame_ref[k] * (1 - t) + self.frame_ref[k + 1] * t
-        e1 = safe_normalise(ref - jnp.dot(ref, e2) * e2)
-        e3 = jnp.cross(e1, e2)
-        return e1, e2, e3
+        return _spine_frame(self, u)
 
     # -- derived quantities -----------------------------------------------------------------
     def segment_point(self, j, t, n):
@@ -113,9 +108,7 @@ class Spine(eqx.Module):
 
     def point_and_derivative(self, u):
         """``(M(u), dM/du(u))`` with one segment search."""
-        k, t, h, n = self._locate(u)
-        m, dm = self._point_and_derivative(k, t, h)
-        return m + n * self.period, dm
+        return _spine_point_and_derivative(self, u)
 
     def _point_and_derivative(self, k, t, h):
         p0, p1, d0, d1 = self._coeffs(k, h)
@@ -230,6 +223,27 @@ def straight_spine(start, period, width_axis, axis: int = 0) -> Spine:
     derivs = jnp.stack([period, period])
     ref = jnp.broadcast_to(jnp.asarray(width_axis, dtype=float), (2, 3))
     return Spine(jnp.array([0.0, 1.0]), points, derivs, period, ref, axis=axis, monotone=True)
+
+
+@jax.jit
+def _spine_point_and_derivative(spine: Spine, u):
+    """:meth:`Spine.point_and_derivative`, jitted: the kernels evaluate the spine at many places
+    of their code, and inside a trace a jitted function is traced once per argument shape and then
+    reused (inlined, it was traced again at every call, most of the tracing of the largest kernels)."""
+    k, t, h, n = spine._locate(u)
+    m, dm = spine._point_and_derivative(k, t, h)
+    return m + n * spine.period, dm
+
+
+@jax.jit
+def _spine_frame(spine: Spine, u):
+    """:meth:`Spine.frame`, jitted (as :func:`_spine_point_and_derivative`)."""
+    k, t, _, _ = spine._locate(u)
+    e2 = spine.tangent(u)
+    ref = spine.frame_ref[k] * (1 - t) + spine.frame_ref[k + 1] * t
+    e1 = safe_normalise(ref - jnp.dot(ref, e2) * e2)
+    e3 = jnp.cross(e1, e2)
+    return e1, e2, e3
 
 
 @jax.jit
