@@ -1,4 +1,7 @@
+import contextlib
+
 import jax
+import jax.monitoring
 import numpy as np
 
 from jaxweave.mesh import TetMesh, tet_volumes
@@ -30,6 +33,22 @@ def section_radii(section, u) -> tuple[np.ndarray, np.ndarray]:
 def section_measures(section, u, x1, x3) -> np.ndarray:
     """Eq. 5's measure (n,) of the in-plane points ``(x1, x3)`` (n,) each, in the section at ``u``."""
     return np.asarray(_section_measures(section, float(u), np.asarray(x1, dtype=float), np.asarray(x3, dtype=float)))
+
+
+@contextlib.contextmanager
+def backend_compiles():
+    """The names of the programs XLA compiles inside the ``with`` block (a list, filled as they come)."""
+    names = []
+
+    def listener(event, duration, **kw):
+        if event.endswith("backend_compile_duration"):
+            names.append(kw.get("fun_name"))
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield names
+    finally:
+        jax._src.monitoring.unregister_event_duration_listener(listener)
 
 
 def central_difference(f, x0: float, h: float = 1e-6) -> float:

@@ -8,7 +8,7 @@ import pytest
 import jaxweave as jw
 from jaxweave.section import ellipse_signed_distance
 
-from .helpers import spine_points, surface_points
+from .helpers import backend_compiles, spine_points, surface_points
 
 NAMES = jw.preset_names()
 
@@ -221,8 +221,6 @@ def test_public_queries_reuse_one_program_per_size_and_do_not_depend_on_the_padd
     """RVE.signed_distances on concrete points: padded to QUERY_SIZES, so a second count in the
     same size compiles nothing; the values do not depend on the padding rows (the values
     themselves: the brute-force tests above); no points give an empty result."""
-    import jax.monitoring
-
     from jaxweave._query import QUERY_SIZES
     from jaxweave.buffers import padded_size
 
@@ -232,18 +230,9 @@ def test_public_queries_reuse_one_program_per_size_and_do_not_depend_on_the_padd
     first, second = rng.uniform(lo, hi, (150, 3)), rng.uniform(lo, hi, (201, 3))
     assert padded_size(150, QUERY_SIZES) == padded_size(201, QUERY_SIZES)
     alone = rve.signed_distances(second[:150])
-    compiles = []
-
-    def listener(event, duration, **kw):
-        if event.endswith("backend_compile_duration"):
-            compiles.append(kw.get("fun_name"))
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
+    with backend_compiles() as compiles:
         got = jax.block_until_ready(rve.signed_distances(second))
         empty = rve.signed_distances(first[:0])
-    finally:
-        jax._src.monitoring.unregister_event_duration_listener(listener)
     assert compiles == []
     assert got.shape == (rve.n_yarns, 201) and empty.shape == (rve.n_yarns, 0)
     np.testing.assert_array_equal(np.asarray(got)[:, :150], np.asarray(alone))
@@ -267,3 +256,17 @@ def test_a_large_query_runs_in_steps_with_the_same_values(rves, monkeypatch):
         assert a.shape == b.shape == ((250,) if a.ndim == 1 else (rve.n_yarns, 250))
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
     assert {0, 1, 2, 3, 4} == set(np.asarray(one[1]).tolist())
+
+
+def test_every_row_of_a_group_comes_from_one_program(rves):
+    """YarnGroup.yarn(i): the rows of a group share one compiled program (the index traced, not
+    one program per row), and each is that row of the batched yarns, leaf for leaf."""
+    _, rve = rves["layer-to-layer-32"]
+    for g in rve.groups:
+        g.yarn(0)
+        with backend_compiles() as compiles:
+            rows = [g.yarn(i) for i in range(g.n)]
+        assert compiles == []
+        for i, row in enumerate(rows):
+            for got, batched in zip(jax.tree.leaves(row), jax.tree.leaves(g.yarns)):
+                np.testing.assert_array_equal(np.asarray(got), np.asarray(batched)[i])
