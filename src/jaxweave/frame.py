@@ -36,8 +36,7 @@ def frenet_frame(spine: Spine, u):
 def signed_curvature(spine: Spine, u):
     """Curvature ``kappa`` of Eq. 1 with sign, ``dT/ds = kappa N``, for a planar spine."""
     t, n, _ = frenet_frame(spine, u)
-    d1 = spine.derivative(u)
-    d2 = spine.second_derivative(u)
+    _, d1, d2 = spine.point_and_derivatives(u)
     speed2 = jnp.dot(d1, d1)
     # dT/ds = (d2 - (d2.t) t) / |d1|^2
     return jnp.dot(d2 - jnp.dot(d2, t) * t, n) / speed2

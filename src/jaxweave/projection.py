@@ -312,10 +312,10 @@ def project_near(yarn: Yarn, p, u0, lower, upper, n_steps: int = 2):
         return spine.initial_parameter(p)[0]
     u = u0
     for _ in range(n_steps):
-        dm = spine.derivative(u)
-        r = p - spine.evaluate(u)
+        m, dm, d2m = spine.point_and_derivatives(u)
+        r = p - m
         g = jnp.dot(r, dm)
-        slope = jnp.dot(r, spine.second_derivative(u)) - jnp.dot(dm, dm)
+        slope = jnp.dot(r, d2m) - jnp.dot(dm, dm)
         slope = jnp.where(slope < 0, slope, -jnp.dot(dm, dm))
         u = jnp.clip(u - g / slope, lower, upper)
     return u

@@ -62,14 +62,17 @@ class Spine(eqx.Module):
         n = jnp.floor(u)
         uw = u - n
         k = jnp.clip(jnp.searchsorted(self.knots, uw, side="right") - 1, 0, self.n_segments - 1)
-        h = self.knots[k + 1] - self.knots[k]
-        t = (uw - self.knots[k]) / h
-        return k, t, h, n
+        u0, h = _knot_and_width(self.knots, k)
+        return k, (uw - u0) / h, h, n
 
     def _coeffs(self, k, h):
-        p0, p1 = self.points[k], self.points[k + 1]
-        d0, d1 = self.derivs[k] * h, self.derivs[k + 1] * h
-        return p0, p1, d0, d1
+        """``(p0, p1, d0, d1)`` of segment ``k`` (``0 <= k < K``): its end points and end
+        derivatives scaled by its width ``h``. Each table is read with one slice of two rows
+        (indexing ``points[k]`` and ``points[k + 1]`` is an index normalisation and a gather
+        each: a spine evaluation was 6 of them, the bulk of the largest kernels' programs)."""
+        p = jax.lax.dynamic_slice_in_dim(self.points, k, 2)
+        d = jax.lax.dynamic_slice_in_dim(self.derivs, k, 2) * h
+        return p[0], p[1], d[0], d[1]
 
     def evaluate(self, u: Float[Array, ""]) -> Float[Array, " 3"]:
         """Point ``M(u)`` for a scalar ``u`` (any real; periodic extension)."""
@@ -81,10 +84,7 @@ class Spine(eqx.Module):
 
     def second_derivative(self, u: Float[Array, ""]) -> Float[Array, " 3"]:
         """``d2M/du2`` at a scalar ``u`` (piecewise linear, discontinuous at knots)."""
-        k, t, h, _ = self._locate(u)
-        p0, p1, d0, d1 = self._coeffs(k, h)
-        dtt = (12 * t - 6) * p0 + (6 * t - 4) * d0 + (-12 * t + 6) * p1 + (6 * t - 2) * d1
-        return dtt / (h * h)
+        return self.point_and_derivatives(u)[2]
 
     def tangent(self, u: Float[Array, ""]) -> Float[Array, " 3"]:
         """Unit tangent ``e2(u)``."""
@@ -102,13 +102,17 @@ class Spine(eqx.Module):
         nk = self.n_segments
         wrap = jnp.floor_divide(j, nk)
         k = j - wrap * nk
-        h = self.knots[k + 1] - self.knots[k]
+        u0, h = _knot_and_width(self.knots, k)
         m, dm = self._point_and_derivative(k, t, h)
-        return n + wrap + self.knots[k] + t * h, m + (n + wrap) * self.period, dm
+        return n + wrap + u0 + t * h, m + (n + wrap) * self.period, dm
 
     def point_and_derivative(self, u):
         """``(M(u), dM/du(u))`` with one segment search."""
         return _spine_point_and_derivative(self, u)
+
+    def point_and_derivatives(self, u):
+        """``(M(u), dM/du(u), d2M/du2(u))`` with one segment search."""
+        return _spine_point_and_derivatives(self, u)
 
     def _point_and_derivative(self, k, t, h):
         p0, p1, d0, d1 = self._coeffs(k, h)
@@ -225,6 +229,12 @@ def straight_spine(start, period, width_axis, axis: int = 0) -> Spine:
     return Spine(jnp.array([0.0, 1.0]), points, derivs, period, ref, axis=axis, monotone=True)
 
 
+def _knot_and_width(knots, k):
+    """``(u_k, u_{k+1} - u_k)`` of segment ``0 <= k < K`` (one slice, as :meth:`Spine._coeffs`)."""
+    u = jax.lax.dynamic_slice_in_dim(knots, k, 2)
+    return u[0], u[1] - u[0]
+
+
 @jax.jit
 def _spine_point_and_derivative(spine: Spine, u):
     """:meth:`Spine.point_and_derivative`, jitted: the kernels evaluate the spine at many places
@@ -236,11 +246,23 @@ def _spine_point_and_derivative(spine: Spine, u):
 
 
 @jax.jit
+def _spine_point_and_derivatives(spine: Spine, u):
+    """:meth:`Spine.point_and_derivatives`, jitted (as :func:`_spine_point_and_derivative`; the
+    second derivative was inlined at each use, one more segment search each time)."""
+    k, t, h, n = spine._locate(u)
+    m, dm = spine._point_and_derivative(k, t, h)
+    p0, p1, d0, d1 = spine._coeffs(k, h)
+    dtt = (12 * t - 6) * p0 + (6 * t - 4) * d0 + (-12 * t + 6) * p1 + (6 * t - 2) * d1
+    return m + n * spine.period, dm, dtt / (h * h)
+
+
+@jax.jit
 def _spine_frame(spine: Spine, u):
     """:meth:`Spine.frame`, jitted (as :func:`_spine_point_and_derivative`)."""
     k, t, _, _ = spine._locate(u)
     e2 = spine.tangent(u)
-    ref = spine.frame_ref[k] * (1 - t) + spine.frame_ref[k + 1] * t
+    r = jax.lax.dynamic_slice_in_dim(spine.frame_ref, k, 2)
+    ref = r[0] * (1 - t) + r[1] * t
     e1 = safe_normalise(ref - jnp.dot(ref, e2) * e2)
     e3 = jnp.cross(e1, e2)
     return e1, e2, e3

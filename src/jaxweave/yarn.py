@@ -50,8 +50,7 @@ class Yarn(eqx.Module):
         z_lo, z_hi = z_range
 
         def integrand(u):
-            d1 = self.spine.derivative(u)
-            d2 = self.spine.second_derivative(u)
+            _, d1, d2 = self.spine.point_and_derivatives(u)
             speed = jnp.linalg.norm(d1)
             t = d1 / speed
             kappa = (d2 - jnp.dot(d2, t) * t) / speed**2  # curvature vector dT/ds
