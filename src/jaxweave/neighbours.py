@@ -29,7 +29,6 @@ import numpy as np
 from . import projection as _proj
 from ._numerics import rows_all
 from ._programs import cached_jit
-from .buffers import padded_size
 
 __all__ = ["section_extent", "spine_chunk_boxes", "BOX_GROWTH", "chunk_boxes", "candidate_pairs", "point_candidates",
            "MEASURES", "measure_candidates"]
@@ -218,14 +217,16 @@ def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int 
     return key // 3 // n_y, key // 3 % n_y, key % 3 - 1
 
 
-#: Points per block of :func:`measure_candidates`: a block's points are measured against one yarn,
-#: gathered once per block (gathered once per point, the yarn's arrays are copied for every lane
-#: and the measure runs twice as slow). Each call takes the size that pads least: 256 for the
-#: surface samples (hundreds per yarn), 16 for calls with a few points per yarn (in blocks of 256
-#: those were 95% padding: the interference check's refinement, which measured its stencils
-#: here before it had its own compiled loop, spent 11.5 of the 12.7 s of TexGen's angle interlock).
-_BLOCK_SIZES = (16, 256)
-_BLOCKS = (8, 64)  # blocks per call, padded: two compiled shapes per group, measure and block size
+#: Points per block of :func:`measure_candidates` and blocks per call: one compiled shape per
+#: group and measure. A block's points are measured against one yarn, gathered once per block
+#: (gathered once per point, the yarn's arrays are copied for every lane and the measure runs
+#: twice as slow). Blocks of 16 in calls of 64 measure a point as fast as blocks of 256 do
+#: (layer-to-layer-32's weft, 16,384 points: 20.5 against 19.4 us a point, radial; in calls of
+#: 1,024 blocks of 16 it was 28.6 us), pad a yarn's few points far less, and a small call costs
+#: 1,024 evaluations, about 20 ms: the two block sizes and two call sizes this replaced were
+#: four compiled programs of 2-5 s each per group and measure, in every process.
+_BLOCK = 16
+_BLOCKS_PER_CALL = 64
 
 #: The narrow-phase measures: Eq. 5's radial measure (<= 1 inside or on the surface) and the
 #: section-plane signed distance (negative inside).
@@ -245,24 +246,15 @@ def _block_measures(yarns, refs, axis: int, period, rows, points, kind: str):
     return jax.vmap(block)(rows, points)
 
 
-def _padded_evaluations(counts: np.ndarray, block: int) -> int:
-    """The measures computed for points ``counts`` per yarn in blocks of ``block``, with the
-    blocks in calls of :data:`_BLOCKS` (each call padded to its next size)."""
-    n_blocks = int(np.sum(-(-counts // block)))
-    full, rest = divmod(n_blocks, _BLOCKS[-1])
-    return block * (full * _BLOCKS[-1] + (padded_size(rest, _BLOCKS) if rest else 0))
-
-
 def _measure_group(g, period, yarn, points, kind):
     """The measures of ``points`` (n, 3) against the yarns ``yarn`` ((n,), local indices in group
-    ``g``): each yarn's points cut into blocks of one of :data:`_BLOCK_SIZES` (the one that pads
-    least), the blocks in calls of :data:`_BLOCKS` (padding repeats a real point)."""
+    ``g``): each yarn's points cut into blocks of :data:`_BLOCK`, the blocks in calls of
+    :data:`_BLOCKS_PER_CALL` (padding repeats a real point)."""
     order = np.argsort(yarn, kind="stable")
     y = yarn[order]
     first = np.r_[True, y[1:] != y[:-1]]  # the first pair of each yarn's run
     run_start = np.maximum.accumulate(np.where(first, np.arange(len(y)), 0))
-    counts = np.diff(np.r_[np.flatnonzero(first), len(y)])
-    size = min(_BLOCK_SIZES, key=lambda b: (_padded_evaluations(counts, b), -b))
+    size = _BLOCK
     pos = np.arange(len(y)) - run_start
     new_block = pos % size == 0
     block = np.cumsum(new_block) - 1
@@ -270,10 +262,9 @@ def _measure_group(g, period, yarn, points, kind):
     block_yarn = y[new_block]
     refs = g.transverse_reference()
     out = np.empty(len(y))
-    per_call = _BLOCKS[-1]
+    per_call = m = _BLOCKS_PER_CALL
     for b0 in range(0, len(block_yarn), per_call):
         nb = min(per_call, len(block_yarn) - b0)
-        m = padded_size(nb, _BLOCKS)
         sel = np.arange(*np.searchsorted(block, (b0, b0 + nb)))  # the blocks are in order
         pts = np.broadcast_to(points[order[sel[0]]], (m, size, 3)).copy()
         pts[block[sel] - b0, slot[sel]] = points[order[sel]]
