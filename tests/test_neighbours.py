@@ -13,6 +13,8 @@ from jaxweave.section import EllipseSection
 from jaxweave.spine import straight_spine
 from jaxweave.yarn import Yarn
 
+from .helpers import backend_compiles
+
 
 def _surface_samples(rve, n, seed=0):
     rng = np.random.default_rng(seed)
@@ -73,6 +75,25 @@ def test_contact_measure_equals_the_dense_measure(rves):
     np.testing.assert_array_equal(rho <= 1.0, touch)
     np.testing.assert_array_equal(other[touch], dense.argmin(axis=0)[touch])
     np.testing.assert_allclose(rho[touch], dense.min(axis=0)[touch], rtol=0, atol=1e-13)
+
+
+def test_measure_candidates_compiles_one_program_per_group_and_measure(rves):
+    """A call with a few points and one with thousands run the same compiled program (blocks of a
+    fixed size in calls of a fixed count): the second call compiles nothing, and the points they
+    share get the same measures."""
+    from jaxweave.neighbours import measure_candidates
+
+    _, rve = rves["plain"]
+    rng = np.random.default_rng(7)
+    many = rng.uniform(0, 1, (3000, 3)) * rve.box_lengths()
+    yarn = rng.integers(0, rve.n_yarns, len(many))
+    k = rve.n_yarns + 1
+    yarn[:k] = np.arange(k) % rve.n_yarns  # the few points reach every group
+    few = measure_candidates(rve, many[:k], yarn[:k])  # the first call compiles
+    with backend_compiles() as names:
+        every = measure_candidates(rve, many, yarn)
+    assert [n for n in names if "block_measures" in n] == []
+    np.testing.assert_allclose(every[:k], few, rtol=0, atol=1e-13)
 
 
 def test_contact_measure_in_a_box_periodic_in_x3_tests_the_copies_above_and_below():
