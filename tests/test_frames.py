@@ -41,6 +41,29 @@ def test_frenet_equations_on_weft_spines(rves):
         np.testing.assert_allclose(tn, 0.0, atol=1e-12)
 
 
+def test_point_and_derivatives_against_finite_differences(rves):
+    """Spine.point_and_derivatives (one segment search): M and M' are those of
+    point_and_derivative bit for bit, and inside the segments of a curved weft M' and M'' are the
+    central differences of M and M' (the second derivative jumps at the knots)."""
+    _, rve = rves["angle-interlock"]
+    sp = rve.groups[1].yarn(0).spine
+    knots = np.asarray(sp.knots)
+    # Steps of 1e-3 of each segment's width stay inside it. There M' is quadratic in u, so its
+    # central difference is exact but for rounding (about eps |M'| / h: 1e-8 of |M''| here); that
+    # of M is off by h^2 |M'''| / 6 too (4e-10 of |M'|).
+    us = jnp.asarray(knots[:-1] + np.array([0.3, 0.7])[:, None] * np.diff(knots)).ravel()
+    h = jnp.asarray(np.tile(1e-3 * np.diff(knots), 2))[:, None]
+    m, d1, d2 = jax.jit(jax.vmap(sp.point_and_derivatives))(us)
+    m0, d10 = jax.jit(jax.vmap(sp.point_and_derivative))(us)
+    np.testing.assert_array_equal(np.asarray(m), np.asarray(m0))
+    np.testing.assert_array_equal(np.asarray(d1), np.asarray(d10))
+    pa, da = jax.jit(jax.vmap(sp.point_and_derivative))(us + h[:, 0])
+    pb, db = jax.jit(jax.vmap(sp.point_and_derivative))(us - h[:, 0])
+    scale1, scale2 = float(np.abs(d1).max()), float(np.abs(d2).max())
+    np.testing.assert_allclose(np.asarray((pa - pb) / (2 * h)), np.asarray(d1), rtol=0, atol=1e-7 * scale1)
+    np.testing.assert_allclose(np.asarray((da - db) / (2 * h)), np.asarray(d2), rtol=0, atol=1e-6 * scale2)
+
+
 @pytest.mark.slow  # moved out of the default profile to keep CI under 10 minutes
 def test_rotation_minimising_frame_on_a_3d_spline():
     ctrl = jnp.array([[0.0, 0.0, 0.0], [1.0, 0.3, 0.2], [2.0, -0.1, 0.4], [3.0, 0.2, -0.1], [4.0, -0.2, 0.1]])

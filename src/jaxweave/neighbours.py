@@ -224,7 +224,8 @@ def point_candidates(rve, points, exclude=None, margin: float = 0.0, chunk: int 
 #: (layer-to-layer-32's weft, 16,384 points: 20.5 against 19.4 us a point, radial; in calls of
 #: 1,024 blocks of 16 it was 28.6 us), pad a yarn's few points far less, and a small call costs
 #: 1,024 evaluations, about 20 ms: the two block sizes and two call sizes this replaced were
-#: four compiled programs of 2-5 s each per group and measure, in every process.
+#: four compiled programs of 2-5 s each per group and measure, in every process (a cold ``show
+#: layer-to-layer-32`` compiles 32 functions, not 34: benchmarks/results/bench_cold.txt).
 _BLOCK = 16
 _BLOCKS_PER_CALL = 64
 
@@ -254,19 +255,18 @@ def _measure_group(g, period, yarn, points, kind):
     y = yarn[order]
     first = np.r_[True, y[1:] != y[:-1]]  # the first pair of each yarn's run
     run_start = np.maximum.accumulate(np.where(first, np.arange(len(y)), 0))
-    size = _BLOCK
     pos = np.arange(len(y)) - run_start
-    new_block = pos % size == 0
+    new_block = pos % _BLOCK == 0
     block = np.cumsum(new_block) - 1
-    slot = pos % size
+    slot = pos % _BLOCK
     block_yarn = y[new_block]
     refs = g.transverse_reference()
     out = np.empty(len(y))
-    per_call = m = _BLOCKS_PER_CALL
-    for b0 in range(0, len(block_yarn), per_call):
-        nb = min(per_call, len(block_yarn) - b0)
+    m = _BLOCKS_PER_CALL
+    for b0 in range(0, len(block_yarn), m):
+        nb = min(m, len(block_yarn) - b0)
         sel = np.arange(*np.searchsorted(block, (b0, b0 + nb)))  # the blocks are in order
-        pts = np.broadcast_to(points[order[sel[0]]], (m, size, 3)).copy()
+        pts = np.broadcast_to(points[order[sel[0]]], (m, _BLOCK, 3)).copy()
         pts[block[sel] - b0, slot[sel]] = points[order[sel]]
         rows = np.zeros(m, dtype=np.int64)
         rows[:nb] = block_yarn[b0 : b0 + nb]

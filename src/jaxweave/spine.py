@@ -115,11 +115,7 @@ class Spine(eqx.Module):
         return _spine_point_and_derivatives(self, u)
 
     def _point_and_derivative(self, k, t, h):
-        p0, p1, d0, d1 = self._coeffs(k, h)
-        t2, t3 = t * t, t * t * t
-        m = (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * d0 + (-2 * t3 + 3 * t2) * p1 + (t3 - t2) * d1
-        dm = ((6 * t2 - 6 * t) * p0 + (3 * t2 - 4 * t + 1) * d0 + (-6 * t2 + 6 * t) * p1 + (3 * t2 - 2 * t) * d1) / h
-        return m, dm
+        return _hermite(*self._coeffs(k, h), t, h)
 
     def knot_range(self, x_lo, x_hi):
         """For a monotone spine: ``(n, j_lo, j_hi)``, knot indices of period ``n`` (possibly
@@ -229,6 +225,15 @@ def straight_spine(start, period, width_axis, axis: int = 0) -> Spine:
     return Spine(jnp.array([0.0, 1.0]), points, derivs, period, ref, axis=axis, monotone=True)
 
 
+def _hermite(p0, p1, d0, d1, t, h):
+    """``(M, dM/du)`` at ``t`` of the cubic Hermite segment with end points ``p0``, ``p1``, end
+    derivatives ``d0``, ``d1`` (already scaled by the width ``h``)."""
+    t2, t3 = t * t, t * t * t
+    m = (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * d0 + (-2 * t3 + 3 * t2) * p1 + (t3 - t2) * d1
+    dm = ((6 * t2 - 6 * t) * p0 + (3 * t2 - 4 * t + 1) * d0 + (-6 * t2 + 6 * t) * p1 + (3 * t2 - 2 * t) * d1) / h
+    return m, dm
+
+
 def _knot_and_width(knots, k):
     """``(u_k, u_{k+1} - u_k)`` of segment ``0 <= k < K`` (one slice, as :meth:`Spine._coeffs`)."""
     u = jax.lax.dynamic_slice_in_dim(knots, k, 2)
@@ -250,17 +255,18 @@ def _spine_point_and_derivatives(spine: Spine, u):
     """:meth:`Spine.point_and_derivatives`, jitted (as :func:`_spine_point_and_derivative`; the
     second derivative was inlined at each use, one more segment search each time)."""
     k, t, h, n = spine._locate(u)
-    m, dm = spine._point_and_derivative(k, t, h)
-    p0, p1, d0, d1 = spine._coeffs(k, h)
+    p0, p1, d0, d1 = coeffs = spine._coeffs(k, h)
+    m, dm = _hermite(*coeffs, t, h)
     dtt = (12 * t - 6) * p0 + (6 * t - 4) * d0 + (-12 * t + 6) * p1 + (6 * t - 2) * d1
     return m + n * spine.period, dm, dtt / (h * h)
 
 
 @jax.jit
 def _spine_frame(spine: Spine, u):
-    """:meth:`Spine.frame`, jitted (as :func:`_spine_point_and_derivative`)."""
-    k, t, _, _ = spine._locate(u)
-    e2 = spine.tangent(u)
+    """:meth:`Spine.frame`, jitted (as :func:`_spine_point_and_derivative`), with one segment
+    search for the tangent and the reference."""
+    k, t, h, _ = spine._locate(u)
+    e2 = safe_normalise(spine._point_and_derivative(k, t, h)[1])
     r = jax.lax.dynamic_slice_in_dim(spine.frame_ref, k, 2)
     ref = r[0] * (1 - t) + r[1] * t
     e1 = safe_normalise(ref - jnp.dot(ref, e2) * e2)
