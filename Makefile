@@ -29,15 +29,15 @@ demo: $(STAMP)
 	@find $(abspath $(OUT)) -maxdepth 2 -type f \( -name '*.png' -o -name '*.vtu' -o -name '*.inp' \
 		-o -name '*.msh' -o -name '*.json' \) | sort | sed 's/^/  /'
 
-# Two pytest-xdist workers, one test file each at a time (module fixtures stay in one worker),
-# in the order of tests/conftest.py (heaviest first): the suite is bound by single-threaded XLA
+# Two pytest-xdist workers, one test file (or group of files, tests/conftest.py) each at a time
+# (module fixtures stay in one worker), in the order of tests/conftest.py (heaviest first): the suite is bound by single-threaded XLA
 # compiles, so two workers use both cores. Its compiles are LLVM -O0 (tests/conftest.py);
 # `make test-optimised` runs the same tests at XLA's own level, as the command line runs.
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow and not contract" -n 2 --dist loadfile --no-loadscope-reorder
+	$(PY) -m pytest -q -m "not slow and not contract" -n 2 --dist loadgroup --no-loadscope-reorder
 
 test-optimised: $(STAMP)
-	JAXWEAVE_TEST_OPT=default $(PY) -m pytest -q -m "not slow and not contract" -n 2 --dist loadfile --no-loadscope-reorder
+	JAXWEAVE_TEST_OPT=default $(PY) -m pytest -q -m "not slow and not contract" -n 2 --dist loadgroup --no-loadscope-reorder
 
 # The contract of the stages (CI runs it after `make test`): the projection against brute force
 # on every preset (10,000 points each), four presets made contact-free and checked by dense
@@ -48,7 +48,7 @@ test-contract: $(STAMP)
 	JAXWEAVE_TEST_OPT=default $(PY) -m pytest -q -m contract -n 2 --dist load
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
+	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_queries.py

@@ -25,7 +25,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-FAST = ["-m", "not slow and not contract", "-n", "2", "--dist", "loadfile", "--no-loadscope-reorder"]
+FAST = ["-m", "not slow and not contract", "-n", "2", "--dist", "loadgroup", "--no-loadscope-reorder"]
 PARTS = ("trace", "lower", "compile", "run")
 
 

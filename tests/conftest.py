@@ -67,7 +67,7 @@ def plain_contact_free():
     return inflate_until_contact(jw.build_rve(jw.preset("plain")))
 
 
-# The heaviest test files first: pytest-xdist's loadfile (with --no-loadscope-reorder, Makefile;
+# The heaviest test files first: pytest-xdist's loadgroup (with --no-loadscope-reorder, Makefile;
 # by default it orders files by their number of tests) gives each worker one file, and the next
 # one in this order when it is nearly done, so the long ones start at once and the short ones fill
 # in behind them. The order is that of their seconds in make test (benchmarks/profile_tests.py,
@@ -78,6 +78,17 @@ _HEAVY_FIRST = ("test_surface.py", "test_spectral.py", "test_mesh.py", "test_con
                 "test_projection.py", "test_straight_yarn.py", "test_crimp.py")
 
 
+# The files that share the session fixture plain_contact_free (an inflate of some 15 s in each
+# worker that asks for it) go to one worker together: make test's `--dist loadgroup` sends each
+# xdist_group whole to one worker, and every other file is a group of its own (as --dist loadfile).
+_PLAIN_CONTACT_FREE = ("test_surface.py", "test_mesh.py", "test_inflate.py", "test_gmsh_route.py")
+
+
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file's own order kept
+    if not config.pluginmanager.hasplugin("xdist"):  # (-p no:xdist: no such mark to give)
+        return
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group("plain_contact_free" if name in _PLAIN_CONTACT_FREE else name))

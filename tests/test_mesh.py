@@ -24,7 +24,7 @@ from .helpers import assert_valid_mesh as _assert_valid
 from .helpers import process_running
 
 # Coarse enough for the default profile (about 30 s of meshing on 2 cores).
-COARSE = {"size": 0.4, "mesher": TetWild(envelope=0.012, n_u=48, n_v=24), "threads": 2}
+COARSE = {"size": 0.4, "mesher": TetWild(envelope=0.02, n_u=48, n_v=24), "threads": 2}
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,7 @@ def test_interfaces_fitted_onto_the_yarn_surfaces(coarse_plain):
     from jaxweave.mesh.volume.fit import interface_vertices
 
     info, m, rve = coarse_plain.report["mesher"], coarse_plain.mesh, coarse_plain.rve
-    # As fTetWild left them, the coarse envelope (16% of the smallest radius) costs 2.5-3.5% of
+    # As fTetWild left them, the coarse envelope (27% of the smallest radius) costs about 3.7% of
     # the yarn volume (it cuts the convex sections); on the surfaces, the chords' part remains.
     assert -0.05 < info["yarn_volume_error_unfitted"] < info["yarn_volume_error_fitted"] < 0
     assert abs(info["yarn_volume_error"]) < 1e-9
@@ -191,7 +191,7 @@ def test_mesh_cli_writes_the_output_contract(tmp_path):
 
     out = tmp_path / "mesh"
     # plain: smallest radius 0.075, so these are COARSE's lengths
-    argv = ["mesh", "plain", "--out", str(out), "--quiet", "--json", "--size", "5.333", "--envelope", "0.16"]
+    argv = ["mesh", "plain", "--out", str(out), "--quiet", "--json", "--size", "5.333", "--envelope", "0.26667"]
     assert main(argv) == 0
     assert sorted(os.listdir(out)) == ["mesh.png", "report.json", "rve.inp", "rve.msh", "rve.vtu"]
     report = json.loads((out / "report.json").read_text())

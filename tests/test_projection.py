@@ -186,3 +186,47 @@ def test_solver_finds_a_minimum_not_a_maximum():
     second = jax.vmap(jax.grad(jax.grad(lambda uu, p: jnp.sum((y.spine.evaluate(uu) - p) ** 2))))(u, jnp.asarray(pts))
     assert np.all(np.asarray(second) > 0)
     assert check(y, pts)[2] < EXCESS_TOL
+
+
+def test_bracket_samples_are_the_spine_points_of_their_parameters():
+    """Each sample of the bracket search names one spine point: its parameter ``u`` and its
+    point ``M`` agree (``M = spine.evaluate(u)``), the samples on knots exactly at the knots.
+    The segment and ``t`` of a sample come from one integer division (projection._samples);
+    from a float knot index, XLA at -O0 computed ``floor(s)`` and ``s - floor(s)`` in two
+    kernels that rounded apart, in batches of 64 points or more, and the bracket lost its root.
+    Here: 128 points of layer-to-layer's binders at once, every sample of each point's range."""
+    from jaxweave.projection import N_FINE, N_SAMPLES, _samples
+
+    spine = _curved_yarns(_rve("layer-to-layer"))[-1].spine
+    assert spine.monotone
+    rng = np.random.default_rng(3)
+    length = float(spine.period[spine.axis])
+    x = rng.uniform(0.0, length, 128)
+    p = np.zeros((128, 3))
+    p[:, spine.axis] = x
+    p += rng.normal(scale=0.2, size=(128, 3)) * (np.arange(3) != spine.axis)
+    denom = N_SAMPLES * N_FINE
+
+    @jax.jit
+    def samples(spine, p):
+        def one(p):
+            n, j_lo, j_hi = spine.knot_range(p[spine.axis] - 0.5, p[spine.axis] + 0.5)
+            u, g, d2, _ = _samples(spine, p, n, j_lo, j_hi - j_lo, jnp.arange(denom + 1), denom)
+            return u, g, d2, n, j_lo, j_hi - j_lo
+        return jax.vmap(one)(p)
+
+    u, g, d2, n, j_lo, span = (np.asarray(a) for a in samples(spine, jnp.asarray(p)))
+    m, dm = (np.asarray(a) for a in jax.jit(jax.vmap(jax.vmap(spine.point_and_derivative)))(jnp.asarray(u)))
+    r = p[:, None, :] - m
+    scale = np.max(np.abs(p)) + 1.0
+    np.testing.assert_allclose(d2, np.sum(r * r, axis=-1), rtol=0, atol=1e-12 * scale**2)
+    np.testing.assert_allclose(g, np.sum(r * dm, axis=-1), rtol=0, atol=1e-12 * scale * np.abs(dm).max())
+    # The samples on knots: q a multiple of denom / gcd(span, denom) puts s on an integer.
+    knots, k = np.asarray(spine.knots), spine.n_segments
+    for row in range(len(p)):
+        q = np.arange(denom + 1)
+        s = j_lo[row] * denom + span[row] * q
+        on = s % denom == 0
+        j = s[on] // denom
+        expected = n[row] + np.floor_divide(j, k) + knots[j % k]  # (knots of neighbouring periods)
+        np.testing.assert_allclose(u[row, on], expected, rtol=0, atol=1e-14)

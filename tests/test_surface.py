@@ -345,20 +345,24 @@ def test_surface_bad_input(plain_contact_free):
         SurfaceMesh(np.zeros((3, 2)), np.zeros((1, 3), int), np.zeros(1), np.zeros(1), np.zeros(1), 0, 1)
 
 
-def _face_caps_against_sampling(rve, s, a: int, value: float, n: int = 400):
+def _face_caps_against_sampling(rve, s, a: int, value: float, n: int = 200):
     """Per yarn, the cap area on the box face x_a = value and the area of the face inside that
-    yarn by the core's inside test on an n x n grid of the face (independent of the surface)."""
+    yarn by the core's inside test at one point in each cell of an n x n grid of the face
+    (independent of the surface; at n = 200 to 400 on the x3-trimmed plain weave the ratios
+    stand at -0.8 % and +0.8 % with a scatter of 0.3 %)."""
     from jaxweave.mesh.volume import label_points
 
     b, c = (a + 1) % 3, (a + 2) % 3
     p, t = s.points, s.triangles
     on = np.all(p[t][:, :, a] == value, axis=1) & (s.kind == 1)
     caps = np.bincount(s.side_a[on], weights=triangle_areas(p, t[on]), minlength=rve.n_yarns + 1)[1:]
-    gb = s.lo[b] + (np.arange(n) + 0.5) / n * (s.hi[b] - s.lo[b])
-    gc = s.lo[c] + (np.arange(n) + 0.5) / n * (s.hi[c] - s.lo[c])
+    # One point at random in each cell of the grid (a fixed seed): the caps' straight edges
+    # along the grid lines bias a regular grid by up to half a cell along them.
+    jitter = np.random.default_rng(0).random((2, n * n))
     q = np.zeros((n * n, 3))
     q[:, a] = value
-    q[:, b], q[:, c] = np.repeat(gb, n), np.tile(gc, n)
+    q[:, b] = s.lo[b] + (np.repeat(np.arange(n), n) + jitter[0]) / n * (s.hi[b] - s.lo[b])
+    q[:, c] = s.lo[c] + (np.tile(np.arange(n), n) + jitter[1]) / n * (s.hi[c] - s.lo[c])
     cell = (s.hi[b] - s.lo[b]) * (s.hi[c] - s.lo[c]) / n**2
     sampled = np.bincount(label_points(rve, q), minlength=rve.n_yarns + 1)[1:] * cell
     return caps, sampled
