@@ -86,23 +86,28 @@ def collapse_on_box_edges(points, tets, lo, hi):
             triple = _edge_triple(points, tets[b], on)
             if triple is None or triple[0] in tried:
                 continue
-            m, ends = triple
-            tried.add(m)
-            ends = sorted(ends, key=lambda e: np.linalg.norm(points[e] - points[m]))
-            for e in ends:
-                new = np.where(tets == m, e, tets)
-                rows = np.sort(new, axis=1)
-                keep = np.all(rows[:, 1:] != rows[:, :-1], axis=1)  # four distinct vertices
-                around = np.any(tets == m, axis=1) & keep
-                distinct = len(np.unique(rows[keep], axis=0)) == int(keep.sum())
-                if distinct and np.all(tet_volumes(points, new[around]) > 0):
-                    tets, merged = new[keep], merged + 1
-                    break
-            else:
-                continue
-            break  # the tets changed: look again
+            tried.add(triple[0])
+            new = _merge_middle(points, tets, *triple)
+            if new is not None:
+                tets, merged = new, merged + 1
+                break  # the tets changed: look again
         else:
             return tets, merged
+
+
+def _merge_middle(points, tets, m, ends):
+    """The tets with vertex ``m`` merged into the nearer of ``ends`` (the farther where the
+    nearer inverts a tet or makes two tets the same), the emptied tets dropped; ``None`` where
+    neither merge is clean."""
+    for e in sorted(ends, key=lambda e: np.linalg.norm(points[e] - points[m])):
+        new = np.where(tets == m, e, tets)
+        rows = np.sort(new, axis=1)
+        keep = np.all(rows[:, 1:] != rows[:, :-1], axis=1)  # four distinct vertices
+        around = np.any(tets == m, axis=1) & keep
+        distinct = len(np.unique(rows[keep], axis=0)) == int(keep.sum())
+        if distinct and np.all(tet_volumes(points, new[around]) > 0):
+            return new[keep]
+    return None
 
 
 #: The Eq. 6 quality :func:`improve_boundary` raises the poor tets towards on the fTetWild route: the
