@@ -4,7 +4,8 @@ opposite box faces match node for node, and the same input gives the same files.
 
 The meshing tests are in the slow profile: their fixture (the plain weave made contact-free,
 its surface stage and two gmsh runs) takes about 75 s, which the 10-minute budget of the
-default profile does not leave; the option checks run in the default profile."""
+default profile does not leave; the option checks and one yarn's Netgen crash run in the default
+profile."""
 
 import json
 import os
@@ -150,6 +151,32 @@ def test_netgen_step_keeps_each_yarns_surface_and_never_lowers_its_quality(plain
         assert q1 >= q0
         gains.append((q0, q1))
     assert any(q0 < 0.1 and q1 > 0.2 for q0, q1 in gains), gains
+
+
+def test_a_netgen_crash_costs_only_its_try():
+    """Netgen's optimiser crashes (SIGSEGV) on some yarns: tests/data/netgen_crash_region.npz is
+    the triangles of layer-to-layer-32's yarn 12 at ns 2 (contact-free, levels 1), on which it
+    did with the single threshold 0.3. The try runs in a fork of the child: the region's mesh
+    comes back as it was before Netgen (the same arrays as a run that never tries it), and the
+    worker says so."""
+    from pathlib import Path
+
+    from jaxweave.mesh.volume.child import GMSH_WORKER, run_child
+    from jaxweave.mesh.volume.tetmesh import tet_volumes
+
+    with np.load(Path(__file__).parent / "data" / "netgen_crash_region.npz") as f:
+        base = {k: f[k] for k in f.files}
+    base.update(optimize_thresholds=np.array([0.3]), insert_tries=0)
+    never = run_child(GMSH_WORKER, "gmsh", dict(base, floor=0.0), 120, None)  # the floor met: no Netgen
+    tried = run_child(GMSH_WORKER, "gmsh", dict(base, floor=0.2), 120, None)
+    assert str(never["netgen"]) == "not run"
+    if str(tried["netgen"]) != "crashed":
+        pytest.skip(f"this gmsh's Netgen no longer crashes on this yarn (its try: {tried['netgen']})")
+    assert bool(tried["meshed_again"])
+    np.testing.assert_array_equal(tried["points"], never["points"])
+    np.testing.assert_array_equal(tried["tets"], never["tets"])
+    v = tet_volumes(tried["points"], tried["tets"])
+    assert np.all(v > 0) or np.all(v < 0)
 
 
 @pytest.mark.slow

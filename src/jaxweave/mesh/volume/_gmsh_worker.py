@@ -20,7 +20,8 @@ region (resin or yarn) still holding tets below ``floor`` then has them replaced
 neighbours each, by the tets joining an inserted point to their cavity's boundary
 (``_improve.py``; the surface is kept node for node).
 OUT receives the region's ``points``, its ``tets`` (into them), ``meshed_again`` (whether a
-later threshold was needed) and ``inserted`` (the points the last step added). gmsh renumbers
+later threshold was needed), ``inserted`` (the points the last step added) and ``netgen`` (what
+became of Netgen's try: ``not run``, ``kept``, ``refused`` or ``crashed``). gmsh renumbers
 nodes, so the caller merges the regions' surface nodes by their coordinates, which gmsh keeps
 bit for bit. Run as a file, like ``_tetwild_worker``, so that the child does not import jax; a
 crash or a hang in C++ stays in the child."""
@@ -153,6 +154,48 @@ def _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris):
     return c2, t2
 
 
+def _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris):
+    """:func:`_netgen_if_better` in a forked copy of this process: Netgen's optimiser has crashed
+    (SIGSEGV, layer-to-layer-32's yarn 12 at ns 2 with the single threshold 0.3), and a crash there
+    must cost only its try, not the region's mesh. Returns ``(coords, t, outcome)``, ``outcome``
+    ``"kept"``, ``"refused"`` (Netgen's mesh not better or not the same surface) or ``"crashed"``
+    (the mesh as it was)."""
+    import os
+    import tempfile
+
+    fd, path = tempfile.mkstemp(suffix=".npz", dir=".")
+    os.close(fd)
+    try:
+        pid = os.fork()
+        if pid == 0:  # the copy: its result to the file, then out without any cleanup
+            code = 1
+            try:
+                child.die_with_parent(os.getppid())
+                c2, t2 = _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris)
+                with open(path, "wb") as f:
+                    np.savez(f, coords=c2, tets=t2)
+                code = 0
+            finally:
+                os._exit(code)
+        _, status = os.waitpid(pid, 0)
+        if not (os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0):
+            how = f"signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status) else f"exit status {os.WEXITSTATUS(status)}"
+            print(f"gmsh: region {r}: Netgen's optimiser failed ({how}); its mesh before kept", file=sys.stderr)
+            return coords, t, "crashed"
+        with np.load(path) as got:
+            c2, t2 = got["coords"], got["tets"]
+        same = c2.shape == coords.shape and t2.shape == t.shape and np.array_equal(c2, coords) and np.array_equal(t2, t)
+        return c2, t2, "refused" if same else "kept"
+    finally:
+        os.unlink(path)
+
+
+def _step(what: str) -> None:
+    """Say on stderr what the child does now: where it crashes (a signal in gmsh's or Netgen's
+    C++), the parent's error names the last step begun."""
+    print(f"step: {what}", file=sys.stderr, flush=True)
+
+
 def _row_keys(np, a):
     """Each row of ``a`` as one opaque (bytewise-ordered) key, to sort and search rows exactly."""
     a = np.ascontiguousarray(a)
@@ -167,9 +210,9 @@ def _mesh(gmsh, np, data, dst) -> int:
                        tries)
     if isinstance(got, int):
         return got
-    coords, tets, again, inserted = got
+    coords, tets, again, inserted, netgen = got
     with open(dst, "wb") as f:
-        np.savez(f, points=coords, tets=tets, meshed_again=again, inserted=inserted)
+        np.savez(f, points=coords, tets=tets, meshed_again=again, inserted=inserted, netgen=netgen)
     return 0
 
 
@@ -214,8 +257,9 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
         # is meshed again with the next, stricter, threshold (slower; the resin is not), and
         # after the last one, Netgen's optimiser is tried on it (kept if it keeps the surface and
         # raises the smallest quality).
-        again = False
+        again, netgen = False, "not run"
         for i, threshold in enumerate(thresholds):
+            _step(f"gmsh's HXT and optimiser, threshold {threshold:g}")
             gmsh.option.setNumber("Mesh.OptimizeThreshold", threshold)
             gmsh.model.mesh.generate(3)
             gmsh.model.mesh.optimize("Relocate3D")
@@ -228,18 +272,20 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
                 break
             again = True
             if i == len(thresholds) - 1:
-                coords, t = _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris)
+                _step("Netgen's optimiser")
+                coords, t, netgen = _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris)
                 break
             gmsh.model.mesh.clear([(3, tag) for tag in volumes[r]])
             gmsh.option.setNumber("Mesh.MeshOnlyEmpty", 1)
         inserted = 0
         if tries and _quality(np, coords[t]).min() < floor:
+            _step("inserting points (_improve)")
             fixed = np.isin(_row_keys(np, coords), _row_keys(np, points))  # the surface's nodes stay
             coords, t, inserted = _improve.improve(coords, t, floor, fixed=fixed, max_tries=tries)
         used = np.unique(t)
         local = np.full(len(coords), -1, dtype=np.int64)
         local[used] = np.arange(len(used))
-        return coords[used], local[t], again, inserted
+        return coords[used], local[t], again, inserted, netgen
     finally:
         gmsh.finalize()
 

@@ -63,7 +63,9 @@ def tetrahedralize_surface(
     threads. The few tets a region still holds below Eq. 6 quality 0.2 after gmsh are then
     replaced, each with some neighbours, by the tets that join an inserted interior point to the
     boundary of that cavity (the surface kept node for node; ``info["points_inserted"]``: how
-    many, per region).
+    many, per region). Netgen's optimiser, tried on a yarn still below 0.2 after the last
+    threshold, runs in a fork of its child: it has crashed in its C++, and a crash costs only its
+    try (``info["netgen"]``: per yarn tried, ``kept``, ``refused`` or ``crashed``).
 
     Args:
         size: largest tet edge away from the surfaces (near them gmsh grades from the surface
@@ -112,10 +114,11 @@ def tetrahedralize_surface(
             raise MeshError(late)
         try:
             return run_child(GMSH_WORKER, "gmsh", arrays, left, memory_limit, started=started)
-        except MeshError:
+        except MeshError as e:
             if time.perf_counter() >= deadline:
                 raise MeshError(late) from None
-            raise
+            where = "the resin" if r == 0 else f"yarn {r} (0-based {r - 1})"
+            raise MeshError(f"{e} [region {r}: {where}]") from None
 
     # One time limit for them all; the first failure (or an interrupt) ends the children still
     # running and those not started.
@@ -166,6 +169,10 @@ def tetrahedralize_surface(
         "optimize_thresholds": thresholds.tolist(),
         "yarns_meshed_again": redone,
         "points_inserted": {str(r): int(outs[r]["inserted"]) for r in order if outs[r]["inserted"]},
+        # Netgen's optimiser, on the yarns still below the floor after the last threshold: its
+        # mesh "kept", "refused" (not better, or not the same surface) or "crashed" (in a fork of
+        # the child; the mesh before it kept).
+        "netgen": {str(r): str(outs[r]["netgen"]) for r in order if str(outs[r]["netgen"]) != "not run"},
         "threads": threads,
         "deterministic": True,  # each region in a fresh process on one gmsh thread
         "fit": "none",
