@@ -149,6 +149,15 @@ def test_netgen_step_keeps_each_yarns_surface_and_never_lowers_its_quality(plain
         assert all(tuple(sorted(node[t].tolist())) in faces for t in local.reshape(-1, 3))
         q0, q1 = tet_quality(plain["points"], plain["tets"]).min(), tet_quality(tried["points"], tried["tets"]).min()
         assert q1 >= q0
+        # What the worker says of the try: kept only where the least quality rose; otherwise
+        # (refused, or crashed in its fork) the mesh before it, which the run without it gave.
+        outcome = str(tried["netgen"])
+        assert outcome in ("kept", "refused", "crashed") and str(plain["netgen"]) == "not run"
+        if outcome == "kept":
+            assert q1 > q0
+        else:
+            np.testing.assert_array_equal(tried["points"], plain["points"])
+            np.testing.assert_array_equal(tried["tets"], plain["tets"])
         gains.append((q0, q1))
     assert any(q0 < 0.1 and q1 > 0.2 for q0, q1 in gains), gains
 

@@ -179,7 +179,7 @@ def _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris):
                 os._exit(code)
         _, status = os.waitpid(pid, 0)
         if not (os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0):
-            how = f"signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status) else f"exit status {os.WEXITSTATUS(status)}"
+            how = child.exit_status(os.waitstatus_to_exitcode(status))
             print(f"gmsh: region {r}: Netgen's optimiser failed ({how}); its mesh before kept", file=sys.stderr)
             return coords, t, "crashed"
         with np.load(path) as got:

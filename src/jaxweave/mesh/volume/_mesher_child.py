@@ -8,6 +8,8 @@ stay free of package imports for the same reason.
   started it dies (Linux ``prctl(PR_SET_PDEATHSIG)``), so that a mesher is not left running
   after its parent was killed, even by SIGKILL. The parent also kills the child's process group
   on its own way out (``jaxweave.mesh.volume.child.run_child``); this covers what the parent cannot.
+- :func:`exit_status` says how a process ended (``exit status N`` or ``signal SIGSEGV``), for
+  the parent's errors and for a worker's own forks.
 - :func:`load_input` reads IN and caps the address space at ``memory_limit`` (GiB), after the
   mesher's own imports, so that an allocation past it ends the run with :data:`OUT_OF_MEMORY`.
 """
@@ -45,6 +47,17 @@ def start(argv: list[str]) -> tuple[str, str]:
     src, dst, parent = argv
     die_with_parent(int(parent))
     return src, dst
+
+
+def exit_status(code: int) -> str:
+    """``exit status N`` for a return code ``N``, or for a process ended by a signal (a negative
+    code, as ``subprocess`` gives it) its name: ``signal SIGSEGV``, a crash in a mesher's C++."""
+    if code < 0:
+        try:
+            return f"signal {signal.Signals(-code).name}"
+        except ValueError:
+            pass
+    return f"exit status {code}"
 
 
 def load_input(np, src: str):

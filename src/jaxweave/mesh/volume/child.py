@@ -15,7 +15,7 @@ import threading
 
 import numpy as np
 
-from ._mesher_child import OUT_OF_MEMORY
+from ._mesher_child import OUT_OF_MEMORY, exit_status
 from .tetmesh import MeshError
 
 __all__ = ["default_memory_limit", "TETWILD_WORKER", "GMSH_WORKER", "run_child", "run_program", "kill_group"]
@@ -75,20 +75,9 @@ def run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_li
                     f"coarsen the mesh: fewer surface triangles or a larger size give fewer tets)"
                 )
             tail = text.strip().splitlines()[-3:]
-            raise MeshError(f"{name}: failed with {_exit_status(proc.returncode)}: {' | '.join(tail)}")
+            raise MeshError(f"{name}: failed with {exit_status(proc.returncode)}: {' | '.join(tail)}")
         with np.load(dst) as out:
             return dict(out)
-
-
-def _exit_status(code: int) -> str:
-    """``exit status N``, or for a child ended by a signal its name (``signal SIGSEGV``: a crash
-    in the mesher's C++)."""
-    if code < 0:
-        try:
-            return f"signal {signal.Signals(-code).name}"
-        except ValueError:
-            pass
-    return f"exit status {code}"
 
 
 def run_program(cmd: list, name: str, cwd: str, time_limit: float, env: dict | None = None,
@@ -103,7 +92,7 @@ def run_program(cmd: list, name: str, cwd: str, time_limit: float, env: dict | N
                                  f"{name}: ran past its time limit of {time_limit:g} s (raise the time limit)")
     if proc.returncode != 0:
         tail = (output or "").strip().splitlines()[-3:]
-        raise error(f"{name}: failed with {_exit_status(proc.returncode)}: {' | '.join(tail)}")
+        raise error(f"{name}: failed with {exit_status(proc.returncode)}: {' | '.join(tail)}")
     return output or ""
 
 
