@@ -1,11 +1,13 @@
 """The periodic route (issue 5.2, issue 8.2): gmsh fills the surface stage's conforming surface
 without changing it, so the mesh keeps every surface triangle with the regions on its two sides,
-opposite box faces match node for node, and the same input gives the same files.
+opposite box faces match node for node, and the same input gives the same files; then (fit
+"volume", issue 33) each yarn's yarn/resin nodes off the box faces are offset so that its meshed
+volume is its geometric one.
 
 The meshing tests are in the slow profile: their fixture (the plain weave made contact-free,
-its surface stage and two gmsh runs) takes about 75 s, which the 10-minute budget of the
-default profile does not leave; the option checks and one yarn's Netgen crash run in the default
-profile."""
+its surface stage and three gmsh runs) takes about 75 s, which the 10-minute budget of the
+default profile does not leave; the option checks, the command line and one yarn's Netgen crash
+run in the default profile."""
 
 import json
 import os
@@ -16,7 +18,7 @@ import pytest
 from jaxweave.io import write_mesh_dir
 from jaxweave.mesh import MeshError
 from jaxweave.mesh.periodic import node_partners
-from jaxweave.mesh.volume import tetrahedralize_box, tetrahedralize_surface
+from jaxweave.mesh.volume import Gmsh, tetrahedralize_box, tetrahedralize_surface
 from jaxweave.mesh.volume.tetmesh import FACES
 from jaxweave.pipeline import mesh_rve
 
@@ -42,12 +44,18 @@ def gmsh_plain(plain_contact_free, plain_surface):
     return [mesh_rve(rve, surface=plain_surface, mesher="gmsh", size=4 * rve.min_radius(), threads=t) for t in (1, 2)]
 
 
+@pytest.fixture(scope="module")
+def gmsh_plain_unfitted(plain_contact_free, plain_surface):
+    rve = plain_contact_free.rve
+    return mesh_rve(rve, surface=plain_surface, mesher=Gmsh(fit="none"), size=4 * rve.min_radius(), threads=2)
+
+
 @pytest.mark.slow
-def test_gmsh_mesh_is_valid_and_keeps_the_surface(gmsh_plain, plain_surface):
-    out = gmsh_plain[0]
+def test_gmsh_mesh_is_valid_and_keeps_the_surface(gmsh_plain_unfitted, plain_surface):
+    out = gmsh_plain_unfitted
     # yarn volumes are the surface's, within its discretisation of the sections at ns 2
     r = assert_valid_mesh(out, vf_rtol=0.03)
-    assert r["mesher"]["mesher"] == "gmsh"
+    assert r["mesher"]["mesher"] == "gmsh" and r["mesher"]["fit"] == "none"
     # The worker's last step (points inserted into the poorest tets' cavities) leaves none below 0.2.
     assert r["quality"]["below_0.2"] == 0 and r["quality"]["min"] >= 0.2, r["quality"]
     m, s = out.mesh, plain_surface
@@ -68,6 +76,35 @@ def test_gmsh_mesh_is_valid_and_keeps_the_surface(gmsh_plain, plain_surface):
         got = sides[tuple(sorted(node[tri].tolist()))]
         want = sorted(x for x in (int(a), int(b)) if x >= 0)
         assert sorted(got) == want
+
+
+@pytest.mark.slow
+def test_gmsh_fit_keeps_each_yarns_volume_the_faces_and_the_contacts(gmsh_plain, gmsh_plain_unfitted):
+    fitted, unfitted = gmsh_plain[0].mesh, gmsh_plain_unfitted.mesh
+    r = assert_valid_mesh(gmsh_plain[0], vf_rtol=1e-9)
+    # every yarn's meshed volume is its geometric one (the inscribed surface was short of it)
+    geo, meshed = (np.asarray(r["yarn_volume"][k]) for k in ("geometric", "meshed"))
+    np.testing.assert_allclose(meshed, geo, rtol=1e-9)
+    before = np.asarray(gmsh_plain_unfitted.report["yarn_volume"]["meshed"])
+    assert np.abs(before / geo - 1).max() > 1e-3
+    assert r["mesher"]["yarn_volume_error_unfitted"] == pytest.approx(before.sum() / geo.sum() - 1, rel=1e-9)
+    # the same tets; only nodes of one yarn and the resin, on no box plane, moved, and not far
+    np.testing.assert_array_equal(fitted.tets, unfitted.tets)
+    np.testing.assert_array_equal(fitted.region, unfitted.region)
+    moved = np.flatnonzero(np.any(fitted.points != unfitted.points, axis=1))
+    assert len(moved) == r["mesher"]["fitted_vertices"] > 0
+    on_plane = np.any((unfitted.points == unfitted.lo) | (unfitted.points == unfitted.hi), axis=1)
+    assert not on_plane[moved].any()
+    regions = [set() for _ in range(len(unfitted.points))]
+    for tet, reg in zip(unfitted.tets.tolist(), unfitted.region.tolist()):
+        for v in tet:
+            regions[v].add(reg)
+    assert all(len(regions[v]) == 2 and 0 in regions[v] for v in moved), "a contact or yarn-interior node moved"
+    r_min = gmsh_plain[0].rve.min_radius()
+    assert np.linalg.norm(fitted.points[moved] - unfitted.points[moved], axis=1).max() < 0.1 * r_min
+    assert fitted.quality().min() >= min(0.2, unfitted.quality().min())
+    # so the faces match node for node as before
+    assert node_partners(fitted) == node_partners(unfitted)
 
 
 @pytest.mark.slow
@@ -115,6 +152,8 @@ def test_gmsh_needs_a_surface_and_checks_its_options():
         tetrahedralize_box(rve, mesher="gmsh")
     with pytest.raises(ValueError, match="mesher"):
         tetrahedralize_box(rve, mesher="netgen")
+    with pytest.raises(ValueError, match="fit: must be one of volume, none for the gmsh route"):
+        Gmsh(fit="surface")
     # the options are checked before the surface is looked at
     with pytest.raises(ValueError, match="size"):
         tetrahedralize_surface(None, size=-1.0)
@@ -229,11 +268,18 @@ def test_mesh_cli_with_gmsh(tmp_path, capsys):
     argv = ["mesh", "plain", "--out", str(out), "--mesher", "gmsh", "--surface-ns", "2", "--size", "4", "--no-png"]
     assert main(argv) == 0
     text = capsys.readouterr().out
-    assert "(gmsh)" in text and "face nodes with their partner" in text
+    assert "(gmsh)" in text and "face nodes with their partner" in text and "fit       volume" in text
     report = json.loads((out / "report.json").read_text())
     assert report["mesher"]["mesher"] == "gmsh" and report["surfaces"]["ns"] == 2
     for matched, total in report["periodic_node_partners"].values():
         assert matched == total > 0
+    # fit "volume" (the default) makes the yarns' meshed volume the geometric one
+    vf = report["volume_fraction"]
+    assert vf["yarn_meshed"] == pytest.approx(vf["yarn"], rel=1e-9)
+    assert report["mesher"]["yarn_volume_error_unfitted"] < -1e-3
+    assert main(["mesh", "plain", "--out", str(tmp_path / "no"), "--mesher", "gmsh", "--fit", "surface"]) == 2
+    assert "'surface' is the fTetWild route's" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()
 
 
 @pytest.mark.slow

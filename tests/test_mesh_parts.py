@@ -148,6 +148,37 @@ def test_conserve_volume_reaches_the_target_volume():
     on_plane = (m.points == m.lo) | (m.points == m.hi)
     assert np.all(moved[on_plane] == m.points[on_plane]), "box-plane vertices stay on their planes"
     assert info["volume_offset_max"] > 0
+    assert np.any(moved[on_plane.any(axis=1)] != m.points[on_plane.any(axis=1)]), "some slid within their plane"
+    # keep_planes (the periodic route): a vertex on a box plane does not move at all
+    kept, _ = conserve_volume(m.points, m.tets, region, m.lo, m.hi, target, keep_planes=True)
+    np.testing.assert_allclose(np.bincount(region, weights=tet_volumes(kept, m.tets))[1:], target[1:], rtol=1e-9)
+    np.testing.assert_array_equal(kept[on_plane.any(axis=1)], m.points[on_plane.any(axis=1)])
+
+
+def test_interface_normals_are_the_derivative_of_each_yarns_volume():
+    from jaxweave.mesh.volume.fit import _interface_normals, _yarn_resin_faces, interface_vertices
+
+    m = box_mesh(n=(6, 6, 6), lo=(0, 0, 0), hi=(1, 1, 1), jitter=0.2)
+    c = m.centroids()
+    region = np.zeros(len(m.tets), dtype=np.int32)
+    region[np.all((c > 0.2) & (c < [0.8, 0.5, 0.8]), axis=1)] = 1
+    region[np.all((c > [0.2, 0.5, 0.2]) & (c < 0.8), axis=1)] = 2  # touches yarn 1 at x2 = 0.5
+    faces, side = _yarn_resin_faces(m.tets, region)
+    assert set(np.unique(side)) == {1, 2}
+    normal = _interface_normals(m.points, faces)
+    cand, yarn, _ = interface_vertices(m.points, m.tets, region, m.lo, m.hi)
+    assert len(cand) > 20
+    h = 1e-6
+    for v, k in zip(cand, yarn):
+        fd = np.zeros(3)
+        for d in range(3):
+            vols = []
+            for sign in (1, -1):
+                p = m.points.copy()
+                p[v, d] += sign * h
+                vols.append(tet_volumes(p, m.tets)[region == k].sum())
+            fd[d] = (vols[0] - vols[1]) / (2 * h)
+        np.testing.assert_allclose(normal[v], fd, atol=1e-9)
 
 
 def test_node_partners_count_the_matching_face_nodes():

@@ -226,6 +226,9 @@ def cmd_mesh(args) -> int:
             raise ValueError(f"--{name.replace('_', '-')}: must be > 0, got {value}")
     config = resolve(args.preset)
     _cli_overrides(args, config)
+    if args.mesher == "gmsh" and args.fit == "surface":
+        raise ValueError("--fit (mesh.fit): 'surface' is the fTetWild route's (the gmsh route's surface nodes lie on "
+                         "the exact yarn surfaces already); give volume or none")
     if args.formats is None:
         formats = config.output["formats"]
     else:
@@ -235,7 +238,7 @@ def cmd_mesh(args) -> int:
     progress = progress_reporter(args.quiet or args.json)
     r_min = nominal_rve(weave, path=args.path).min_radius()  # profiles included
     if args.mesher == "gmsh":
-        mesher = Gmsh()
+        mesher = Gmsh(fit=args.fit)
     else:
         mesher = TetWild(envelope=args.envelope * r_min, opt_iter=args.opt_iter, fit=args.fit)
     options = {
@@ -268,7 +271,8 @@ def cmd_mesh(args) -> int:
     mesher = r["mesher"]
     if mesher.get("fit", "none") != "none":
         print(f"  fit       {mesher['fit']}: {mesher['fitted_vertices']} of {mesher['interface_vertices']} interface "
-              f"vertices moved; yarn volume {mesher['yarn_volume_error_unfitted']:+.2%} as fTetWild left it")
+              f"vertices moved; yarn volume {mesher['yarn_volume_error_unfitted']:+.2%} as "
+              f"{'gmsh' if mesher.get('mesher') == 'gmsh' else 'fTetWild'} left it")
     print(f"  quality   min {q['min']:.3f}, 1st percentile {q['p01']:.3f}, median {q['median']:.3f} (Eq. 6); "
           f"{q['below_0.2']} tets below 0.2")
     if q.get("worst"):
@@ -472,7 +476,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"fTetWild optimisation passes at most (default {DEFAULT_OPT_ITER}; fewer bound the run time)")
     p.add_argument("--fit", choices=("volume", "surface", "none"), default=None,
                    help="interface vertices: onto the yarn surfaces with each yarn's volume kept (volume, the "
-                   "default), onto the surfaces only (surface), or as fTetWild left them (none)")
+                   "default), onto the surfaces only (surface, fTetWild only), or as the mesher left them (none); "
+                   "with gmsh, volume offsets the yarn/resin nodes off the box faces to keep each yarn's volume")
     p.add_argument("--mesher", choices=("tetwild", "gmsh"), default=None,
                    help="fTetWild on the yarn tubes (tetwild, the default), or gmsh on the surface stage's "
                    "conforming surface kept node for node: periodic, deterministic (gmsh)")

@@ -226,7 +226,8 @@ SCHEMA = (
         "error naming the limit", shown_default="80% of the physical memory", check=_num()),
     Key("mesh.fit", '`"volume"`, `"surface"` or `"none"`', "interface vertices moved onto the exact yarn "
         "surfaces, then offset so each yarn's meshed volume is its geometric one (volume); onto the surfaces only "
-        "(surface); left where fTetWild put them (none)", "volume", check=_choice("volume", "surface", "none")),
+        "(surface, fTetWild only); left where the mesher put them (none). With gmsh, volume offsets the yarn/resin "
+        "nodes off the box faces", "volume", check=_choice("volume", "surface", "none")),
     Key("mesh.mesher", '`"tetwild"` or `"gmsh"`', "fTetWild on the yarn tubes (robust); or gmsh filling the "
         "surface stage's conforming surface without changing it: opposite faces match node for node, the same "
         "input gives the same mesh", "tetwild", check=_choice("tetwild", "gmsh")),

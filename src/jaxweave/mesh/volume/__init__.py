@@ -30,14 +30,15 @@ The package's modules, each importing only those before it in this list:
 
 - :mod:`.tetmesh`: :class:`TetMesh`, its metrics (volumes, Eq. 6 quality), checks and labels;
 - :mod:`.child`: the child-process supervisor that runs a mesher worker script;
-- :mod:`.fit`: the boundary snap and repair, and the interface fit of the fTetWild route;
-- :mod:`.gmsh_route`: the periodic route, :class:`Gmsh` and :func:`tetrahedralize_surface`;
+- :mod:`.fit`: the boundary snap and repair, and the interface and volume fits (both routes);
+- :mod:`.gmsh_route`: the periodic route, :class:`Gmsh`, :func:`tetrahedralize_surface` and
+  :func:`keep_yarn_volumes` (its fit);
 - :mod:`.tetwild`: the robust route, :class:`TetWild`;
 - :mod:`.route`: :func:`tetrahedralize_box`, which runs the route its mesher options name.
 """
 
 from .child import default_memory_limit
-from .gmsh_route import Gmsh, tetrahedralize_surface
+from .gmsh_route import Gmsh, keep_yarn_volumes, tetrahedralize_surface
 from .route import MESHERS, as_mesher, tetrahedralize_box
 from .tetmesh import (
     ALPHA,
@@ -81,4 +82,5 @@ __all__ = [
     "tet_volumes",
     "tetrahedralize_box",
     "tetrahedralize_surface",
+    "keep_yarn_volumes",
 ]

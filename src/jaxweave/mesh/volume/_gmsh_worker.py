@@ -154,12 +154,11 @@ def _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris):
     return c2, t2
 
 
-def _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris):
-    """:func:`_netgen_if_better` in a forked copy of this process: Netgen's optimiser has crashed
-    (SIGSEGV, layer-to-layer-32's yarn 12 at ns 2 with the single threshold 0.3), and a crash there
-    must cost only its try, not the region's mesh. Returns ``(coords, t, outcome)``, ``outcome``
-    ``"kept"``, ``"refused"`` (Netgen's mesh not better or not the same surface) or ``"crashed"``
-    (the mesh as it was)."""
+def _in_a_fork(np, fn):
+    """``fn()`` (a dict of arrays) run in a forked copy of this process. Returns ``(arrays,
+    None)``, or ``(None, code)`` where the copy failed: ``code`` its exit code as
+    ``subprocess`` gives it (negative: the signal that ended it, a crash in gmsh's C++;
+    :data:`FAILED` where ``fn`` raised, after printing why; the memory limit's status)."""
     import os
     import tempfile
 
@@ -168,26 +167,67 @@ def _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris):
     try:
         pid = os.fork()
         if pid == 0:  # the copy: its result to the file, then out without any cleanup
-            code = 1
+            code = FAILED
             try:
                 child.die_with_parent(os.getppid())
-                c2, t2 = _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris)
+                out = fn()
                 with open(path, "wb") as f:
-                    np.savez(f, coords=c2, tets=t2)
+                    np.savez(f, **out)
                 code = 0
+            except MemoryError:
+                code = child.out_of_memory()
+            except Exception as exc:  # gmsh raises a bare Exception carrying its last error
+                print(f"gmsh: {exc}", file=sys.stderr, flush=True)
             finally:
+                sys.stderr.flush()
                 os._exit(code)
         _, status = os.waitpid(pid, 0)
-        if not (os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0):
-            how = child.exit_status(os.waitstatus_to_exitcode(status))
-            print(f"gmsh: region {r}: Netgen's optimiser failed ({how}); its mesh before kept", file=sys.stderr)
-            return coords, t, "crashed"
+        code = os.waitstatus_to_exitcode(status)
+        if code != 0:
+            return None, code
         with np.load(path) as got:
-            c2, t2 = got["coords"], got["tets"]
-        same = c2.shape == coords.shape and t2.shape == t.shape and np.array_equal(c2, coords) and np.array_equal(t2, t)
-        return c2, t2, "refused" if same else "kept"
+            return {k: got[k] for k in got.files}, None
     finally:
         os.unlink(path)
+
+
+def _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris):
+    """:func:`_netgen_if_better` in a forked copy of this process: Netgen's optimiser has crashed
+    (SIGSEGV, layer-to-layer-32's yarn 12 at ns 2 with the single threshold 0.3), and a crash there
+    must cost only its try, not the region's mesh. Returns ``(coords, t, outcome)``, ``outcome``
+    ``"kept"``, ``"refused"`` (Netgen's mesh not better or not the same surface) or ``"crashed"``
+    (the mesh as it was)."""
+
+    def netgen():
+        c2, t2 = _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris)
+        return {"coords": c2, "tets": t2}
+
+    got, code = _in_a_fork(np, netgen)
+    if got is None:
+        how = child.exit_status(code)
+        print(f"gmsh: region {r}: Netgen's optimiser failed ({how}); its mesh before kept", file=sys.stderr)
+        return coords, t, "crashed"
+    c2, t2 = got["coords"], got["tets"]
+    same = c2.shape == coords.shape and t2.shape == t.shape and np.array_equal(c2, coords) and np.array_equal(t2, t)
+    return c2, t2, "refused" if same else "kept"
+
+
+def _one_pass(gmsh, np, volumes, r, threshold, floor, last, points, tris):
+    """One meshing of the built (unmeshed) model with gmsh's optimiser at ``threshold``: the
+    region's ``coords`` and ``tets``, and (on the ``last`` threshold, for a yarn still below
+    ``floor``) Netgen's try, ``netgen`` its outcome. Each pass runs in a fork of the same unmeshed
+    state (:func:`_in_a_fork`): meshing again in the process that meshed once (``mesh.clear``)
+    gave one of two meshes at random on the same input (the plain weave's yarn 2: 3,220 or
+    3,224 tets), while a first mesh is the same on every run."""
+    gmsh.option.setNumber("Mesh.OptimizeThreshold", threshold)
+    gmsh.model.mesh.generate(3)
+    gmsh.model.mesh.optimize("Relocate3D")
+    coords, tets = _volume_tets(gmsh, np, volumes)
+    t, netgen = tets[r], "not run"
+    if r != 0 and last and len(t) and _quality(np, coords[t]).min() < floor:
+        _step("Netgen's optimiser")
+        coords, t, netgen = _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris)
+    return {"coords": coords, "tets": t, "netgen": np.array(netgen)}
 
 
 def _step(what: str) -> None:
@@ -260,23 +300,20 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
         again, netgen = False, "not run"
         for i, threshold in enumerate(thresholds):
             _step(f"gmsh's HXT and optimiser, threshold {threshold:g}")
-            gmsh.option.setNumber("Mesh.OptimizeThreshold", threshold)
-            gmsh.model.mesh.generate(3)
-            gmsh.model.mesh.optimize("Relocate3D")
-            coords, tets = _volume_tets(gmsh, np, volumes)
-            t = tets[r]
+            last = i == len(thresholds) - 1
+            got, code = _in_a_fork(np, lambda: _one_pass(gmsh, np, volumes, r, threshold, floor, last, points, tris))
+            if got is None:
+                if code < 0:
+                    print(f"gmsh: region {r}: gmsh failed ({child.exit_status(code)})", file=sys.stderr)
+                return FAILED if code < 0 else code
+            coords, t, netgen = got["coords"], got["tets"], str(got["netgen"])
             if not len(t):
                 print(f"gmsh: no tetrahedra in region {r}", file=sys.stderr)
                 return FAILED
-            if r == 0 or _quality(np, coords[t]).min() >= floor:
+            if r == 0 or netgen != "not run" or _quality(np, coords[t]).min() >= floor:
                 break
             again = True
-            if i == len(thresholds) - 1:
-                _step("Netgen's optimiser")
-                coords, t, netgen = _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris)
-                break
-            gmsh.model.mesh.clear([(3, tag) for tag in volumes[r]])
-            gmsh.option.setNumber("Mesh.MeshOnlyEmpty", 1)
+        again = again or netgen != "not run"
         inserted = 0
         if tries and _quality(np, coords[t]).min() < floor:
             _step("inserting points (_improve)")

@@ -1,7 +1,8 @@
-"""The fTetWild route's post-processing: boundary vertices snapped onto the box planes, flat boundary
+"""The meshers' post-processing. fTetWild's: boundary vertices snapped onto the box planes, flat boundary
 tets dropped and the boundary layer repaired, and the yarn/resin interface vertices fitted onto
 the exact yarn surfaces (and out to each yarn's geometric volume), no move taking a tet below
-quality 0.2.
+quality 0.2. The gmsh route's: the volume fit alone (:func:`conserve_volume` with its box-plane
+nodes kept), its surface nodes being on the exact surfaces already.
 """
 
 from __future__ import annotations
@@ -205,23 +206,28 @@ def safe_move(points, tets, verts, step, threshold: float, rounds: int):
     """``points[verts] += scale * step`` with the largest ``scale`` in {1, 1/2, ..., 2^-rounds, 0}
     per vertex that keeps every tet at or above ``min(threshold, its quality before)`` in Eq. 6
     (so nothing inverts). Moves are tried together; the vertices of a tet that falls below get
-    their move halved, then dropped, until none does. Returns (points, scale)."""
-    ring = np.flatnonzero(np.isin(tets, verts).any(axis=1))
-    floor = np.minimum(threshold, signed_quality(points, tets[ring]))
+    their move halved, then dropped, until none does (each round rates again only the tets of the
+    vertices whose move changed). Returns (points, scale)."""
+    ring = tets[np.isin(tets, verts).any(axis=1)]
+    floor = np.minimum(threshold, signed_quality(points, ring))
     slot = np.full(len(points), -1)
     slot[verts] = np.arange(len(verts))
     scale = np.ones(len(verts))
+    moved = points.copy()
+    moved[verts] += step
+    bad = signed_quality(moved, ring) < floor
     it = 0
-    while True:  # ends: after `rounds` halvings a hit move is dropped, so the moved set shrinks
-        moved = points.copy()
-        moved[verts] += scale[:, None] * step
-        bad = signed_quality(moved, tets[ring]) < floor
-        if not bad.any():
-            return moved, scale
-        hit = slot[tets[ring][bad].ravel()]
+    while bad.any():  # ends: after `rounds` halvings a hit move is dropped, so the moved set shrinks
+        hit = slot[ring[bad].ravel()]
         hit = np.unique(hit[hit >= 0])
         scale[hit] = 0.0 if it >= rounds else 0.5 * scale[hit]
+        moved[verts[hit]] = points[verts[hit]] + scale[hit, None] * step[hit]
+        changed = np.zeros(len(points), dtype=bool)
+        changed[verts[hit]] = True
+        again = np.flatnonzero(changed[ring].any(axis=1))
+        bad[again] = signed_quality(moved, ring[again]) < floor[again]
         it += 1
+    return moved, scale
 
 
 def fit_interfaces(rve, points, tets, region, lo, hi, max_move: float, threshold: float = 0.2, rounds: int = 6):
@@ -250,30 +256,40 @@ def fit_interfaces(rve, points, tets, region, lo, hi, max_move: float, threshold
     return moved, info
 
 
-def _interface_normals(points, tets, region):
-    """Per vertex, one third of the area-weighted outward normals of its yarn/resin faces (the
-    derivative of its yarn's volume with respect to the vertex position), shape (N, 3)."""
+def _yarn_resin_faces(tets, region):
+    """The yarn/resin faces: ``(faces (F, 3), yarn side (F,))``, each face's vertices in the
+    order of its yarn tet's ``FACES`` row (so that its normal points out of the yarn)."""
     f = tets[:, FACES].reshape(-1, 3)
     side = np.repeat(region, 4)
-    key = np.sort(f, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
-    order = np.argsort(inverse, kind="stable")
-    shared = counts[inverse[order]] == 2
-    first, second = order[shared][0::2], order[shared][1::2]  # the two sides of each interior face
-    yarn_face = np.concatenate([first[(side[first] > 0) & (side[second] == 0)],
-                                second[(side[second] > 0) & (side[first] == 0)]])
-    tri = points[f[yarn_face]]
+    s = np.sort(f, axis=1).astype(np.int64)
+    n = np.int64(len(tets) and int(tets.max()) + 1)
+    key = (s[:, 0] * n + s[:, 1]) * n + s[:, 2] if n < 2**21 else np.unique(s, axis=0, return_inverse=True)[1].ravel()
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    pair = np.flatnonzero(sk[1:] == sk[:-1])  # an interior face: two rows with one key
+    first, second = order[pair], order[pair + 1]
+    yarn_first = (side[first] > 0) & (side[second] == 0)
+    yarn_second = (side[second] > 0) & (side[first] == 0)
+    rows = np.concatenate([first[yarn_first], second[yarn_second]])
+    return f[rows], side[rows]
+
+
+def _interface_normals(points, faces):
+    """Per vertex, one third of the area-weighted outward normals of its yarn/resin ``faces``
+    (:func:`_yarn_resin_faces`; the derivative of its yarn's volume with respect to the vertex
+    position), shape (N, 3)."""
+    tri = points[faces]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) / 6.0  # (area x unit normal) / 3
-    out = np.zeros_like(points)
-    for c in range(3):
-        np.add.at(out, f[yarn_face, c], n)
-    return out
+    at = faces.T.ravel()  # corner 0 of every face, then corner 1, then 2: np.add.at's order of sums
+    return np.stack([np.bincount(at, weights=np.tile(n[:, d], 3), minlength=len(points)) for d in range(3)], axis=1)
 
 
-def conserve_volume(points, tets, region, lo, hi, target, threshold: float = 0.2, rounds: int = 6, passes: int = 3):
+def conserve_volume(points, tets, region, lo, hi, target, threshold: float = 0.2, rounds: int = 6, passes: int = 3,
+                    keep_planes: bool = False):
     """Offset each yarn's interface vertices along their normals by one distance per yarn, so that
-    its meshed volume equals ``target[k]`` (its geometric volume in the box; index 0 unused).
+    its meshed volume equals ``target[k]`` (its geometric volume in the box; index 0 unused). A
+    vertex on a box plane moves within it, or (``keep_planes``) not at all, which keeps the
+    nodes of opposite faces matched.
 
     The vertices fitted onto the exact surface bound a polyhedron inscribed in the convex yarn:
     it misses the segments between the chords (sag ~ h^2 / 8R per edge h). This moves them out
@@ -285,12 +301,15 @@ def conserve_volume(points, tets, region, lo, hi, target, threshold: float = 0.2
     n_reg = len(target)
     cand, yarn, on_plane = interface_vertices(points, tets, region, lo, hi)
     offset = np.zeros(n_reg)
+    faces, _ = _yarn_resin_faces(tets, region)
     for _ in range(passes):
         deficit = np.asarray(target) - np.bincount(region, weights=tet_volumes(points, tets), minlength=n_reg)
-        normal = _interface_normals(points, tets, region)[cand]
+        normal = _interface_normals(points, faces)[cand]
         length = np.linalg.norm(normal, axis=1)
         direction = normal / np.where(length > 0, length, 1.0)[:, None]
         direction[on_plane[cand]] = 0.0
+        if keep_planes:
+            direction[on_plane[cand].any(axis=1)] = 0.0
         rate = np.bincount(yarn, weights=np.einsum("ij,ij->i", normal, direction), minlength=n_reg)
         step_k = np.where(rate > 0, deficit / np.where(rate > 0, rate, 1.0), 0.0)
         step_k[0] = 0.0

@@ -14,9 +14,13 @@ from typing import ClassVar
 import numpy as np
 
 from .child import GMSH_WORKER, kill_group, run_child
+from .fit import conserve_volume, geometric_volumes, interface_vertices, volume_error
 from .tetmesh import FACES, MeshError, TetMesh, row_index, tet_volumes
 
-__all__ = ["Gmsh", "tetrahedralize_surface"]
+__all__ = ["GMSH_FIT_MODES", "Gmsh", "tetrahedralize_surface", "keep_yarn_volumes"]
+
+#: What the periodic route does to the nodes gmsh was given (:attr:`Gmsh.fit`).
+GMSH_FIT_MODES = ("volume", "none")
 
 
 @dataclass(frozen=True)
@@ -27,9 +31,16 @@ class Gmsh:
     Attributes:
         optimize_thresholds: gmsh's ``Mesh.OptimizeThreshold`` of each pass (see
             :func:`tetrahedralize_surface`).
+        fit: ``"volume"`` (default): each yarn's yarn/resin nodes off the box planes are offset
+            along their normals, one distance per yarn, so that its meshed volume is its
+            geometric one (:func:`keep_yarn_volumes`; the surface stage's polygons are inscribed
+            in the sections, 2.6 % short at ns 2); the box faces and the yarn/yarn interfaces keep
+            their nodes, so the faces still match node for node. ``"none"``: every node where
+            the surface stage put it (see :data:`GMSH_FIT_MODES`).
     """
 
     optimize_thresholds: tuple = (0.3, 0.5)
+    fit: str = "volume"
 
     name: ClassVar[str] = "gmsh"
 
@@ -38,6 +49,9 @@ class Gmsh:
         if not th or not all(0 < x < 1 for x in th):
             raise ValueError(f"optimize_thresholds: need one or more values in (0, 1), got {self.optimize_thresholds}")
         object.__setattr__(self, "optimize_thresholds", th)
+        if self.fit not in GMSH_FIT_MODES:
+            raise ValueError(f"fit: must be one of {', '.join(GMSH_FIT_MODES)} for the gmsh route (its surface "
+                             f"nodes lie on the exact yarn surfaces already), got {self.fit!r}")
 
 
 def tetrahedralize_surface(
@@ -179,6 +193,34 @@ def tetrahedralize_surface(
         "timings_s": {"gmsh": t1 - t0, "cleanup": time.perf_counter() - t1},
     }
     return TetMesh(points, tets, region, lo.copy(), hi.copy(), info=info)
+
+
+def keep_yarn_volumes(rve, mesh: TetMesh) -> TetMesh:
+    """``mesh`` (from :func:`tetrahedralize_surface`) with every yarn's meshed volume made its
+    geometric volume in the box (:attr:`Gmsh.fit` ``"volume"``).
+
+    The surface stage puts its nodes on the exact yarn surfaces, so each meshed yarn is a
+    polyhedron inscribed in the yarn and misses the segments between the chords. Each yarn's
+    yarn/resin nodes that lie on no box plane move out along their area normals by one distance
+    per yarn (:func:`jaxweave.mesh.volume.fit.conserve_volume`, a few Newton passes), no move
+    taking a tet below Eq. 6 quality 0.2 (or below its quality before, if lower). The nodes on
+    the box faces and on the yarn/yarn interfaces stay, so opposite faces still match node for
+    node and the contact mid-surfaces are the surface stage's; the tets are the same."""
+    t0 = time.perf_counter()
+    target = geometric_volumes(rve, mesh.lo, mesh.hi)
+    unfitted = volume_error(mesh.points, mesh.tets, mesh.region, target)
+    points, more = conserve_volume(mesh.points, mesh.tets, mesh.region, mesh.lo, mesh.hi, target,
+                                  keep_planes=True)
+    info = dict(mesh.info, fit="volume")
+    info.update(
+        interface_vertices=int(len(interface_vertices(mesh.points, mesh.tets, mesh.region, mesh.lo, mesh.hi)[0])),
+        fitted_vertices=int(np.sum(np.any(points != mesh.points, axis=1))),
+        yarn_volume_error_unfitted=unfitted,
+        yarn_volume_error=volume_error(points, mesh.tets, mesh.region, target),
+        **more,
+    )
+    info["timings_s"] = dict(mesh.info["timings_s"], fit_volume=time.perf_counter() - t0)
+    return TetMesh(points, mesh.tets, mesh.region, mesh.lo, mesh.hi, info=info)
 
 
 def _regions_largest_first(surface, size: float) -> list:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .gmsh_route import Gmsh, tetrahedralize_surface
+from .gmsh_route import Gmsh, keep_yarn_volumes, tetrahedralize_surface
 from .tetmesh import TetMesh
 from .tetwild import DEFAULT_SIZE, TetWild, tetrahedralize_tubes
 
@@ -47,7 +47,8 @@ def tetrahedralize_box(
             triangles, set the size).
         mesher: the route and its options: :class:`TetWild` (default; the robust route, any
             input) or :class:`Gmsh` (the periodic route: ``surface``, required, is kept node for
-            node, so opposite box faces match and the same input gives the same mesh); a name of
+            node, so opposite box faces match and the same input gives the same mesh; its
+            yarn/resin nodes are then offset to keep each yarn's volume, :attr:`Gmsh.fit`); a name of
             :data:`MESHERS` takes that route's defaults.
         surface: a :class:`jaxweave.mesh.surface.SurfaceMesh` of the RVE (the surface stage) to
             mesh instead of sampled yarn tubes: its box and its conforming surface, shared contact
@@ -72,7 +73,8 @@ def tetrahedralize_box(
     if isinstance(options, Gmsh):
         if surface is None:
             raise ValueError("mesher: 'gmsh' keeps a given conforming surface; pass surface= (the surface stage)")
-        return tetrahedralize_surface(surface, size, time_limit=time_limit, threads=threads, memory_limit=memory_limit,
+        mesh = tetrahedralize_surface(surface, size, time_limit=time_limit, threads=threads, memory_limit=memory_limit,
                                       optimize_thresholds=options.optimize_thresholds)
+        return keep_yarn_volumes(rve, mesh) if options.fit == "volume" else mesh
     return tetrahedralize_tubes(rve, size, options, surface=surface, time_limit=time_limit, threads=threads,
                                 memory_limit=memory_limit)
