@@ -28,7 +28,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jaxweave as jw
 from jaxweave.config import resolve
-from jaxweave.mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, TetWild
+from jaxweave.mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, Gmsh, TetWild
 from jaxweave.pipeline import mesh_weave
 
 
@@ -47,6 +47,8 @@ def main(argv=None):
     ap.add_argument("--mesher", default="tetwild", choices=("tetwild", "gmsh", "both"))
     ap.add_argument("--surface-ns", type=int, default=3)
     ap.add_argument("--surface-levels", type=int, default=1)
+    ap.add_argument("--gmsh-thresholds", type=float, nargs="+", default=None,
+                    help="with --mesher gmsh: gmsh's optimiser threshold of each pass (default: Gmsh's)")
     ap.add_argument("--wedge-angle", type=float, default=None,
                     help="with --mesher gmsh: the surface stage's smallest resin wedge in degrees (0: the strips "
                          "as zipped; default: build_surfaces')")
@@ -85,7 +87,10 @@ def run(preset, route, args):
             surfaces = {"ns": args.surface_ns, "levels": args.surface_levels}
             if args.wedge_angle is not None:
                 surfaces["wedge_angle"] = args.wedge_angle or None
-            extra.update(mesher="gmsh", surfaces=surfaces)
+            options = {"fit": "none" if args.fit == "none" else "volume"}
+            if args.gmsh_thresholds:
+                options["optimize_thresholds"] = tuple(args.gmsh_thresholds)
+            extra.update(mesher=Gmsh(**options), surfaces=surfaces)
         extra.setdefault("mesher", TetWild(envelope=frac * r_min, opt_iter=args.opt_iter, fit=fit))
         out = mesh_weave(weave, threads=args.threads, time_limit=args.time_limit, **extra)
         wall = time.perf_counter() - t0
@@ -113,6 +118,11 @@ def run(preset, route, args):
                   f"tets below q 0.2: {r['quality']['below_0.2']}", flush=True)
             for w in r["quality"].get("worst", []):
                 print(f"    q {w['q']:.3f} region {w['region']} at {[round(x, 4) for x in w['centre']]}", flush=True)
+            if m["fit"] == "volume":
+                print(f"  fit volume: yarn volume error as gmsh left it {m['yarn_volume_error_unfitted']:+.2%}, final "
+                      f"{m['yarn_volume_error']:+.2e}; {m['fitted_vertices']} of {m['interface_vertices']} yarn/resin "
+                      f"nodes moved, volume offset {m['volume_offset_max'] / r_min:.3f} r; gmsh thresholds "
+                      f"{m['optimize_thresholds']}, Netgen {m.get('netgen', {})}", flush=True)
         if fit != "none":
             print(f"  fit {fit}: yarn volume error as fTetWild left it {m['yarn_volume_error_unfitted']:+.2%}, "
                   f"on the surfaces {m['yarn_volume_error_fitted']:+.2%}, final {m.get('yarn_volume_error', 0.0):+.2e}; "

@@ -534,3 +534,30 @@ def test_improve_may_drop_a_free_node_and_keeps_the_fixed_ones():
     assert tet_quality(points, tets).min() >= 0.2
     assert set(np.nonzero(fixed)[0]) <= set(np.unique(tets))
     assert _improve.improve(m.points, m.tets, 0.5, max_tries=0)[2] == 0  # nothing tried, nothing changed
+
+
+def test_improve_moves_a_free_node_that_crowds_a_fixed_face():
+    """Kept as data (tests/data/crowded_face_node.npz): the 100 tets within two node rings of the
+    one tet gmsh left below 0.2 on layer-to-layer-32 at ns 2 (yarn 24, q 0.198, three corners on
+    the x2 = hi face, the fourth a yarn-interior node 0.008 off it), the region's boundary and the
+    piece's own fixed. No cavity around the tet rose above it before; the star of the free corner,
+    with the new point in its place (the node moved), lifts it; the fixed nodes and the boundary
+    stay."""
+    from jaxweave.mesh.volume import _improve
+    from jaxweave.mesh.volume.tetmesh import boundary_faces
+
+    with np.load(os.path.join(os.path.dirname(__file__), "data", "crowded_face_node.npz")) as d:
+        pts, tets0, fixed = d["points"], d["tets"].astype(np.int64), d["fixed"]
+    q = np.abs(_improve.quality(pts[tets0]))
+    assert 0.19 < q.min() < 0.2 and (q < 0.2).sum() == 1
+    poor = tets0[np.argmin(q)]
+    assert fixed[poor].sum() == 3
+    points, tets, inserted = _improve.improve(pts, tets0, 0.2, fixed=fixed)
+    assert inserted >= 1
+    assert np.abs(_improve.quality(points[tets])).min() >= 0.2
+    assert poor[~fixed[poor]][0] not in np.unique(tets), "the crowding node was replaced"
+    np.testing.assert_array_equal(points[: len(pts)], pts)
+    assert set(np.flatnonzero(fixed)) <= set(np.unique(tets))
+    vol = np.abs(_improve.signed_volumes(points[tets])).sum()
+    assert vol == pytest.approx(np.abs(_improve.signed_volumes(pts[tets0])).sum(), rel=1e-12)
+    assert {tuple(sorted(f)) for f in boundary_faces(tets)} == {tuple(sorted(f)) for f in boundary_faces(tets0)}

@@ -4,15 +4,17 @@ import jax, so this module imports nothing from jaxweave).
 
 A poor tet is replaced, with some of its neighbours (a *cavity*, tried smallest first: the tet;
 the tet and the tets across its faces; the tets around one of its edges, longest first; two
-rings of face neighbours; the tets around its corners), by the tets that join each face of the
-cavity's boundary to one new point. The point is placed where the least quality (Eq. 6) of those
-tets is greatest, by a pattern search from the tet's and the cavity's centroids. A cavity is
-taken only where every new tet has the mesh's orientation, so that the cavity is star-shaped
-from the point and the new tets fill it exactly, and where the least quality rises; the first
-cavity that reaches the floor is taken, else the best. Its boundary is never changed: the
-surface's nodes and triangles and every node of the rest of the mesh keep their coordinates, so
-the region still meets its neighbours node for node. The poorest tet left is tried next (new
-tets too), each at most once; the result depends on the input alone.
+rings of face neighbours; the tets around one of its corners, which for a corner free to go
+moves it to the new point; the tets around all its corners), by the tets that join each face
+of the cavity's boundary to one new point. The point is placed where the least quality (Eq. 6)
+of those tets is greatest, by a pattern search from the tet's and the cavity's centroids and
+the tet's corners. A cavity is taken only where every new tet has the mesh's orientation, so
+that the cavity is star-shaped from the point and the new tets fill it exactly, and where the
+least quality rises; the first cavity that reaches the floor is taken, else the best. Its
+boundary is never changed: the surface's nodes and triangles and every node of the rest of the
+mesh keep their coordinates, so the region still meets its neighbours node for node. The
+poorest tet left is tried next (new tets too), each at most once; the result depends on the
+input alone.
 """
 
 from __future__ import annotations
@@ -109,7 +111,8 @@ def _best_point(points, faces, start, scale, sign, iterations=60):
 
 def _cavities(points, tets, adj, t):
     """Candidate cavities around tet ``t``, smallest first: the tet, with the tets across its
-    faces, the tets around each of its edges (longest first), and two rings of face neighbours."""
+    faces, the tets around each of its edges (longest first), two rings of face neighbours, the
+    tets around each of its corners, and around all four."""
     yield np.array([t])
     across = adj.across_faces(tets, t)
     yield np.unique(np.concatenate([[t], across]))
@@ -119,6 +122,8 @@ def _cavities(points, tets, adj, t):
         yield adj.around_edge(a, b)
     ring = [across] + [adj.across_faces(tets, s) for s in across]
     yield np.unique(np.concatenate([[t]] + ring))
+    for v in corners:  # a corner's star: for a free corner, the new point moves it
+        yield adj.around_node(v)
     yield np.unique(np.concatenate([adj.around_node(v) for v in corners]))
 
 
@@ -172,7 +177,7 @@ def _improve_local(points, tets, q, sign, floor, fixed, max_tries):
             if fixed[np.setdiff1d(np.unique(tets[cavity]), faces)].any():
                 continue  # a node that must stay would be lost
             h = np.linalg.norm(points[faces[:, 0]] - points[faces[:, 1]], axis=1).mean()
-            start = [points[tets[t]].mean(axis=0), points[np.unique(faces)].mean(axis=0)]
+            start = [points[tets[t]].mean(axis=0), points[np.unique(faces)].mean(axis=0), *points[tets[t]]]
             p, got = _best_point(points, faces, start, 0.25 * h, sign)
             if got > q[cavity].min() and (best is None or got > best[2]):
                 best = (cavity, faces, got, p)
