@@ -39,7 +39,7 @@ class Gmsh:
             the surface stage put it (see :data:`GMSH_FIT_MODES`).
     """
 
-    optimize_thresholds: tuple = (0.3, 0.5)
+    optimize_thresholds: tuple = (0.3,)
     fit: str = "volume"
 
     name: ClassVar[str] = "gmsh"
@@ -60,7 +60,7 @@ def tetrahedralize_surface(
     time_limit: float = 600.0,
     threads: int = 1,
     memory_limit: float | None = None,
-    optimize_thresholds=(0.3, 0.5),
+    optimize_thresholds=(0.3,),
 ) -> TetMesh:
     """The labelled tetrahedral mesh that keeps a conforming surface exactly (periodic route, gmsh).
 
@@ -90,10 +90,12 @@ def tetrahedralize_surface(
         optimize_thresholds: gmsh's ``Mesh.OptimizeThreshold`` of each pass: its optimiser works
             on the tets below it (in its own quality measure). The first pass meshes every
             region; each later one meshes again the yarns still holding a tet below Eq. 6
-            quality 0.2. gmsh's default, 0.3, leaves a few zero-volume slivers inside straight
-            yarn parts, whose section rings are translates of each other, so that their surface
-            nodes are coplanar four by four; 0.5 removes them, at many times the run time
-            (hence only where needed).
+            quality 0.2. gmsh's default, 0.3 (the default here, alone), leaves a few zero-volume
+            slivers inside straight yarn parts, whose section rings are translates of each
+            other, so that their surface nodes are coplanar four by four; Netgen's optimiser and
+            the last step (inserted points, moved free nodes) then lift them: every preset met
+            the floor so (docs/mesh.md). A second threshold, 0.5 (``(0.3, 0.5)``), removes them
+            in gmsh itself, at 2-5 times gmsh's run time.
 
     Returns a :class:`TetMesh` whose ``info`` holds the counts and timings.
     """
