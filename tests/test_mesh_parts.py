@@ -561,3 +561,31 @@ def test_improve_moves_a_free_node_that_crowds_a_fixed_face():
     vol = np.abs(_improve.signed_volumes(points[tets])).sum()
     assert vol == pytest.approx(np.abs(_improve.signed_volumes(pts[tets0])).sum(), rel=1e-12)
     assert {tuple(sorted(f)) for f in boundary_faces(tets)} == {tuple(sorted(f)) for f in boundary_faces(tets0)}
+
+
+def test_lift_poor_tets_works_inside_each_region_only():
+    """The gmsh route's step after the fit (gmsh_route.lift_poor_tets): the worker's cavities
+    again, each inside one region, whose boundary nodes stay; region volumes, the box boundary
+    and check_mesh as before; a mesh with no poor tet comes back as it is."""
+    from jaxweave.mesh.volume.gmsh_route import lift_poor_tets
+    from jaxweave.mesh.volume.tetmesh import boundary_faces
+
+    m = _sliver_box()
+    region = (m.centroids()[:, 2] > 2 / 3).astype(np.int32)  # a layer on top: its own region
+    mesh = TetMesh(m.points, m.tets, region, m.lo, m.hi, info={"timings_s": {}})
+    q = tet_quality(mesh.points, mesh.tets)
+    out = lift_poor_tets(mesh)
+    assert sum(out.info["points_inserted_after_fit"].values()) > 0
+    assert q.min() < 0.02 and tet_quality(out.points, out.tets).min() >= 0.2
+    check_mesh(out)
+    np.testing.assert_allclose(out.region_volumes(2), mesh.region_volumes(2), rtol=1e-12)
+    interface = np.intersect1d(np.unique(m.tets[region == 0]), np.unique(m.tets[region == 1]))
+    assert len(interface) > 0
+    for v in interface:  # each interface node is still there, at its place, in both regions
+        w = np.flatnonzero(np.all(out.points == m.points[v], axis=1))
+        assert len(w) == 1 and set(out.region[np.any(out.tets == w[0], axis=1)]) == {0, 1}
+    sides = lambda t, p: {tuple(sorted(map(tuple, p[f].round(12).tolist()))) for f in boundary_faces(t)}  # noqa: E731
+    assert sides(out.tets, out.points) == sides(m.tets, m.points)
+    b = box_mesh(n=(2, 2, 2))
+    good = TetMesh(b.points, b.tets, np.zeros(len(b.tets), dtype=np.int32), b.lo, b.hi, info={"timings_s": {}})
+    assert lift_poor_tets(good) is good

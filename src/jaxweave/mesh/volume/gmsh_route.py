@@ -13,11 +13,12 @@ from typing import ClassVar
 
 import numpy as np
 
+from . import _improve
 from .child import GMSH_WORKER, kill_group, run_child
 from .fit import conserve_volume, geometric_volumes, interface_vertices, volume_error
 from .tetmesh import FACES, MeshError, TetMesh, row_index, tet_volumes
 
-__all__ = ["GMSH_FIT_MODES", "Gmsh", "tetrahedralize_surface", "keep_yarn_volumes"]
+__all__ = ["GMSH_FIT_MODES", "Gmsh", "tetrahedralize_surface", "keep_yarn_volumes", "lift_poor_tets"]
 
 #: What the periodic route does to the nodes gmsh was given (:attr:`Gmsh.fit`).
 GMSH_FIT_MODES = ("volume", "none")
@@ -223,6 +224,41 @@ def keep_yarn_volumes(rve, mesh: TetMesh) -> TetMesh:
     )
     info["timings_s"] = dict(mesh.info["timings_s"], fit_volume=time.perf_counter() - t0)
     return TetMesh(points, mesh.tets, mesh.region, mesh.lo, mesh.hi, info=info)
+
+
+def lift_poor_tets(mesh: TetMesh, floor: float = 0.2) -> TetMesh:
+    """``mesh`` with the gmsh worker's last step (:mod:`jaxweave.mesh.volume._improve`: a poor
+    tet's cavity refilled from one new interior point, or a free node moved) run again on each
+    region still holding tets below ``floor``, after the fit moved its nodes: the cavities stay
+    inside the region, whose boundary nodes (the surface, the faces, the contacts) are fixed.
+    ``info["points_inserted_after_fit"]``: the count per region; nodes left unused are dropped."""
+    q = _improve.quality(mesh.points[mesh.tets])
+    regions = np.unique(mesh.region[np.abs(q) < floor])
+    if not len(regions):
+        return mesh
+    t0 = time.perf_counter()
+    points, tets, region, added = mesh.points, mesh.tets, mesh.region, {}
+    for r in regions.tolist():
+        mine = region == r
+        used, local = np.unique(tets[mine], return_inverse=True)
+        local = local.reshape(-1, 4)
+        faces = np.sort(local[:, _improve.FACES].reshape(-1, 3), axis=1)
+        tri, count = np.unique(faces, axis=0, return_counts=True)
+        fixed = np.zeros(len(used), dtype=bool)
+        fixed[tri[count == 1].ravel()] = True  # the region's boundary
+        new_points, new_tets, inserted = _improve.improve(points[used], local, floor, fixed=fixed)
+        if not inserted:
+            continue
+        node = np.concatenate([used, len(points) + np.arange(inserted)])
+        points = np.vstack([points, new_points[len(used):]])
+        tets = np.concatenate([tets[~mine], node[new_tets]])
+        region = np.concatenate([region[~mine], np.full(len(new_tets), r, dtype=region.dtype)])
+        added[str(r)] = int(inserted)
+    keep, tets = np.unique(tets, return_inverse=True)
+    tets = tets.reshape(-1, 4)
+    info = dict(mesh.info, points_inserted_after_fit=added)
+    info["timings_s"] = dict(mesh.info["timings_s"], lift_after_fit=time.perf_counter() - t0)
+    return TetMesh(points[keep], tets, region, mesh.lo, mesh.hi, info=info)
 
 
 def _regions_largest_first(surface, size: float) -> list:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .gmsh_route import Gmsh, keep_yarn_volumes, tetrahedralize_surface
+from .gmsh_route import Gmsh, keep_yarn_volumes, lift_poor_tets, tetrahedralize_surface
 from .tetmesh import TetMesh
 from .tetwild import DEFAULT_SIZE, TetWild, tetrahedralize_tubes
 
@@ -75,6 +75,6 @@ def tetrahedralize_box(
             raise ValueError("mesher: 'gmsh' keeps a given conforming surface; pass surface= (the surface stage)")
         mesh = tetrahedralize_surface(surface, size, time_limit=time_limit, threads=threads, memory_limit=memory_limit,
                                       optimize_thresholds=options.optimize_thresholds)
-        return keep_yarn_volumes(rve, mesh) if options.fit == "volume" else mesh
+        return lift_poor_tets(keep_yarn_volumes(rve, mesh) if options.fit == "volume" else mesh)
     return tetrahedralize_tubes(rve, size, options, surface=surface, time_limit=time_limit, threads=threads,
                                 memory_limit=memory_limit)
