@@ -310,10 +310,11 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
             if not len(t):
                 print(f"gmsh: no tetrahedra in region {r}", file=sys.stderr)
                 return FAILED
-            if r == 0 or netgen != "not run" or _quality(np, coords[t]).min() >= floor:
+            # below the floor (a yarn only); Netgen was tried only on such a yarn, after the last pass
+            below = netgen != "not run" or (r != 0 and _quality(np, coords[t]).min() < floor)
+            again = again or below
+            if not below:
                 break
-            again = True
-        again = again or netgen != "not run"
         inserted = 0
         if tries and _quality(np, coords[t]).min() < floor:
             _step("inserting points (_improve)")

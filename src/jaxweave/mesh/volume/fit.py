@@ -297,7 +297,8 @@ def conserve_volume(points, tets, region, lo, hi, target, threshold: float = 0.2
     volume-conserving discretisation does. The volume derivative is exact (a vertex's area
     normal), so a few Newton passes through :func:`safe_move` reach it. Returns (points, info);
     ``info["volume_offset_max"]`` is the largest per-yarn offset asked (moves that
-    :func:`safe_move` cut back are covered by the next pass)."""
+    :func:`safe_move` cut back are covered by the next pass), ``info["interface_vertices"]`` how
+    many vertices were free to move."""
     n_reg = len(target)
     cand, yarn, on_plane = interface_vertices(points, tets, region, lo, hi)
     offset = np.zeros(n_reg)
@@ -315,7 +316,8 @@ def conserve_volume(points, tets, region, lo, hi, target, threshold: float = 0.2
         step_k[0] = 0.0
         points, scale = safe_move(points, tets, cand, step_k[yarn][:, None] * direction, threshold, rounds)
         offset += step_k
-    return points, {"volume_offset_max": float(np.abs(offset[1:]).max(initial=0.0))}
+    return points, {"volume_offset_max": float(np.abs(offset[1:]).max(initial=0.0)),
+                    "interface_vertices": int(len(cand))}
 
 
 def geometric_volumes(rve, lo, hi) -> np.ndarray:

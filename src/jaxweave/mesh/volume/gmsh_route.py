@@ -15,8 +15,8 @@ import numpy as np
 
 from . import _improve
 from .child import GMSH_WORKER, kill_group, run_child
-from .fit import conserve_volume, geometric_volumes, interface_vertices, volume_error
-from .tetmesh import FACES, MeshError, TetMesh, row_index, tet_volumes
+from .fit import conserve_volume, geometric_volumes, volume_error
+from .tetmesh import FACES, MeshError, TetMesh, boundary_faces, row_index, tet_quality, tet_volumes
 
 __all__ = ["GMSH_FIT_MODES", "Gmsh", "tetrahedralize_surface", "keep_yarn_volumes", "lift_poor_tets"]
 
@@ -216,7 +216,6 @@ def keep_yarn_volumes(rve, mesh: TetMesh) -> TetMesh:
                                   keep_planes=True)
     info = dict(mesh.info, fit="volume")
     info.update(
-        interface_vertices=int(len(interface_vertices(mesh.points, mesh.tets, mesh.region, mesh.lo, mesh.hi)[0])),
         fitted_vertices=int(np.sum(np.any(points != mesh.points, axis=1))),
         yarn_volume_error_unfitted=unfitted,
         yarn_volume_error=volume_error(points, mesh.tets, mesh.region, target),
@@ -232,8 +231,7 @@ def lift_poor_tets(mesh: TetMesh, floor: float = 0.2) -> TetMesh:
     region still holding tets below ``floor``, after the fit moved its nodes: the cavities stay
     inside the region, whose boundary nodes (the surface, the faces, the contacts) are fixed.
     ``info["points_inserted_after_fit"]``: the count per region; nodes left unused are dropped."""
-    q = _improve.quality(mesh.points[mesh.tets])
-    regions = np.unique(mesh.region[np.abs(q) < floor])
+    regions = np.unique(mesh.region[tet_quality(mesh.points, mesh.tets) < floor])
     if not len(regions):
         return mesh
     t0 = time.perf_counter()
@@ -242,10 +240,8 @@ def lift_poor_tets(mesh: TetMesh, floor: float = 0.2) -> TetMesh:
         mine = region == r
         used, local = np.unique(tets[mine], return_inverse=True)
         local = local.reshape(-1, 4)
-        faces = np.sort(local[:, _improve.FACES].reshape(-1, 3), axis=1)
-        tri, count = np.unique(faces, axis=0, return_counts=True)
         fixed = np.zeros(len(used), dtype=bool)
-        fixed[tri[count == 1].ravel()] = True  # the region's boundary
+        fixed[boundary_faces(local).ravel()] = True  # the region's boundary
         new_points, new_tets, inserted = _improve.improve(points[used], local, floor, fixed=fixed)
         if not inserted:
             continue
