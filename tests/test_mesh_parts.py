@@ -342,6 +342,25 @@ def test_fibre_frames_follow_the_spines(rves):
         assert material[i] == expected
 
 
+def test_fibre_frames_in_chunks_equal_one_call(rves, monkeypatch):
+    """A mesh bigger than FRAME_CHUNK centroids has its fibre frames computed in chunks (bounded
+    memory): the same families, frames and material bins as in one call."""
+    import jaxweave.mesh.material as material_module
+
+    _, rve = rves["plain"]
+    rng = np.random.default_rng(1)
+    lo, hi = np.asarray(rve.lo), np.asarray(rve.hi)
+    pts = lo + (hi - lo) * rng.uniform(size=(1500, 3))
+    region = np.asarray(rve.region(jnp.asarray(pts)))
+    whole = fibre_frames(rve, pts, region, n_bins=4)
+    monkeypatch.setattr(material_module, "FRAME_CHUNK", 256)  # 4 yarns x 64 columns per call
+    chunked = fibre_frames(rve, pts, region, n_bins=4)
+    assert (region > 0).sum() > 300
+    np.testing.assert_array_equal(chunked[0], whole[0])
+    np.testing.assert_allclose(chunked[1], whole[1], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(chunked[2], whole[2])
+
+
 def test_mesh_stage_not_imported_by_the_core():
     import subprocess
     import sys

@@ -19,6 +19,11 @@ from ..buffers import bucket
 
 __all__ = ["fibre_frames", "angle_ranges", "orientation_sets"]
 
+#: Tet centroids per compiled call of the fibre frames (a group's yarns together): a bigger
+#: mesh is cut into chunks of this size (the projection's work arrays grow with the points: 38 GB
+#: at once for a 3D weave of several million tets).
+FRAME_CHUNK = 1 << 18
+
 
 @functools.cache
 def _frames_fn():
@@ -93,7 +98,11 @@ def fibre_frames(rve, centroids: np.ndarray, region: np.ndarray, n_bins: int = 8
         period = float(rve.hi[g.transverse_axis] - rve.lo[g.transverse_axis])
         pts = centroids[idx]  # (in a box periodic in x3: moved to their yarn's copy)
         pts = pts + rve.x3_moves(pts, np.repeat(g.index, cap)).reshape(pts.shape)
-        fr = np.asarray(_frames_fn()(g.yarns, g.transverse_reference(), g.transverse_axis, period, pts))
+        step = cap  # a power of two, as the chunk: columns of the yarns' point arrays per call
+        while step > 16 and len(members) * step > FRAME_CHUNK:
+            step //= 2
+        fr = np.concatenate([np.asarray(_frames_fn()(g.yarns, g.transverse_reference(), g.transverse_axis, period,
+                                                     pts[:, i:i + step])) for i in range(0, cap, step)], axis=1)
         run = 1 - g.transverse_axis
         for li, (k, x) in enumerate(zip(g.index, members)):
             if len(x) == 0:
