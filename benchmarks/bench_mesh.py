@@ -113,7 +113,7 @@ def run(preset, route, args):
         m = r["mesher"]
         if route == "gmsh":
             print(f"  gmsh: {m['surface_nodes']} surface nodes, {m['interior_nodes']} interior; yarns meshed again "
-                  f"{m['yarns_meshed_again']}; points inserted (region: count) {m.get('points_inserted', {})}; "
+                  f"{m['yarns_meshed_again']}; filled by Delaunay (HXT refused) {m.get('delaunay_regions', [])}; points inserted (region: count) {m.get('points_inserted', {})}; "
                   f"face nodes with their partner {r['periodic_node_partners']}; "
                   f"tets below q 0.2: {r['quality']['below_0.2']}", flush=True)
             for w in r["quality"].get("worst", []):

@@ -227,6 +227,37 @@ def test_a_netgen_crash_costs_only_its_try():
     assert np.all(v > 0) or np.all(v < 0)
 
 
+def test_a_region_hxt_refuses_is_filled_by_gmshs_delaunay():
+    """tests/data/hxt_refused_region.npz is the resin of the twill weave's surface stage at ns 2,
+    levels 0 (as benchmarks/bench_mesh.py built it), on which gmsh's HXT stops with "HXT 3D mesh
+    failed" though the surface is closed and passes check_surface. The worker then fills it
+    with gmsh's own Delaunay: every surface node kept bit for bit, every surface triangle a tet
+    face, no inverted tet, and the tets' volume the one the surface encloses."""
+    from pathlib import Path
+
+    from jaxweave.mesh.volume.child import GMSH_WORKER, run_child
+    from jaxweave.mesh.volume.tetmesh import row_index, tet_volumes
+
+    with np.load(Path(__file__).parent / "data" / "hxt_refused_region.npz") as f:
+        base = {k: f[k] for k in f.files}
+    out = run_child(GMSH_WORKER, "gmsh", dict(base, insert_tries=0), 120, None)
+    if str(out["algorithm"]) != "delaunay":
+        pytest.skip("this gmsh's HXT fills this region now")
+    points, tets = out["points"], out["tets"].astype(np.int64)
+    node = row_index(points, base["points"])
+    assert np.all(node >= 0)
+    np.testing.assert_array_equal(points[node], base["points"])
+    faces = {tuple(f) for f in np.sort(tets[:, FACES].reshape(-1, 3), axis=1).tolist()}
+    assert all(tuple(t) in faces for t in np.sort(node[base["triangles"]], axis=1).tolist())
+    v = tet_volumes(points, tets)
+    assert np.all(v > 0) or np.all(v < 0)
+    r = int(base["region"])
+    tri = np.where((base["side_b"] == r)[:, None], base["triangles"][:, ::-1], base["triangles"])  # out of r
+    p = base["points"][tri]
+    enclosed = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0
+    assert abs(np.abs(v).sum() - abs(enclosed)) <= 1e-9 * abs(enclosed)
+
+
 @pytest.mark.slow
 def test_gmsh_time_limit_holds_for_all_regions_and_leaves_no_child(plain_surface):
     """The regions' children share one time limit: past it the run stops with a MeshError that

@@ -13,7 +13,8 @@ surfaces carrying them as given (one per connected piece); the region one volume
 piece (shell) of them, with the shells inside it as holes (a box trimmed in x3 cuts the resin
 and the yarns into pieces).
 gmsh's HXT Delaunay (``Mesh.Algorithm3D = 10``) fills the volumes without touching the surface
-mesh; its optimiser (on the tets below the first of ``optimize_thresholds``, in its own measure)
+mesh (where HXT refuses a region, "HXT 3D mesh failed", gmsh's own Delaunay, ``Mesh.Algorithm3D =
+1``, fills it instead); its optimiser (on the tets below the first of ``optimize_thresholds``, in its own measure)
 and its vertex relocation then improve the tets; a yarn left with a tet below ``floor`` (Eq. 6) is
 meshed again with the next threshold, and after the last, Netgen's optimiser is tried on it. A
 region (resin or yarn) still holding tets below ``floor`` then has them replaced, with a few
@@ -21,7 +22,8 @@ neighbours each, by the tets joining an inserted point to their cavity's boundar
 (``_improve.py``; the surface is kept node for node).
 OUT receives the region's ``points``, its ``tets`` (into them), ``meshed_again`` (whether a
 later threshold was needed), ``inserted`` (the points the last step added) and ``netgen`` (what
-became of Netgen's try: ``not run``, ``kept``, ``refused`` or ``crashed``). gmsh renumbers
+became of Netgen's try: ``not run``, ``kept``, ``refused`` or ``crashed``) and ``algorithm``
+(``hxt`` or ``delaunay``: the one that filled it). gmsh renumbers
 nodes, so the caller merges the regions' surface nodes by their coordinates, which gmsh keeps
 bit for bit. Run as a file, like ``_tetwild_worker``, so that the child does not import jax; a
 crash or a hang in C++ stays in the child."""
@@ -35,6 +37,10 @@ import _mesher_child as child
 
 # gmsh could not fill a volume (it logs why: an open or self-intersecting surface, usually).
 FAILED = child.FAILED
+
+# gmsh's 3D algorithms (Mesh.Algorithm3D): HXT first, its own Delaunay where HXT refuses a region.
+HXT, DELAUNAY = 10, 1
+ALGORITHMS = {HXT: "hxt", DELAUNAY: "delaunay"}
 
 
 def main(argv: list[str]) -> int:
@@ -212,14 +218,17 @@ def _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris):
     return c2, t2, "refused" if same else "kept"
 
 
-def _one_pass(gmsh, np, volumes, r, threshold, floor, last, points, tris):
-    """One meshing of the built (unmeshed) model with gmsh's optimiser at ``threshold``: the
+def _one_pass(gmsh, np, volumes, r, threshold, floor, last, points, tris, algorithm=None):
+    """One meshing of the built (unmeshed) model by gmsh's 3D ``algorithm`` (:data:`HXT` or
+    :data:`DELAUNAY`; None: as set) with its optimiser at ``threshold``: the
     region's ``coords`` and ``tets``, and (on the ``last`` threshold, for a yarn still below
     ``floor``) Netgen's try, ``netgen`` its outcome. Each pass runs in a fork of the same unmeshed
     state (:func:`_in_a_fork`): meshing again in the process that meshed once (``mesh.clear``)
     gave one of two meshes at random on the same input (the plain weave's yarn 2: 3,220 or
     3,224 tets), while a first mesh is the same on every run."""
     gmsh.option.setNumber("Mesh.OptimizeThreshold", threshold)
+    if algorithm is not None:
+        gmsh.option.setNumber("Mesh.Algorithm3D", algorithm)
     gmsh.model.mesh.generate(3)
     gmsh.model.mesh.optimize("Relocate3D")
     coords, tets = _volume_tets(gmsh, np, volumes)
@@ -250,9 +259,10 @@ def _mesh(gmsh, np, data, dst) -> int:
                        tries)
     if isinstance(got, int):
         return got
-    coords, tets, again, inserted, netgen = got
+    coords, tets, again, inserted, netgen, algorithm = got
     with open(dst, "wb") as f:
-        np.savez(f, points=coords, tets=tets, meshed_again=again, inserted=inserted, netgen=netgen)
+        np.savez(f, points=coords, tets=tets, meshed_again=again, inserted=inserted, netgen=netgen,
+                 algorithm=algorithm)
     return 0
 
 
@@ -263,7 +273,7 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.option.setNumber("General.NumThreads", 1)
-        gmsh.option.setNumber("Mesh.Algorithm3D", 10)
+        gmsh.option.setNumber("Mesh.Algorithm3D", HXT)
         gmsh.option.setNumber("Mesh.MeshSizeMax", size_max)
         gmsh.option.setNumber("Mesh.Optimize", 1)
         gmsh.model.add(f"region{r}")
@@ -297,11 +307,18 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
         # is meshed again with the next, stricter, threshold (slower; the resin is not), and
         # after the last one, Netgen's optimiser is tried on it (kept if it keeps the surface and
         # raises the smallest quality).
-        again, netgen = False, "not run"
+        again, netgen, algorithm = False, "not run", HXT
         for i, threshold in enumerate(thresholds):
-            _step(f"gmsh's HXT and optimiser, threshold {threshold:g}")
             last = i == len(thresholds) - 1
-            got, code = _in_a_fork(np, lambda: _one_pass(gmsh, np, volumes, r, threshold, floor, last, points, tris))
+            while True:
+                _step(f"gmsh's {ALGORITHMS[algorithm]} and optimiser, threshold {threshold:g}")
+                got, code = _in_a_fork(np, lambda: _one_pass(gmsh, np, volumes, r, threshold, floor, last, points, tris,
+                                                             algorithm))
+                # HXT refused the region (an error, not a crash: e.g. "HXT 3D mesh failed"): gmsh's
+                # own Delaunay, which recovers the boundary its own way, fills it instead.
+                if got is not None or code != FAILED or algorithm != HXT:
+                    break
+                algorithm = DELAUNAY
             if got is None:
                 if code < 0:
                     print(f"gmsh: region {r}: gmsh failed ({child.exit_status(code)})", file=sys.stderr)
@@ -323,7 +340,7 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
         used = np.unique(t)
         local = np.full(len(coords), -1, dtype=np.int64)
         local[used] = np.arange(len(used))
-        return coords[used], local[t], again, inserted, netgen
+        return coords[used], local[t], again, inserted, netgen, ALGORITHMS[algorithm]
     finally:
         gmsh.finalize()
 

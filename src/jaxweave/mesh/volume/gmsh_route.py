@@ -190,6 +190,8 @@ def tetrahedralize_surface(
         # mesh "kept", "refused" (not better, or not the same surface) or "crashed" (in a fork of
         # the child; the mesh before it kept).
         "netgen": {str(r): str(outs[r]["netgen"]) for r in order if str(outs[r]["netgen"]) != "not run"},
+        # the regions HXT refused ("HXT 3D mesh failed"), filled by gmsh's own Delaunay instead
+        "delaunay_regions": [r for r in order if str(outs[r]["algorithm"]) == "delaunay"],
         "threads": threads,
         "deterministic": True,  # each region in a fresh process on one gmsh thread
         "fit": "none",
