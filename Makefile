@@ -5,11 +5,13 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out/demo
 PRESET ?= layer-to-layer-32
-# The demo's tetrahedral mesh: the same interlock at the mesher's defaults (size 4 r, envelope
-# 0.4 r, contact gaps 0.3 r, 20 optimisation passes): about 8 minutes on 2 cores, 179k tets,
-# q min 0.200, yarn volume fraction exact (docs/mesh.md). A quicker look: `make demo MESH_PRESET=plain`.
+# The demo's tetrahedral mesh: the same interlock by the default route (gmsh on the surface
+# stage's conforming surface, periodic node for node; fTetWild where gmsh refuses) on the coarse
+# surface (ns 2, levels 0: about 260k tets, q min 0.200, every yarn's volume exact, docs/mesh.md);
+# at the surface stage's defaults (ns 3, levels 1) this preset takes 2.3M tets. Another preset:
+# `make demo MESH_PRESET=plain MESH_OPTS=`.
 MESH_PRESET ?= $(PRESET)
-MESH_OPTS ?=
+MESH_OPTS ?= --surface-ns 2 --surface-levels 0
 
 .PHONY: demo test test-optimised test-contract test-all bench lint docs clean
 

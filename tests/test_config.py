@@ -86,7 +86,8 @@ def test_example_configs_load():
         cfg = load_config(f)
         assert cfg.weave.n_yarns > 0
     big = load_config(os.path.join(root, "layer-to-layer-90.toml"))
-    assert big.weave.n_yarns == 90 and big.mesh["fit"] == "volume" and big.offset == 0.015
+    assert big.weave.n_yarns == 90 and big.mesh["fit"] == "volume" and big.offset is None
+    assert big.mesh["mesher"] == "auto" and (big.mesh["surface_ns"], big.mesh["surface_levels"]) == (2, 0)
 
 
 @pytest.mark.slow

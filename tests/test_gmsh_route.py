@@ -152,6 +152,8 @@ def test_gmsh_needs_a_surface_and_checks_its_options():
         tetrahedralize_box(rve, mesher="gmsh")
     with pytest.raises(ValueError, match="mesher"):
         tetrahedralize_box(rve, mesher="netgen")
+    with pytest.raises(ValueError, match="'auto' chooses the route for the whole chain"):
+        tetrahedralize_box(rve, mesher="auto")
     with pytest.raises(ValueError, match="fit: must be one of volume, none for the gmsh route"):
         Gmsh(fit="surface")
     # the options are checked before the surface is looked at

@@ -1,6 +1,7 @@
-"""The volume mesh end to end through pytetwild: validity, labels, fibre frames, periodic
-constraints, files, failures. The default profile meshes one coarse plain weave; every preset at
-its defaults is in the slow profile."""
+"""The volume mesh end to end: validity, labels, fibre frames, periodic constraints, files,
+failures. The default profile meshes one coarse plain weave through pytetwild; every preset at its
+defaults (the default route: gmsh, fTetWild where it refuses) is in the contract (plain,
+orthogonal) or the slow profile."""
 
 import json
 import os
@@ -18,6 +19,7 @@ import jaxweave as jw
 from jaxweave.cli import main
 from jaxweave.mesh import MeshError, tetrahedralize_box
 from jaxweave.mesh.volume import TetWild
+from jaxweave.mesh.volume.route import gmsh_missing
 from jaxweave.pipeline import mesh_rve, mesh_weave
 
 from .helpers import assert_valid_mesh as _assert_valid
@@ -124,7 +126,8 @@ def test_killed_run_leaves_the_output_folder_as_it_was(tmp_path):
     out = tmp_path / "mesh"
     out.mkdir()
     (out / "notes.txt").write_text("kept")
-    cmd = [sys.executable, "-m", "jaxweave.cli", "mesh", "plain", "--out", str(out), "--size", "4", "--no-png"]
+    cmd = [sys.executable, "-m", "jaxweave.cli", "mesh", "plain", "--out", str(out), "--size", "4", "--no-png",
+           "--mesher", "tetwild"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
                             start_new_session=True)
     seen, deadline = "", time.monotonic() + 600
@@ -178,6 +181,36 @@ def test_mesh_cli_bad_input(tmp_path, capsys, argv, field):
     assert field in capsys.readouterr().err
 
 
+def test_mesh_cli_picks_the_route(tmp_path, capsys, monkeypatch):
+    """``--mesher``: auto (the default) gives the chain both routes' options, the CLI's envelope
+    and fit in fTetWild's; gmsh or tetwild that route alone; ``--fit surface`` is fTetWild's, refused
+    by name on the others. The chain is stopped where it would start."""
+    import jaxweave.pipeline
+    from jaxweave.mesh.volume import Auto, Gmsh
+
+    seen = []
+
+    def stop(weave, surfaces=None, **options):
+        seen.append((options["mesher"], surfaces))
+        raise ValueError("stopped before the chain")
+
+    monkeypatch.setattr(jaxweave.pipeline, "mesh_weave", stop)
+    out = str(tmp_path / "m")
+    for extra in ([], ["--mesher", "gmsh", "--surface-ns", "2"], ["--mesher", "tetwild", "--fit", "surface"]):
+        assert main(["mesh", "plain", "--out", out, "--envelope", "0.3", *extra]) == 2
+    auto, gmsh, tetwild = (m for m, _ in seen)
+    r = jw.build_rve(jw.preset("plain")).min_radius()
+    assert isinstance(auto, Auto) and auto.gmsh == Gmsh() and auto.tetwild.envelope == pytest.approx(0.3 * r)
+    assert gmsh == Gmsh() and seen[1][1] == {"ns": 2, "levels": 1}
+    assert isinstance(tetwild, TetWild) and tetwild.fit == "surface" and seen[2][1] is None
+    assert seen[0][1] == {"ns": 3, "levels": 1}
+    capsys.readouterr()
+    for extra in ([], ["--mesher", "auto"], ["--mesher", "gmsh"]):
+        assert main(["mesh", "plain", "--out", out, "--fit", "surface", *extra]) == 2
+        assert "add --mesher tetwild" in capsys.readouterr().err
+    assert len(seen) == 3
+
+
 def test_mesh_cli_unknown_preset_and_missing_parent(tmp_path, capsys):
     assert main(["mesh", "no-such-weave", "--out", str(tmp_path / "m")]) == 2
     assert main(["mesh", "plain", "--out", str(tmp_path / "missing" / "m")]) == 2
@@ -212,25 +245,46 @@ def test_mesh_cli_writes_the_output_contract(tmp_path):
 
 
 #: The presets whose meshes CI checks (``make test-contract``: a 2D weave and a 3D one, about
-#: 2.5 and 8 minutes); the others are in the slow profile.
+#: 1.5 and 2.5 minutes by the default route, and as long again for CalculiX's check); the others
+#: are in the slow profile.
 CONTRACT_MESHES = ("plain", "orthogonal")
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.contract if n in CONTRACT_MESHES
-                                                 else pytest.mark.slow) for n in jw.preset_names()])
-def test_every_preset_meshes_validly_at_its_defaults(name, tmp_path):
-    """Meshed at the defaults: valid, q >= 0.2; and its rve.inp read and solved by CalculiX (no
-    *ERROR), with an effective stiffness that is symmetric and whose moduli lie between the
-    Reuss and Voigt bounds of the meshed materials (where ccx is on PATH)."""
+def _preset_params():
+    return [pytest.param(n, marks=pytest.mark.contract if n in CONTRACT_MESHES else pytest.mark.slow)
+            for n in jw.preset_names()]
+
+
+@pytest.mark.parametrize("name", _preset_params())
+def test_every_preset_meshes_validly_at_its_defaults(name):
+    """Meshed at the defaults, by the default route: gmsh on the surface stage (no fallback
+    where gmsh is installed), valid, q >= 0.2, every low-face node with its periodic partner,
+    every yarn's meshed volume its geometric one."""
     out = mesh_weave(jw.preset(name), threads=2)
-    r = _assert_valid(out, vf_rtol=0.01)
+    r = _assert_valid(out, vf_rtol=1e-6)
     assert r["quality"]["min"] >= 0.2, r["quality"]
+    if gmsh_missing() is None:
+        assert r["route"] == {"mesher": "auto", "used": "gmsh", "fallback": None, "reproducible": True}, r["route"]
+        assert all(m == n > 0 for m, n in r["periodic_node_partners"].values()), r["periodic_node_partners"]
+    else:
+        assert r["route"]["used"] == "tetwild" and "not installed" in r["route"]["fallback"]
+
+
+@pytest.mark.parametrize("name", _preset_params())
+def test_calculix_solves_every_presets_mesh(name, tmp_path):
+    """The rve.inp of the default route read and solved by CalculiX (no *ERROR), with an
+    effective stiffness that is symmetric and whose moduli lie between the Reuss and Voigt
+    bounds of the meshed materials. On the coarse surface of make demo (ns 2, levels 0): at the
+    defaults the orthogonal preset is 693k tets, which CalculiX's direct solver takes over 10
+    minutes to solve on two cores."""
     if shutil.which("ccx") is None:
-        return
+        pytest.skip("CalculiX (ccx, Debian's calculix-ccx) is not on PATH")
     from jaxweave.homogenise import homogenise
     from jaxweave.io import write_mesh_dir
     from jaxweave.materials import read_materials
 
+    out = mesh_weave(jw.preset(name), threads=2, surfaces={"ns": 2, "levels": 0})
+    _assert_valid(out, vf_rtol=1e-6)
     materials = read_materials(os.path.join(os.path.dirname(__file__), "..", "docs", "examples", "carbon-epoxy.toml"))
     write_mesh_dir(str(tmp_path), out.mesh, out.quality, out.report, out.rve.n_yarns, out.periodic, ("inp",))
     res = homogenise(str(tmp_path), materials, picture=False)
@@ -278,7 +332,9 @@ def test_the_same_config_gives_byte_identical_files(tmp_path, capsys):
     if seed_library() is None:
         pytest.skip("no C++ compiler to build the seed library")
     for run in ("a", "b"):
-        assert main(["mesh", "plain", "--out", str(tmp_path / run), "--quiet", "--no-png", "--threads", "1"]) == 0
+        argv = ["mesh", "plain", "--out", str(tmp_path / run), "--quiet", "--no-png", "--threads", "1",
+                "--mesher", "tetwild"]
+        assert main(argv) == 0
     capsys.readouterr()
     for name in ("rve.vtu", "rve.inp", "rve.msh"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name

@@ -453,14 +453,56 @@ def test_mesh_weave_ties_the_contact_gaps_to_the_envelope(monkeypatch):
     monkeypatch.setattr(jaxweave.pipeline, "inflate_until_contact", stop)
     w = jw.preset("plain")
     r = jw.build_rve(w).min_radius()
-    for kwargs in ({}, {"mesher": TetWild(envelope=0.01)}, {"offset": 0.002}, {"mesher": "gmsh"}):
+    for kwargs in ({"mesher": "tetwild"}, {"mesher": TetWild(envelope=0.01)}, {"mesher": "tetwild", "offset": 0.002},
+                   {"mesher": "gmsh"}, {}):
         with pytest.raises(RuntimeError, match="stopped at the inflate"):
             mesh_weave(w, **kwargs)
     assert seen[0] == pytest.approx(MESH_OFFSET * DEFAULT_ENVELOPE * r, rel=1e-12)
-    assert seen[1:] == [pytest.approx(MESH_OFFSET * 0.01, rel=1e-12), 0.002, None]
+    # the default (auto) starts with the gmsh route: its own default gap
+    assert seen[1:] == [pytest.approx(MESH_OFFSET * 0.01, rel=1e-12), 0.002, None, None]
     with pytest.raises(ValueError, match=r"envelope: must be in \(0, smallest section radius"):
         mesh_weave(w, mesher=TetWild(envelope=-1.0))
-    assert len(seen) == 4  # refused before the inflate
+    assert len(seen) == 5  # refused before the inflate
+
+
+@pytest.mark.parametrize("refusal", ["missing", "surface", "gmsh", "limit"])
+def test_the_default_route_falls_back_to_ftetwild_where_gmsh_refuses(monkeypatch, refusal):
+    """mesher=None (Auto): the periodic route first; where it refuses (gmsh not installed, a
+    SurfaceError of the surface stage, a MeshError of gmsh) the robust route runs on the tubes
+    (its contact gap then fTetWild's: the offset left to it, checked above) and the report's
+    route says why; a run stopped at its time or memory limit is not a refusal and is raised.
+    The one-route chain is stubbed: this checks the choice, the routes are tested on their own."""
+    import jaxweave.pipeline as pipeline
+    from jaxweave.mesh.surface import SurfaceError
+    from jaxweave.mesh.volume import Gmsh, MeshError, MeshLimitError, TetWild
+
+    calls = []
+    errors = {"surface": SurfaceError("surfaces: the face x1 could not be triangulated"),
+              "gmsh": MeshError("gmsh: failed with exit 1: HXT 3D mesh failed [region 0: the resin]"),
+              "limit": MeshLimitError("gmsh: ran past its time limit of 1 s")}
+
+    def one_route(weave, mesher, surfaces, offset, **chain):
+        calls.append((type(mesher).__name__, surfaces, offset))
+        if isinstance(mesher, Gmsh):
+            raise errors[refusal]
+        assert isinstance(mesher, TetWild)
+        return pipeline.MeshResult(None, None, None, {"mesher": {"mesher": "tetwild", "deterministic": False}}, None)
+
+    monkeypatch.setattr(pipeline, "_mesh_weave", one_route)
+    if refusal == "missing":
+        monkeypatch.setattr(pipeline, "gmsh_missing", lambda: "gmsh is not installed")
+    w = jw.preset("plain")
+    if refusal == "limit":
+        with pytest.raises(MeshLimitError, match="time limit"):
+            pipeline.mesh_weave(w, surfaces={"ns": 2})
+        assert calls == [("Gmsh", {"ns": 2}, None)]
+        return
+    route = pipeline.mesh_weave(w, surfaces={"ns": 2}).report["route"]
+    assert route["mesher"] == "auto" and route["used"] == "tetwild" and route["reproducible"] is False
+    assert {"missing": "gmsh is not installed", "surface": "SurfaceError: surfaces: the face x1",
+            "gmsh": "MeshError: gmsh: failed with exit 1: HXT"}[refusal] in route["fallback"]
+    first = [] if refusal == "missing" else [("Gmsh", {"ns": 2}, None)]
+    assert calls == first + [("TetWild", None, None)]
 
 
 def test_row_reductions_and_leaf_origins_equal_numpys():

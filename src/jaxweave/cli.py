@@ -216,7 +216,7 @@ def cmd_mesh(args) -> int:
     _enable_x64()
     from .config import check_formats, resolve
     from .io import write_mesh_dir
-    from .mesh.volume import Gmsh, TetWild
+    from .mesh.volume import Auto, Gmsh, TetWild
     from .pipeline import mesh_weave, nominal_rve
 
     check_out(args.out)
@@ -226,9 +226,9 @@ def cmd_mesh(args) -> int:
             raise ValueError(f"--{name.replace('_', '-')}: must be > 0, got {value}")
     config = resolve(args.preset)
     _cli_overrides(args, config)
-    if args.mesher == "gmsh" and args.fit == "surface":
+    if args.mesher != "tetwild" and args.fit == "surface":
         raise ValueError("--fit (mesh.fit): 'surface' is the fTetWild route's (the gmsh route's surface nodes lie on "
-                         "the exact yarn surfaces already); give volume or none")
+                         "the exact yarn surfaces already); give volume or none, or add --mesher tetwild")
     if args.formats is None:
         formats = config.output["formats"]
     else:
@@ -237,10 +237,11 @@ def cmd_mesh(args) -> int:
     materials = _materials(args.materials)
     progress = progress_reporter(args.quiet or args.json)
     r_min = nominal_rve(weave, path=args.path).min_radius()  # profiles included
-    if args.mesher == "gmsh":
-        mesher = Gmsh(fit=args.fit)
-    else:
-        mesher = TetWild(envelope=args.envelope * r_min, opt_iter=args.opt_iter, fit=args.fit)
+    tetwild = TetWild(envelope=args.envelope * r_min, opt_iter=args.opt_iter, fit=args.fit)
+    if args.mesher == "tetwild":
+        mesher = tetwild
+    else:  # --fit surface was refused above
+        mesher = Gmsh(fit=args.fit) if args.mesher == "gmsh" else Auto(gmsh=Gmsh(fit=args.fit), tetwild=tetwild)
     options = {
         "size": args.size * r_min,
         "time_limit": args.time_limit,
@@ -248,7 +249,7 @@ def cmd_mesh(args) -> int:
         "memory_limit": args.memory_limit,
         "mesher": mesher,
     }
-    use_surfaces = args.from_surfaces or args.mesher == "gmsh"
+    use_surfaces = args.from_surfaces or args.mesher != "tetwild"
     surfaces = {"ns": args.surface_ns, "levels": args.surface_levels} if use_surfaces else None
     out = mesh_weave(weave, path=args.path, offset=args.offset, master=args.master, trim_x3=config.trim_x3,
                      periodic_x3=config.periodic_x3,
@@ -267,6 +268,8 @@ def cmd_mesh(args) -> int:
     r, q, vf = out.report, out.report["quality"], out.report["volume_fraction"]
     print(f"{weave.name}: {r['n_yarns']} yarns, {r['n_points']} nodes, {r['n_tets']} tetrahedra "
           f"({r['mesher'].get('mesher', 'tetwild')})")
+    if r["route"]["fallback"]:
+        print(f"  route     fTetWild, as the periodic route refused: {r['route']['fallback']}")
     print(f"  yarn VF   geometric {vf['yarn']:.4f}, meshed {vf['yarn_meshed']:.4f}")
     mesher = r["mesher"]
     if mesher.get("fit", "none") != "none":
@@ -478,15 +481,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="interface vertices: onto the yarn surfaces with each yarn's volume kept (volume, the "
                    "default), onto the surfaces only (surface, fTetWild only), or as the mesher left them (none); "
                    "with gmsh, volume offsets the yarn/resin nodes off the box faces to keep each yarn's volume")
-    p.add_argument("--mesher", choices=("tetwild", "gmsh"), default=None,
-                   help="fTetWild on the yarn tubes (tetwild, the default), or gmsh on the surface stage's "
-                   "conforming surface kept node for node: periodic, deterministic (gmsh)")
+    p.add_argument("--mesher", choices=("auto", "gmsh", "tetwild"), default=None,
+                   help="gmsh on the surface stage's conforming surface kept node for node: periodic, deterministic "
+                   "(gmsh); fTetWild on the yarn tubes (tetwild: robust, contact gaps of 0.3 r); auto (the default): "
+                   "gmsh, and fTetWild where gmsh is missing or refuses (report.json: route)")
     p.add_argument("--from-surfaces", action="store_true", default=None,
-                   help="mesh the surface stage's conforming surface (shared contact interfaces) instead of tubes")
+                   help="fTetWild: mesh the surface stage's conforming surface (shared contact interfaces) instead "
+                   "of tubes")
     p.add_argument("--surface-ns", type=int, default=None,
-                   help="with --from-surfaces or --mesher gmsh: ns of the surface stage (3)")
+                   help="the gmsh route's (or --from-surfaces') surface stage: ns, a quarter section in 2^NS "
+                   "segments (3)")
     p.add_argument("--surface-levels", type=int, default=None,
-                   help="with --from-surfaces or --mesher gmsh: quadtree levels of the surface stage (1)")
+                   help="the gmsh route's (or --from-surfaces') surface stage: quadtree levels (1)")
     p.add_argument("--no-periodic", action="store_true", help="skip the periodic *EQUATION constraints")
     p.add_argument("--materials", metavar="FILE", help="write these materials (TOML, docs/homogenise.md) into rve.inp")
     p.add_argument("--formats", default=None, metavar="LIST",

@@ -54,8 +54,8 @@ A complete example (every key optional except a ``preset`` or a ``coding``)::
     periodic = true
     opt_iter = 20                  # fTetWild optimisation passes at most
     fit = "volume"                 # interface vertices onto the yarn surfaces, yarn volumes kept
-    mesher = "tetwild"             # "gmsh": the surface stage kept node for node (periodic)
-    from_surfaces = false          # true: mesh the conforming surface stage instead of the tubes
+    mesher = "auto"                # gmsh (the surface stage kept node for node), fTetWild where it refuses
+    from_surfaces = false          # fTetWild: mesh the conforming surface stage instead of the tubes
     surface_ns = 3                 # its coarse size: a quarter section in 2^ns segments
     surface_levels = 1             # its quadtree splits at contacts and box planes
     # memory_limit = 16.0          # GiB for the mesher (default: 80% of the physical memory)
@@ -82,7 +82,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, DEFAULT_SIZE
+from .mesh.volume import DEFAULT_ENVELOPE, DEFAULT_OPT_ITER, DEFAULT_SIZE, MESH_SURFACE
 from .rve import default_path
 from .weave import CRIMPS, Weave, format_code, parse_code, preset, preset_names
 
@@ -228,15 +228,16 @@ SCHEMA = (
         "surfaces, then offset so each yarn's meshed volume is its geometric one (volume); onto the surfaces only "
         "(surface, fTetWild only); left where the mesher put them (none). With gmsh, volume offsets the yarn/resin "
         "nodes off the box faces", "volume", check=_choice("volume", "surface", "none")),
-    Key("mesh.mesher", '`"tetwild"` or `"gmsh"`', "fTetWild on the yarn tubes (robust); or gmsh filling the "
-        "surface stage's conforming surface without changing it: opposite faces match node for node, the same "
-        "input gives the same mesh", "tetwild", check=_choice("tetwild", "gmsh")),
+    Key("mesh.mesher", '`"auto"`, `"gmsh"` or `"tetwild"`', "gmsh filling the surface stage's conforming surface "
+        "without changing it (opposite faces match node for node, the same input gives the same mesh), or fTetWild "
+        "on the yarn tubes (robust); auto: gmsh, and fTetWild where gmsh is missing or the surface route refuses "
+        "(report.json `route` says which ran)", "auto", check=_choice("auto", "gmsh", "tetwild")),
     Key("mesh.from_surfaces", "boolean", "mesh the surface stage's conforming surface (contact interfaces shared "
         "node for node) instead of the yarn tubes", False, check=_boolean),
     Key("mesh.surface_ns", "integer >= 1", "with from_surfaces or gmsh: a quarter section in 2^ns segments (the coarse "
-        "surface size, 2.4.1)", 3, check=_num(low=1, closed=True, integer=True)),
+        "surface size, 2.4.1)", MESH_SURFACE["ns"], check=_num(low=1, closed=True, integer=True)),
     Key("mesh.surface_levels", "integer >= 0", "with from_surfaces or gmsh: quadtree splits at contacts and box planes "
-        "(Figs. 15-18)", 1, check=_num(closed=True, integer=True)),
+        "(Figs. 15-18)", MESH_SURFACE["levels"], check=_num(closed=True, integer=True)),
     Key("output.formats", 'list of `"vtu"`, `"msh"`, `"inp"`', "mesh files `jaxweave mesh` writes besides "
         "report.json", MESH_FORMATS, check=check_formats),
 )

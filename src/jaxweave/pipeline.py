@@ -11,6 +11,7 @@ gathers what each reports; writing files is left to :mod:`jaxweave.io` and the C
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -20,10 +21,14 @@ from .contact import detect_contacts
 from .inflate import InflateResult, inflate_until_contact, surface_penetration
 from .mesh.material import fibre_frames
 from .mesh.periodic import PeriodicConstraints, node_partners, periodic_constraints
-from .mesh.surface import SurfaceMesh, build_surfaces, check_surface
+from .mesh.surface import SurfaceError, SurfaceMesh, build_surfaces, check_surface
 from .mesh.volume import (
     MESH_OFFSET,
+    MESH_SURFACE,
+    Auto,
     Gmsh,
+    MeshError,
+    MeshLimitError,
     TetMesh,
     TetWild,
     as_mesher,
@@ -32,6 +37,7 @@ from .mesh.volume import (
     tetrahedralize_box,
 )
 from .mesh.volume.fit import geometric_volumes
+from .mesh.volume.route import gmsh_missing
 from .mesh.volume.tetwild import envelope_length, mesh_box
 from .properties import fibre_volume_fraction, yarn_volume_fraction
 from .rve import build_rve, default_path
@@ -224,20 +230,61 @@ def mesh_weave(
     contact-free (2.6), mesh it; the report also holds the
     contact counts, the contact-free penetration check and the geometry stage timings.
 
-    ``offset`` is the detection offset of the contact-free geometry (2.2), the resin gap left at
-    each contact. Default: for fTetWild (``mesher=TetWild(...)``, the default) :data:`MESH_OFFSET`
-    (0.75) times its envelope, since a gap much thinner than the envelope is what fTetWild
-    cannot resolve in reasonable time; for gmsh the contact-free default (2% of the smallest
-    radius).
+    ``mesher`` (in ``mesh_options``) picks the route: :class:`Auto` (``None`` or ``"auto"``, the
+    default) runs the periodic route (gmsh on the surface stage's conforming surface) and, where
+    it refuses (gmsh missing, a surface the surface stage cannot build, a region gmsh cannot
+    fill), the robust route (fTetWild, the geometry made contact-free again with its offset);
+    the report's ``route`` says which ran and why. ``"gmsh"`` / ``Gmsh(...)`` or ``"tetwild"`` /
+    ``TetWild(...)`` run that route alone.
 
-    ``surfaces`` (options of :func:`jaxweave.mesh.surface.build_surfaces`, e.g. ``{"ns": 3,
-    "levels": 1}``) meshes the surface stage's conforming surface, shared contact interfaces
-    included, instead of the sampled tubes; ``{}`` takes its defaults. ``mesher=Gmsh()`` (the
-    periodic route: the surface kept node for node) implies it. ``mesh_options`` are those of
+    ``offset`` is the detection offset of the contact-free geometry (2.2), the resin gap left at
+    each contact. Default: for fTetWild :data:`MESH_OFFSET` (0.75) times its envelope, since a gap
+    much thinner than the envelope is what fTetWild cannot resolve in reasonable time; for gmsh
+    the contact-free default (2% of the smallest radius).
+
+    ``surfaces`` (options of :func:`jaxweave.mesh.surface.build_surfaces`, e.g. ``{"ns": 2,
+    "levels": 0}``) meshes the surface stage's conforming surface, shared contact interfaces
+    included, instead of the sampled tubes; the options not given are
+    :data:`jaxweave.mesh.volume.MESH_SURFACE`'s (ns 3, levels 1), as for ``jaxweave mesh``. The gmsh route implies it
+    (the fTetWild fallback of :class:`Auto` meshes the tubes). ``mesh_options`` are those of
     :func:`mesh_rve`."""
+    mesher = as_mesher(mesh_options.pop("mesher", None), default=Auto)
+    chain = dict(params=params, path=path, offset=offset, master=master, trim_x3=trim_x3, periodic_x3=periodic_x3,
+                 check_samples=check_samples, progress=progress, **mesh_options)
+    if not isinstance(mesher, Auto):
+        return _route(_mesh_weave(weave, mesher=mesher, surfaces=surfaces, **chain), mesher.name, None)
+    t0 = time.perf_counter()
+    reason = gmsh_missing()
+    if reason is None:
+        try:
+            out = _mesh_weave(weave, mesher=mesher.gmsh, surfaces=surfaces, **chain)
+        except MeshLimitError:
+            raise
+        except (MeshError, SurfaceError) as exc:
+            reason = f"{type(exc).__name__}: {exc}"
+        else:
+            return _route(out, "auto", None)
+    progress("the periodic route refused; falling back to fTetWild")
+    spent = time.perf_counter() - t0
+    out = _mesh_weave(weave, mesher=mesher.tetwild, surfaces=None, **chain)
+    return _route(out, "auto", reason, seconds_before_fallback=round(spent, 3))
+
+
+def _route(out: MeshResult, asked: str, fallback: str | None, **extra) -> MeshResult:
+    """``out`` with its report's ``route``: the mesher asked for, the route that ran, why the
+    periodic route was left (or None) and whether the same input gives the same mesh."""
+    used = out.report["mesher"].get("mesher", "tetwild")
+    out.report["route"] = {"mesher": asked, "used": used, "fallback": fallback,
+                           "reproducible": bool(out.report["mesher"].get("deterministic", False)), **extra}
+    return out
+
+
+def _mesh_weave(weave, params, path, offset, master, trim_x3, periodic_x3, check_samples, progress, surfaces,
+                mesher, **mesh_options) -> MeshResult:
+    """:func:`mesh_weave` on one route (``mesher``: :class:`TetWild` or :class:`Gmsh`)."""
     times = StageTimes()
     progress("geometry")
-    mesher = mesh_options["mesher"] = as_mesher(mesh_options.get("mesher"))
+    mesh_options["mesher"] = mesher
     with times.stage("build"):
         rve = nominal_rve(weave, params, path=path, trim_x3=trim_x3, periodic_x3=periodic_x3)
     if offset is None and isinstance(mesher, TetWild):
@@ -251,6 +298,8 @@ def mesh_weave(
         depth, _ = surface_penetration(res.rve, res.pairs, n_samples=check_samples)
     if isinstance(mesher, Gmsh) and surfaces is None:
         surfaces = {}
+    if surfaces is not None:  # the mesh's own surface settings, not the geometry command's
+        surfaces = {**MESH_SURFACE, **surfaces}
     surface_info = None
     with times.stage("surface_stage"):
         if surfaces is not None:

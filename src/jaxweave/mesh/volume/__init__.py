@@ -38,11 +38,12 @@ The package's modules, each importing only those before it in this list:
 """
 
 from .child import default_memory_limit
-from .gmsh_route import Gmsh, keep_yarn_volumes, tetrahedralize_surface
-from .route import MESHERS, as_mesher, tetrahedralize_box
+from .gmsh_route import MESH_SURFACE, Gmsh, keep_yarn_volumes, tetrahedralize_surface
+from .route import MESHERS, Auto, as_mesher, tetrahedralize_box
 from .tetmesh import (
     ALPHA,
     MeshError,
+    MeshLimitError,
     TetMesh,
     boundary_faces,
     check_mesh,
@@ -67,9 +68,12 @@ __all__ = [
     "DEFAULT_SIZE",
     "FIT_MODES",
     "MESH_OFFSET",
+    "MESH_SURFACE",
     "MESHERS",
+    "Auto",
     "Gmsh",
     "MeshError",
+    "MeshLimitError",
     "TetMesh",
     "TetWild",
     "as_mesher",

@@ -16,7 +16,7 @@ import threading
 import numpy as np
 
 from ._mesher_child import OUT_OF_MEMORY, exit_status
-from .tetmesh import MeshError
+from .tetmesh import MeshError, MeshLimitError
 
 __all__ = ["default_memory_limit", "TETWILD_WORKER", "GMSH_WORKER", "run_child", "run_program", "kill_group"]
 
@@ -64,13 +64,13 @@ def run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_li
             if started is not None:
                 started.append(proc)
             stdout, stderr = _communicate(
-                proc, time_limit, MeshError,
+                proc, time_limit, MeshLimitError,
                 f"{name}: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)",
             )
         if proc.returncode != 0 or not os.path.exists(dst):
             text = (stderr or "") + (stdout or "")
             if proc.returncode == OUT_OF_MEMORY or any(word in text for word in _OUT_OF_MEMORY):
-                raise MeshError(
+                raise MeshLimitError(
                     f"{name}: ran out of its memory limit of {memory_limit:.3g} GiB (raise memory_limit, or "
                     f"coarsen the mesh: fewer surface triangles or a larger size give fewer tets)"
                 )

@@ -16,12 +16,19 @@ import numpy as np
 from . import _improve
 from .child import GMSH_WORKER, kill_group, run_child
 from .fit import conserve_volume, geometric_volumes, volume_error
-from .tetmesh import FACES, MeshError, TetMesh, boundary_faces, row_index, tet_quality, tet_volumes
+from .tetmesh import FACES, MeshError, MeshLimitError, TetMesh, boundary_faces, row_index, tet_quality, tet_volumes
 
-__all__ = ["GMSH_FIT_MODES", "Gmsh", "tetrahedralize_surface", "keep_yarn_volumes", "lift_poor_tets"]
+__all__ = ["GMSH_FIT_MODES", "MESH_SURFACE", "Gmsh", "tetrahedralize_surface", "keep_yarn_volumes", "lift_poor_tets"]
 
 #: What the periodic route does to the nodes gmsh was given (:attr:`Gmsh.fit`).
 GMSH_FIT_MODES = ("volume", "none")
+
+#: The surface stage's options when it is meshed (``jaxweave mesh``, :func:`jaxweave.pipeline.mesh_weave`):
+#: a quarter section in 2^3 segments, one quadtree split at contacts and box planes. Coarser than
+#: :func:`jaxweave.mesh.surface.build_surfaces`' own defaults (ns 4, levels 2: the geometry
+#: command's surfaces.vtu), whose plain weave gmsh filled at q min 0.13; every preset met q >= 0.2
+#: at these (docs/mesh.md).
+MESH_SURFACE = {"ns": 3, "levels": 1}
 
 
 @dataclass(frozen=True)
@@ -128,14 +135,14 @@ def tetrahedralize_surface(
                       optimize_thresholds=thresholds, floor=0.2)
         left = deadline - time.perf_counter()
         if left <= 0:
-            raise MeshError(late)
+            raise MeshLimitError(late)
         try:
             return run_child(GMSH_WORKER, "gmsh", arrays, left, memory_limit, started=started)
         except MeshError as e:
             if time.perf_counter() >= deadline:
-                raise MeshError(late) from None
+                raise MeshLimitError(late) from None
             where = "the resin" if r == 0 else f"yarn {r} (0-based {r - 1})"
-            raise MeshError(f"{e} [region {r}: {where}]") from None
+            raise type(e)(f"{e} [region {r}: {where}]") from None
 
     # One time limit for them all; the first failure (or an interrupt) ends the children still
     # running and those not started.

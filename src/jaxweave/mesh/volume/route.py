@@ -1,8 +1,14 @@
 """The choice of volume mesher: :func:`tetrahedralize_box` checks the common arguments and runs the
-route that the mesher options object names (:class:`TetWild` or :class:`Gmsh`).
+route that the mesher options object names (:class:`TetWild` or :class:`Gmsh`). :class:`Auto`, the
+default of the whole chain (:func:`jaxweave.pipeline.mesh_weave`, ``jaxweave mesh``), holds both:
+the periodic route first, the robust one where it refuses.
 """
 
 from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -10,23 +16,53 @@ from .gmsh_route import Gmsh, keep_yarn_volumes, lift_poor_tets, tetrahedralize_
 from .tetmesh import TetMesh
 from .tetwild import DEFAULT_SIZE, TetWild, tetrahedralize_tubes
 
-__all__ = ["MESHERS", "as_mesher", "tetrahedralize_box"]
-
-#: The volume meshers by name: fTetWild (robust, any input) and gmsh (keeps a conforming surface).
-MESHERS = {"tetwild": TetWild, "gmsh": Gmsh}
+__all__ = ["MESHERS", "Auto", "as_mesher", "gmsh_missing", "tetrahedralize_box"]
 
 
-def as_mesher(mesher) -> TetWild | Gmsh:
+@dataclass(frozen=True)
+class Auto:
+    """The default route of the chain (:func:`jaxweave.pipeline.mesh_weave`, ``jaxweave mesh``):
+    the periodic route (:attr:`gmsh`: the surface stage's conforming surface filled node for node)
+    and, where that route refuses, the robust one (:attr:`tetwild`: fTetWild on the yarn tubes,
+    the geometry made contact-free again with its own wider contact gaps).
+
+    The periodic route refuses when gmsh is not installed (it is GPL, an optional dependency), when
+    the surface stage cannot build a valid surface (:class:`jaxweave.mesh.surface.SurfaceError`),
+    or when gmsh cannot fill a region (a :class:`MeshError`, e.g. "HXT 3D mesh failed"). A run
+    stopped at its time or memory limit (:class:`MeshLimitError`) is not a refusal: it is raised,
+    as the other route would need the same budget. The report's ``route`` says which route ran
+    and why."""
+
+    gmsh: Gmsh = field(default_factory=Gmsh)
+    tetwild: TetWild = field(default_factory=TetWild)
+
+    name: ClassVar[str] = "auto"
+
+
+#: The volume meshers by name: fTetWild (robust, any input), gmsh (keeps a conforming surface)
+#: and auto (gmsh, else fTetWild: the chain's default, :class:`Auto`).
+MESHERS = {"tetwild": TetWild, "gmsh": Gmsh, "auto": Auto}
+
+
+def as_mesher(mesher, default=TetWild) -> TetWild | Gmsh | Auto:
     """A mesher options object from ``mesher``: one already (returned as it is), a name of
-    :data:`MESHERS` (its defaults), or ``None`` (fTetWild's defaults)."""
+    :data:`MESHERS` (its defaults), or ``None`` (``default()``: fTetWild's defaults for
+    :func:`tetrahedralize_box`; the chain passes :class:`Auto`)."""
     if mesher is None:
-        return TetWild()
-    if isinstance(mesher, (TetWild, Gmsh)):
+        return default()
+    if isinstance(mesher, (TetWild, Gmsh, Auto)):
         return mesher
     if isinstance(mesher, str) and mesher in MESHERS:
         return MESHERS[mesher]()
-    raise ValueError(f"mesher: must be one of {', '.join(MESHERS)} or a TetWild(...) / Gmsh(...) object, "
-                     f"got {mesher!r}")
+    raise ValueError(f"mesher: must be one of {', '.join(MESHERS)} or a TetWild(...) / Gmsh(...) / Auto(...) "
+                     f"object, got {mesher!r}")
+
+
+def gmsh_missing() -> str | None:
+    """Why the periodic route cannot run here (gmsh is not installed), or ``None``."""
+    if importlib.util.find_spec("gmsh") is None:
+        return "gmsh is not installed (`pip install gmsh`, or jaxweave[gmsh], for the periodic route)"
+    return None
 
 
 def tetrahedralize_box(
@@ -65,6 +101,10 @@ def tetrahedralize_box(
     counts, the route's settings and the seconds spent per step.
     """
     options = as_mesher(mesher)
+    if isinstance(options, Auto):
+        raise ValueError("mesher: 'auto' chooses the route for the whole chain (jaxweave.pipeline.mesh_weave: the "
+                         "fallback makes the geometry contact-free again with fTetWild's contact gaps); pass "
+                         "'gmsh' or 'tetwild' here")
     size = DEFAULT_SIZE * rve.min_radius() if size is None else float(size)
     if not np.isfinite(size) or size <= 0:
         raise ValueError(f"size: must be a positive finite edge length, got {size}")

@@ -14,6 +14,7 @@ __all__ = [
     "FACES",
     "EDGES",
     "MeshError",
+    "MeshLimitError",
     "TetMesh",
     "tet_volumes",
     "tet_quality",
@@ -39,6 +40,11 @@ EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 
 class MeshError(RuntimeError):
     """The volume mesher failed, ran past its time limit, or produced an invalid mesh."""
+
+
+class MeshLimitError(MeshError):
+    """The volume mesher was stopped at its time or memory limit (a :class:`MeshError`): the
+    input may be fine, the budget was not; the default route does not fall back on it."""
 
 
 @dataclass(frozen=True)
