@@ -83,6 +83,10 @@ def assert_valid_mesh(out, vf_rtol):
             on_plane |= np.all(p[:, :, a] == side, axis=1)
     assert on_plane.all()
     assert vol.min() > 0
+    # every face in at most two tets, counted here from the tets alone (check_mesh counts too)
+    faces = np.sort(m.tets[:, [[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]].reshape(-1, 3), axis=1)
+    keys = (faces[:, 0] * m.n_points + faces[:, 1]) * m.n_points + faces[:, 2]
+    assert np.unique(keys, return_counts=True)[1].max() <= 2
     vf = r["volume_fraction"]
     assert abs(vf["yarn_meshed"] / vf["yarn"] - 1) <= vf_rtol, vf
     yarn = m.region > 0

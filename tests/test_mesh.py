@@ -163,7 +163,8 @@ def _mesher_children_of(parent: int) -> list[int]:
                 argv = [a.decode(errors="replace") for a in f.read().split(b"\0") if a]
         except OSError:
             continue
-        if any(a.endswith("_worker.py") for a in argv) and argv[-1] == str(parent) and process_running(int(pid)):
+        if any(a.endswith("_worker.py") for a in argv) and argv[-1].isdigit() and int(argv[-1]) == parent \
+                and process_running(int(pid)):
             found.append(int(pid))
     return found
 

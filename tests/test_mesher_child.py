@@ -97,3 +97,24 @@ def test_time_limit_kills_the_child_group(tmp_path):
         child, cwd = f.read().split(" ", 1)
     assert _gone(int(child))
     assert not os.path.exists(cwd)
+
+
+ARGV_ECHO = """
+import sys
+sys.path.insert(0, {here!r})
+import _mesher_child as child
+src, dst = child.start(sys.argv[1:])
+import numpy as np
+np.savez(dst, argv=np.array(sys.argv[1:]))
+"""
+
+
+def test_the_childs_command_line_is_the_same_on_every_run(tmp_path):
+    """The child's arguments do not depend on the run: its files by their fixed names in its own
+    folder, the parent's pid at a fixed width. gmsh's mesh depends on the allocations its process
+    made before it: a parent pid written two digits longer gave another mesh of a
+    layer-to-layer-32 yarn (4,018 against 4,088 tets) before this."""
+    worker = tmp_path / "echo.py"
+    worker.write_text(ARGV_ECHO.format(here=os.path.dirname(supervisor.__file__)))
+    argv = [str(a) for a in supervisor.run_child(str(worker), "echo", {"x": 1.0}, 60.0, None)["argv"]]
+    assert argv == ["in.npz", "out.npz", f"{os.getpid():010d}"]

@@ -56,7 +56,11 @@ def run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_li
     with tempfile.TemporaryDirectory(prefix=f"jaxweave-{name}-") as tmp, _sigterm_as_exit():
         src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
         np.savez(src, memory_limit=memory_limit, **arrays)
-        cmd = [sys.executable, worker, src, dst, str(os.getpid())]
+        # The child's command line is the same on every run of this install (in its own
+        # folder, files by their fixed names, the parent's pid at a fixed width): gmsh's mesh
+        # depends on the allocations its process made before it, and a parent pid one digit
+        # longer, or the temporary folder's path, changed the mesh of a yarn (docs/mesh.md).
+        cmd = [sys.executable, worker, os.path.basename(src), os.path.basename(dst), f"{os.getpid():010d}"]
         # cwd: fTetWild drops debug files (__tracked_surface.stl, ...) where it runs.
         with subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True, env=env
