@@ -229,6 +229,30 @@ def test_a_netgen_crash_costs_only_its_try():
     assert np.all(v > 0) or np.all(v < 0)
 
 
+@pytest.mark.slow  # 36 s: the CPU-time limit itself
+def test_a_netgen_run_that_never_ends_costs_only_its_try():
+    """Netgen's optimiser has also run forever: tests/data/netgen_hang_region.npz is
+    layer-to-layer-32's yarn 11 at ns 2, levels 0 (its tets compiled at LLVM -O0, as the test
+    suite runs), caught from the worker's folder (with its memory_limit) after 8 minutes in
+    Netgen's fork. The fork is stopped past netgen_cpu_seconds of CPU time: the region keeps its
+    mesh from before Netgen and the worker says "timed out"."""
+    import time
+    from pathlib import Path
+
+    from jaxweave.mesh.volume.child import GMSH_WORKER, run_child
+    from jaxweave.mesh.volume.tetmesh import tet_volumes
+
+    with np.load(Path(__file__).parent / "data" / "netgen_hang_region.npz") as f:
+        base = {k: f[k] for k in f.files if k != "memory_limit"}
+    t = time.perf_counter()
+    out = run_child(GMSH_WORKER, "gmsh", base, 300, None)
+    if str(out["netgen"]) != "timed out":
+        pytest.skip(f"Netgen ends on this yarn here (its try: {out['netgen']})")
+    assert time.perf_counter() - t < 120
+    v = tet_volumes(out["points"], out["tets"])
+    assert len(v) > 1000 and (np.all(v > 0) or np.all(v < 0))
+
+
 def test_a_region_hxt_refuses_is_filled_by_gmshs_delaunay():
     """tests/data/hxt_refused_region.npz is the resin of the twill weave's surface stage at ns 2,
     levels 0 (as benchmarks/bench_mesh.py built it), on which gmsh's HXT stops with "HXT 3D mesh

@@ -22,7 +22,7 @@ neighbours each, by the tets joining an inserted point to their cavity's boundar
 (``_improve.py``; the surface is kept node for node).
 OUT receives the region's ``points``, its ``tets`` (into them), ``meshed_again`` (whether a
 later threshold was needed), ``inserted`` (the points the last step added) and ``netgen`` (what
-became of Netgen's try: ``not run``, ``kept``, ``refused`` or ``crashed``) and ``algorithm``
+became of Netgen's try: ``not run``, ``kept``, ``refused``, ``crashed`` or ``timed out``) and ``algorithm``
 (``hxt`` or ``delaunay``: the one that filled it). gmsh renumbers
 nodes, so the caller merges the regions' surface nodes by their coordinates, which gmsh keeps
 bit for bit. Run as a file, like ``_tetwild_worker``, so that the child does not import jax; a
@@ -160,12 +160,14 @@ def _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris):
     return c2, t2
 
 
-def _in_a_fork(np, fn):
+def _in_a_fork(np, fn, cpu_seconds=None):
     """``fn()`` (a dict of arrays) run in a forked copy of this process. Returns ``(arrays,
     None)``, or ``(None, code)`` where the copy failed: ``code`` its exit code as
-    ``subprocess`` gives it (negative: the signal that ended it, a crash in gmsh's C++;
-    :data:`FAILED` where ``fn`` raised, after printing why; the memory limit's status)."""
+    ``subprocess`` gives it (negative: the signal that ended it, a crash in gmsh's C++, or
+    SIGXCPU past ``cpu_seconds`` of CPU time when given; :data:`FAILED` where ``fn`` raised,
+    after printing why; the memory limit's status)."""
     import os
+    import resource
     import tempfile
 
     fd, path = tempfile.mkstemp(suffix=".npz", dir=".")
@@ -176,6 +178,9 @@ def _in_a_fork(np, fn):
             code = FAILED
             try:
                 child.die_with_parent(os.getppid())
+                if cpu_seconds is not None:  # CPU time, not wall time: the same outcome under any load
+                    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+                    resource.setrlimit(resource.RLIMIT_CPU, (int(cpu_seconds), int(cpu_seconds) + 1))
                 out = fn()
                 with open(path, "wb") as f:
                     np.savez(f, **out)
@@ -199,23 +204,32 @@ def _in_a_fork(np, fn):
 
 def _netgen_in_a_fork(gmsh, np, volumes, r, coords, t, points, tris):
     """:func:`_netgen_if_better` in a forked copy of this process: Netgen's optimiser has crashed
-    (SIGSEGV, layer-to-layer-32's yarn 12 at ns 2 with the single threshold 0.3), and a crash there
-    must cost only its try, not the region's mesh. Returns ``(coords, t, outcome)``, ``outcome``
-    ``"kept"``, ``"refused"`` (Netgen's mesh not better or not the same surface) or ``"crashed"``
-    (the mesh as it was)."""
+    (SIGSEGV, layer-to-layer-32's yarn 12 at ns 2 with the single threshold 0.3) and has run
+    forever (that preset's yarn 11 at ns 2, levels 0, its tets compiled at LLVM -O0), and either
+    must cost only its try, not the region's mesh: the fork is stopped past
+    :func:`netgen_cpu_seconds` of CPU time. Returns ``(coords, t, outcome)``, ``outcome``
+    ``"kept"``, ``"refused"`` (Netgen's mesh not better or not the same surface), ``"crashed"``
+    or ``"timed out"`` (the mesh as it was)."""
+    import signal
 
     def netgen():
         c2, t2 = _netgen_if_better(gmsh, np, volumes, r, coords, t, points, tris)
         return {"coords": c2, "tets": t2}
 
-    got, code = _in_a_fork(np, netgen)
+    got, code = _in_a_fork(np, netgen, cpu_seconds=netgen_cpu_seconds(len(t)))
     if got is None:
         how = child.exit_status(code)
         print(f"gmsh: region {r}: Netgen's optimiser failed ({how}); its mesh before kept", file=sys.stderr)
-        return coords, t, "crashed"
+        return coords, t, "timed out" if code == -signal.SIGXCPU else "crashed"
     c2, t2 = got["coords"], got["tets"]
     same = c2.shape == coords.shape and t2.shape == t.shape and np.array_equal(c2, coords) and np.array_equal(t2, t)
     return c2, t2, "refused" if same else "kept"
+
+
+def netgen_cpu_seconds(n_tets: int) -> int:
+    """CPU seconds Netgen's optimiser may take on a region of ``n_tets`` tets: 30 s plus 1 ms per
+    tet, far above its usual run (well under a second on a yarn of 4,000 tets)."""
+    return 30 + n_tets // 1000
 
 
 def _one_pass(gmsh, np, volumes, r, threshold, floor, last, points, tris, algorithm=None):

@@ -86,8 +86,9 @@ def tetrahedralize_surface(
     replaced, each with some neighbours, by the tets that join an inserted interior point to the
     boundary of that cavity (the surface kept node for node; ``info["points_inserted"]``: how
     many, per region). Netgen's optimiser, tried on a yarn still below 0.2 after the last
-    threshold, runs in a fork of its child: it has crashed in its C++, and a crash costs only its
-    try (``info["netgen"]``: per yarn tried, ``kept``, ``refused`` or ``crashed``).
+    threshold, runs in a fork of its child: it has crashed in its C++ and has run forever, and
+    either costs only its try (a CPU-time limit stops the fork; ``info["netgen"]``: per yarn
+    tried, ``kept``, ``refused``, ``crashed`` or ``timed out``).
 
     Args:
         size: largest tet edge away from the surfaces (near them gmsh grades from the surface
@@ -194,7 +195,7 @@ def tetrahedralize_surface(
         "yarns_meshed_again": redone,
         "points_inserted": {str(r): int(outs[r]["inserted"]) for r in order if outs[r]["inserted"]},
         # Netgen's optimiser, on the yarns still below the floor after the last threshold: its
-        # mesh "kept", "refused" (not better, or not the same surface) or "crashed" (in a fork of
+        # mesh "kept", "refused" (not better, or not the same surface), "timed out" or "crashed" (in a fork of
         # the child; the mesh before it kept).
         "netgen": {str(r): str(outs[r]["netgen"]) for r in order if str(outs[r]["netgen"]) != "not run"},
         # the regions HXT refused ("HXT 3D mesh failed"), filled by gmsh's own Delaunay instead
