@@ -19,7 +19,7 @@ import jaxweave as jw
 from jaxweave.cli import main
 from jaxweave.mesh import MeshError, tetrahedralize_box
 from jaxweave.mesh.volume import TetWild
-from jaxweave.mesh.volume.route import gmsh_missing
+from jaxweave.mesh.volume.gmsh_route import gmsh_missing
 from jaxweave.pipeline import mesh_rve, mesh_weave
 
 from .helpers import assert_valid_mesh as _assert_valid

@@ -37,7 +37,7 @@ from .mesh.volume import (
     tetrahedralize_box,
 )
 from .mesh.volume.fit import geometric_volumes
-from .mesh.volume.route import gmsh_missing
+from .mesh.volume.gmsh_route import gmsh_missing
 from .mesh.volume.tetwild import envelope_length, mesh_box
 from .properties import fibre_volume_fraction, yarn_volume_fraction
 from .rve import build_rve, default_path

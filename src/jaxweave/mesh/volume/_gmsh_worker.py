@@ -321,18 +321,19 @@ def _mesh_region(gmsh, np, points, tris, side_a, side_b, r, size_max, thresholds
         # is meshed again with the next, stricter, threshold (slower; the resin is not), and
         # after the last one, Netgen's optimiser is tried on it (kept if it keeps the surface and
         # raises the smallest quality).
-        again, netgen, algorithm = False, "not run", HXT
+        again, netgen, algorithms = False, "not run", (HXT, DELAUNAY)
         for i, threshold in enumerate(thresholds):
             last = i == len(thresholds) - 1
-            while True:
+            # Where HXT refuses the region (an error, not a crash: e.g. "HXT 3D mesh failed"),
+            # gmsh's own Delaunay, which recovers the boundary its own way, fills it instead, and
+            # the later passes keep it.
+            for algorithm in algorithms:
                 _step(f"gmsh's {ALGORITHMS[algorithm]} and optimiser, threshold {threshold:g}")
                 got, code = _in_a_fork(np, lambda: _one_pass(gmsh, np, volumes, r, threshold, floor, last, points, tris,
                                                              algorithm))
-                # HXT refused the region (an error, not a crash: e.g. "HXT 3D mesh failed"): gmsh's
-                # own Delaunay, which recovers the boundary its own way, fills it instead.
-                if got is not None or code != FAILED or algorithm != HXT:
+                if got is not None or code != FAILED:
                     break
-                algorithm = DELAUNAY
+            algorithms = (algorithm,)
             if got is None:
                 if code < 0:
                     print(f"gmsh: region {r}: gmsh failed ({child.exit_status(code)})", file=sys.stderr)

@@ -6,6 +6,7 @@ options.
 from __future__ import annotations
 
 import concurrent.futures
+import importlib.util
 import os
 import time
 from dataclasses import dataclass
@@ -18,7 +19,10 @@ from .child import GMSH_WORKER, kill_group, run_child
 from .fit import conserve_volume, geometric_volumes, volume_error
 from .tetmesh import FACES, MeshError, MeshLimitError, TetMesh, boundary_faces, row_index, tet_quality, tet_volumes
 
-__all__ = ["GMSH_FIT_MODES", "MESH_SURFACE", "Gmsh", "tetrahedralize_surface", "keep_yarn_volumes", "lift_poor_tets"]
+__all__ = [
+    "GMSH_FIT_MODES", "MESH_SURFACE", "Gmsh", "gmsh_missing", "tetrahedralize_surface", "keep_yarn_volumes",
+    "lift_poor_tets",
+]
 
 #: What the periodic route does to the nodes gmsh was given (:attr:`Gmsh.fit`).
 GMSH_FIT_MODES = ("volume", "none")
@@ -60,6 +64,13 @@ class Gmsh:
         if self.fit not in GMSH_FIT_MODES:
             raise ValueError(f"fit: must be one of {', '.join(GMSH_FIT_MODES)} for the gmsh route (its surface "
                              f"nodes lie on the exact yarn surfaces already), got {self.fit!r}")
+
+
+def gmsh_missing() -> str | None:
+    """Why the periodic route cannot run here (gmsh is not installed), or ``None``."""
+    if importlib.util.find_spec("gmsh") is None:
+        return "gmsh is not installed (`pip install gmsh`, or jaxweave[gmsh], for the periodic route)"
+    return None
 
 
 def tetrahedralize_surface(
@@ -113,10 +124,9 @@ def tetrahedralize_surface(
     thresholds = np.asarray(optimize_thresholds, dtype=float).ravel()
     if len(thresholds) == 0 or not np.all(np.isfinite(thresholds) & (thresholds > 0) & (thresholds < 1)):
         raise ValueError(f"optimize_thresholds: must be numbers in (0, 1), got {optimize_thresholds}")
-    try:
-        import gmsh  # noqa: F401  (imported here only to fail early with a clear message)
-    except ImportError as exc:
-        raise MeshError("gmsh: not installed; `pip install gmsh` (or jaxweave[gmsh]) for the periodic route") from exc
+    missing = gmsh_missing()
+    if missing:
+        raise MeshError(missing)
     t0 = time.perf_counter()
     lo, hi = np.asarray(surface.lo, dtype=float), np.asarray(surface.hi, dtype=float)
     exact = np.asarray(surface.points, dtype=np.float64)

@@ -6,7 +6,6 @@ the periodic route first, the robust one where it refuses.
 
 from __future__ import annotations
 
-import importlib.util
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -16,7 +15,7 @@ from .gmsh_route import Gmsh, keep_yarn_volumes, lift_poor_tets, tetrahedralize_
 from .tetmesh import TetMesh
 from .tetwild import DEFAULT_SIZE, TetWild, tetrahedralize_tubes
 
-__all__ = ["MESHERS", "Auto", "as_mesher", "gmsh_missing", "tetrahedralize_box"]
+__all__ = ["MESHERS", "Auto", "as_mesher", "tetrahedralize_box"]
 
 
 @dataclass(frozen=True)
@@ -56,13 +55,6 @@ def as_mesher(mesher, default=TetWild) -> TetWild | Gmsh | Auto:
         return MESHERS[mesher]()
     raise ValueError(f"mesher: must be one of {', '.join(MESHERS)} or a TetWild(...) / Gmsh(...) / Auto(...) "
                      f"object, got {mesher!r}")
-
-
-def gmsh_missing() -> str | None:
-    """Why the periodic route cannot run here (gmsh is not installed), or ``None``."""
-    if importlib.util.find_spec("gmsh") is None:
-        return "gmsh is not installed (`pip install gmsh`, or jaxweave[gmsh], for the periodic route)"
-    return None
 
 
 def tetrahedralize_box(
