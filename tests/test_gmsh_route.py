@@ -40,8 +40,14 @@ def plain_surface(plain_contact_free):
 @pytest.fixture(scope="module")
 def gmsh_plain(plain_contact_free, plain_surface):
     rve = plain_contact_free.rve
-    # one gmsh child at a time, then two at once: the same mesh either way
-    return [mesh_rve(rve, surface=plain_surface, mesher="gmsh", size=4 * rve.min_radius(), threads=t) for t in (1, 2)]
+    # one gmsh child at a time, then two at once from another shell environment: the same mesh
+    # either way (the children get a canonical environment: volume.child.canonical_env)
+    runs = [mesh_rve(rve, surface=plain_surface, mesher="gmsh", size=4 * rve.min_radius(), threads=1)]
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("XDG_CACHE_HOME", os.path.expanduser("~/.cache"))
+        env.setenv("JAXWEAVE_TEST_PADDING", "x" * 4000)
+        runs.append(mesh_rve(rve, surface=plain_surface, mesher="gmsh", size=4 * rve.min_radius(), threads=2))
+    return runs
 
 
 @pytest.fixture(scope="module")
@@ -123,8 +129,8 @@ def test_gmsh_mesh_is_periodic_node_for_node(gmsh_plain):
 
 @pytest.mark.slow
 def test_the_same_surface_gives_the_same_files(gmsh_plain, tmp_path):
-    """On one thread and on two, the same surface gives byte-identical files (the report but for
-    its clock readings and its thread count)."""
+    """On one thread and on two, from two shell environments, the same surface gives
+    byte-identical files (the report but for its clock readings and its thread count)."""
     a, b = gmsh_plain
     assert (a.mesh.info["threads"], b.mesh.info["threads"]) == (1, 2)
     assert a.report["mesher"]["deterministic"] is b.report["mesher"]["deterministic"] is True

@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 import jaxweave
@@ -118,3 +119,61 @@ def test_the_childs_command_line_is_the_same_on_every_run(tmp_path):
     worker.write_text(ARGV_ECHO.format(here=os.path.dirname(supervisor.__file__)))
     argv = [str(a) for a in supervisor.run_child(str(worker), "echo", {"x": 1.0}, 60.0, None)["argv"]]
     assert argv == ["in.npz", "out.npz", f"{os.getpid():010d}"]
+
+
+ENV_ECHO = """
+import os, sys
+sys.path.insert(0, {here!r})
+import _mesher_child as child
+src, dst = child.start(sys.argv[1:])
+import numpy as np
+names = sorted(os.environ)
+np.savez(dst, names=np.array(names), values=np.array([os.environ[n] for n in names]))
+"""
+
+
+def test_a_child_given_the_canonical_env_sees_the_same_environment_from_any_shell(tmp_path, monkeypatch):
+    """The gmsh child's environment does not follow the user's shell: ``XDG_CACHE_HOME`` set or
+    not gave another mesh of layer-to-layer-32 (259,483 against 259,355 tets) before this, from
+    a surface equal bit for bit. Only :data:`PASSED_ON` comes through."""
+    worker = tmp_path / "env.py"
+    worker.write_text(ENV_ECHO.format(here=os.path.dirname(supervisor.__file__)))
+
+    def seen():
+        out = supervisor.run_child(str(worker), "env", {"x": 1.0}, 60.0, None, env=supervisor.canonical_env())
+        return dict(zip(map(str, out["names"]), map(str, out["values"])))
+
+    first = seen()
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("JAXWEAVE_SOMETHING", "x" * 3000)
+    monkeypatch.setenv("LANG", "de_DE.UTF-8")
+    monkeypatch.delenv("HOME", raising=False)
+    assert seen() == first
+    assert "XDG_CACHE_HOME" not in first and "HOME" not in first
+    assert first["PYTHONHASHSEED"] == "0" and first["LC_ALL"] == "C"
+    monkeypatch.setenv("LD_LIBRARY_PATH", "/opt/somewhere")
+    assert seen()["LD_LIBRARY_PATH"] == "/opt/somewhere"
+
+
+def test_the_gmsh_route_runs_its_children_in_the_canonical_env(monkeypatch):
+    """tetrahedralize_surface hands run_child the canonical environment, not this process's."""
+    from types import SimpleNamespace
+
+    from jaxweave.mesh.volume import gmsh_route
+
+    seen = []
+
+    def fake_run_child(worker, name, arrays, left, memory_limit, env=None, started=None):
+        seen.append(env)
+        raise MeshError("stop here")
+
+    monkeypatch.setattr(gmsh_route, "run_child", fake_run_child)
+    monkeypatch.setenv("XDG_CACHE_HOME", "/somewhere")
+    with np.load(os.path.join(os.path.dirname(__file__), "data", "hxt_refused_region.npz")) as f:
+        n = int(f["region"]) + 1
+        surface = SimpleNamespace(points=f["points"], triangles=f["triangles"], side_a=f["side_a"],
+                                  side_b=f["side_b"], lo=np.zeros(3), hi=np.ones(3), n_regions=n,
+                                  region_volumes=lambda: np.ones(n))
+    with pytest.raises(MeshError, match="stop here"):
+        gmsh_route.tetrahedralize_surface(surface, 1.0)
+    assert seen and all(env == supervisor.canonical_env() for env in seen)

@@ -18,7 +18,9 @@ import numpy as np
 from ._mesher_child import OUT_OF_MEMORY, exit_status
 from .tetmesh import MeshError, MeshLimitError
 
-__all__ = ["default_memory_limit", "TETWILD_WORKER", "GMSH_WORKER", "run_child", "run_program", "kill_group"]
+__all__ = [
+    "default_memory_limit", "TETWILD_WORKER", "GMSH_WORKER", "run_child", "canonical_env", "run_program", "kill_group",
+]
 
 
 def default_memory_limit() -> float:
@@ -37,6 +39,30 @@ TETWILD_WORKER = os.path.join(_HERE, "_tetwild_worker.py")
 
 
 GMSH_WORKER = os.path.join(_HERE, "_gmsh_worker.py")
+
+
+#: The variables of this process's environment that a child given :func:`canonical_env` still
+#: sees, where they are set: what its interpreter may need to find its modules and libraries.
+PASSED_ON = ("PYTHONPATH", "LD_LIBRARY_PATH")
+
+
+def canonical_env() -> dict:
+    """The environment for a mesher child whose output must not depend on the user's shell: a
+    fixed set of variables (the C locale, Python's hash seed, one BLAS thread, the default PATH)
+    and :data:`PASSED_ON` from this process where set. gmsh's mesh depends on the allocations its
+    process made before it, and Python copies its whole environment at start-up:
+    ``XDG_CACHE_HOME`` set or not gave layer-to-layer-32 at ns 2 / levels 0 in 259,483 or 259,355
+    tets from a surface equal bit for bit (docs/mesh.md)."""
+    env = {
+        "PATH": os.defpath,
+        "LC_ALL": "C",
+        "PYTHONHASHSEED": "0",
+        "OPENBLAS_NUM_THREADS": "1",
+        "OMP_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
+    }
+    env.update({name: os.environ[name] for name in PASSED_ON if name in os.environ})
+    return env
 
 
 def run_child(worker: str, name: str, arrays: dict, time_limit: float, memory_limit: float | None,

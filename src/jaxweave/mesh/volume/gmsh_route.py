@@ -15,7 +15,7 @@ from typing import ClassVar
 import numpy as np
 
 from . import _improve
-from .child import GMSH_WORKER, kill_group, run_child
+from .child import GMSH_WORKER, canonical_env, kill_group, run_child
 from .fit import conserve_volume, geometric_volumes, volume_error
 from .tetmesh import FACES, MeshError, MeshLimitError, TetMesh, boundary_faces, row_index, tet_quality, tet_volumes
 
@@ -136,6 +136,7 @@ def tetrahedralize_surface(
     regions = _regions_largest_first(surface, size)
 
     deadline, started = t0 + time_limit, []
+    env = canonical_env()  # the same mesh whatever the user's shell sets
     late = f"gmsh: ran past its time limit of {time_limit:g} s (raise time_limit, or coarsen the mesh size)"
 
     def mesh_region(r):
@@ -148,7 +149,7 @@ def tetrahedralize_surface(
         if left <= 0:
             raise MeshLimitError(late)
         try:
-            return run_child(GMSH_WORKER, "gmsh", arrays, left, memory_limit, started=started)
+            return run_child(GMSH_WORKER, "gmsh", arrays, left, memory_limit, env=env, started=started)
         except MeshError as e:
             if time.perf_counter() >= deadline:
                 raise MeshLimitError(late) from None
