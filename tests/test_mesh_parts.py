@@ -650,3 +650,21 @@ def test_lift_poor_tets_works_inside_each_region_only():
     b = box_mesh(n=(2, 2, 2))
     good = TetMesh(b.points, b.tets, np.zeros(len(b.tets), dtype=np.int32), b.lo, b.hi, info={"timings_s": {}})
     assert lift_poor_tets(good) is good
+
+
+@pytest.mark.parametrize("top", [50, 2**21, 2**40])
+def test_triple_keys_are_equal_exactly_where_the_rows_are(top):
+    """tetmesh.triple_keys (packed below 2**21 nodes, ranked above) against np.unique(axis=0)."""
+    from jaxweave.mesh.volume.tetmesh import triple_keys
+
+    rng = np.random.default_rng(top % 97)
+    rows = rng.integers(0, top, (3000, 3))
+    rows = np.concatenate([rows, rows[rng.integers(0, 3000, 1000)]])  # repeats
+    if top == 2**21:
+        rows[0] = top - 1  # the largest node that still packs
+    keys = triple_keys(rows)
+    assert keys.dtype == np.int64
+    _, rank = np.unique(rows, axis=0, return_inverse=True)
+    same_row = rank.ravel()[:, None] == rank.ravel()[None, :]
+    np.testing.assert_array_equal(keys[:, None] == keys[None, :], same_row)
+    assert len(triple_keys(np.zeros((0, 3), dtype=int))) == 0

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tetmesh import FACES, MeshError, boundary_faces, plane_of_faces, tet_quality, tet_volumes
+from .tetmesh import FACES, MeshError, boundary_faces, plane_of_faces, tet_quality, tet_volumes, triple_keys
 
 __all__ = [
     "snap_to_box",
@@ -261,9 +261,7 @@ def _yarn_resin_faces(tets, region):
     order of its yarn tet's ``FACES`` row (so that its normal points out of the yarn)."""
     f = tets[:, FACES].reshape(-1, 3)
     side = np.repeat(region, 4)
-    s = np.sort(f, axis=1).astype(np.int64)
-    n = np.int64(len(tets) and int(tets.max()) + 1)
-    key = (s[:, 0] * n + s[:, 1]) * n + s[:, 2] if n < 2**21 else np.unique(s, axis=0, return_inverse=True)[1].ravel()
+    key = triple_keys(np.sort(f, axis=1))
     order = np.argsort(key, kind="stable")
     sk = key[order]
     pair = np.flatnonzero(sk[1:] == sk[:-1])  # an interior face: two rows with one key

@@ -17,7 +17,17 @@ import numpy as np
 from . import _improve
 from .child import GMSH_WORKER, canonical_env, kill_group, run_child
 from .fit import conserve_volume, geometric_volumes, volume_error
-from .tetmesh import FACES, MeshError, MeshLimitError, TetMesh, boundary_faces, row_index, tet_quality, tet_volumes
+from .tetmesh import (
+    FACES,
+    MeshError,
+    MeshLimitError,
+    TetMesh,
+    boundary_faces,
+    row_index,
+    tet_quality,
+    tet_volumes,
+    triple_keys,
+)
 
 __all__ = [
     "GMSH_FIT_MODES", "MESH_SURFACE", "Gmsh", "gmsh_missing", "tetrahedralize_surface", "keep_yarn_volumes",
@@ -187,10 +197,9 @@ def tetrahedralize_surface(
     node = np.full(len(exact), -1)
     node[used] = where
     tri_keys = np.sort(node[surface.triangles], axis=1)
-    face_keys = np.unique(np.sort(tets[:, FACES].reshape(-1, 3), axis=1), axis=0)
-    both = np.concatenate([face_keys, tri_keys])
-    _, first, counts = np.unique(both, axis=0, return_index=True, return_counts=True)
-    n_kept = int(np.sum((counts > 1) & (first < len(face_keys))))
+    faces = np.sort(tets[:, FACES].reshape(-1, 3), axis=1)
+    keys = triple_keys(np.concatenate([faces, tri_keys]))
+    n_kept = int(np.isin(keys[len(faces):], keys[: len(faces)]).sum())
     if n_kept != len(tri_keys):
         raise MeshError(f"gmsh: {len(tri_keys) - n_kept} surface triangles are not faces of its mesh")
     neg = tet_volumes(points, tets) < 0
