@@ -20,6 +20,7 @@ from jaxweave.cli import main
 from jaxweave.mesh import MeshError, tetrahedralize_box
 from jaxweave.mesh.volume import TetWild
 from jaxweave.mesh.volume.gmsh_route import gmsh_missing
+from jaxweave.mesh.volume.tetwild import MESH_OFFSET
 from jaxweave.pipeline import mesh_rve, mesh_weave
 
 from .helpers import assert_valid_mesh as _assert_valid
@@ -269,6 +270,22 @@ def test_every_preset_meshes_validly_at_its_defaults(name):
         assert all(m == n > 0 for m, n in r["periodic_node_partners"].values()), r["periodic_node_partners"]
     else:
         assert r["route"]["used"] == "tetwild" and "not installed" in r["route"]["fallback"]
+
+
+@pytest.mark.slow
+def test_the_default_route_meshes_by_ftetwild_where_gmsh_is_missing(monkeypatch):
+    """End to end, nothing stubbed: with gmsh hidden from the import system (the real check of
+    gmsh_missing), the default route makes the plain weave contact-free with fTetWild's gap,
+    meshes the tubes by fTetWild, and the mesh is valid; the report's route says why."""
+    from jaxweave.mesh.volume import Auto
+
+    monkeypatch.setitem(sys.modules, "gmsh", None)
+    assert "not installed" in gmsh_missing()
+    out = mesh_weave(jw.preset("plain"), mesher=Auto(tetwild=COARSE["mesher"]), size=COARSE["size"], threads=2)
+    r = _assert_valid(out, vf_rtol=1e-6)
+    assert r["route"]["used"] == "tetwild" and "not installed" in r["route"]["fallback"], r["route"]
+    assert r["route"]["reproducible"] is False and r["mesher"]["mesher"] == "tetwild"
+    assert r["inflate"]["offset"] == pytest.approx(MESH_OFFSET * COARSE["mesher"].envelope)  # fTetWild's gap
 
 
 @pytest.mark.parametrize("name", _preset_params())
