@@ -668,3 +668,42 @@ def test_triple_keys_are_equal_exactly_where_the_rows_are(top):
     same_row = rank.ravel()[:, None] == rank.ravel()[None, :]
     np.testing.assert_array_equal(keys[:, None] == keys[None, :], same_row)
     assert len(triple_keys(np.zeros((0, 3), dtype=int))) == 0
+
+
+def test_inserted_points_never_overlap_the_mesh_around_zero_volume_slivers():
+    """tests/data/improve_unclosed_cavity.npz: gmsh's mesh of the orthogonal preset's yarn 10
+    (ns 2, levels 0, offset 0.015), with zero-volume slivers between coplanar nodes. There a
+    cavity's faces did not close, its new tets overlapped the mesh, and the whole mesh's tets
+    summed to 6e-6 more than the box (check_mesh refused it). Independent checks: the volume,
+    one orientation, faces in at most two tets, the boundary unchanged, the given nodes kept, and
+    each of 6,000 random points in as many new tets as old ones (barycentric, brute force)."""
+    from pathlib import Path
+
+    from jaxweave.mesh.volume import _improve
+    from jaxweave.mesh.volume.tetmesh import boundary_faces
+
+    with np.load(Path(__file__).parent / "data" / "improve_unclosed_cavity.npz") as f:
+        pts, tets, fixed = f["points"], f["tets"].astype(np.int64), f["fixed"]
+    points, new, inserted = _improve.improve(pts, tets, 0.2, fixed=fixed)
+    assert inserted > 0
+    v0, v = tet_volumes(pts, tets), tet_volumes(points, new)
+    assert np.all(v < 0) or np.all(v > 0)
+    assert abs(np.abs(v).sum() - np.abs(v0).sum()) <= 1e-12 * np.abs(v0).sum()
+    faces = np.sort(new[:, [[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]].reshape(-1, 3), axis=1)
+    assert np.unique(faces, axis=0, return_counts=True)[1].max() <= 2
+    assert {tuple(sorted(f)) for f in boundary_faces(new)} == {tuple(sorted(f)) for f in boundary_faces(tets)}
+    np.testing.assert_array_equal(points[: len(pts)], pts)
+    assert set(np.unique(new)) >= set(np.flatnonzero(fixed))
+
+    def hits(points, tets, x):
+        c = points[tets]
+        mat = np.transpose(c[:, 1:] - c[:, :1], (0, 2, 1))
+        lam = np.einsum("mij,pmj->pmi", np.linalg.inv(mat), x[:, None, :] - c[None, :, 0])
+        bary = np.concatenate([1 - lam.sum(axis=2, keepdims=True), lam], axis=2)
+        return (bary > 1e-9).all(axis=2).sum(axis=1)
+
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    x = np.random.default_rng(1).uniform(lo, hi, (6000, 3))
+    before = hits(pts, tets, x)
+    assert before.max() == 1 and before.sum() > 500
+    np.testing.assert_array_equal(hits(points, new, x), before)

@@ -8,13 +8,15 @@ rings of face neighbours; the tets around one of its corners, which for a corner
 moves it to the new point; the tets around all its corners), by the tets that join each face
 of the cavity's boundary to one new point. The point is placed where the least quality (Eq. 6)
 of those tets is greatest, by a pattern search from the tet's and the cavity's centroids and
-the tet's corners. A cavity is taken only where every new tet has the mesh's orientation, so
-that the cavity is star-shaped from the point and the new tets fill it exactly, and where the
-least quality rises; the first cavity that reaches the floor is taken, else the best. Its
-boundary is never changed: the surface's nodes and triangles and every node of the rest of the
-mesh keep their coordinates, so the region still meets its neighbours node for node. The
-poorest tet left is tried next (new tets too), each at most once; the result depends on the
-input alone.
+the tet's corners. A cavity is taken only where its boundary is closed (each of its edges in
+one face either way), every new tet has the mesh's orientation and the new tets' volume is the
+cavity's, so that the cavity is star-shaped from the point and the new tets fill it exactly
+(zero-volume slivers between coplanar nodes gave a cavity whose faces did not close: its new
+tets overlapped the mesh), and where the least quality rises; the first cavity that reaches
+the floor is taken, else the best. Its boundary is never changed: the surface's nodes and
+triangles and every node of the rest of the mesh keep their coordinates, so the region still
+meets its neighbours node for node. The poorest tet left is tried next (new tets too), each at
+most once; the result depends on the input alone.
 """
 
 from __future__ import annotations
@@ -78,6 +80,22 @@ def _boundary(tets, cavity):
     _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     once = counts[inv.ravel()] == 1
     return faces.reshape(-1, 3)[once][:, ::-1]
+
+
+def _closed(faces) -> bool:
+    """Whether oriented triangles ``faces`` (F, 3) close up: every directed edge once, and its
+    reverse once."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
+    n = int(e.max()) + 1
+    forward, backward = np.sort(e[:, 0] * n + e[:, 1]), np.sort(e[:, 1] * n + e[:, 0])
+    return bool(np.array_equal(forward, backward) and np.all(forward[1:] != forward[:-1]))
+
+
+def _fills(points, tets, cavity, faces, p, h) -> bool:
+    """Whether the tets (face, ``p``) have the cavity's volume (to rounding)."""
+    cone = signed_volumes(np.concatenate([points[faces], np.broadcast_to(p, (len(faces), 1, 3))], axis=1))
+    hole = np.abs(signed_volumes(points[tets[cavity]])).sum()
+    return abs(np.abs(cone).sum() - hole) <= 1e-9 * max(hole, h**3)
 
 
 def _best_point(points, faces, start, scale, sign, iterations=60):
@@ -174,12 +192,12 @@ def _improve_local(points, tets, q, sign, floor, fixed, max_tries):
         best = None
         for cavity in _cavities(points, tets, adj, t):
             faces = _boundary(tets, cavity)
-            if fixed[np.setdiff1d(np.unique(tets[cavity]), faces)].any():
-                continue  # a node that must stay would be lost
+            if not _closed(faces) or fixed[np.setdiff1d(np.unique(tets[cavity]), faces)].any():
+                continue  # not a closed cavity, or a node that must stay would be lost
             h = np.linalg.norm(points[faces[:, 0]] - points[faces[:, 1]], axis=1).mean()
             start = [points[tets[t]].mean(axis=0), points[np.unique(faces)].mean(axis=0), *points[tets[t]]]
             p, got = _best_point(points, faces, start, 0.25 * h, sign)
-            if got > q[cavity].min() and (best is None or got > best[2]):
+            if got > q[cavity].min() and (best is None or got > best[2]) and _fills(points, tets, cavity, faces, p, h):
                 best = (cavity, faces, got, p)
             if best is not None and best[2] >= floor:
                 break
